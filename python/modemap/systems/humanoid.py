@@ -1,0 +1,168 @@
+"""Planar humanoid, "box atlas" (paper Section V-B, Fig. 1 and 7; shared systems.md section 2).
+
+Translational dynamics of a point-mass body with two velocity-controlled hands and two fixed feet.
+State (deviations from the equilibrium) x = (q_lh - qbar_lh, q_rh - qbar_rh, q_b, v_b) in R^8;
+input u = (v_lh, v_rh, f_lf - f_eq, f_rf - f_eq) in R^8, foot forces as (normal, tangential).
+The modes are built from the contact model (elastic normal force, viscous tangential force) for
+every (left region, right region) pair; pairs with an empty domain are dropped.
+"""
+from itertools import product
+
+import numpy as np
+
+from ..polytope import Polytope
+from ..problem import MpcProblem
+from ..pwa import PwaSystem
+
+MASS, GRAVITY, STIFFNESS, DAMPING, FRICTION, H = 1.0, 10.0, 200.0, 1000.0, 0.5, 0.1
+QBAR = {"lh": np.array([0.3, 0.0]), "rh": np.array([-0.3, 0.0])}
+F_EQ_NORMAL = MASS * GRAVITY / 2  # each foot carries half the weight
+N_X, N_U = 8, 8
+# index of each 2-vector in x and in u
+X_IDX = {"lh": 0, "rh": 2, "qb": 4, "vb": 6}
+U_IDX = {"lh": 0, "rh": 2, "lf": 4, "rf": 6}
+
+# Hand regions in world coordinates: a list of (a, b) rows a.q_h <= b, and the contact surface
+# (a, b) with a.q <= b inside the obstacle, or None when the hand is free.
+REGIONS = {
+    "lh": [
+        ("lh0", [((1, 0), 0.5), ((0, -1), 0.5)], None),
+        ("lh1", [((-1, 0), -0.5), ((1, 0), 0.55)], ((-1.0, 0.0), -0.5)),
+    ],
+    "rh": [
+        ("rh0", [((-1, 0), 0.35), ((0, -1), 0.5)], None),
+        ("rh1", [((1, 0), -0.35), ((0, -1), 0.0)], None),
+        ("rh2", [((0, -1), 0.05), ((0, 1), 0.0), ((1, -1), -0.35)], ((0.0, 1.0), 0.0)),
+        ("rh3", [((-1, 0), 0.4), ((1, 0), -0.35), ((-1, 1), 0.35)], ((1.0, 0.0), -0.35)),
+    ],
+}
+
+
+class _Rows:
+    """Accumulates rows over (x, u) in R^16 with right-hand sides."""
+
+    def __init__(self):
+        self.A, self.b = [], []
+
+    def add(self, coeffs: dict, rhs: float):
+        row = np.zeros(N_X + N_U)
+        for (where, k), v in coeffs.items():
+            row[(0 if where == "x" else N_X) + k] += v
+        self.A.append(row)
+        self.b.append(rhs)
+
+    def box(self, where, k, lo, hi):
+        self.add({(where, k): 1.0}, hi)
+        self.add({(where, k): -1.0}, -lo)
+
+    def polytope(self):
+        return Polytope(np.array(self.A), np.array(self.b))
+
+
+def _common_constraints(rows: _Rows):
+    lh, rh, qb, vb = (X_IDX[k] for k in ("lh", "rh", "qb", "vb"))
+    # limb boxes, hand minus body (world): q_h - q_b = qbar_h + dq_h - q_b
+    for hand, (lo, hi) in (("lh", ((0.2, -0.2), (0.4, 0.2))), ("rh", ((-0.4, -0.2), (-0.2, 0.2)))):
+        for d in range(2):
+            off = QBAR[hand][d]
+            k = X_IDX[hand] + d
+            rows.add({("x", k): 1.0, ("x", qb + d): -1.0}, hi[d] - off)
+            rows.add({("x", k): -1.0, ("x", qb + d): 1.0}, -(lo[d] - off))
+    for d, lim in enumerate((0.2, 0.1)):
+        rows.box("x", qb + d, -lim, lim)
+    for d in range(2):
+        rows.box("x", vb + d, -1.0, 1.0)
+        rows.box("u", U_IDX["lh"] + d, -1.0, 1.0)
+        rows.box("u", U_IDX["rh"] + d, -1.0, 1.0)
+    for foot in ("lf", "rf"):
+        kn, kt = U_IDX[foot], U_IDX[foot] + 1  # (normal, tangential) deviations from f_eq = (5, 0)
+        rows.box("u", kn, 0.0 - F_EQ_NORMAL, 2 * MASS * GRAVITY - F_EQ_NORMAL)
+        rows.box("u", kt, -MASS * GRAVITY, MASS * GRAVITY)
+        # |f_t| <= mu f_n with f_n = F_EQ_NORMAL + df_n
+        for s in (1.0, -1.0):
+            rows.add({("u", kt): s, ("u", kn): -FRICTION}, FRICTION * F_EQ_NORMAL)
+
+
+def _hand_region(rows: _Rows, hand, region_rows, surface):
+    k, kv = X_IDX[hand], U_IDX[hand]
+    for a, b in region_rows:
+        a = np.asarray(a, dtype=float)
+        rows.add({("x", k): a[0], ("x", k + 1): a[1]}, b - a @ QBAR[hand])
+    if surface is not None:
+        a, b = np.asarray(surface[0]), surface[1]
+        t = np.array([a[1], -a[0]])
+        # friction cone: beta |t'v_h| <= mu kappa (b - a.q_h), q_h = qbar + dq
+        for s in (1.0, -1.0):
+            rows.add({("u", kv): s * DAMPING * t[0], ("u", kv + 1): s * DAMPING * t[1],
+                      ("x", k): FRICTION * STIFFNESS * a[0], ("x", k + 1): FRICTION * STIFFNESS * a[1]},
+                     FRICTION * STIFFNESS * (b - a @ QBAR[hand]))
+
+
+def _continuous_dynamics(surfaces):
+    """(A, B, c) of xdot = A x + B u + c with the given hand contacts (dict hand -> surface)."""
+    A = np.zeros((N_X, N_X))
+    B = np.zeros((N_X, N_U))
+    c = np.zeros(N_X)
+    vb = X_IDX["vb"]
+    for hand in ("lh", "rh"):
+        for d in range(2):
+            B[X_IDX[hand] + d, U_IDX[hand] + d] = 1.0
+    for d in range(2):
+        A[X_IDX["qb"] + d, vb + d] = 1.0
+    # feet: force on the body (-f_t, f_n); the equilibrium parts cancel gravity
+    for foot in ("lf", "rf"):
+        B[vb, U_IDX[foot] + 1] = -1.0 / MASS
+        B[vb + 1, U_IDX[foot]] = 1.0 / MASS
+    for hand, surface in surfaces.items():
+        if surface is None:
+            continue
+        a, b = np.asarray(surface[0]), surface[1]
+        t = np.array([a[1], -a[0]])
+        k, kv = X_IDX[hand], U_IDX[hand]
+        # F = kappa (b - a.(qbar + dq)) a - beta t t' v_h
+        A[vb:vb + 2, k:k + 2] += -STIFFNESS * np.outer(a, a) / MASS
+        c[vb:vb + 2] += STIFFNESS * (b - a @ QBAR[hand]) * a / MASS
+        B[vb:vb + 2, kv:kv + 2] += -DAMPING * np.outer(t, t) / MASS
+    return A, B, c
+
+
+def system() -> PwaSystem:
+    modes = []
+    # order of the paper: (lh0, rh0), (lh1, rh0), (lh0, rh1), (lh0, rh2), (lh0, rh3)
+    for (rn, rrows, rsurf), (ln, lrows, lsurf) in product(REGIONS["rh"], REGIONS["lh"]):
+        rows = _Rows()
+        _common_constraints(rows)
+        _hand_region(rows, "lh", lrows, lsurf)
+        _hand_region(rows, "rh", rrows, rsurf)
+        domain = rows.polytope()
+        if not domain.is_full_dimensional():
+            continue
+        A, B, c = _continuous_dynamics({"lh": lsurf, "rh": rsurf})
+        modes.append(dict(name=f"{ln},{rn}", A=A, B=B, c=c, domain=domain))
+    # The paper's model is discontinuous where the table top (rh2) meets the table side (rh3):
+    # the two contact laws disagree on that diagonal. Keep the model as published, and record it.
+    return PwaSystem.from_continuous(modes, H, name="humanoid", allow_discontinuity=True)
+
+
+def _cost_matrix():
+    """Q = M'M, M x = (q_lh - q_b - qbar_lh, q_rh - q_b - qbar_rh, q_b, v_b) in deviations."""
+    M = np.eye(N_X)
+    for hand in ("lh", "rh"):
+        for d in range(2):
+            M[X_IDX[hand] + d, X_IDX["qb"] + d] = -1.0
+    return M.T @ M
+
+
+def problem() -> MpcProblem:
+    lower = [-0.3, -0.3, -0.3, -0.3, -0.2, -0.1, -1.0, -1.0]
+    upper = [0.25, 0.3, 0.3, 0.3, 0.2, 0.1, 1.0, 1.0]
+    return MpcProblem.from_system(system(), N=10, Q=_cost_matrix(), R=np.eye(N_U),
+                                  sample_box=(lower, upper), name="humanoid")
+
+
+#: Push-recovery initial states of the paper's Fig. 7 (paper order).
+FIG7_STATES = {
+    "table_top": np.array([0, 0.15, -0.1, 0.15, -0.05, 0.1, -1, -0.5]),
+    "table_side": np.array([0.1, -0.1, 0.1, -0.1, 0.1, -0.05, -1, -0.5]),
+    "wall": np.array([0, 0, 0, 0, 0, 0, 1, -0.5]),
+}
