@@ -1,0 +1,38 @@
+// Condensing a fixed mode sequence, eqs. (3)-(4) of the paper; the same convention as
+// python/modemap/condensing.py (row for row).
+#pragma once
+
+#include <vector>
+
+#include <Eigen/Dense>
+
+#include "modemap/map_file.hpp"
+
+namespace modemap {
+
+/// The QP (4) of a mode sequence z:
+///   q_z(u, x) = u'H u + 2 u'(F x + f) + x'Y x + 2 y'x + y0   (the full cost (2a))
+///   subject to G u <= w + E x,
+/// rows of (G, w, E): the domain rows of D_{z_0}, ..., D_{z_{N-1}} in stored order, then X_g.
+struct CondensedQp {
+  std::vector<int> z;
+  Eigen::MatrixXd H;  // Nm x Nm, symmetric positive definite
+  Eigen::MatrixXd F;  // Nm x n
+  Eigen::VectorXd f;  // Nm
+  Eigen::MatrixXd Y;  // n x n
+  Eigen::VectorXd y;  // n
+  double y0 = 0.0;
+  Eigen::MatrixXd G;  // rows x Nm
+  Eigen::VectorXd w;  // rows
+  Eigen::MatrixXd E;  // rows x n
+
+  /// q_z(u, x). Preconditions: u.size() == H.rows(), x.size() == F.cols().
+  double Cost(const Eigen::Ref<const Eigen::VectorXd>& u,
+              const Eigen::Ref<const Eigen::VectorXd>& x) const;
+};
+
+/// Condenses problem (2) of `map` for the 0-based mode sequence z.
+/// @throws std::invalid_argument if z.size() != horizon or an entry is not a mode index.
+CondensedQp Condense(const ModeSequenceMap& map, const std::vector<int>& z);
+
+}  // namespace modemap

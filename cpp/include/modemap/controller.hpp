@@ -1,0 +1,155 @@
+// Algorithm 1 of the paper: the real-time controller on a mode-sequence map.
+//
+// Per step at state x: (1) refuse a state of the wrong size or with NaN/Inf; (2) find the stored
+// polytopes that contain x (membership, vectorized over the stacked regions, bounding-box
+// precheck); (3) solve, on a persistent worker pool, first the QP of the shifted previous
+// sequence (z_1, ..., z_{N-1}, mode 1) if there is one, then the QPs of the candidates in map
+// order (a candidate equal to the shifted sequence is not solved twice), stopping after
+// `max_qps` QPs or when the time budget runs out; (4) apply u_0 of the cheapest solved QP, ties
+// going to the earlier one in that order. If no QP was solved, the fallbacks of
+// shared/docs/reliability.md item 5 run in order: the shifted previous plan (its next input),
+// the terminal LQR law u = K x if x is in X_g, the safe default input.
+//
+// Determinism: when only max_qps limits the work (time_budget_s = 0), the result depends only on
+// the input sequence, whatever the thread count.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include <Eigen/Dense>
+
+#include "modemap/map_file.hpp"
+#include "modemap/qp_solver.hpp"
+
+namespace modemap {
+
+/// Which fallback produced the applied input (reliability.md item 5).
+enum class Fallback { kNone = 0, kShiftedPlan, kLqr, kSafeDefault };
+/// nullptr-free names: "none", "shifted_plan", "lqr", "safe_default".
+const char* FallbackName(Fallback fallback);
+
+/// Controller settings; defaults are named constants; validated by the Controller constructor.
+struct ControllerSettings {
+  static constexpr int kAllQps = 0;
+  static constexpr int kDefaultMaxQps = kAllQps;
+  static constexpr int kDefaultThreads = 1;
+  static constexpr double kDefaultTimeBudgetS = 0.0;  // none
+  static constexpr double kDefaultMembershipTol = 1e-9;
+  static constexpr double kDefaultTerminalTol = 1e-9;
+  static constexpr int kDefaultShiftedCacheSize = 256;
+  static constexpr bool kDefaultPrepareShifts = true;
+  static constexpr int kLatencyWindow = 4096;
+
+  /// QPs per step, the shifted sequence included; kAllQps = every candidate.
+  int max_qps = kDefaultMaxQps;
+  /// Threads solving QPs, the calling thread included (threads - 1 workers are created at
+  /// construction). >= 1.
+  int threads = kDefaultThreads;
+  QpBackend backend = QpBackend::kDaqp;
+  /// Wall-clock budget of the QP phase of a step; no new QP starts after it. 0 = none.
+  double time_budget_s = kDefaultTimeBudgetS;
+  /// x is in a stored region when A x <= b + membership_tol.
+  double membership_tol = kDefaultMembershipTol;
+  /// x is in X_g (LQR fallback) when A x <= b + terminal_tol.
+  double terminal_tol = kDefaultTerminalTol;
+  /// On-demand condensed shifted sequences kept (FIFO eviction) beyond those prepared at load.
+  int shifted_cache_size = kDefaultShiftedCacheSize;
+  /// Prepare at load the QPs of every shift^k(z), k = 1..N, of every stored z, so that steady
+  /// operation never condenses online (and never allocates).
+  bool prepare_shifts = kDefaultPrepareShifts;
+  /// Safe default input (size m); empty = zero.
+  Eigen::VectorXd safe_input;
+  QpSettings qp;
+
+  /// @throws std::invalid_argument naming the first invalid field. `m` = input dimension.
+  void Validate(int m) const;
+};
+
+/// Outcome of one control step. All vectors have their capacity reserved by the Controller, so
+/// filling them does not allocate.
+struct StepResult {
+  std::int64_t utime = 0;
+  Eigen::VectorXd u;             // applied input u_0 (size m); always finite
+  std::vector<int> sequence;     // mode sequence of the applied plan (empty after lqr/default)
+  double cost = 0.0;             // q_z(u, x) of the applied QP; +inf after a fallback
+  int candidates = 0;            // stored regions that contain x
+  int qps_solved = 0;            // QPs attempted in this step
+  int qps_feasible = 0;          // of those, status kSolved
+  /// Index of the applied stored sequence in the map; -1 = the shifted previous sequence or a
+  /// fallback.
+  int chosen_index = -1;
+  bool shifted_chosen = false;   // the shifted previous sequence won
+  bool state_refused = false;    // x had the wrong size or NaN/Inf
+  bool uncovered = false;        // x lies in no stored region (reliability.md item 6)
+  Fallback fallback = Fallback::kNone;
+  /// Status of the applied QP; after a fallback, the last failing QP's status (kNotSolved if
+  /// no QP ran).
+  QpStatus status = QpStatus::kNotSolved;
+  double total_time_s = 0.0;     // whole step
+  double membership_time_s = 0.0;
+  std::vector<double> qp_times_s;     // per QP attempted, in order (shifted first)
+  std::vector<QpStatus> qp_statuses;  // per QP attempted
+  std::vector<double> qp_costs;       // per QP attempted (+inf unless solved)
+  std::vector<int> qp_indices;        // per QP: stored index, -1 for the shifted sequence
+};
+
+/// Counters since construction or Reset().
+struct ControllerStatistics {
+  std::int64_t steps = 0;
+  std::int64_t refused_states = 0;
+  std::int64_t uncovered_states = 0;
+  std::int64_t qps_solved = 0;
+  std::int64_t qp_failures = 0;          // attempted QPs not kSolved
+  std::int64_t fallback_shifted_plan = 0;
+  std::int64_t fallback_lqr = 0;
+  std::int64_t fallback_safe_default = 0;
+  std::int64_t shifted_condensed_online = 0;  // cache misses (allocating steps)
+  int prepared_qps = 0;                  // workspaces set up (stored + shifts + cache)
+  // Latency of the last min(steps, kLatencyWindow) steps, seconds.
+  double latency_p50_s = 0.0;
+  double latency_p99_s = 0.0;
+  double latency_max_s = 0.0;
+};
+
+/// The controller. Step() and Reset() must be called from one thread at a time.
+class Controller {
+ public:
+  /// Loads nothing: takes a parsed map. Condenses and sets up the QP of every stored sequence
+  /// (and, with prepare_shifts, of their shifts) and starts settings.threads - 1 workers.
+  /// @throws std::invalid_argument for a null map or invalid settings,
+  ///         std::runtime_error if a solver setup fails.
+  Controller(std::shared_ptr<const ModeSequenceMap> map,
+             const ControllerSettings& settings = ControllerSettings());
+  ~Controller();
+  Controller(const Controller&) = delete;
+  Controller& operator=(const Controller&) = delete;
+
+  /// One step of Algorithm 1 at state x (see the file comment). Never throws for bad x: a state
+  /// of the wrong size or with NaN/Inf is refused (state_refused) and a fallback is applied.
+  /// The returned reference stays valid until the next Step()/Reset().
+  const StepResult& Step(const Eigen::Ref<const Eigen::VectorXd>& x, std::int64_t utime = 0);
+  /// Same, for a raw array of `size` doubles (size != n is refused like a bad state).
+  const StepResult& Step(const double* x, int size, std::int64_t utime = 0);
+
+  /// Forgets the previous plan (the next step is a tau = 0 step) and the statistics.
+  void Reset();
+
+  ControllerStatistics Statistics() const;
+  const ModeSequenceMap& map() const { return *map_; }
+  const ControllerSettings& settings() const { return settings_; }
+  /// Testing hook: make every QP solve fail (kForcedFailure) from now on, or stop doing so.
+  void SetForceSolverFailure(bool on);
+
+  /// Indices of the stored regions containing x (the map Z_f(x)), in map order. Allocates.
+  std::vector<int> Candidates(const Eigen::Ref<const Eigen::VectorXd>& x) const;
+
+ private:
+  struct Impl;
+  std::shared_ptr<const ModeSequenceMap> map_;
+  ControllerSettings settings_;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace modemap

@@ -1,0 +1,101 @@
+// The binary map file (docs/map-format.md, format version 1): loader and in-memory map.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include <Eigen/Dense>
+
+namespace modemap {
+
+/// The H-polytope {x | A x <= b}.
+struct Polytope {
+  Eigen::MatrixXd A;
+  Eigen::VectorXd b;
+
+  int dim() const { return static_cast<int>(A.cols()); }
+  int rows() const { return static_cast<int>(A.rows()); }
+  /// True when A x <= b + tol row by row. Precondition: x.size() == dim().
+  bool Contains(const Eigen::Ref<const Eigen::VectorXd>& x, double tol = 1e-9) const;
+};
+
+/// One affine piece of the PWA system (1): x+ = A x + B u + c on the polytope `domain` of (x, u).
+struct Mode {
+  std::string name;
+  Eigen::MatrixXd A;  // n x n
+  Eigen::MatrixXd B;  // n x m
+  Eigen::VectorXd c;  // n
+  Polytope domain;    // in R^{n+m}, variables (x, u)
+};
+
+/// One entry of the mode-sequence map: a mode sequence z (0-based mode indices, length N) with
+/// the inner approximation `region` of its feasible set X_f^z, and the region's vertices.
+struct StoredSequence {
+  std::vector<int> modes;
+  Polytope region;
+  Eigen::MatrixXd vertices;  // count x n
+};
+
+/// Everything a map file holds. Mode 1 of the paper is modes[0].
+struct ModeSequenceMap {
+  int n = 0;        // state dimension
+  int m = 0;        // input dimension
+  int horizon = 0;  // N
+  std::string metadata_json;
+  std::vector<Mode> modes;
+  Eigen::MatrixXd Q, R, P, K;  // cost (2a), DARE solution, LQR gain u = K x
+  Polytope terminal_set;       // X_g
+  std::vector<StoredSequence> sequences;
+
+  int n_modes() const { return static_cast<int>(modes.size()); }
+};
+
+/// Why a map file was refused (the message table is MapErrorMessage()).
+enum class MapError {
+  kIo = 1,          // the file cannot be opened or read
+  kTruncated,       // fewer bytes than a field needs, or fewer than the header says
+  kTrailingBytes,   // more bytes than the header says, or bytes left before the checksum
+  kMagic,           // wrong magic
+  kVersion,         // unsupported format version
+  kChecksum,        // CRC-32 mismatch
+  kDimensions,      // a matrix/polytope whose size differs from the one implied by n, m, N
+  kNonFinite,       // NaN or Inf
+  kModeIndex,       // a sequence uses a mode index >= n_modes
+  kEmptyPolytope,   // a polytope with no rows, a region without vertices or violated by one
+  kMetadata,        // invalid UTF-8 or not a JSON object
+};
+
+/// A short, fixed description of each MapError value ("wrong magic", ...).
+const char* MapErrorMessage(MapError error);
+
+/// Thrown by the loader. what() reads "map file invalid at byte 1234: <details>" or
+/// "map file truncated: ...", like the Python reader's MapFileError.
+class MapFileError : public std::runtime_error {
+ public:
+  MapFileError(MapError error, std::size_t offset, const std::string& message)
+      : std::runtime_error(message), error_(error), offset_(offset) {}
+  MapError error() const { return error_; }
+  /// Byte offset of the offending field (0 when the whole file is at fault).
+  std::size_t offset() const { return offset_; }
+
+ private:
+  MapError error_;
+  std::size_t offset_;
+};
+
+/// CRC-32 exactly as zlib.crc32 (IEEE 802.3, reflected 0xEDB88320, init/xorout 0xFFFFFFFF).
+std::uint32_t Crc32(const std::uint8_t* data, std::size_t size, std::uint32_t crc = 0);
+
+/// Parses and validates a map held in memory (docs/map-format.md, "Validation").
+/// @throws MapFileError naming the reason and the byte offset for any malformed input.
+ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size);
+
+/// Reads and validates the file at `path`.
+/// @throws MapFileError (also for I/O errors, MapError::kIo); the message starts with the path.
+ModeSequenceMap LoadMap(const std::string& path);
+
+}  // namespace modemap
