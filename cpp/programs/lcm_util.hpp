@@ -1,0 +1,247 @@
+// Shared pieces of modemap-sim and modemap-controller: strict LCM decoding (reliability.md item
+// 8), clocks, signal handling, command-line parsing and latency statistics. Header-only: the two
+// programs are its only users.
+#pragma once
+
+#include <poll.h>
+#include <time.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cerrno>
+#include <cmath>
+#include <csignal>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <fstream>
+#include <sstream>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include <lcm/lcm-cpp.hpp>
+
+namespace modemap_programs {
+
+// Channels (docs/architecture.md, "Interfaces users rely on").
+constexpr const char* kStateChannel = "MODEMAP_STATE";
+constexpr const char* kCommandChannel = "MODEMAP_COMMAND";
+constexpr const char* kStatusChannel = "MODEMAP_STATUS";
+constexpr const char* kPushChannel = "MODEMAP_PUSH";
+
+// Exit codes shared by both programs (docs/lcm.md).
+constexpr int kExitOk = 0;          // run succeeded (or stopped by SIGINT/SIGTERM, controller)
+constexpr int kExitFlagged = 1;     // sim: ran, but left the domains / missed commands
+constexpr int kExitUsage = 2;       // bad command line or map file
+constexpr int kExitLcm = 3;         // LCM could not be initialised or failed
+constexpr int kExitInterrupted = 4; // sim: stopped by a signal before --steps were done
+
+// Largest array length accepted in a message: far above any robot's state, far below anything
+// whose allocation could hurt.
+constexpr int kMaxArrayLength = 4096;
+
+// ---------------------------------------------------------------------------------------------
+// Clocks.
+inline std::int64_t WallUs() {
+  timespec ts;
+  clock_gettime(CLOCK_REALTIME, &ts);
+  return static_cast<std::int64_t>(ts.tv_sec) * 1000000 + ts.tv_nsec / 1000;
+}
+inline std::int64_t SteadyNs() {
+  timespec ts;
+  clock_gettime(CLOCK_MONOTONIC, &ts);
+  return static_cast<std::int64_t>(ts.tv_sec) * 1000000000 + ts.tv_nsec;
+}
+// Sleeps until the absolute CLOCK_MONOTONIC time t_ns (returns early on a signal).
+inline void SleepUntilNs(std::int64_t t_ns) {
+  timespec ts;
+  ts.tv_sec = t_ns / 1000000000;
+  ts.tv_nsec = t_ns % 1000000000;
+  clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, nullptr);
+}
+
+// ---------------------------------------------------------------------------------------------
+// SIGINT / SIGTERM: set a flag that the loops poll (at least every 100 ms).
+inline volatile std::sig_atomic_t g_stop_signal = 0;
+inline void OnStopSignal(int sig) { g_stop_signal = sig; }
+inline void InstallStopHandlers() {
+  struct sigaction sa;
+  std::memset(&sa, 0, sizeof(sa));
+  sa.sa_handler = OnStopSignal;
+  sigemptyset(&sa.sa_mask);
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+}
+inline bool StopRequested() { return g_stop_signal != 0; }
+
+// Waits up to timeout_ns for LCM input and dispatches every message already queued (so that a
+// burst is drained at once: the caller acts on the newest state only). Returns the number of
+// messages handled, or -1 on an LCM error.
+inline int HandleFor(lcm::LCM& lc, std::int64_t timeout_ns) {
+  pollfd pfd{lc.getFileno(), POLLIN, 0};
+  int timeout_ms = static_cast<int>(std::clamp<std::int64_t>((timeout_ns + 999999) / 1000000, 0, 100));
+  int r = poll(&pfd, 1, timeout_ms);
+  if (r < 0) return errno == EINTR ? 0 : -1;
+  int handled = 0;
+  while (r > 0 && (pfd.revents & POLLIN)) {
+    if (lc.handle() != 0) return -1;
+    ++handled;
+    pfd.revents = 0;
+    r = poll(&pfd, 1, 0);
+  }
+  return handled;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Strict decoding. LCM's generated decode() returns < 0 on a wrong fingerprint or too few bytes,
+// but it resizes arrays to whatever length field it reads (a negative or huge length throws or
+// allocates gigabytes) and it ignores trailing bytes. So: check the array length fields first,
+// decode into a fresh object, then require the whole buffer to be consumed and the arrays to have
+// their declared sizes.
+enum class DecodeError { kOk = 0, kTooShort, kFingerprint, kBadLength, kTruncated, kTrailingBytes };
+inline const char* DecodeErrorMessage(DecodeError e) {
+  switch (e) {
+    case DecodeError::kOk: return "ok";
+    case DecodeError::kTooShort: return "shorter than the fingerprint";
+    case DecodeError::kFingerprint: return "wrong fingerprint (not this message type)";
+    case DecodeError::kBadLength: return "negative or oversized array length";
+    case DecodeError::kTruncated: return "truncated";
+    case DecodeError::kTrailingBytes: return "trailing bytes";
+  }
+  return "?";
+}
+
+inline std::int32_t ReadBigEndianI32(const std::uint8_t* p) {
+  return static_cast<std::int32_t>((std::uint32_t(p[0]) << 24) | (std::uint32_t(p[1]) << 16) |
+                                   (std::uint32_t(p[2]) << 8) | std::uint32_t(p[3]));
+}
+
+// `length_offset`: byte offset (fingerprint included) of the message's array length field, which
+// precedes its only array, of `elem_size`-byte elements.
+template <typename Msg>
+DecodeError DecodeStrict(const void* data, int size, int length_offset, int elem_size, Msg* out) {
+  const auto* bytes = static_cast<const std::uint8_t*>(data);
+  if (size < 8) return DecodeError::kTooShort;
+  std::int64_t hash = 0;
+  for (int i = 0; i < 8; ++i) hash = (hash << 8) | bytes[i];
+  if (hash != Msg::getHash()) return DecodeError::kFingerprint;
+  if (size < length_offset + 4) return DecodeError::kTruncated;
+  std::int32_t len = ReadBigEndianI32(bytes + length_offset);
+  if (len < 0 || len > kMaxArrayLength) return DecodeError::kBadLength;
+  if (static_cast<std::int64_t>(len) * elem_size > size - length_offset - 4) return DecodeError::kTruncated;
+  *out = Msg();
+  int used = out->decode(data, 0, size);
+  if (used < 0) return DecodeError::kTruncated;
+  if (used != size) return DecodeError::kTrailingBytes;
+  return DecodeError::kOk;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Latency statistics over a fixed window, storage allocated once.
+class LatencyWindow {
+ public:
+  explicit LatencyWindow(int capacity) : ring_(capacity), scratch_(capacity) {}
+  void Add(double v) {
+    ring_[next_] = v;
+    next_ = (next_ + 1) % ring_.size();
+    count_ = std::min(count_ + 1, ring_.size());
+    max_ = std::max(max_, v);
+  }
+  // Percentile q in [0, 1] over the window (nearest rank); 0 when empty. No allocation.
+  double Percentile(double q) {
+    if (count_ == 0) return 0.0;
+    std::copy(ring_.begin(), ring_.begin() + count_, scratch_.begin());
+    std::size_t k = static_cast<std::size_t>(std::ceil(q * count_));
+    k = std::clamp<std::size_t>(k, 1, count_) - 1;
+    std::nth_element(scratch_.begin(), scratch_.begin() + k, scratch_.begin() + count_);
+    return scratch_[k];
+  }
+  double Max() const { return max_; }
+  std::size_t count() const { return count_; }
+
+ private:
+  std::vector<double> ring_, scratch_;
+  std::size_t next_ = 0, count_ = 0;
+  double max_ = 0.0;
+};
+
+// ---------------------------------------------------------------------------------------------
+// Command line.
+struct UsageError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+inline std::vector<double> ParseVector(const std::string& text, const std::string& what) {
+  std::vector<double> v;
+  std::stringstream ss(text);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    if (item.empty()) continue;
+    char* end = nullptr;
+    double d = std::strtod(item.c_str(), &end);
+    if (end == item.c_str() || *end != '\0' || !std::isfinite(d))
+      throw UsageError(what + ": '" + item + "' is not a finite number");
+    v.push_back(d);
+  }
+  if (v.empty()) throw UsageError(what + ": expected comma-separated numbers, got '" + text + "'");
+  return v;
+}
+
+inline double ParseDouble(const std::string& text, const std::string& what) {
+  char* end = nullptr;
+  double d = std::strtod(text.c_str(), &end);
+  if (text.empty() || *end != '\0' || !std::isfinite(d))
+    throw UsageError(what + ": '" + text + "' is not a finite number");
+  return d;
+}
+
+inline long ParseInt(const std::string& text, const std::string& what) {
+  char* end = nullptr;
+  long v = std::strtol(text.c_str(), &end, 10);
+  if (text.empty() || *end != '\0') throw UsageError(what + ": '" + text + "' is not an integer");
+  return v;
+}
+
+// Minimal argument reader: --name VALUE or --name=VALUE, and flags.
+class Args {
+ public:
+  Args(int argc, char** argv) : args_(argv + 1, argv + argc) {}
+  bool Done() const { return pos_ >= args_.size(); }
+  // The current token's option name ("--steps" of "--steps=5").
+  std::string Name() const {
+    const std::string& a = args_[pos_];
+    auto eq = a.find('=');
+    return a.rfind("--", 0) == 0 && eq != std::string::npos ? a.substr(0, eq) : a;
+  }
+  void Skip() { ++pos_; }
+  std::string Value() {
+    const std::string a = args_[pos_++];
+    auto eq = a.find('=');
+    if (a.rfind("--", 0) == 0 && eq != std::string::npos) return a.substr(eq + 1);
+    if (pos_ >= args_.size()) throw UsageError(a + " needs a value");
+    return args_[pos_++];
+  }
+
+ private:
+  std::vector<std::string> args_;
+  std::size_t pos_ = 0;
+};
+
+// Sampling period from the map's metadata JSON ("sampling_period_s": number), or 0 if absent.
+// A string search suffices: the key is written by the toolchain as a plain number.
+inline double MetadataSamplingPeriod(const std::string& json) {
+  for (const char* key : {"\"sampling_period_s\"", "\"sampling_period\"", "\"h\""}) {
+    auto p = json.find(key);
+    if (p == std::string::npos) continue;
+    p = json.find(':', p);
+    if (p == std::string::npos) continue;
+    char* end = nullptr;
+    double v = std::strtod(json.c_str() + p + 1, &end);
+    if (end != json.c_str() + p + 1 && std::isfinite(v) && v > 0) return v;
+  }
+  return 0.0;
+}
+
+}  // namespace modemap_programs

@@ -1,0 +1,408 @@
+// modemap-controller: Algorithm 1 (modemap::Controller) between MODEMAP_STATE and
+// MODEMAP_COMMAND / MODEMAP_STATUS.
+//
+// Every valid state is answered at once with one command and one status message. The rules of
+// shared/docs/reliability.md items 1-3 and 5:
+//  - before the first valid state only the safe default is sent, once per period, and the status
+//    says so (have_state = false);
+//  - a state that does not decode is counted (bad_messages) and dropped; a state that is stale
+//    (utime older than --max-state-age-ms), out of order (seq or utime not increasing), of the
+//    wrong size or non-finite is refused, counted, and answered in the same step by the fallback
+//    chain of the core (previous plan, terminal LQR, safe default);
+//  - each step has the absolute deadline receipt + --deadline-ms; a step that ends after it is a
+//    deadline miss; states that queued up meanwhile are not worked off in a burst: only the newest
+//    is used and the others are counted as skipped periods;
+//  - when the state stream stops (no valid state for --state-timeout-ms) the fallback runs once
+//    per period and the status says so (state_fresh = false).
+#include <cmath>
+#include <cstdio>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Dense>
+#include <lcm/lcm-cpp.hpp>
+
+#include "lcm_util.hpp"
+#include "modemap/command_t.hpp"
+#include "modemap/controller.hpp"
+#include "modemap/controller_status_t.hpp"
+#include "modemap/map_file.hpp"
+#include "modemap/state_t.hpp"
+
+namespace mp = modemap_programs;
+
+namespace {
+
+constexpr const char* kUsage = R"(usage: modemap-controller --map FILE [options]
+
+Runs Algorithm 1 of Marcucci et al. 2017 on a mode-sequence map: subscribes to MODEMAP_STATE,
+publishes MODEMAP_COMMAND and MODEMAP_STATUS (one each per state). Runs until SIGINT/SIGTERM.
+
+options:
+  --map FILE               map file (.modemap) (required)
+  --threads T              threads solving QPs, this one included (default 2)
+  --max-qps K              QPs per step, the shifted sequence included; 0 = all candidates (default 0)
+  --backend NAME           QP solver: daqp or osqp (default daqp)
+  --period-ms T            sampling period (default: the map's metadata sampling_period_s, else 10)
+  --budget-fraction F      QP time budget per step = F x period; 0 = no time budget, only --max-qps
+                           limits the work (deterministic) (default 0.5)
+  --deadline-ms T          a step ending later than T after its state arrived is a deadline miss
+                           (default: one period)
+  --max-state-age-ms T     refuse states whose utime is older than T (wall clock); 0 = no check,
+                           e.g. for replaying a recorded log (default 100)
+  --state-timeout-ms T     with no valid state for T, run the fallback once per period
+                           (default: 3 periods)
+  --safe-input V,V,...     the safe default input (default: zero)
+  --max-steps N            exit after N control steps (default 0 = run until a signal)
+  --lcm-url URL            LCM provider URL (default: LCM's default, or $LCM_DEFAULT_URL)
+  --verbose                one line per step on stderr
+  --help                   this text
+
+exit codes: 0 stopped by SIGINT/SIGTERM or after --max-steps; 2 bad command line or map file
+            (the reason and byte offset are printed); 3 LCM failure.
+)";
+
+struct Options {
+  std::string map_path;
+  int threads = 2;
+  int max_qps = 0;
+  std::string backend = "daqp";
+  double period_s = 0.0;
+  double budget_fraction = 0.5;
+  double deadline_s = 0.0;
+  double max_state_age_s = 0.1;
+  double state_timeout_s = 0.0;
+  std::vector<double> safe_input;
+  long max_steps = 0;
+  std::string lcm_url;
+  bool verbose = false;
+};
+
+Options ParseOptions(int argc, char** argv) {
+  Options o;
+  mp::Args a(argc, argv);
+  while (!a.Done()) {
+    const std::string name = a.Name();
+    if (name == "--help" || name == "-h") {
+      std::fputs(kUsage, stdout);
+      std::exit(mp::kExitOk);
+    } else if (name == "--map") {
+      o.map_path = a.Value();
+    } else if (name == "--threads") {
+      o.threads = static_cast<int>(mp::ParseInt(a.Value(), "--threads"));
+      if (o.threads < 1) throw mp::UsageError("--threads must be >= 1");
+    } else if (name == "--max-qps") {
+      o.max_qps = static_cast<int>(mp::ParseInt(a.Value(), "--max-qps"));
+      if (o.max_qps < 0) throw mp::UsageError("--max-qps must be >= 0");
+    } else if (name == "--backend") {
+      o.backend = a.Value();
+    } else if (name == "--period-ms") {
+      o.period_s = mp::ParseDouble(a.Value(), "--period-ms") * 1e-3;
+      if (!(o.period_s > 0)) throw mp::UsageError("--period-ms must be > 0");
+    } else if (name == "--budget-fraction") {
+      o.budget_fraction = mp::ParseDouble(a.Value(), "--budget-fraction");
+      if (o.budget_fraction < 0) throw mp::UsageError("--budget-fraction must be >= 0");
+    } else if (name == "--deadline-ms") {
+      o.deadline_s = mp::ParseDouble(a.Value(), "--deadline-ms") * 1e-3;
+      if (!(o.deadline_s > 0)) throw mp::UsageError("--deadline-ms must be > 0");
+    } else if (name == "--max-state-age-ms") {
+      o.max_state_age_s = mp::ParseDouble(a.Value(), "--max-state-age-ms") * 1e-3;
+      if (o.max_state_age_s < 0) throw mp::UsageError("--max-state-age-ms must be >= 0");
+    } else if (name == "--state-timeout-ms") {
+      o.state_timeout_s = mp::ParseDouble(a.Value(), "--state-timeout-ms") * 1e-3;
+      if (!(o.state_timeout_s > 0)) throw mp::UsageError("--state-timeout-ms must be > 0");
+    } else if (name == "--safe-input") {
+      o.safe_input = mp::ParseVector(a.Value(), "--safe-input");
+    } else if (name == "--max-steps") {
+      o.max_steps = mp::ParseInt(a.Value(), "--max-steps");
+    } else if (name == "--lcm-url") {
+      o.lcm_url = a.Value();
+    } else if (name == "--verbose") {
+      o.verbose = true;
+      a.Skip();
+    } else {
+      throw mp::UsageError("unknown option '" + name + "' (see --help)");
+    }
+  }
+  if (o.map_path.empty()) throw mp::UsageError("--map FILE is required (see --help)");
+  return o;
+}
+
+// command_t.source / controller_status_t.source.
+int SourceOf(modemap::Fallback f) {
+  switch (f) {
+    case modemap::Fallback::kNone: return 0;
+    case modemap::Fallback::kShiftedPlan: return 1;
+    case modemap::Fallback::kLqr: return 2;
+    case modemap::Fallback::kSafeDefault: return 3;
+  }
+  return 3;
+}
+
+class ControllerNode {
+ public:
+  ControllerNode(const Options& o, std::shared_ptr<const modemap::ModeSequenceMap> map,
+                 modemap::Controller* controller, lcm::LCM* lc)
+      : o_(o), map_(std::move(map)), controller_(controller), lc_(lc),
+        latency_(modemap::ControllerSettings::kLatencyWindow) {
+    n_ = map_->n;
+    m_ = map_->m;
+    nan_state_ = Eigen::VectorXd::Constant(n_, NAN);
+    safe_input_ = Eigen::VectorXd::Zero(m_);
+    if (!o_.safe_input.empty()) safe_input_ = Eigen::Map<const Eigen::VectorXd>(o_.safe_input.data(), m_);
+    command_.m = m_;
+    command_.u.resize(m_);
+    status_.sequence.reserve(map_->horizon);
+    status_.reason.reserve(256);
+    lc_->subscribe(mp::kStateChannel, &ControllerNode::OnState, this);
+  }
+
+  int Run() {
+    const std::int64_t period_ns = static_cast<std::int64_t>(o_.period_s * 1e9);
+    const std::int64_t timeout_ns = static_cast<std::int64_t>(o_.state_timeout_s * 1e9);
+    std::int64_t next_idle_ns = mp::SteadyNs();  // first safe-default message at once
+    while (!mp::StopRequested()) {
+      if (o_.max_steps > 0 && steps_ >= o_.max_steps) break;
+      std::int64_t now = mp::SteadyNs();
+      if (mp::HandleFor(*lc_, next_idle_ns - now) < 0) {
+        std::fprintf(stderr, "modemap-controller: LCM failed\n");
+        return mp::kExitLcm;
+      }
+      if (pending_) {
+        // Only the newest state of a burst is used (HandleFor drained the queue).
+        modemap::state_t st = std::move(*pending_);
+        std::int64_t recv = pending_recv_ns_;
+        pending_.reset();
+        Process(st, recv);
+        next_idle_ns = mp::SteadyNs() + (have_state_ ? timeout_ns : period_ns);
+      } else if (mp::SteadyNs() >= next_idle_ns) {
+        Idle();
+        // Absolute schedule: one period later; after a stall, restart from now (no burst).
+        next_idle_ns += period_ns;
+        std::int64_t t = mp::SteadyNs();
+        if (next_idle_ns < t) {
+          periods_skipped_ += (t - next_idle_ns) / period_ns;
+          next_idle_ns = t + period_ns;
+        }
+      }
+    }
+    auto s = controller_->Statistics();
+    std::fprintf(stderr,
+                 "modemap-controller: stopping after %ld steps: %ld deadline misses, %ld periods "
+                 "skipped, %ld fallbacks, %ld states outside the map, refused %ld stale / %ld out of "
+                 "order / %ld wrong size / %ld non-finite, %ld bad messages; step latency p50 %.1f "
+                 "us, p99 %.1f us, max %.1f us; QPs solved %ld\n",
+                 steps_, misses_, periods_skipped_, fallbacks_, outside_map_, stale_, out_of_order_,
+                 wrong_size_, nonfinite_, bad_messages_, latency_.Percentile(0.5), latency_.Percentile(0.99),
+                 latency_.Max(), static_cast<long>(s.qps_solved));
+    return mp::kExitOk;
+  }
+
+ private:
+  void OnState(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+    std::int64_t recv = mp::SteadyNs();
+    modemap::state_t st;
+    // state_t: fingerprint, utime, seq, step (8 bytes each), then n.
+    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 32, 8, &st);
+    if (err != mp::DecodeError::kOk) {
+      ++bad_messages_;
+      if (o_.verbose)
+        std::fprintf(stderr, "modemap-controller: dropped a bad MODEMAP_STATE message of %u bytes (%s)\n",
+                     rbuf->data_size, mp::DecodeErrorMessage(err));
+      return;
+    }
+    if (pending_) ++periods_skipped_;  // superseded before it could be used
+    pending_ = std::move(st);
+    pending_recv_ns_ = recv;
+  }
+
+  // Refusal reason of a decoded state, or nullptr if it is valid (reliability.md item 3).
+  const char* Check(const modemap::state_t& st) {
+    if (st.n != n_ || static_cast<int>(st.x.size()) != n_) {
+      ++wrong_size_;
+      return "wrong state dimension";
+    }
+    for (double v : st.x)
+      if (!std::isfinite(v)) {
+        ++nonfinite_;
+        return "non-finite state";
+      }
+    if (have_state_ && (st.seq <= last_seq_ || st.utime < last_utime_)) {
+      ++out_of_order_;
+      return "state out of order";
+    }
+    if (o_.max_state_age_s > 0 && mp::WallUs() - st.utime > o_.max_state_age_s * 1e6) {
+      ++stale_;
+      return "state stale";
+    }
+    return nullptr;
+  }
+
+  void Process(const modemap::state_t& st, std::int64_t recv_ns) {
+    const char* refused = Check(st);
+    const modemap::StepResult* r = nullptr;
+    if (!refused) {
+      have_state_ = true;
+      last_seq_ = st.seq;
+      last_utime_ = st.utime;
+      r = &controller_->Step(Eigen::Map<const Eigen::VectorXd>(st.x.data(), n_), st.utime);
+    } else if (have_state_) {
+      // Refused: the core's fallback chain, in the same step.
+      r = &controller_->Step(nan_state_, st.utime);
+    }
+    Publish(r, st.seq, st.utime, recv_ns, !refused, refused);
+  }
+
+  void Idle() {
+    if (!have_state_) {
+      Publish(nullptr, -1, 0, mp::SteadyNs(), false, "no state yet");
+    } else {
+      const modemap::StepResult& r = controller_->Step(nan_state_, 0);
+      Publish(&r, -1, 0, mp::SteadyNs(), false, "no state received (stream stopped?)");
+    }
+  }
+
+  // One command and one status. r == nullptr: the safe default (no state yet).
+  void Publish(const modemap::StepResult* r, std::int64_t state_seq, std::int64_t state_utime,
+               std::int64_t recv_ns, bool fresh, const char* reason) {
+    ++steps_;
+    int source = r ? SourceOf(r->fallback) : 3;
+    command_.seq = seq_;
+    command_.state_seq = state_seq;
+    command_.state_utime = state_utime;
+    if (r) Eigen::Map<Eigen::VectorXd>(command_.u.data(), m_) = r->u;
+    else Eigen::Map<Eigen::VectorXd>(command_.u.data(), m_) = safe_input_;
+    command_.source = source;
+    command_.utime = mp::WallUs();
+    lc_->publish(mp::kCommandChannel, &command_);
+    std::int64_t done = mp::SteadyNs();
+
+    double latency_us = (done - recv_ns) * 1e-3;
+    const bool measured = fresh || state_seq >= 0;  // answered a received message
+    if (measured) {
+      latency_.Add(latency_us);
+      if (done - recv_ns > static_cast<std::int64_t>(o_.deadline_s * 1e9)) ++misses_;
+    }
+    if (source != 0) ++fallbacks_;
+    if (r && r->uncovered && fresh) ++outside_map_;
+
+    status_.utime = mp::WallUs();
+    status_.seq = seq_;
+    status_.state_seq = have_state_ ? last_seq_ : -1;
+    status_.have_state = have_state_;
+    status_.state_fresh = fresh;
+    status_.source = source;
+    status_.chosen_index = r ? r->chosen_index : -1;
+    status_.reason.clear();
+    if (reason) status_.reason += reason;
+    if (r && fresh && r->uncovered) status_.reason += "state in no stored polytope";
+    if (r && source != 0) {
+      if (!status_.reason.empty()) status_.reason += "; ";
+      status_.reason += "fallback ";
+      status_.reason += modemap::FallbackName(r->fallback);
+      if (fresh && r->qps_solved > 0) {
+        status_.reason += " (no QP solved: ";
+        status_.reason += modemap::QpStatusMessage(r->status);
+        status_.reason += ")";
+      }
+    } else if (!r) {
+      if (!status_.reason.empty()) status_.reason += "; ";
+      status_.reason += "safe default";
+    }
+    status_.cost = (r && source <= 1) ? r->cost : NAN;
+    status_.sequence.clear();
+    if (r) status_.sequence.assign(r->sequence.begin(), r->sequence.end());
+    status_.horizon = static_cast<int>(status_.sequence.size());
+    status_.candidates = r ? r->candidates : 0;
+    status_.qps_solved = r ? r->qps_solved : 0;
+    status_.solve_time_us = r ? r->total_time_s * 1e6 : 0.0;
+    status_.step_latency_us = latency_us;
+    status_.latency_p50_us = latency_.Percentile(0.5);
+    status_.latency_p99_us = latency_.Percentile(0.99);
+    status_.latency_max_us = latency_.Max();
+    status_.steps = steps_;
+    status_.deadline_misses = misses_;
+    status_.periods_skipped = periods_skipped_;
+    status_.fallbacks = fallbacks_;
+    status_.outside_map = outside_map_;
+    status_.states_stale = stale_;
+    status_.states_out_of_order = out_of_order_;
+    status_.states_wrong_size = wrong_size_;
+    status_.states_nonfinite = nonfinite_;
+    status_.bad_messages = bad_messages_;
+    lc_->publish(mp::kStatusChannel, &status_);
+    if (o_.verbose)
+      std::fprintf(stderr, "modemap-controller: step %ld state %ld source %d u0 %.6g cost %.6g qps %d "
+                           "latency %.1f us%s%s\n",
+                   steps_, static_cast<long>(state_seq), source, command_.u[0], status_.cost,
+                   status_.qps_solved, latency_us, status_.reason.empty() ? "" : " ",
+                   status_.reason.c_str());
+    ++seq_;
+  }
+
+  const Options& o_;
+  std::shared_ptr<const modemap::ModeSequenceMap> map_;
+  modemap::Controller* controller_;
+  lcm::LCM* lc_;
+  int n_ = 0, m_ = 0;
+  Eigen::VectorXd nan_state_, safe_input_;
+  std::optional<modemap::state_t> pending_;
+  std::int64_t pending_recv_ns_ = 0;
+  bool have_state_ = false;
+  std::int64_t last_seq_ = -1, last_utime_ = 0, seq_ = 0;
+  long steps_ = 0, misses_ = 0, periods_skipped_ = 0, fallbacks_ = 0, outside_map_ = 0;
+  long stale_ = 0, out_of_order_ = 0, wrong_size_ = 0, nonfinite_ = 0, bad_messages_ = 0;
+  modemap::command_t command_;
+  modemap::controller_status_t status_;
+  mp::LatencyWindow latency_;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  Options o;
+  try {
+    o = ParseOptions(argc, argv);
+  } catch (const mp::UsageError& e) {
+    std::fprintf(stderr, "modemap-controller: error: %s\n", e.what());
+    return mp::kExitUsage;
+  }
+  std::shared_ptr<const modemap::ModeSequenceMap> map;
+  std::unique_ptr<modemap::Controller> controller;
+  try {
+    map = std::make_shared<const modemap::ModeSequenceMap>(modemap::LoadMap(o.map_path));
+    if (o.period_s <= 0) o.period_s = mp::MetadataSamplingPeriod(map->metadata_json);
+    if (o.period_s <= 0) o.period_s = 0.01;
+    if (o.deadline_s <= 0) o.deadline_s = o.period_s;
+    if (o.state_timeout_s <= 0) o.state_timeout_s = 3 * o.period_s;
+    if (!o.safe_input.empty() && static_cast<int>(o.safe_input.size()) != map->m)
+      throw mp::UsageError("--safe-input has " + std::to_string(o.safe_input.size()) +
+                           " entries, the map's input dimension is " + std::to_string(map->m));
+    modemap::ControllerSettings s;
+    s.threads = o.threads;
+    s.max_qps = o.max_qps;
+    s.backend = modemap::ParseQpBackend(o.backend);
+    s.time_budget_s = o.budget_fraction * o.period_s;
+    if (!o.safe_input.empty()) s.safe_input = Eigen::Map<const Eigen::VectorXd>(o.safe_input.data(), map->m);
+    controller = std::make_unique<modemap::Controller>(map, s);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "modemap-controller: error: %s\n", e.what());
+    return mp::kExitUsage;
+  }
+  mp::InstallStopHandlers();
+  lcm::LCM lc(o.lcm_url);
+  if (!lc.good()) {
+    std::fprintf(stderr, "modemap-controller: error: LCM initialisation failed for URL '%s'. For udpm on "
+                         "a machine without a network, loopback needs a multicast route (see docs/lcm.md)\n",
+                 o.lcm_url.c_str());
+    return mp::kExitLcm;
+  }
+  std::fprintf(stderr, "modemap-controller: %s: %zu sequences, n = %d, m = %d, N = %d; %d threads, "
+                       "max %d QPs, %s, period %.3f ms, QP budget %.3f ms\n",
+               o.map_path.c_str(), map->sequences.size(), map->n, map->m, map->horizon, o.threads,
+               o.max_qps, o.backend.c_str(), o.period_s * 1e3, o.budget_fraction * o.period_s * 1e3);
+  ControllerNode node(o, map, controller.get(), &lc);
+  return node.Run();
+}

@@ -1,0 +1,508 @@
+// modemap-sim: the PWA system (1) of a map file, simulated and exchanged over LCM.
+//
+// Each step k it publishes state_t (seq = k) on MODEMAP_STATE, takes the command_t answering it
+// from MODEMAP_COMMAND, and steps x+ = A_i x + B_i u + c_i in the mode whose domain holds (x, u).
+// --lockstep waits for the answer (deterministic); otherwise it runs in real time at the sampling
+// period divided by --speed, holding the last input when the answer is late or missing. Pushes
+// (state increments) come from --push STEP:dx1,... and from MODEMAP_PUSH. See docs/lcm.md.
+#include <unistd.h>
+
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <map>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Dense>
+#include <lcm/lcm-cpp.hpp>
+
+#include "lcm_util.hpp"
+#include "modemap/map_file.hpp"
+#include "modemap/pwa_model.hpp"
+#include "modemap/command_t.hpp"
+#include "modemap/push_t.hpp"
+#include "modemap/state_t.hpp"
+
+namespace mp = modemap_programs;
+
+namespace {
+
+constexpr const char* kUsage = R"(usage: modemap-sim --map FILE [options]
+
+Simulates the PWA system stored in a modemap map file and exchanges state and commands over LCM
+(publishes MODEMAP_STATE, subscribes to MODEMAP_COMMAND and MODEMAP_PUSH).
+
+options:
+  --map FILE              map file (.modemap) whose PWA system is simulated (required)
+  --x0 V,V,...            initial state (default: the origin)
+  --steps N               number of steps to simulate (default 300)
+  --lockstep              publish, wait for the command answering that state, step (deterministic)
+  --speed F               real-time mode: run F times faster than the sampling period (default 1)
+  --period-ms T           sampling period (default: the map's metadata sampling_period_s, else 10)
+  --push STEP:D,D,...     add the state increment D to x before publishing state STEP (repeatable)
+  --command-timeout-ms T  lockstep: wait this long for a command before counting it missing
+                          (default 1000)
+  --max-missing K         stop after K consecutive missing commands (default 5; 0 = never)
+  --start-timeout-ms T    wait up to T for the controller's first message before step 0
+                          (default 5000; 0 = start at once)
+  --stop-outside          stop when (x, u) leaves every domain (default: flag it and go on)
+  --log-csv FILE          write one row per step: step, utime, x, u, mode, flags, latency
+  --json                  print a one-line JSON summary on stdout at the end
+  --lcm-url URL           LCM provider URL (default: LCM's default, or $LCM_DEFAULT_URL)
+  --quiet                 only errors and the summary on stderr
+  --help                  this text
+
+exit codes: 0 all steps done, every (x, u) inside a domain, every command on time;
+            1 done, but (x, u) left every domain or commands were late/missing (reported);
+            2 bad command line or map file; 3 LCM failure; 4 stopped by SIGINT/SIGTERM.
+)";
+
+struct Options {
+  std::string map_path;
+  std::vector<double> x0;
+  long steps = 300;
+  bool lockstep = false;
+  double speed = 1.0;
+  double period_s = 0.0;
+  std::multimap<long, std::vector<double>> pushes;
+  double command_timeout_s = 1.0;
+  long max_missing = 5;
+  double start_timeout_s = 5.0;
+  bool stop_outside = false;
+  std::string log_csv;
+  bool json = false;
+  std::string lcm_url;
+  bool quiet = false;
+};
+
+Options ParseOptions(int argc, char** argv) {
+  Options o;
+  mp::Args a(argc, argv);
+  while (!a.Done()) {
+    const std::string name = a.Name();
+    if (name == "--help" || name == "-h") {
+      std::fputs(kUsage, stdout);
+      std::exit(mp::kExitOk);
+    } else if (name == "--map") {
+      o.map_path = a.Value();
+    } else if (name == "--x0") {
+      o.x0 = mp::ParseVector(a.Value(), "--x0");
+    } else if (name == "--steps") {
+      o.steps = mp::ParseInt(a.Value(), "--steps");
+      if (o.steps < 0) throw mp::UsageError("--steps must be >= 0");
+    } else if (name == "--lockstep") {
+      o.lockstep = true;
+      a.Skip();
+    } else if (name == "--speed") {
+      o.speed = mp::ParseDouble(a.Value(), "--speed");
+      if (!(o.speed > 0)) throw mp::UsageError("--speed must be > 0");
+    } else if (name == "--period-ms") {
+      o.period_s = mp::ParseDouble(a.Value(), "--period-ms") * 1e-3;
+      if (!(o.period_s > 0)) throw mp::UsageError("--period-ms must be > 0");
+    } else if (name == "--push") {
+      const std::string v = a.Value();
+      auto colon = v.find(':');
+      if (colon == std::string::npos) throw mp::UsageError("--push expects STEP:D,D,..., got '" + v + "'");
+      long step = mp::ParseInt(v.substr(0, colon), "--push STEP");
+      if (step < 0) throw mp::UsageError("--push STEP must be >= 0");
+      o.pushes.emplace(step, mp::ParseVector(v.substr(colon + 1), "--push increment"));
+    } else if (name == "--command-timeout-ms") {
+      o.command_timeout_s = mp::ParseDouble(a.Value(), "--command-timeout-ms") * 1e-3;
+      if (!(o.command_timeout_s > 0)) throw mp::UsageError("--command-timeout-ms must be > 0");
+    } else if (name == "--max-missing") {
+      o.max_missing = mp::ParseInt(a.Value(), "--max-missing");
+    } else if (name == "--start-timeout-ms") {
+      o.start_timeout_s = mp::ParseDouble(a.Value(), "--start-timeout-ms") * 1e-3;
+    } else if (name == "--stop-outside") {
+      o.stop_outside = true;
+      a.Skip();
+    } else if (name == "--log-csv") {
+      o.log_csv = a.Value();
+    } else if (name == "--json") {
+      o.json = true;
+      a.Skip();
+    } else if (name == "--lcm-url") {
+      o.lcm_url = a.Value();
+    } else if (name == "--quiet") {
+      o.quiet = true;
+      a.Skip();
+    } else {
+      throw mp::UsageError("unknown option '" + name + "' (see --help)");
+    }
+  }
+  if (o.map_path.empty()) throw mp::UsageError("--map FILE is required (see --help)");
+  return o;
+}
+
+std::string VecStr(const Eigen::VectorXd& v) {
+  std::string s = "(";
+  char buf[32];
+  for (int i = 0; i < v.size(); ++i) {
+    std::snprintf(buf, sizeof buf, "%s%.6g", i ? ", " : "", v[i]);
+    s += buf;
+  }
+  return s + ")";
+}
+
+// The mode whose domain (x, u) violates least (the active mode when the violation is <= tol).
+int NearestMode(const modemap::ModeSequenceMap& map, const Eigen::VectorXd& xu, double* violation) {
+  int best = 0;
+  double best_v = INFINITY;
+  for (int i = 0; i < map.n_modes(); ++i) {
+    const auto& d = map.modes[i].domain;
+    double v = (d.A * xu - d.b).maxCoeff();
+    if (v < best_v) {
+      best_v = v;
+      best = i;
+    }
+  }
+  *violation = best_v;
+  return best;
+}
+
+class Sim {
+ public:
+  Sim(const Options& o, std::shared_ptr<const modemap::ModeSequenceMap> map, lcm::LCM* lc)
+      : o_(o), map_(std::move(map)), model_(map_), lc_(lc) {
+    n_ = map_->n;
+    m_ = map_->m;
+    lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this);
+    lc_->subscribe(mp::kPushChannel, &Sim::OnPush, this);
+    u_hold_ = Eigen::VectorXd::Zero(m_);
+  }
+
+  int Run(Eigen::VectorXd x) {
+    std::ofstream csv;
+    if (!o_.log_csv.empty()) {
+      csv.open(o_.log_csv);
+      if (!csv) {
+        std::fprintf(stderr, "modemap-sim: cannot write %s\n", o_.log_csv.c_str());
+        return mp::kExitUsage;
+      }
+      csv << "step,utime";
+      for (int i = 0; i < n_; ++i) csv << ",x" << i;
+      for (int i = 0; i < m_; ++i) csv << ",u" << i;
+      csv << ",mode,outside,pushed,command,source,latency_us\n";
+    }
+    const double period = o_.period_s / o_.speed;
+    if (!o_.quiet)
+      std::fprintf(stderr, "modemap-sim: %s, n = %d, m = %d, %d modes, %ld steps, %s (period %.3f ms%s)\n",
+                   o_.map_path.c_str(), n_, m_, map_->n_modes(), o_.steps,
+                   o_.lockstep ? "lockstep" : "real time", o_.period_s * 1e3,
+                   o_.lockstep ? "" : (", speed " + std::to_string(o_.speed)).c_str());
+    WaitForController();
+
+    int mode = -1;
+    bool outside = false;
+    long consecutive_missing = 0;
+    std::int64_t t0 = mp::SteadyNs();
+    int exit_code = mp::kExitOk;
+    long k = 0;
+    for (;; ++k) {
+      if (mp::StopRequested()) {
+        std::fprintf(stderr, "modemap-sim: stopped by signal at step %ld of %ld\n", k, o_.steps);
+        exit_code = mp::kExitInterrupted;
+        break;
+      }
+      // Pushes scheduled for this step, and those received since the last step.
+      bool pushed = false;
+      auto range = o_.pushes.equal_range(k);
+      for (auto it = range.first; it != range.second; ++it) pushed |= ApplyPush(&x, it->second, "scheduled");
+      for (const auto& dx : received_pushes_) pushed |= ApplyPush(&x, dx, "MODEMAP_PUSH");
+      received_pushes_.clear();
+
+      // Publish state k.
+      modemap::state_t st;
+      st.utime = mp::WallUs();
+      st.seq = k;
+      st.step = k;
+      st.n = n_;
+      st.x.assign(x.data(), x.data() + n_);
+      st.mode = mode;
+      st.outside = outside;
+      st.pushed = pushed;
+      awaiting_seq_ = k;
+      answer_.reset();
+      std::int64_t published_ns = mp::SteadyNs();
+      lc_->publish(mp::kStateChannel, &st);
+      if (k >= o_.steps) {
+        // Final state: publish it (the log then holds it) and give the controller a moment to
+        // answer so that recorded runs end with a command; the answer is not applied.
+        WaitForAnswer(published_ns + static_cast<std::int64_t>(std::min(o_.command_timeout_s, 0.2) * 1e9));
+        break;
+      }
+
+      // Get the command answering state k.
+      std::int64_t deadline = o_.lockstep ? published_ns + static_cast<std::int64_t>(o_.command_timeout_s * 1e9)
+                                          : t0 + static_cast<std::int64_t>((k + 1) * period * 1e9);
+      if (WaitForAnswer(deadline) < 0) {
+        std::fprintf(stderr, "modemap-sim: LCM failed while waiting for commands\n");
+        exit_code = mp::kExitLcm;
+        break;
+      }
+      if (mp::StopRequested()) continue;  // reported at the top of the loop
+      Eigen::VectorXd u = u_hold_;
+      double latency_us = NAN;
+      int source = -1;
+      if (answer_) {
+        u = Eigen::Map<const Eigen::VectorXd>(answer_->u.data(), m_);
+        latency_us = (answer_ns_ - published_ns) * 1e-3;
+        latencies_.push_back(latency_us);
+        source = answer_->source;
+        consecutive_missing = 0;
+      } else {
+        ++missing_;
+        ++consecutive_missing;
+        if (!o_.quiet || consecutive_missing == 1)
+          std::fprintf(stderr, "modemap-sim: step %ld: no command for state %ld %s; holding u = %s\n",
+                       k, k, o_.lockstep ? "within the timeout" : "before the next period",
+                       VecStr(u).c_str());
+        if (o_.max_missing > 0 && consecutive_missing >= o_.max_missing) {
+          std::fprintf(stderr, "modemap-sim: %ld consecutive commands missing: is modemap-controller "
+                               "running on the same LCM URL? stopping\n", consecutive_missing);
+          exit_code = mp::kExitFlagged;
+          Write(csv, k, st.utime, x, u, mode, outside, pushed, false, source, latency_us);
+          break;
+        }
+      }
+      u_hold_ = u;
+
+      // Step (1) in the mode whose domain holds (x, u).
+      Eigen::VectorXd xu(n_ + m_);
+      xu << x, u;
+      double violation = 0;
+      int i = model_.ActiveMode(x, u);  // the first mode whose domain holds (x, u), as PwaSystem.step
+      outside = i < 0;
+      if (outside) i = NearestMode(*map_, xu, &violation);
+      Write(csv, k, st.utime, x, u, i, outside, pushed, answer_.has_value(), source, latency_us);
+      if (outside) {
+        ++outside_steps_;
+        if (!was_outside_ || !o_.quiet)
+          std::fprintf(stderr, "modemap-sim: step %ld: (x, u) = (%s, %s) is outside every domain "
+                               "(nearest: mode %d '%s', violated by %.3g)%s\n",
+                       k, VecStr(x).c_str(), VecStr(u).c_str(), i + 1, map_->modes[i].name.c_str(),
+                       violation, o_.stop_outside ? "; stopping" : "; stepping its dynamics anyway");
+        if (o_.stop_outside) {
+          ++k;
+          break;
+        }
+      }
+      was_outside_ = outside;
+      if (mode >= 0 && i != mode) ++mode_switches_;
+      mode = i;
+      x = model_.StepMode(i, x, u);
+      if (!x.allFinite()) {
+        std::fprintf(stderr, "modemap-sim: step %ld: the state became non-finite; stopping\n", k);
+        exit_code = mp::kExitFlagged;
+        ++k;
+        break;
+      }
+      if (!o_.lockstep) {
+        // Real time: state k+1 is due at t0 + (k + 1) period; a late simulator skips ahead
+        // rather than publishing a burst.
+        std::int64_t due = t0 + static_cast<std::int64_t>((k + 1) * period * 1e9);
+        std::int64_t now = mp::SteadyNs();
+        if (now > due + static_cast<std::int64_t>(period * 1e9)) ++sim_overruns_;
+        else mp::SleepUntilNs(due);
+      }
+    }
+    long done = std::min(k, o_.steps);
+    if (exit_code == mp::kExitOk && (outside_steps_ > 0 || missing_ > 0 || late_ > 0)) exit_code = mp::kExitFlagged;
+    Summary(done, x, exit_code);
+    return exit_code;
+  }
+
+ private:
+  void WaitForController() {
+    // The controller publishes a status (safe default) every period before it has a state; wait
+    // for any message on its channels so that step 0 is not lost to start-up order.
+    if (o_.start_timeout_s <= 0) return;
+    heard_controller_ = false;
+    std::int64_t until = mp::SteadyNs() + static_cast<std::int64_t>(o_.start_timeout_s * 1e9);
+    while (!heard_controller_ && !mp::StopRequested() && mp::SteadyNs() < until)
+      mp::HandleFor(*lc_, until - mp::SteadyNs());
+    if (!heard_controller_ && !o_.quiet)
+      std::fprintf(stderr, "modemap-sim: no controller heard within %.1f s; starting anyway\n", o_.start_timeout_s);
+  }
+
+  // Handles LCM until the answer to awaiting_seq_ is in or CLOCK_MONOTONIC passes deadline_ns.
+  int WaitForAnswer(std::int64_t deadline_ns) {
+    while (!answer_ && !mp::StopRequested()) {
+      std::int64_t left = deadline_ns - mp::SteadyNs();
+      if (left <= 0) break;
+      if (mp::HandleFor(*lc_, left) < 0) return -1;
+    }
+    return 0;
+  }
+
+  bool ApplyPush(Eigen::VectorXd* x, const std::vector<double>& dx, const char* from) {
+    if (static_cast<int>(dx.size()) != n_) {
+      std::fprintf(stderr, "modemap-sim: %s push with %zu entries ignored (state dimension %d)\n", from,
+                   dx.size(), n_);
+      ++bad_pushes_;
+      return false;
+    }
+    *x += Eigen::Map<const Eigen::VectorXd>(dx.data(), n_);
+    ++pushes_;
+    if (!o_.quiet) std::fprintf(stderr, "modemap-sim: %s push %s applied, x = %s\n", from,
+                                VecStr(Eigen::Map<const Eigen::VectorXd>(dx.data(), n_)).c_str(),
+                                VecStr(*x).c_str());
+    return true;
+  }
+
+  void OnCommand(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+    heard_controller_ = true;
+    modemap::command_t cmd;
+    // command_t: fingerprint, utime, seq, state_seq, state_utime (8 bytes each), then m.
+    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 40, 8, &cmd);
+    if (err != mp::DecodeError::kOk || cmd.m != m_ || static_cast<int>(cmd.u.size()) != m_ ||
+        !Eigen::Map<const Eigen::VectorXd>(cmd.u.data(), cmd.u.size()).allFinite()) {
+      ++bad_messages_;
+      if (!o_.quiet)
+        std::fprintf(stderr, "modemap-sim: dropped a bad MODEMAP_COMMAND message (%s)\n",
+                     err != mp::DecodeError::kOk ? mp::DecodeErrorMessage(err) : "wrong size or non-finite u");
+      return;
+    }
+    if (cmd.state_seq < 0) return;  // safe default before the first state
+    if (cmd.state_seq == awaiting_seq_ && !answer_) {
+      answer_ = cmd;
+      answer_ns_ = mp::SteadyNs();
+    } else if (cmd.state_seq < awaiting_seq_) {
+      ++late_;  // answers a state already stepped past
+    }
+  }
+
+  void OnPush(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+    modemap::push_t p;
+    // push_t: fingerprint, utime, seq, then n.
+    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 24, 8, &p);
+    if (err != mp::DecodeError::kOk || static_cast<int>(p.dx.size()) != p.n ||
+        !Eigen::Map<const Eigen::VectorXd>(p.dx.data(), p.dx.size()).allFinite()) {
+      ++bad_messages_;
+      std::fprintf(stderr, "modemap-sim: dropped a bad MODEMAP_PUSH message (%s)\n",
+                   err != mp::DecodeError::kOk ? mp::DecodeErrorMessage(err) : "non-finite dx");
+      return;
+    }
+    received_pushes_.push_back(p.dx);
+  }
+
+  void Write(std::ofstream& csv, long k, std::int64_t utime, const Eigen::VectorXd& x,
+             const Eigen::VectorXd& u, int mode, bool outside, bool pushed, bool answered, int source,
+             double latency_us) {
+    if (!csv.is_open()) return;
+    csv << k << ',' << utime;
+    char buf[40];
+    for (int i = 0; i < x.size(); ++i) {
+      std::snprintf(buf, sizeof buf, ",%.17g", x[i]);
+      csv << buf;
+    }
+    for (int i = 0; i < u.size(); ++i) {
+      std::snprintf(buf, sizeof buf, ",%.17g", u[i]);
+      csv << buf;
+    }
+    csv << ',' << mode << ',' << int(outside) << ',' << int(pushed) << ','
+        << (answered ? "received" : "missing") << ',' << source << ',';
+    if (std::isfinite(latency_us)) csv << latency_us;
+    csv << '\n';
+  }
+
+  double Percentile(std::vector<double> v, double q) const {
+    if (v.empty()) return NAN;
+    std::size_t k = std::clamp<std::size_t>(static_cast<std::size_t>(std::ceil(q * v.size())), 1, v.size()) - 1;
+    std::nth_element(v.begin(), v.begin() + k, v.end());
+    return v[k];
+  }
+
+  void Summary(long steps, const Eigen::VectorXd& x, int exit_code) {
+    double p50 = Percentile(latencies_, 0.5), p99 = Percentile(latencies_, 0.99);
+    double mx = latencies_.empty() ? NAN : *std::max_element(latencies_.begin(), latencies_.end());
+    std::fprintf(stderr,
+                 "modemap-sim: %ld steps, final state %s (norm %.3g), %ld mode switches, %ld pushes, "
+                 "%ld steps outside every domain, %ld commands missing, %ld late, %ld bad messages; "
+                 "state->command latency p50 %.1f us, p99 %.1f us, max %.1f us\n",
+                 steps, VecStr(x).c_str(), x.norm(), mode_switches_, pushes_, outside_steps_, missing_,
+                 late_, bad_messages_, p50, p99, mx);
+    if (o_.json) {
+      auto num = [](double v) { return std::isfinite(v) ? std::to_string(v) : std::string("null"); };
+      std::string xs;
+      for (int i = 0; i < x.size(); ++i) xs += (i ? "," : "") + num(x[i]);
+      std::printf("{\"success\": %s, \"exit_code\": %d, \"steps\": %ld, \"final_state\": [%s], "
+                  "\"final_state_norm\": %s, \"mode_switches\": %ld, \"pushes\": %ld, "
+                  "\"outside_steps\": %ld, \"commands_missing\": %ld, \"commands_late\": %ld, "
+                  "\"bad_messages\": %ld, \"sim_overruns\": %ld, \"e2e_latency_p50_us\": %s, "
+                  "\"e2e_latency_p99_us\": %s, \"e2e_latency_max_us\": %s, \"lockstep\": %s, "
+                  "\"period_s\": %s, \"speed\": %s}\n",
+                  exit_code == 0 ? "true" : "false", exit_code, steps, xs.c_str(), num(x.norm()).c_str(),
+                  mode_switches_, pushes_, outside_steps_, missing_, late_, bad_messages_, sim_overruns_,
+                  num(p50).c_str(), num(p99).c_str(), num(mx).c_str(), o_.lockstep ? "true" : "false",
+                  num(o_.period_s).c_str(), num(o_.speed).c_str());
+      std::fflush(stdout);
+    }
+  }
+
+  const Options& o_;
+  std::shared_ptr<const modemap::ModeSequenceMap> map_;
+  modemap::PwaModel model_;
+  lcm::LCM* lc_;
+  int n_ = 0, m_ = 0;
+  Eigen::VectorXd u_hold_;
+  std::int64_t awaiting_seq_ = -1;
+  std::optional<modemap::command_t> answer_;
+  std::int64_t answer_ns_ = 0;
+  std::vector<std::vector<double>> received_pushes_;
+  std::vector<double> latencies_;
+  bool heard_controller_ = false, was_outside_ = false;
+  long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0, bad_pushes_ = 0;
+  long bad_messages_ = 0, sim_overruns_ = 0;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  Options o;
+  try {
+    o = ParseOptions(argc, argv);
+  } catch (const mp::UsageError& e) {
+    std::fprintf(stderr, "modemap-sim: error: %s\n", e.what());
+    return mp::kExitUsage;
+  }
+  std::shared_ptr<const modemap::ModeSequenceMap> map;
+  try {
+    map = std::make_shared<const modemap::ModeSequenceMap>(modemap::LoadMap(o.map_path));
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "modemap-sim: error: %s\n", e.what());
+    return mp::kExitUsage;
+  }
+  if (o.period_s <= 0) o.period_s = mp::MetadataSamplingPeriod(map->metadata_json);
+  if (o.period_s <= 0) o.period_s = 0.01;
+  Eigen::VectorXd x0 = Eigen::VectorXd::Zero(map->n);
+  if (!o.x0.empty()) {
+    if (static_cast<int>(o.x0.size()) != map->n) {
+      std::fprintf(stderr, "modemap-sim: error: --x0 has %zu entries, the map's state dimension is %d\n",
+                   o.x0.size(), map->n);
+      return mp::kExitUsage;
+    }
+    x0 = Eigen::Map<const Eigen::VectorXd>(o.x0.data(), map->n);
+  }
+  for (const auto& [step, dx] : o.pushes) {
+    if (static_cast<int>(dx.size()) != map->n) {
+      std::fprintf(stderr, "modemap-sim: error: --push %ld has %zu entries, the state dimension is %d\n",
+                   step, dx.size(), map->n);
+      return mp::kExitUsage;
+    }
+  }
+  mp::InstallStopHandlers();
+  lcm::LCM lc(o.lcm_url);
+  if (!lc.good()) {
+    std::fprintf(stderr, "modemap-sim: error: LCM initialisation failed for URL '%s'. For udpm on a "
+                         "machine without a network, loopback needs a multicast route (see docs/lcm.md)\n",
+                 o.lcm_url.c_str());
+    return mp::kExitLcm;
+  }
+  Sim sim(o, map, &lc);
+  return sim.Run(x0);
+}
