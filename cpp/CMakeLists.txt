@@ -1,0 +1,14 @@
+add_library(modemap_core STATIC
+  src/map_file.cpp
+  src/pwa_model.cpp
+  src/condensing.cpp
+  src/qp_solver.cpp
+  src/qp_daqp.cpp
+  src/qp_osqp.cpp
+  src/controller.cpp)
+add_library(modemap::core ALIAS modemap_core)
+target_include_directories(modemap_core PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:include>)
+target_link_libraries(modemap_core PUBLIC Eigen3::Eigen Threads::Threads
+                      PRIVATE modemap_osqp modemap_daqp)
+target_compile_options(modemap_core PRIVATE -Wall -Wextra)

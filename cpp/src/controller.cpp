@@ -1,0 +1,534 @@
+// Algorithm 1 (see controller.hpp for the contract).
+#include "modemap/controller.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <cstring>
+#include <limits>
+#include <mutex>
+#include <stdexcept>
+#include <thread>
+#include <unordered_map>
+
+#include "modemap/condensing.hpp"
+
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#define MODEMAP_PAUSE() _mm_pause()
+#else
+#define MODEMAP_PAUSE() std::this_thread::yield()
+#endif
+
+namespace modemap {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+constexpr double kInf = std::numeric_limits<double>::infinity();
+// A worker keeps polling this long after its last task before it sleeps on the condition
+// variable (back-to-back steps then never pay a wake-up).
+constexpr auto kWorkerSpin = std::chrono::microseconds(200);
+
+double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
+
+std::uint64_t HashSequence(const int* z, int n) {
+  std::uint64_t h = 1469598103934665603ull;
+  for (int i = 0; i < n; ++i) {
+    h ^= static_cast<std::uint32_t>(z[i]);
+    h *= 1099511628211ull;
+  }
+  return h;
+}
+
+}  // namespace
+
+const char* FallbackName(Fallback fallback) {
+  switch (fallback) {
+    case Fallback::kNone: return "none";
+    case Fallback::kShiftedPlan: return "shifted_plan";
+    case Fallback::kLqr: return "lqr";
+    case Fallback::kSafeDefault: return "safe_default";
+  }
+  return "unknown";
+}
+
+void ControllerSettings::Validate(int m) const {
+  if (max_qps < 0) throw std::invalid_argument("ControllerSettings.max_qps must be >= 0 (0 = all)");
+  if (threads < 1 || threads > 64) throw std::invalid_argument("ControllerSettings.threads must be in [1, 64]");
+  if (!(time_budget_s >= 0.0) || !std::isfinite(time_budget_s))
+    throw std::invalid_argument("ControllerSettings.time_budget_s must be finite and >= 0 (0 = none)");
+  if (!(membership_tol >= 0.0) || !std::isfinite(membership_tol))
+    throw std::invalid_argument("ControllerSettings.membership_tol must be finite and >= 0");
+  if (!(terminal_tol >= 0.0) || !std::isfinite(terminal_tol))
+    throw std::invalid_argument("ControllerSettings.terminal_tol must be finite and >= 0");
+  if (shifted_cache_size < 1) throw std::invalid_argument("ControllerSettings.shifted_cache_size must be >= 1");
+  if (safe_input.size() != 0 && safe_input.size() != m)
+    throw std::invalid_argument("ControllerSettings.safe_input must be empty or have size m = " + std::to_string(m));
+  if (safe_input.size() != 0 && !safe_input.allFinite())
+    throw std::invalid_argument("ControllerSettings.safe_input must be finite");
+  qp.Validate();
+}
+
+struct Controller::Impl {
+  const ModeSequenceMap& map;
+  const ControllerSettings& settings;
+  int n, m, N;
+
+  // Prepared QPs: one per stored sequence (index k), permanent extras (shifts prepared at load)
+  // and a FIFO cache of shifted sequences condensed online.
+  std::vector<std::unique_ptr<QpWorkspace>> stored;
+  std::vector<std::unique_ptr<QpWorkspace>> extra;
+  std::vector<std::unique_ptr<QpWorkspace>> cache;
+  int cache_next = 0;
+  std::unordered_multimap<std::uint64_t, QpWorkspace*> index;
+
+  // Stacked regions for vectorized membership: rows of all D_z, offsets per region.
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> regions_A;
+  Eigen::VectorXd regions_b, regions_v;
+  std::vector<int> region_start;
+
+  // Step state.
+  StepResult result;
+  std::vector<int> candidates;
+  std::vector<int> shift_buf;
+  Eigen::VectorXd x_buf;
+  bool have_plan = false;
+  std::vector<int> plan_z;
+  Eigen::VectorXd plan_u;
+  int plan_remaining = 0;
+  Eigen::VectorXd safe_input;
+  bool force_failure = false;
+
+  // Tasks of the current step.
+  std::vector<QpWorkspace*> task_ws;
+  std::vector<int> task_index;
+  std::vector<QpStatus> task_status;
+  std::vector<double> task_cost, task_time;
+  int n_tasks = 0;
+  std::atomic<int> published_tasks{0};
+  Clock::time_point step_start;
+  double budget_s = 0.0;
+
+  // Worker pool. claim = (generation << 32) | next task index.
+  std::vector<std::thread> workers;
+  std::atomic<std::uint64_t> claim{0};
+  std::atomic<int> done{0};
+  std::atomic<bool> stop{false};
+  std::atomic<int> sleepers{0};
+  std::mutex mu;
+  std::condition_variable cv;
+  std::uint32_t generation = 0;
+
+  // Statistics.
+  ControllerStatistics stats;
+  std::vector<double> latencies;
+  int latency_next = 0, latency_count = 0;
+
+  Impl(const ModeSequenceMap& mp, const ControllerSettings& s)
+      : map(mp), settings(s), n(mp.n), m(mp.m), N(mp.horizon) {}
+
+  std::unique_ptr<QpWorkspace> Prepare(const std::vector<int>& z) {
+    auto qp = std::make_shared<CondensedQp>(Condense(map, z));
+    QpSettings qs = settings.qp;
+    return MakeQpWorkspace(settings.backend, std::move(qp), qs);
+  }
+
+  QpWorkspace* Find(const int* z) const {
+    auto range = index.equal_range(HashSequence(z, N));
+    for (auto it = range.first; it != range.second; ++it) {
+      if (std::equal(z, z + N, it->second->qp().z.begin())) return it->second;
+    }
+    return nullptr;
+  }
+
+  void AddIndex(QpWorkspace* ws) { index.emplace(HashSequence(ws->qp().z.data(), N), ws); }
+
+  void RemoveIndex(QpWorkspace* ws) {
+    auto range = index.equal_range(HashSequence(ws->qp().z.data(), N));
+    for (auto it = range.first; it != range.second; ++it) {
+      if (it->second == ws) { index.erase(it); return; }
+    }
+  }
+
+  // The workspace of sequence z, condensing and caching it when unknown (allocates only then).
+  QpWorkspace* Lookup(const int* z) {
+    if (QpWorkspace* ws = Find(z)) return ws;
+    ++stats.shifted_condensed_online;
+    std::vector<int> zv(z, z + N);
+    auto ws = Prepare(zv);
+    if (static_cast<int>(cache.size()) < settings.shifted_cache_size) {
+      cache.push_back(std::move(ws));
+      AddIndex(cache.back().get());
+      return cache.back().get();
+    }
+    RemoveIndex(cache[cache_next].get());
+    cache[cache_next] = std::move(ws);
+    QpWorkspace* out = cache[cache_next].get();
+    AddIndex(out);
+    cache_next = (cache_next + 1) % settings.shifted_cache_size;
+    return out;
+  }
+
+  void Build() {
+    const int nseq = static_cast<int>(map.sequences.size());
+    stored.reserve(nseq);
+    for (int k = 0; k < nseq; ++k) {
+      stored.push_back(Prepare(map.sequences[k].modes));
+      if (!Find(map.sequences[k].modes.data())) AddIndex(stored.back().get());
+    }
+    if (settings.prepare_shifts) {
+      std::vector<int> z(N);
+      for (int k = 0; k < nseq; ++k) {
+        z = map.sequences[k].modes;
+        for (int step = 0; step < N; ++step) {
+          std::rotate(z.begin(), z.begin() + 1, z.end());
+          z[N - 1] = 0;
+          if (Find(z.data())) continue;
+          extra.push_back(Prepare(z));
+          AddIndex(extra.back().get());
+        }
+      }
+    }
+    cache.reserve(settings.shifted_cache_size);
+    int total_rows = 0;
+    region_start.reserve(nseq + 1);
+    for (const auto& s : map.sequences) {
+      region_start.push_back(total_rows);
+      total_rows += s.region.rows();
+    }
+    region_start.push_back(total_rows);
+    regions_A.resize(total_rows, n);
+    regions_b.resize(total_rows);
+    regions_v.resize(total_rows);
+    for (int k = 0; k < nseq; ++k) {
+      regions_A.middleRows(region_start[k], map.sequences[k].region.rows()) = map.sequences[k].region.A;
+      regions_b.segment(region_start[k], map.sequences[k].region.rows()) = map.sequences[k].region.b;
+    }
+    candidates.reserve(nseq);
+    shift_buf.assign(N, 0);
+    x_buf = Eigen::VectorXd::Zero(n);
+    plan_z.assign(N, 0);
+    plan_u = Eigen::VectorXd::Zero(N * m);
+    safe_input = settings.safe_input.size() ? settings.safe_input : Eigen::VectorXd::Zero(m);
+    const int cap = nseq + 1;
+    task_ws.assign(cap, nullptr);
+    task_index.assign(cap, 0);
+    task_status.assign(cap, QpStatus::kNotSolved);
+    task_cost.assign(cap, kInf);
+    task_time.assign(cap, 0.0);
+    result.u = Eigen::VectorXd::Zero(m);
+    result.sequence.reserve(N);
+    result.qp_times_s.reserve(cap);
+    result.qp_statuses.reserve(cap);
+    result.qp_costs.reserve(cap);
+    result.qp_indices.reserve(cap);
+    latencies.assign(ControllerSettings::kLatencyWindow, 0.0);
+    for (int t = 1; t < settings.threads; ++t) workers.emplace_back([this] { WorkerLoop(); });
+  }
+
+  ~Impl() {
+    stop.store(true);
+    {
+      std::lock_guard<std::mutex> lock(mu);
+    }
+    cv.notify_all();
+    for (auto& t : workers) t.join();
+  }
+
+  int PrepareCount() const {
+    return static_cast<int>(stored.size() + extra.size() + cache.size());
+  }
+
+  // Runs task i (claimed by this thread).
+  void RunTask(int i) {
+    auto t0 = Clock::now();
+    if (budget_s > 0.0 && Seconds(t0 - step_start) > budget_s) {
+      task_status[i] = QpStatus::kNotSolved;
+      task_cost[i] = kInf;
+      task_time[i] = 0.0;
+      return;
+    }
+    QpWorkspace* ws = task_ws[i];
+    double limit = budget_s > 0.0 ? std::max(1e-6, budget_s - Seconds(t0 - step_start)) : 0.0;
+    QpStatus st = force_failure ? QpStatus::kForcedFailure : ws->Solve(x_buf, limit);
+    task_status[i] = st;
+    task_cost[i] = st == QpStatus::kSolved ? ws->cost() : kInf;
+    task_time[i] = Seconds(Clock::now() - t0);
+  }
+
+  // Claims and runs tasks of generation `gen` until none is left. Returns tasks run.
+  void Drain(std::uint32_t gen) {
+    std::uint64_t v = claim.load(std::memory_order_acquire);
+    while (true) {
+      if (static_cast<std::uint32_t>(v >> 32) != gen) return;
+      std::uint32_t idx = static_cast<std::uint32_t>(v);
+      if (static_cast<int>(idx) >= published_tasks.load(std::memory_order_relaxed)) return;
+      if (claim.compare_exchange_weak(v, v + 1, std::memory_order_acq_rel)) {
+        RunTask(static_cast<int>(idx));
+        done.fetch_add(1, std::memory_order_release);
+        v = claim.load(std::memory_order_acquire);
+      }
+    }
+  }
+
+  void WorkerLoop() {
+    std::uint32_t seen = 0;
+    while (!stop.load(std::memory_order_acquire)) {
+      std::uint64_t v = claim.load(std::memory_order_acquire);
+      std::uint32_t gen = static_cast<std::uint32_t>(v >> 32);
+      if (gen != seen) {
+        seen = gen;
+        Drain(gen);
+        continue;
+      }
+      auto spin_start = Clock::now();
+      bool changed = false;
+      while (Clock::now() - spin_start < kWorkerSpin) {
+        for (int k = 0; k < 64; ++k) MODEMAP_PAUSE();
+        if (static_cast<std::uint32_t>(claim.load(std::memory_order_acquire) >> 32) != seen ||
+            stop.load(std::memory_order_acquire)) {
+          changed = true;
+          break;
+        }
+      }
+      if (changed) continue;
+      std::unique_lock<std::mutex> lock(mu);
+      sleepers.fetch_add(1);
+      cv.wait(lock, [&] {
+        return stop.load() || static_cast<std::uint32_t>(claim.load() >> 32) != seen;
+      });
+      sleepers.fetch_sub(1);
+    }
+  }
+
+  // Solves tasks [0, n_tasks) on the pool (the caller included); returns when all claimed ones
+  // are done and no more can be claimed.
+  void RunTasks() {
+    if (n_tasks == 0) return;
+    done.store(0, std::memory_order_relaxed);
+    published_tasks.store(n_tasks, std::memory_order_relaxed);
+    ++generation;
+    claim.store(static_cast<std::uint64_t>(generation) << 32, std::memory_order_release);
+    if (!workers.empty() && sleepers.load() > 0) {
+      { std::lock_guard<std::mutex> lock(mu); }
+      cv.notify_all();
+    }
+    Drain(generation);
+    // Every task is claimed (Drain returned): close the generation so that no late worker can
+    // claim against the next step's task count, then wait for the claimed tasks.
+    claim.store((static_cast<std::uint64_t>(generation) << 32) | 0xFFFFFFFFull, std::memory_order_release);
+    while (done.load(std::memory_order_acquire) < n_tasks) MODEMAP_PAUSE();
+  }
+
+  void ApplyFallback(bool x_valid, const Eigen::Ref<const Eigen::VectorXd>& x) {
+    StepResult& r = result;
+    r.cost = kInf;
+    r.chosen_index = -1;
+    r.shifted_chosen = false;
+    if (have_plan && plan_remaining > 0) {
+      // Shifted previous plan: its next input, and the sequence shifted (mode 1 appended).
+      std::rotate(plan_z.begin(), plan_z.begin() + 1, plan_z.end());
+      plan_z[N - 1] = 0;
+      for (int i = 0; i + m < N * m; ++i) plan_u[i] = plan_u[i + m];
+      plan_u.tail(m).setZero();
+      --plan_remaining;
+      r.u = plan_u.head(m);
+      r.sequence.assign(plan_z.begin(), plan_z.end());
+      r.fallback = Fallback::kShiftedPlan;
+      ++stats.fallback_shifted_plan;
+      return;
+    }
+    have_plan = false;
+    if (x_valid && map.terminal_set.Contains(x, settings.terminal_tol)) {
+      r.u.noalias() = map.K * x;
+      if (r.u.allFinite()) {
+        r.fallback = Fallback::kLqr;
+        ++stats.fallback_lqr;
+        return;
+      }
+    }
+    r.u = safe_input;
+    r.fallback = Fallback::kSafeDefault;
+    ++stats.fallback_safe_default;
+  }
+
+  const StepResult& Step(const double* x_raw, int size, std::int64_t utime) {
+    step_start = Clock::now();
+    budget_s = settings.time_budget_s;
+    StepResult& r = result;
+    r.utime = utime;
+    r.sequence.clear();
+    r.qp_times_s.clear();
+    r.qp_statuses.clear();
+    r.qp_costs.clear();
+    r.qp_indices.clear();
+    r.cost = kInf;
+    r.candidates = 0;
+    r.qps_solved = 0;
+    r.qps_feasible = 0;
+    r.chosen_index = -1;
+    r.shifted_chosen = false;
+    r.state_refused = false;
+    r.uncovered = false;
+    r.fallback = Fallback::kNone;
+    r.status = QpStatus::kNotSolved;
+    r.membership_time_s = 0.0;
+    ++stats.steps;
+
+    bool x_valid = size == n && x_raw != nullptr;
+    for (int i = 0; x_valid && i < n; ++i) x_valid = std::isfinite(x_raw[i]);
+    if (!x_valid) {
+      r.state_refused = true;
+      ++stats.refused_states;
+      ApplyFallback(false, x_buf);
+      Finish();
+      return r;
+    }
+    for (int i = 0; i < n; ++i) x_buf[i] = x_raw[i];
+
+    // Membership in every stored region at once (one stacked product).
+    candidates.clear();
+    if (regions_A.rows() > 0) {
+      regions_v.noalias() = regions_A * x_buf;
+      const int nseq = static_cast<int>(map.sequences.size());
+      for (int k = 0; k < nseq; ++k) {
+        bool inside = true;
+        for (int row = region_start[k]; row < region_start[k + 1]; ++row) {
+          if (regions_v[row] > regions_b[row] + settings.membership_tol) { inside = false; break; }
+        }
+        if (inside) candidates.push_back(k);
+      }
+    }
+    r.candidates = static_cast<int>(candidates.size());
+    r.uncovered = candidates.empty();
+    if (r.uncovered) ++stats.uncovered_states;
+    r.membership_time_s = Seconds(Clock::now() - step_start);
+
+    // Task list: the shifted previous sequence first, then the candidates in map order.
+    n_tasks = 0;
+    const int limit = settings.max_qps == 0 ? std::numeric_limits<int>::max() : settings.max_qps;
+    QpWorkspace* shifted = nullptr;
+    if (have_plan) {
+      for (int t = 0; t + 1 < N; ++t) shift_buf[t] = plan_z[t + 1];
+      shift_buf[N - 1] = 0;
+      shifted = Lookup(shift_buf.data());
+      task_ws[n_tasks] = shifted;
+      task_index[n_tasks] = -1;
+      ++n_tasks;
+    }
+    for (int k : candidates) {
+      if (n_tasks >= limit) break;
+      QpWorkspace* ws = stored[k].get();
+      if (shifted && ws->qp().z == shifted->qp().z) continue;
+      task_ws[n_tasks] = ws;
+      task_index[n_tasks] = k;
+      ++n_tasks;
+    }
+    n_tasks = std::min(n_tasks, limit);
+    RunTasks();
+
+    // Cheapest solved QP; ties go to the earlier task.
+    int best = -1;
+    for (int i = 0; i < n_tasks; ++i) {
+      if (task_status[i] == QpStatus::kNotSolved) continue;
+      ++r.qps_solved;
+      r.qp_times_s.push_back(task_time[i]);
+      r.qp_statuses.push_back(task_status[i]);
+      r.qp_costs.push_back(task_cost[i]);
+      r.qp_indices.push_back(task_index[i]);
+      if (task_status[i] == QpStatus::kSolved) {
+        ++r.qps_feasible;
+        if (best < 0 || task_cost[i] < task_cost[best]) best = i;
+      } else {
+        ++stats.qp_failures;
+        r.status = task_status[i];
+      }
+    }
+    stats.qps_solved += r.qps_solved;
+    if (best >= 0) {
+      QpWorkspace* ws = task_ws[best];
+      r.u = ws->u().head(m);
+      r.cost = task_cost[best];
+      r.status = QpStatus::kSolved;
+      r.chosen_index = task_index[best];
+      r.shifted_chosen = task_index[best] < 0;
+      r.sequence.assign(ws->qp().z.begin(), ws->qp().z.end());
+      std::copy(ws->qp().z.begin(), ws->qp().z.end(), plan_z.begin());
+      plan_u = ws->u();
+      plan_remaining = N - 1;
+      have_plan = true;
+    } else {
+      ApplyFallback(true, x_buf);
+    }
+    Finish();
+    return r;
+  }
+
+  void Finish() {
+    result.total_time_s = Seconds(Clock::now() - step_start);
+    latencies[latency_next] = result.total_time_s;
+    latency_next = (latency_next + 1) % ControllerSettings::kLatencyWindow;
+    latency_count = std::min(latency_count + 1, ControllerSettings::kLatencyWindow);
+  }
+
+  void Reset() {
+    have_plan = false;
+    plan_remaining = 0;
+    stats = ControllerStatistics();
+    latency_next = 0;
+    latency_count = 0;
+  }
+};
+
+Controller::Controller(std::shared_ptr<const ModeSequenceMap> map, const ControllerSettings& settings)
+    : map_(std::move(map)), settings_(settings) {
+  if (!map_) throw std::invalid_argument("Controller: map is null");
+  settings_.Validate(map_->m);
+  impl_ = std::make_unique<Impl>(*map_, settings_);
+  impl_->Build();
+}
+
+Controller::~Controller() = default;
+
+const StepResult& Controller::Step(const Eigen::Ref<const Eigen::VectorXd>& x, std::int64_t utime) {
+  return impl_->Step(x.data(), static_cast<int>(x.size()), utime);
+}
+
+const StepResult& Controller::Step(const double* x, int size, std::int64_t utime) {
+  return impl_->Step(x, size, utime);
+}
+
+void Controller::Reset() { impl_->Reset(); }
+
+void Controller::SetForceSolverFailure(bool on) { impl_->force_failure = on; }
+
+ControllerStatistics Controller::Statistics() const {
+  ControllerStatistics s = impl_->stats;
+  s.prepared_qps = impl_->PrepareCount();
+  const int count = impl_->latency_count;
+  if (count > 0) {
+    std::vector<double> v(impl_->latencies.begin(), impl_->latencies.begin() + count);
+    std::sort(v.begin(), v.end());
+    auto pct = [&](double p) {
+      std::size_t i = static_cast<std::size_t>(std::ceil(p * count)) - 1;
+      return v[std::min<std::size_t>(i, count - 1)];
+    };
+    s.latency_p50_s = pct(0.50);
+    s.latency_p99_s = pct(0.99);
+    s.latency_max_s = v.back();
+  }
+  return s;
+}
+
+std::vector<int> Controller::Candidates(const Eigen::Ref<const Eigen::VectorXd>& x) const {
+  std::vector<int> out;
+  if (x.size() != map_->n) return out;
+  for (int k = 0; k < static_cast<int>(map_->sequences.size()); ++k) {
+    if (map_->sequences[k].region.Contains(x, settings_.membership_tol)) out.push_back(k);
+  }
+  return out;
+}
+
+}  // namespace modemap
