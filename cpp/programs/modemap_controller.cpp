@@ -230,8 +230,17 @@ class ControllerNode {
         return "non-finite state";
       }
     if (have_state_ && (st.seq <= last_seq_ || st.utime < last_utime_)) {
-      ++out_of_order_;
-      return "state out of order";
+      // A sender that restarts begins again at seq 0 with a newer utime: a new stream, not a
+      // reordered message. Start over as at tau = 0 (Algorithm 1).
+      if (st.seq == 0 && st.utime > last_utime_) {
+        std::fprintf(stderr, "modemap-controller: state stream restarted (seq 0 after %ld)\n",
+                     static_cast<long>(last_seq_));
+        controller_->Reset();
+        restarts_++;
+      } else {
+        ++out_of_order_;
+        return "state out of order";
+      }
     }
     if (o_.max_state_age_s > 0 && mp::WallUs() - st.utime > o_.max_state_age_s * 1e6) {
       ++stale_;
@@ -353,6 +362,7 @@ class ControllerNode {
   bool have_state_ = false;
   std::int64_t last_seq_ = -1, last_utime_ = 0, seq_ = 0;
   long steps_ = 0, misses_ = 0, periods_skipped_ = 0, fallbacks_ = 0, outside_map_ = 0;
+  long restarts_ = 0;
   long stale_ = 0, out_of_order_ = 0, wrong_size_ = 0, nonfinite_ = 0, bad_messages_ = 0;
   modemap::command_t command_;
   modemap::controller_status_t status_;

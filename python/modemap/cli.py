@@ -118,6 +118,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_solve)
 
     # further commands register here
+
+    # `demo` and `plot log` (LCM loop, python/modemap/demo.py); after the `plot` group exists.
+    from .demo import register as register_demo
+    register_demo(sub)
     return p
 
 

@@ -1,0 +1,259 @@
+"""``modemap demo SYSTEM``: the closed loop as a robotics group runs it, end to end.
+
+modemap-controller and modemap-sim are started as two processes talking over LCM (udpm, inside a
+private network namespace when run as root: see lcm_loop.lcm_network), a push-recovery scenario
+runs (pendulum: start near the wall, a push towards the wall midway), every message is recorded
+into an LCM log, and the run is summarised (text or one JSON object) and plotted.
+Also ``modemap plot log LOG -o PNG`` for any recorded run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import lcm_loop
+
+#: Push-recovery scenarios: initial state, one push (step, state increment), steps.
+#: Pendulum (paper Section V-A): the wall is at q = 0.1 rad; starting at q = 0.095 rad moving
+#: towards it, the controller has to use the wall; at t = 1.5 s a push of +0.6 rad/s sends the
+#: pendulum into the wall again.
+SCENARIOS = {
+    "pendulum": dict(x0=[0.095, 0.3], push_step=150, push=[0.0, 0.6], steps=300, period_s=0.01),
+}
+SUCCESS_NORM = 0.02   # final |x| below which a push-recovery run counts as recovered
+
+
+def _map_for(system: str, map_path: str | None, out_dir: Path, samples: int) -> Path:
+    if map_path:
+        p = Path(map_path)
+        if not p.is_file():
+            raise FileNotFoundError(f"map file {p} does not exist")
+        return p
+    committed = lcm_loop.ROOT / "maps" / f"{system}.modemap"
+    if committed.is_file():
+        return committed
+    built = out_dir / f"{system}.modemap"
+    if built.is_file():
+        return built
+    print(f"[demo] no maps/{system}.modemap: building one ({samples} samples, seed 0) into {built}",
+          file=sys.stderr)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    r = subprocess.run([sys.executable, "-m", "modemap.cli", "build", system, "-o", str(built),
+                        "--samples", str(samples), "--seed", "0"], stdout=subprocess.DEVNULL)
+    if r.returncode != 0 or not built.is_file():
+        raise RuntimeError(f"`modemap build {system}` failed (exit code {r.returncode})")
+    return built
+
+
+def _mode_names(map_path: Path):
+    try:
+        from .map_file import read_map
+
+        return [md.name for md in read_map(map_path).problem.system.modes]
+    except Exception:  # names are decoration only
+        return None
+
+
+def run_loop(map_path, x0, steps: int, pushes=(), lockstep: bool = False, speed: float = 1.0,
+             threads: int = 2, max_qps: int = 0, budget_fraction: float | None = None,
+             log_path=None, sim_args=(), controller_args=(), timeout_s: float | None = None,
+             url: str | None = None, recorder=None, during=None) -> dict:
+    """Start modemap-controller and modemap-sim on ``url`` (or a fresh private network), run
+    ``steps`` steps and return a dict with the sim's JSON summary (``sim``), both exit codes and
+    stderr texts, and the decoded messages (``log``: lcm_loop.LoopLog). ``during(recorder, url)``
+    is called while the loop runs (fault injection in tests). Lockstep runs use no QP time
+    budget (deterministic) unless ``budget_fraction`` is given."""
+    if url is None:
+        with lcm_loop.lcm_network() as u:
+            return run_loop(map_path, x0, steps, pushes, lockstep, speed, threads, max_qps,
+                            budget_fraction, log_path, sim_args, controller_args, timeout_s, u,
+                            recorder, during)
+    if budget_fraction is None:
+        budget_fraction = 0.0 if lockstep else 0.5
+    ctl_argv = ["--map", map_path, "--lcm-url", url, "--threads", threads, "--max-qps", max_qps,
+                "--budget-fraction", budget_fraction, *controller_args]
+    if lockstep:
+        ctl_argv += ["--state-timeout-ms", 1000]  # a loaded machine must not trigger the watchdog
+    sim_argv = ["--map", map_path, "--lcm-url", url, "--steps", steps, "--json", "--quiet",
+                "--x0", ",".join(repr(float(v)) for v in x0), *sim_args]
+    if lockstep:
+        sim_argv.append("--lockstep")
+    else:
+        sim_argv += ["--speed", speed]
+    for step, dx in pushes:
+        sim_argv += ["--push", f"{int(step)}:" + ",".join(repr(float(v)) for v in dx)]
+    own_recorder = recorder is None
+    rec = recorder or lcm_loop.Recorder(url, log_path)
+    ctl = sim = None
+    try:
+        ctl = lcm_loop.Program("modemap-controller", ctl_argv)
+        # Up when its first status (the safe default) is heard.
+        if not rec.wait_for(lambda ev: any(c == lcm_loop.STATUS_CHANNEL for _, c, _ in ev), 10.0):
+            ctl.stop()
+            raise RuntimeError("modemap-controller did not come up within 10 s:\n" + ctl.stderr)
+        sim = lcm_loop.Program("modemap-sim", sim_argv, stdout=subprocess.PIPE)
+        if during is not None:
+            during(rec, url)
+        limit = timeout_s or (60.0 + (0 if lockstep else 3 * steps * 0.01 / speed))
+        try:
+            sim_rc = sim.wait(limit)
+        except subprocess.TimeoutExpired:
+            sim.stop()
+            sim_rc = None
+        time.sleep(0.05)  # the last status in flight
+        ctl_rc = ctl.stop()
+    finally:
+        for p in (sim, ctl):
+            if p is not None:
+                p.stop()
+        if own_recorder:
+            rec.close()
+    out = sim.stdout.strip().splitlines()
+    try:
+        sim_summary = json.loads(out[-1]) if out else {}
+    except json.JSONDecodeError:
+        sim_summary = {}
+    return dict(sim=sim_summary, sim_rc=sim_rc, controller_rc=ctl_rc, sim_stderr=sim.stderr,
+                controller_stderr=ctl.stderr, log=lcm_loop.decode_events(rec.events),
+                sim_argv=sim.argv, controller_argv=ctl.argv)
+
+
+def cmd_demo(args) -> int:
+    scen = dict(SCENARIOS.get(args.system, {}))
+    if not scen and not (args.x0 and args.map):
+        raise ValueError(f"no demo scenario for {args.system!r}: give --map and --x0 "
+                         f"(scenarios: {', '.join(SCENARIOS)})")
+    out_dir = Path(args.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    map_path = _map_for(args.system, args.map, out_dir, args.build_samples)
+    x0 = [float(v) for v in args.x0.split(",")] if args.x0 else scen["x0"]
+    steps = args.steps or scen.get("steps", 300)
+    if args.push:
+        pushes = []
+        for p in args.push:
+            st, _, dx = p.partition(":")
+            pushes.append((int(st), [float(v) for v in dx.split(",")]))
+    elif args.no_push or not scen:
+        pushes = []
+    else:
+        pushes = [(scen["push_step"], scen["push"])]
+    log_path = Path(args.log) if args.log else out_dir / f"{args.system}.lcmlog"
+    png = Path(args.plot) if args.plot else out_dir / f"{args.system}.png"
+    period_s = scen.get("period_s", 0.01)
+    if not args.json:
+        print(f"[demo] {args.system}: map {map_path}, x0 = {x0}, {steps} steps, pushes {pushes}, "
+              f"{'lockstep' if args.lockstep else f'real time x{args.speed:g}'}", file=sys.stderr)
+    t0 = time.monotonic()
+    try:
+        r = run_loop(str(map_path), x0, steps, pushes, lockstep=args.lockstep, speed=args.speed,
+                     threads=args.threads, max_qps=args.max_qps, log_path=log_path)
+    except lcm_loop.LcmUnavailable as e:
+        print(f"modemap: error: {e}", file=sys.stderr)
+        return 2
+    wall = time.monotonic() - t0
+    names = _mode_names(map_path)
+    summary = lcm_loop.summarize(r["log"], names)
+    sim = r["sim"]
+    summary.update(
+        system=args.system, map=str(map_path), lockstep=args.lockstep, x0=x0,
+        pushes=[[s, list(d)] for s, d in pushes],
+        outside_domain_steps=sim.get("outside_steps"), commands_missing=sim.get("commands_missing"),
+        commands_late=sim.get("commands_late"),
+        e2e_latency_p50_us=sim.get("e2e_latency_p50_us"), e2e_latency_p99_us=sim.get("e2e_latency_p99_us"),
+        sim_exit_code=r["sim_rc"], controller_exit_code=r["controller_rc"],
+        log=str(log_path), plot=str(png), wall_time_s=round(wall, 3))
+    norm = summary["final_state_norm"]
+    summary["success"] = bool(r["sim_rc"] == 0 and r["controller_rc"] == 0 and norm is not None
+                              and norm <= args.tol)
+    lcm_loop.plot_log(r["log"], png, title=f"modemap demo {args.system}: "
+                      f"{'lockstep' if args.lockstep else 'real time'}, push at step "
+                      f"{', '.join(str(s) for s, _ in pushes) or 'none'}", period_s=period_s,
+                      mode_names=names)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        fmt = lambda v: "n/a" if v is None else f"{v:.1f}"
+        ms = summary.get("mode_steps") or {}
+        print(f"{'SUCCESS' if summary['success'] else 'FAILED'}: {summary['steps']} steps, final state "
+              f"{np.round(summary['final_state'], 5).tolist()} (distance to the origin "
+              f"{norm:.2e}, limit {args.tol:g})\n"
+              f"  mode switches {summary['mode_switches']}, contacts made {summary['contacts']}"
+              + (f" ({', '.join(f'{k}: {v} steps' for k, v in ms.items())})" if ms else "") + "\n"
+              f"  pushes {summary['pushes_applied']}, fallback steps {summary['fallback_steps']}, states outside "
+              f"the map {summary['outside_map']}, (x, u) outside every domain {sim.get('outside_steps')}\n"
+              f"  controller step latency p50 {fmt(summary['latency_p50_us'])} us, p99 "
+              f"{fmt(summary['latency_p99_us'])} us, max {fmt(summary['latency_max_us'])} us; "
+              f"deadline misses {summary['deadline_misses']}\n"
+              f"  state -> command (end to end) p50 {fmt(sim.get('e2e_latency_p50_us'))} us, p99 "
+              f"{fmt(sim.get('e2e_latency_p99_us'))} us; commands missing {sim.get('commands_missing')}, "
+              f"late {sim.get('commands_late')}\n"
+              f"  log {log_path} (replay: lcm-logplayer), plot {png}")
+        if not summary["success"]:
+            print(r["sim_stderr"].strip()[-2000:], file=sys.stderr)
+    return 0 if summary["success"] else 1
+
+
+def cmd_plot_log(args) -> int:
+    log = lcm_loop.read_log(args.log)
+    if not log.states:
+        raise ValueError(f"{args.log} holds no decodable MODEMAP_STATE message")
+    names = _mode_names(Path(args.map)) if args.map else None
+    lcm_loop.plot_log(log, args.output, title=args.title or Path(args.log).name,
+                      period_s=args.period_ms * 1e-3, mode_names=names)
+    s = lcm_loop.summarize(log, names)
+    if getattr(args, "json", False):
+        print(json.dumps({"plot": str(args.output), **s}))
+    else:
+        print(f"wrote {args.output}: {s['steps']} steps, final |x| {s['final_state_norm']:.3g}, "
+              f"{s['mode_switches']} mode switches")
+    return 0
+
+
+def register(sub) -> None:
+    """Adds `demo` and `plot log` to the modemap command line (the `plot` group may already exist)."""
+    s = sub.add_parser("demo", help="closed loop over LCM: modemap-controller + modemap-sim, "
+                                    "push-recovery scenario, log, summary, plot")
+    s.add_argument("system", help=f"built-in system with a scenario ({', '.join(SCENARIOS)}) "
+                                  "or any system with --map and --x0")
+    s.add_argument("--map", help="map file (default: maps/SYSTEM.modemap, else built)")
+    s.add_argument("--lockstep", action="store_true",
+                   help="the simulator waits for each command (deterministic) instead of real time")
+    s.add_argument("--speed", type=float, default=1.0, help="real-time speed factor (default 1)")
+    s.add_argument("--steps", type=int, default=0, help="steps (default: the scenario's)")
+    s.add_argument("--x0", help="initial state, comma separated (default: the scenario's)")
+    s.add_argument("--push", action="append", metavar="STEP:D,D,...",
+                   help="push(es) instead of the scenario's (repeatable)")
+    s.add_argument("--no-push", action="store_true", help="no push")
+    s.add_argument("--threads", type=int, default=2, help="controller threads (default 2)")
+    s.add_argument("--max-qps", type=int, default=0, help="QPs per step, 0 = all (default)")
+    s.add_argument("--tol", type=float, default=SUCCESS_NORM,
+                   help=f"success: final distance to the origin at most this (default {SUCCESS_NORM})")
+    s.add_argument("--out-dir", default=str(lcm_loop.ROOT / "build" / "demo"),
+                   help="where the log, the plot and a built map go (default build/demo)")
+    s.add_argument("--log", help="LCM log file (default OUT_DIR/SYSTEM.lcmlog)")
+    s.add_argument("--plot", help="PNG (default OUT_DIR/SYSTEM.png)")
+    s.add_argument("--build-samples", type=int, default=20000,
+                   help="samples if the map has to be built (default 20000)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_demo)
+
+    plot = sub.choices.get("plot")
+    if plot is None:
+        plot = sub.add_parser("plot", help="figures")
+        plot_sub = plot.add_subparsers(dest="plot_kind", required=True, metavar="KIND")
+    else:
+        plot_sub = next(a for a in plot._actions if isinstance(a, argparse._SubParsersAction))
+    s = plot_sub.add_parser("log", help="state, input and mode against time of a recorded LCM run")
+    s.add_argument("log", help="LCM log (modemap demo --log, lcm-logger)")
+    s.add_argument("-o", "--output", required=True, help="PNG to write")
+    s.add_argument("--map", help="map file, to name the modes")
+    s.add_argument("--period-ms", type=float, default=10.0, help="sampling period (default 10)")
+    s.add_argument("--title", help="figure title")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_plot_log)
