@@ -19,7 +19,7 @@ using namespace modemap;
 
 namespace {
 
-using MapPtr = std::shared_ptr<const ModeSequenceMap>;
+using MapPtr = std::shared_ptr<ModeSequenceMap>;
 
 py::object FallbackObject(Fallback f) {
   if (f == Fallback::kNone) return py::none();
@@ -61,14 +61,12 @@ PYBIND11_MODULE(core, mod) {
     try {
       if (p) std::rethrow_exception(p);
     } catch (const MapFileError& e) {
-      py::object exc = map_error(e.what());
-      PyErr_SetString(map_error.ptr(), e.what());
-      PyObject* type; PyObject* value; PyObject* tb;
-      PyErr_Fetch(&type, &value, &tb);
-      PyErr_NormalizeException(&type, &value, &tb);
-      PyObject_SetAttrString(value, "offset", py::int_(e.offset()).ptr());
-      PyObject_SetAttrString(value, "reason", py::str(MapErrorMessage(e.error())).ptr());
-      PyErr_Restore(type, value, tb);
+      PyObject* inst = PyObject_CallFunction(map_error.ptr(), "s", e.what());
+      if (!inst) return;
+      PyObject_SetAttrString(inst, "offset", py::int_(e.offset()).ptr());
+      PyObject_SetAttrString(inst, "reason", py::str(MapErrorMessage(e.error())).ptr());
+      PyErr_SetObject(map_error.ptr(), inst);
+      Py_DECREF(inst);
     }
   });
 
@@ -102,11 +100,11 @@ PYBIND11_MODULE(core, mod) {
         return py::make_tuple(mp.terminal_set.A, mp.terminal_set.b);
       });
 
-  mod.def("load_map", [](const std::string& path) { return std::make_shared<const ModeSequenceMap>(LoadMap(path)); },
+  mod.def("load_map", [](const std::string& path) { return std::make_shared<ModeSequenceMap>(LoadMap(path)); },
           py::arg("path"), "Read and validate a map file; raises MapFileError (a ValueError).");
   mod.def("parse_map", [](py::bytes data) {
         std::string s = data;
-        return std::make_shared<const ModeSequenceMap>(
+        return std::make_shared<ModeSequenceMap>(
             ParseMap(reinterpret_cast<const std::uint8_t*>(s.data()), s.size()));
       }, py::arg("data"));
   mod.def("crc32", [](py::bytes data) {

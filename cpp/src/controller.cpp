@@ -264,7 +264,7 @@ struct Controller::Impl {
     while (true) {
       if (static_cast<std::uint32_t>(v >> 32) != gen) return;
       std::uint32_t idx = static_cast<std::uint32_t>(v);
-      if (static_cast<int>(idx) >= published_tasks.load(std::memory_order_relaxed)) return;
+      if (idx >= static_cast<std::uint32_t>(published_tasks.load(std::memory_order_relaxed))) return;
       if (claim.compare_exchange_weak(v, v + 1, std::memory_order_acq_rel)) {
         RunTask(static_cast<int>(idx));
         done.fetch_add(1, std::memory_order_release);

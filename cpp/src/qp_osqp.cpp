@@ -71,6 +71,10 @@ class OsqpWorkspace final : public QpWorkspace {
     settings.eps_abs = s.osqp_eps;
     settings.eps_rel = s.osqp_eps;
     settings.max_iter = s.osqp_max_iter;
+    // The regions' vertices lie on the boundary of X_f^z: nearly infeasible QPs are the rule,
+    // so infeasibility needs a much sharper certificate than OSQP's default 1e-4.
+    settings.eps_prim_inf = s.osqp_eps_infeasible;
+    settings.eps_dual_inf = s.osqp_eps_infeasible;
     settings.polish = s.osqp_polish ? 1 : 0;
     settings.warm_start = s.warm_start ? 1 : 0;
     settings.verbose = 0;

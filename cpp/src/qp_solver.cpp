@@ -40,6 +40,8 @@ void QpSettings::Validate() const {
     throw std::invalid_argument("QpSettings.feasibility_tol must be positive and finite");
   if (!(osqp_eps > 0.0 && osqp_eps < 1.0))
     throw std::invalid_argument("QpSettings.osqp_eps must be in (0, 1)");
+  if (!(osqp_eps_infeasible > 0.0 && osqp_eps_infeasible < 1.0))
+    throw std::invalid_argument("QpSettings.osqp_eps_infeasible must be in (0, 1)");
   if (osqp_max_iter < 1) throw std::invalid_argument("QpSettings.osqp_max_iter must be >= 1");
   if (daqp_iter_limit < 1) throw std::invalid_argument("QpSettings.daqp_iter_limit must be >= 1");
 }

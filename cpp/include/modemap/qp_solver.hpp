@@ -38,7 +38,8 @@ const char* QpStatusMessage(QpStatus status);
 /// QP solver settings; defaults are named constants. Validated by MakeQpWorkspace().
 struct QpSettings {
   static constexpr double kDefaultFeasibilityTol = 1e-6;
-  static constexpr double kDefaultOsqpEps = 1e-7;
+  static constexpr double kDefaultOsqpEps = 1e-6;
+  static constexpr double kDefaultOsqpEpsInfeasible = 1e-9;
   static constexpr int kDefaultOsqpMaxIter = 10000;
   static constexpr bool kDefaultOsqpPolish = true;
   static constexpr int kDefaultDaqpIterLimit = 1000;
@@ -48,6 +49,8 @@ struct QpSettings {
   double feasibility_tol = kDefaultFeasibilityTol;
   /// OSQP eps_abs = eps_rel.
   double osqp_eps = kDefaultOsqpEps;
+  /// OSQP eps_prim_inf = eps_dual_inf (infeasibility certificates).
+  double osqp_eps_infeasible = kDefaultOsqpEpsInfeasible;
   int osqp_max_iter = kDefaultOsqpMaxIter;
   bool osqp_polish = kDefaultOsqpPolish;
   int daqp_iter_limit = kDefaultDaqpIterLimit;
