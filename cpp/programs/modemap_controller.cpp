@@ -170,12 +170,17 @@ class ControllerNode {
         std::fprintf(stderr, "modemap-controller: LCM failed\n");
         return mp::kExitLcm;
       }
-      if (pending_) {
-        // Only the newest state of a burst is used (HandleFor drained the queue).
-        modemap::state_t st = std::move(*pending_);
-        std::int64_t recv = pending_recv_ns_;
-        pending_.reset();
-        Process(st, recv);
+      if (pending_valid_ || pending_refused_) {
+        // HandleFor drained the queue: only the newest valid state of a burst is used; refused
+        // states were counted on arrival and get their own (fallback) answer only when no valid
+        // state came with them.
+        if (pending_valid_) {
+          Process(*pending_valid_, valid_recv_ns_, nullptr);
+        } else {
+          Process(*pending_refused_, refused_recv_ns_, refused_reason_);
+        }
+        pending_valid_.reset();
+        pending_refused_.reset();
         next_idle_ns = mp::SteadyNs() + (have_state_ ? timeout_ns : period_ns);
       } else if (mp::SteadyNs() >= next_idle_ns) {
         Idle();
@@ -213,9 +218,19 @@ class ControllerNode {
                      rbuf->data_size, mp::DecodeErrorMessage(err));
       return;
     }
-    if (pending_) ++periods_skipped_;  // superseded before it could be used
-    pending_ = std::move(st);
-    pending_recv_ns_ = recv;
+    const char* refused = Check(st);
+    if (refused) {
+      pending_refused_ = std::move(st);
+      refused_recv_ns_ = recv;
+      refused_reason_ = refused;
+      return;
+    }
+    have_state_ = true;
+    last_seq_ = st.seq;
+    last_utime_ = st.utime;
+    if (pending_valid_) ++periods_skipped_;  // superseded before it could be used
+    pending_valid_ = std::move(st);
+    valid_recv_ns_ = recv;
   }
 
   // Refusal reason of a decoded state, or nullptr if it is valid (reliability.md item 3).
@@ -229,36 +244,35 @@ class ControllerNode {
         ++nonfinite_;
         return "non-finite state";
       }
+    if (o_.max_state_age_s > 0 && mp::WallUs() - st.utime > o_.max_state_age_s * 1e6) {
+      ++stale_;
+      return "state stale";
+    }
     if (have_state_ && (st.seq <= last_seq_ || st.utime < last_utime_)) {
       // A sender that restarts begins again at seq 0 with a newer utime: a new stream, not a
       // reordered message. Start over as at tau = 0 (Algorithm 1).
       if (st.seq == 0 && st.utime > last_utime_) {
         std::fprintf(stderr, "modemap-controller: state stream restarted (seq 0 after %ld)\n",
                      static_cast<long>(last_seq_));
-        controller_->Reset();
+        reset_pending_ = true;
         restarts_++;
       } else {
         ++out_of_order_;
         return "state out of order";
       }
     }
-    if (o_.max_state_age_s > 0 && mp::WallUs() - st.utime > o_.max_state_age_s * 1e6) {
-      ++stale_;
-      return "state stale";
-    }
     return nullptr;
   }
 
-  void Process(const modemap::state_t& st, std::int64_t recv_ns) {
-    const char* refused = Check(st);
+  // Answers one state: Algorithm 1 if it was accepted (refused == nullptr), else the core's
+  // fallback chain in the same step (or the safe default while no state was ever accepted).
+  void Process(const modemap::state_t& st, std::int64_t recv_ns, const char* refused) {
     const modemap::StepResult* r = nullptr;
     if (!refused) {
-      have_state_ = true;
-      last_seq_ = st.seq;
-      last_utime_ = st.utime;
+      if (reset_pending_) controller_->Reset();
+      reset_pending_ = false;
       r = &controller_->Step(Eigen::Map<const Eigen::VectorXd>(st.x.data(), n_), st.utime);
     } else if (have_state_) {
-      // Refused: the core's fallback chain, in the same step.
       r = &controller_->Step(nan_state_, st.utime);
     }
     Publish(r, st.seq, st.utime, recv_ns, !refused, refused);
@@ -357,8 +371,10 @@ class ControllerNode {
   lcm::LCM* lc_;
   int n_ = 0, m_ = 0;
   Eigen::VectorXd nan_state_, safe_input_;
-  std::optional<modemap::state_t> pending_;
-  std::int64_t pending_recv_ns_ = 0;
+  std::optional<modemap::state_t> pending_valid_, pending_refused_;
+  std::int64_t valid_recv_ns_ = 0, refused_recv_ns_ = 0;
+  const char* refused_reason_ = nullptr;
+  bool reset_pending_ = false;
   bool have_state_ = false;
   std::int64_t last_seq_ = -1, last_utime_ = 0, seq_ = 0;
   long steps_ = 0, misses_ = 0, periods_skipped_ = 0, fallbacks_ = 0, outside_map_ = 0;

@@ -60,70 +60,6 @@ def _mode_names(map_path: Path):
         return None
 
 
-def run_loop(map_path, x0, steps: int, pushes=(), lockstep: bool = False, speed: float = 1.0,
-             threads: int = 2, max_qps: int = 0, budget_fraction: float | None = None,
-             log_path=None, sim_args=(), controller_args=(), timeout_s: float | None = None,
-             url: str | None = None, recorder=None, during=None) -> dict:
-    """Start modemap-controller and modemap-sim on ``url`` (or a fresh private network), run
-    ``steps`` steps and return a dict with the sim's JSON summary (``sim``), both exit codes and
-    stderr texts, and the decoded messages (``log``: lcm_loop.LoopLog). ``during(recorder, url)``
-    is called while the loop runs (fault injection in tests). Lockstep runs use no QP time
-    budget (deterministic) unless ``budget_fraction`` is given."""
-    if url is None:
-        with lcm_loop.lcm_network() as u:
-            return run_loop(map_path, x0, steps, pushes, lockstep, speed, threads, max_qps,
-                            budget_fraction, log_path, sim_args, controller_args, timeout_s, u,
-                            recorder, during)
-    if budget_fraction is None:
-        budget_fraction = 0.0 if lockstep else 0.5
-    ctl_argv = ["--map", map_path, "--lcm-url", url, "--threads", threads, "--max-qps", max_qps,
-                "--budget-fraction", budget_fraction, *controller_args]
-    if lockstep:
-        ctl_argv += ["--state-timeout-ms", 1000]  # a loaded machine must not trigger the watchdog
-    sim_argv = ["--map", map_path, "--lcm-url", url, "--steps", steps, "--json", "--quiet",
-                "--x0", ",".join(repr(float(v)) for v in x0), *sim_args]
-    if lockstep:
-        sim_argv.append("--lockstep")
-    else:
-        sim_argv += ["--speed", speed]
-    for step, dx in pushes:
-        sim_argv += ["--push", f"{int(step)}:" + ",".join(repr(float(v)) for v in dx)]
-    own_recorder = recorder is None
-    rec = recorder or lcm_loop.Recorder(url, log_path)
-    ctl = sim = None
-    try:
-        ctl = lcm_loop.Program("modemap-controller", ctl_argv)
-        # Up when its first status (the safe default) is heard.
-        if not rec.wait_for(lambda ev: any(c == lcm_loop.STATUS_CHANNEL for _, c, _ in ev), 10.0):
-            ctl.stop()
-            raise RuntimeError("modemap-controller did not come up within 10 s:\n" + ctl.stderr)
-        sim = lcm_loop.Program("modemap-sim", sim_argv, stdout=subprocess.PIPE)
-        if during is not None:
-            during(rec, url)
-        limit = timeout_s or (60.0 + (0 if lockstep else 3 * steps * 0.01 / speed))
-        try:
-            sim_rc = sim.wait(limit)
-        except subprocess.TimeoutExpired:
-            sim.stop()
-            sim_rc = None
-        time.sleep(0.05)  # the last status in flight
-        ctl_rc = ctl.stop()
-    finally:
-        for p in (sim, ctl):
-            if p is not None:
-                p.stop()
-        if own_recorder:
-            rec.close()
-    out = sim.stdout.strip().splitlines()
-    try:
-        sim_summary = json.loads(out[-1]) if out else {}
-    except json.JSONDecodeError:
-        sim_summary = {}
-    return dict(sim=sim_summary, sim_rc=sim_rc, controller_rc=ctl_rc, sim_stderr=sim.stderr,
-                controller_stderr=ctl.stderr, log=lcm_loop.decode_events(rec.events),
-                sim_argv=sim.argv, controller_argv=ctl.argv)
-
-
 def cmd_demo(args) -> int:
     scen = dict(SCENARIOS.get(args.system, {}))
     if not scen and not (args.x0 and args.map):
@@ -151,7 +87,7 @@ def cmd_demo(args) -> int:
               f"{'lockstep' if args.lockstep else f'real time x{args.speed:g}'}", file=sys.stderr)
     t0 = time.monotonic()
     try:
-        r = run_loop(str(map_path), x0, steps, pushes, lockstep=args.lockstep, speed=args.speed,
+        r = lcm_loop.run_loop(str(map_path), x0, steps, pushes, lockstep=args.lockstep, speed=args.speed,
                      threads=args.threads, max_qps=args.max_qps, log_path=log_path)
     except lcm_loop.LcmUnavailable as e:
         print(f"modemap: error: {e}", file=sys.stderr)

@@ -1,0 +1,305 @@
+"""End to end over real LCM (udpm inside a private network namespace): modemap-controller and
+modemap-sim as processes, checked against the in-process closed loop of modemap.core.
+
+Skipped, with the reason, when LCM cannot run here (not root and no multicast route), or when
+the programs were not built (no LCM at build time).
+"""
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modemap import lcm_loop
+from modemap.lcm_loop import COMMAND_CHANNEL, STATE_CHANNEL, STATUS_CHANNEL, run_loop
+
+ROOT = Path(__file__).resolve().parents[1]
+X0 = [0.095, 0.3]          # the demo's start: near the wall, moving towards it
+PUSH = (30, [0.0, 0.5])    # a push towards the wall
+THREADS = int(os.environ.get("MODEMAP_TEST_THREADS", "2"))
+
+
+@pytest.fixture(scope="module")
+def programs():
+    try:
+        return {p: lcm_loop.find_program(p) for p in ("modemap-sim", "modemap-controller")}
+    except FileNotFoundError as e:
+        pytest.skip(f"LCM programs not built: {e}")
+
+
+@pytest.fixture(scope="module")
+def pendulum_map(tmp_path_factory):
+    """maps/pendulum.modemap when committed, else the C++ tests' stand-in map (tests/core_maps.py)."""
+    committed = ROOT / "maps" / "pendulum.modemap"
+    if committed.is_file():
+        return str(committed)
+    sys.path.insert(0, str(Path(__file__).parent))
+    import core_maps
+
+    return str(core_maps.write_test_maps(tmp_path_factory.mktemp("maps"))["pendulum"])
+
+
+@pytest.fixture(scope="module")
+def url(programs):
+    """This thread (and every process it starts) in a private network namespace for the module."""
+    try:
+        with lcm_loop.lcm_network() as u:
+            lcm_loop.new_lcm(u)
+            yield u
+    except lcm_loop.LcmUnavailable as e:
+        pytest.skip(str(e))
+
+
+def in_process_loop(map_path, x0, steps, pushes=(), max_qps=0):
+    """The same closed loop without LCM: modemap.core's Controller and PwaModel."""
+    from modemap import core
+
+    mp = core.load_map(map_path)
+    ctl = core.Controller(mp, max_qps=max_qps, threads=1)
+    model = core.PwaModel(mp)
+    x = np.array(x0, float)
+    push = dict((s, np.array(d)) for s, d in pushes)
+    X, U = [], []
+    for k in range(steps):
+        if k in push:
+            x = x + push[k]
+        u = np.asarray(ctl.step(x)["u"])
+        X.append(x.copy())
+        U.append(u)
+        x, _ = model.step(x, u)
+    return np.array(X), np.array(U)
+
+
+def last_status(log):
+    assert log.statuses, "no status message recorded"
+    return log.statuses[-1]
+
+
+# ---------------------------------------------------------------------------------------------
+def test_lockstep_over_lcm_gives_the_in_process_commands(url, pendulum_map):
+    steps = 80
+    r = run_loop(pendulum_map, X0, steps, [PUSH], lockstep=True, url=url, threads=THREADS)
+    assert r["sim_rc"] in (0, 1), r["sim_stderr"]
+    assert r["controller_rc"] == 0, r["controller_stderr"]
+    assert r["sim"]["steps"] == steps and r["sim"]["commands_missing"] == 0
+    X_ref, U_ref = in_process_loop(pendulum_map, X0, steps, [PUSH])
+    answers = r["log"].answered_commands()
+    states = {s.seq: s for s in r["log"].states}
+    assert sorted(answers)[:steps] == list(range(steps))
+    X = np.array([states[k].x for k in range(steps)])
+    U = np.array([answers[k].u for k in range(steps)])
+    # Same code, same doubles on the wire: identical, not merely close.
+    np.testing.assert_array_equal(X, X_ref)
+    np.testing.assert_array_equal(U, U_ref)
+    assert states[PUSH[0]].pushed and not states[PUSH[0] - 1].pushed
+
+
+def test_malformed_messages_are_counted_and_dropped(url, pendulum_map):
+    t = lcm_loop.lcm_types()
+    good = lcm_loop.encode_state([0.01, 0.0], seq=10 ** 6)
+    cmd = t.command_t()
+    cmd.seq, cmd.state_seq, cmd.m, cmd.u, cmd.source = 0, 0, 1, [0.0], 0
+    bad_decode = {
+        "fingerprint": cmd.encode(),                     # a command on the state channel
+        "truncated": good[:-5],
+        "trailing": good + b"\x00\x01",
+        "negative_length": good[:32] + (-3).to_bytes(4, "big", signed=True) + good[36:],
+        "huge_length": good[:32] + (2 ** 30).to_bytes(4, "big") + good[36:],
+        "empty": b"",
+    }
+    refused = {  # decodes, but refused by the controller's checks
+        "wrong_size": lcm_loop.encode_state([0.01, 0.0, 0.0], seq=10 ** 6 + 1),
+        "nan": lcm_loop.encode_state([math.nan, 0.0], seq=10 ** 6 + 2),
+        "inf": lcm_loop.encode_state([0.0, math.inf], seq=10 ** 6 + 3),
+    }
+    repeats = 3
+    probe_seq = 10 ** 9
+
+    def inject(rec, _url):
+        # Once the simulator is up (its first state seen), so that it hears its share too.
+        assert rec.wait_for(lambda ev: any(c == STATE_CHANNEL for _, c, _ in ev), 5.0)
+        for _ in range(repeats):
+            for data in list(bad_decode.values()) + list(refused.values()):
+                rec.publish(STATE_CHANNEL, data)
+                time.sleep(0.002)
+            rec.publish(COMMAND_CHANNEL, bad_decode["truncated"])  # the simulator's side
+
+    def probe(rec, _url):
+        # After the run, one valid state (newest seq) makes the controller publish its counters.
+        rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.0, 0.0], seq=probe_seq))
+        assert rec.wait_for(lambda ev: any(
+            c == STATUS_CHANNEL and lcm_loop.decode_strict(t.controller_status_t, d).state_seq == probe_seq
+            for _, c, d in ev), 5.0)
+
+    r = run_loop(pendulum_map, X0, 300, lockstep=True, url=url, threads=THREADS, during=inject, after=probe)
+    assert r["controller_rc"] == 0, r["controller_stderr"]
+    assert r["sim"]["steps"] == 300 and r["sim"]["commands_missing"] == 0, r["sim_stderr"]
+    st = last_status(r["log"])
+    assert st.state_seq == probe_seq
+    assert st.bad_messages == repeats * len(bad_decode)
+    assert st.states_wrong_size == repeats
+    assert st.states_nonfinite == 2 * repeats
+    assert r["sim"]["bad_messages"] == repeats
+    # A refused state is answered by a fallback (source != 0) unless a valid state arrived with
+    # it, whose answer then supersedes it; never by a QP solution.
+    answers = r["log"].answered_commands()
+    for k in (1, 2, 3):
+        assert 10 ** 6 + k not in answers or answers[10 ** 6 + k].source != 0
+
+
+def test_stopping_the_state_stream_makes_the_controller_fall_back(url, pendulum_map):
+    t = lcm_loop.lcm_types()
+    period_ms, timeout_ms = 10, 30
+
+    def wait(rec, _url):
+        time.sleep(0.35)  # > timeout + N periods: shifted plan, then the safe default
+
+    r = run_loop(pendulum_map, X0, 40, lockstep=True, url=url, threads=THREADS, after=wait,
+                 controller_args=["--state-timeout-ms", timeout_ms, "--period-ms", period_ms])
+    assert r["controller_rc"] == 0
+    log = r["log"]
+    last_fresh = max(i for i, s in enumerate(log.statuses) if s.state_fresh)
+    after = log.statuses[last_fresh + 1:]
+    idle = [s for s in after if s.state_seq == log.statuses[last_fresh].state_seq and not s.state_fresh
+            and "no state received" in s.reason]
+    assert len(idle) >= 15, [s.reason for s in after]
+    assert all(s.have_state and s.source != 0 for s in idle)
+    # The previous plan first (its remaining inputs), then the safe default.
+    assert idle[0].source == 1 and idle[-1].source == 3
+    sources = [s.source for s in idle]
+    assert sources == sorted(sources)
+    # Commands kept coming at the period, not in a burst.
+    stamps = np.array([ts for ts, st in zip(log.times["status"], log.statuses)][last_fresh + 1:]) * 1e-3
+    gaps = np.diff(stamps[-10:])
+    assert np.all(gaps > 0.5 * period_ms) and np.all(gaps < 5 * period_ms), gaps
+
+
+def test_a_push_the_map_cannot_handle_is_reported_not_a_crash(url, pendulum_map):
+    r = run_loop(pendulum_map, X0, 60, [(20, [0.0, 3.0])], lockstep=True, url=url, threads=THREADS)
+    assert r["sim_rc"] == 1, r["sim_stderr"]          # flagged, not crashed
+    assert "outside every domain" in r["sim_stderr"]
+    assert r["sim"]["outside_steps"] > 0 and r["sim"]["commands_missing"] == 0
+    assert r["controller_rc"] == 0, r["controller_stderr"]
+    st = last_status(r["log"])
+    assert st.outside_map > 0 and st.fallbacks > 0
+    pushed = [s for s in r["log"].statuses if "no stored polytope" in s.reason]
+    assert pushed, "the uncovered state was not reported in the status"
+    # Every command stayed finite.
+    assert all(np.all(np.isfinite(c.u)) for c in r["log"].commands)
+
+
+def test_a_recorded_log_replays_to_the_same_commands(url, pendulum_map, tmp_path):
+    log_path = tmp_path / "run.lcmlog"
+    r = run_loop(pendulum_map, X0, 60, [PUSH], lockstep=True, url=url, threads=THREADS, log_path=log_path)
+    assert r["sim"]["commands_missing"] == 0
+    log = lcm_loop.read_log(log_path)
+    recorded = log.answered_commands()
+    states = sorted({s.seq: s for s in log.states}.values(), key=lambda s: s.seq)
+    assert len(states) == 61
+    replayed = lcm_loop.replay_states(states, pendulum_map, url, ["--threads", THREADS])
+    assert sorted(replayed) == sorted(recorded)
+    for seq, c in recorded.items():
+        assert list(replayed[seq].u) == list(c.u), seq
+        assert replayed[seq].source == c.source
+
+
+def test_controller_safe_default_and_refusals(url, pendulum_map):
+    """reliability.md 1 and 3: safe default before the first state; stale, out-of-order,
+    wrong-size and NaN states refused, counted, answered by a fallback in the same step."""
+    t = lcm_loop.lcm_types()
+    now = lambda: time.time_ns() // 1000
+
+    def decoded(rec, channel, cls):
+        return [m for m in (lcm_loop.decode_strict(cls, d) for _, c, d in list(rec.events) if c == channel) if m]
+
+    def status_for(rec, data, seq):
+        """Publish a state; the command that answers it and that command's status."""
+        n_cmds = len(decoded(rec, COMMAND_CHANNEL, t.command_t))
+        rec.publish(STATE_CHANNEL, data)
+        found = {}
+
+        def done(_ev):
+            for c in decoded(rec, COMMAND_CHANNEL, t.command_t)[n_cmds:]:
+                if c.state_seq == seq:
+                    found["cmd"] = c
+            if "cmd" in found:
+                for st in decoded(rec, STATUS_CHANNEL, t.controller_status_t):
+                    if st.seq == found["cmd"].seq:
+                        found["status"] = st
+            return "status" in found
+
+        assert rec.wait_for(done, 3.0), f"no answer to state {seq}"
+        return found["cmd"], found["status"]
+
+    argv = ["--map", pendulum_map, "--lcm-url", url, "--period-ms", 10, "--max-state-age-ms", 100,
+            "--threads", THREADS]
+    with lcm_loop.Recorder(url) as rec, lcm_loop.Program("modemap-controller", argv) as ctl:
+        assert rec.wait_for(lambda ev: sum(c == STATUS_CHANNEL for _, c, _ in ev) >= 3, 5.0)
+        first = decoded(rec, STATUS_CHANNEL, t.controller_status_t)[:3]
+        assert all(not s.have_state and s.source == 3 and "no state yet" in s.reason for s in first)
+        cmds = decoded(rec, COMMAND_CHANNEL, t.command_t)[:3]
+        assert all(c.state_seq == -1 and list(c.u) == [0.0] and c.source == 3 for c in cmds)
+
+        c, s = status_for(rec, lcm_loop.encode_state([0.0, 0.0], seq=5, utime=now() - 10 ** 6), 5)
+        assert s.states_stale == 1 and not s.have_state and c.source == 3 and list(c.u) == [0.0]
+
+        c, s = status_for(rec, lcm_loop.encode_state([0.095, 0.0], seq=6), 6)  # a Fig. 6 state: covered
+        assert s.have_state and s.state_fresh and c.source == 0 and s.qps_solved >= 1
+
+        cases = [("states_stale", lcm_loop.encode_state([0.05, 0.0], seq=7, utime=now() - 10 ** 6), 7),
+                 ("states_out_of_order", lcm_loop.encode_state([0.05, 0.0], seq=6), 6),
+                 ("states_wrong_size", lcm_loop.encode_state([0.05], seq=8), 8),
+                 ("states_nonfinite", lcm_loop.encode_state([math.nan, 0.0], seq=9), 9)]
+        for field, data, seq in cases:
+            before = getattr(s, field)
+            c, s = status_for(rec, data, seq)
+            assert getattr(s, field) == before + 1, field
+            assert not s.state_fresh and c.source != 0 and s.reason, (field, s.reason)
+            assert np.all(np.isfinite(c.u))
+        assert ctl.running()
+    assert ctl.proc.returncode == 0
+
+
+def test_program_exit_codes_and_help(programs, pendulum_map, tmp_path):
+    for p in programs.values():
+        h = subprocess.run([p, "--help"], capture_output=True, text=True)
+        assert h.returncode == 0 and "--lcm-url" in h.stdout
+        r = subprocess.run([p], capture_output=True, text=True)
+        assert r.returncode == 2 and "--map" in r.stderr
+        r = subprocess.run([p, "--map", str(tmp_path / "missing.modemap")], capture_output=True, text=True)
+        assert r.returncode == 2 and "missing.modemap" in r.stderr
+        bad = tmp_path / "truncated.modemap"
+        bad.write_bytes(Path(pendulum_map).read_bytes()[:100])
+        r = subprocess.run([p, "--map", str(bad)], capture_output=True, text=True)
+        assert r.returncode == 2 and "truncated" in r.stderr, r.stderr
+        r = subprocess.run([p, "--map", pendulum_map, "--bogus"], capture_output=True, text=True)
+        assert r.returncode == 2 and "--bogus" in r.stderr
+    r = subprocess.run([programs["modemap-sim"], "--map", pendulum_map, "--x0", "1,2,3"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--x0 has 3 entries" in r.stderr
+
+
+def test_sim_stops_cleanly_on_sigterm(url, pendulum_map):
+    sim = lcm_loop.Program("modemap-sim", ["--map", pendulum_map, "--lcm-url", url, "--steps", 10000,
+                                           "--start-timeout-ms", 0, "--max-missing", 0, "--quiet"])
+    time.sleep(0.3)
+    assert sim.running()
+    assert sim.stop() == 4
+    assert "stopped by signal" in sim.stderr
+
+
+def test_pushes_from_the_push_channel(url, pendulum_map):
+    def push(rec, _url):
+        time.sleep(0.3)
+        rec.publish(lcm_loop.PUSH_CHANNEL, lcm_loop.encode_push([0.0, 0.2]))
+
+    r = run_loop(pendulum_map, [0.0, 0.0], 100, lockstep=False, speed=1.0, url=url, threads=THREADS, during=push)
+    pushed = [s for s in r["log"].states if s.pushed]
+    assert len(pushed) == 1 and r["sim"]["pushes"] == 1
+    assert abs(pushed[0].x[1] - 0.2) < 0.05   # from rest: the velocity is mostly the push's
