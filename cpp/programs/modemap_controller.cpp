@@ -8,7 +8,8 @@
 //  - a state that does not decode is counted (bad_messages) and dropped; a state that is stale
 //    (utime older than --max-state-age-ms), out of order (seq or utime not increasing), of the
 //    wrong size or non-finite is refused, counted, and answered in the same step by the fallback
-//    chain of the core (previous plan, terminal LQR, safe default);
+//    chain of the core (previous plan, terminal LQR, safe default) -- unless a valid state came
+//    in the same burst, whose answer then supersedes it;
 //  - each step has the absolute deadline receipt + --deadline-ms; a step that ends after it is a
 //    deadline miss; states that queued up meanwhile are not worked off in a burst: only the newest
 //    is used and the others are counted as skipped periods;

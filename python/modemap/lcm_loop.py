@@ -270,7 +270,7 @@ class Recorder:
     """Records every LCM channel into an LCM log file (lcm.EventLog) from a background thread, and
     keeps the events in memory. Subscribed as soon as it is constructed."""
 
-    def __init__(self, url: str, path: str | os.PathLike | None = None):
+    def __init__(self, url: str, path: str | os.PathLike | None = None, channels: str = ".*"):
         import lcm
 
         self.lc = new_lcm(url)
@@ -278,7 +278,7 @@ class Recorder:
         self._log = lcm.EventLog(str(path), "w", overwrite=True) if path else None
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        sub = self.lc.subscribe(".*", self._on)
+        sub = self.lc.subscribe(channels, self._on)
         sub.set_queue_capacity(1 << 20)  # LCM drops beyond 30 queued messages by default
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()

@@ -1,0 +1,106 @@
+#!/usr/bin/env python3
+"""Real-time benchmark of the LCM loop (issue 5): the pendulum for 60 s of simulated time at
+100 Hz, modemap-sim in real time (speed 1) and modemap-controller as two processes over udpm
+(inside a private network namespace when run as root).
+
+Pushes every 1.5 s, alternately into the wall and away from it, keep the controller busy (the
+pendulum otherwise rests at the origin after 3 s). Reports the controller's step latency (state
+receipt -> command publish, and Algorithm 1 alone), deadline misses, skipped periods, and the
+end-to-end latency the simulator sees from publishing a state to receiving its command.
+
+    .venv/bin/python tools/bench_realtime.py [--seconds 60] [--threads 2] [--max-qps 0] [--json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "python"))
+
+from modemap import lcm_loop  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--map", default=str(ROOT / "maps" / "pendulum.modemap"))
+    ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds (default 60)")
+    ap.add_argument("--period-ms", type=float, default=10.0, help="sampling period (default 10 = 100 Hz)")
+    ap.add_argument("--speed", type=float, default=1.0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--max-qps", type=int, default=0)
+    ap.add_argument("--backend", default="daqp")
+    ap.add_argument("--push-every", type=int, default=150, help="steps between pushes (0 = none)")
+    ap.add_argument("--push", type=float, default=0.6, help="velocity push, rad/s")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+
+    steps = int(round(args.seconds / (args.period_ms * 1e-3)))
+    x0 = [0.095, 0.3]
+    pushes = []
+    if args.push_every > 0:
+        for i, k in enumerate(range(args.push_every, steps, args.push_every)):
+            pushes.append((k, [0.0, args.push if i % 2 == 0 else -args.push]))
+    with lcm_loop.lcm_network() as url:
+        rec = lcm_loop.Recorder(url, channels=lcm_loop.STATUS_CHANNEL)
+        try:
+            r = lcm_loop.run_loop(args.map, x0, steps, pushes, lockstep=False, speed=args.speed,
+                                  threads=args.threads, max_qps=args.max_qps, url=url, recorder=rec,
+                                  sim_args=["--period-ms", args.period_ms],
+                                  controller_args=["--period-ms", args.period_ms, "--backend", args.backend])
+        finally:
+            rec.close()
+    log = lcm_loop.decode_events(rec.events)
+    fresh = [s for s in log.statuses if s.state_fresh]
+    lat = np.array([s.step_latency_us for s in fresh])
+    solve = np.array([s.solve_time_us for s in fresh])
+    last = log.statuses[-1]
+    sim = r["sim"]
+    pct = lambda a, q: float(np.percentile(a, q)) if a.size else None
+    out = {
+        "steps": sim.get("steps"), "simulated_s": args.seconds, "period_ms": args.period_ms,
+        "speed": args.speed, "threads": args.threads, "max_qps": args.max_qps, "backend": args.backend,
+        "pushes": len(pushes), "map": args.map,
+        "step_latency_p50_us": pct(lat, 50), "step_latency_p99_us": pct(lat, 99),
+        "step_latency_max_us": float(lat.max()) if lat.size else None,
+        "solve_time_p50_us": pct(solve, 50), "solve_time_p99_us": pct(solve, 99),
+        "solve_time_max_us": float(solve.max()) if solve.size else None,
+        "deadline_misses": int(last.deadline_misses), "periods_skipped": int(last.periods_skipped),
+        "fallbacks": int(last.fallbacks), "outside_map": int(last.outside_map),
+        "e2e_latency_p50_us": sim.get("e2e_latency_p50_us"), "e2e_latency_p99_us": sim.get("e2e_latency_p99_us"),
+        "e2e_latency_max_us": sim.get("e2e_latency_max_us"),
+        "commands_missing": sim.get("commands_missing"), "commands_late": sim.get("commands_late"),
+        "outside_domain_steps": sim.get("outside_steps"), "final_state_norm": sim.get("final_state_norm"),
+        "sim_exit_code": r["sim_rc"], "controller_exit_code": r["controller_rc"],
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.2f}",
+    }
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    f = lambda v: "n/a" if v is None else f"{v:.1f}"
+    print(f"pendulum, {out['steps']} steps in real time ({args.seconds:g} s at {1e3 / args.period_ms:g} Hz, "
+          f"speed {args.speed:g}), {len(pushes)} pushes, {args.threads} threads, max_qps {args.max_qps}, "
+          f"{args.backend}; {out['machine']}")
+    print("| quantity | p50 | p99 | max |")
+    print("|---|---|---|---|")
+    print(f"| controller step (state receipt -> command publish), us | {f(out['step_latency_p50_us'])} | "
+          f"{f(out['step_latency_p99_us'])} | {f(out['step_latency_max_us'])} |")
+    print(f"| Algorithm 1 alone (membership + QPs + choice), us | {f(out['solve_time_p50_us'])} | "
+          f"{f(out['solve_time_p99_us'])} | {f(out['solve_time_max_us'])} |")
+    print(f"| end to end (sim publishes state -> sim receives command), us | {f(out['e2e_latency_p50_us'])} | "
+          f"{f(out['e2e_latency_p99_us'])} | {f(out['e2e_latency_max_us'])} |")
+    print(f"deadline misses {out['deadline_misses']}, periods skipped {out['periods_skipped']}, commands "
+          f"missing {out['commands_missing']}, late {out['commands_late']}, fallbacks {out['fallbacks']}, "
+          f"states outside the map {out['outside_map']}, (x, u) outside every domain "
+          f"{out['outside_domain_steps']}, final |x| {out['final_state_norm']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
