@@ -1,0 +1,361 @@
+"""Inner approximations of the feasible set X_f^z of one mode sequence (Algorithms 3 and 4).
+
+X_f^z = {x | exists u: G_z u <= w_z + E_z x} is the projection of the lifted polytope
+C_z = {(u, x) | G_z u - E_z x <= w_z} (eq. (4b)). It is never projected: every point of the
+approximation is the x-part of an LP solution over C_z, so conv(vertices) is inside X_f^z and the
+QP of the sequence is feasible at every state the approximation contains.
+
+The LPs run over C_z tightened by ``margin`` (each row, normalized, moved inwards by ``margin``):
+an LP solution that violates its constraints by the solver's tolerance (HiGHS: 1e-7) is then still
+a true point of C_z. The approximation is stored as the Qhull hull of its vertices, {x | D x <= d}.
+
+Degenerate cases are values, not crashes: a lower-dimensional X_f^z (Algorithm 4 cannot span a
+simplex), an LP that HiGHS fails on, a sample that no LP can reach (it is outside X_f^z up to the
+tolerances), and a hull update that Qhull refuses are all counted in ``ApproximationStats``.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, fields
+from typing import Optional
+
+import numpy as np
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull, QhullError
+
+from .polytope import Polytope
+
+#: Each normalized row of C_z is tightened by this much for the LPs (see the module docstring).
+LIFTED_MARGIN = 1e-6
+#: Below this width (in the direction an LP pushes) X_f^z is treated as lower-dimensional.
+WIDTH_TOL = 1e-7
+#: A growth LP that moves the violated facet by less than this made no progress.
+PROGRESS_TOL = 1e-9
+#: Membership tolerance for "x is in the approximation".
+CONTAINS_TOL = 1e-9
+
+
+class DegenerateSetError(ValueError):
+    """X_f^z has no interior (up to WIDTH_TOL), or C_z is empty: no full-dimensional simplex."""
+
+
+@dataclass
+class ApproximationStats:
+    """Counts and times of the LPs and hull updates, summed over every approximation that shares it."""
+
+    lps: int = 0
+    lp_failures: int = 0
+    lp_time_s: float = 0.0
+    hull_updates: int = 0
+    hull_rebuilds: int = 0
+    hull_failures: int = 0
+    hull_time_s: float = 0.0
+    degenerate: int = 0
+    not_reached: int = 0
+
+    def add(self, other: "ApproximationStats"):
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+
+    def to_json(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+_HIGHS_QUIET = False
+
+
+def _new_highs():
+    """A HiGHS instance; the first construction prints a banner on the C stdout, which would break
+    '--json' output, so that one runs with file descriptor 1 pointed at /dev/null."""
+    global _HIGHS_QUIET
+    import highspy
+
+    if _HIGHS_QUIET:
+        h = highspy.Highs()
+    else:
+        import os
+        import sys
+
+        sys.stdout.flush()
+        saved = os.dup(1)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 1)
+            h = highspy.Highs()
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+            os.close(devnull)
+        _HIGHS_QUIET = True
+    h.setOptionValue("output_flag", False)
+    return h
+
+
+class LiftedPolytope:
+    """C_z in (u, x) with normalized, tightened rows; LPs max a'x over it (the u part is free)."""
+
+    def __init__(self, qp, margin: float = LIFTED_MARGIN, stats: Optional[ApproximationStats] = None):
+        C = qp.lifted_polytope()
+        norms = np.linalg.norm(C.A, axis=1)
+        keep = norms > 1e-12
+        # a zero row 0 <= w_k with w_k < 0 makes C_z empty; keep it so the LP says infeasible
+        norms = np.where(keep, norms, 1.0)
+        self.A = C.A / norms[:, None]
+        self.b = C.b / norms - margin * keep
+        self.n_u = qp.n_u
+        self.n = qp.n
+        self.stats = stats if stats is not None else ApproximationStats()
+        self._model = None
+
+    def _highs(self):
+        """A persistent HiGHS model of C_z (only the objective changes between LPs: warm starts)."""
+        if self._model is None:
+            import highspy
+            from scipy import sparse
+
+            h = _new_highs()
+            inf = highspy.kHighsInf
+            nv, nr = self.A.shape[1], self.A.shape[0]
+            lp = highspy.HighsLp()
+            lp.num_col_, lp.num_row_ = nv, nr
+            lp.col_cost_ = np.zeros(nv)
+            lp.col_lower_ = np.full(nv, -inf)
+            lp.col_upper_ = np.full(nv, inf)
+            lp.row_lower_ = np.full(nr, -inf)
+            lp.row_upper_ = self.b.copy()
+            M = sparse.csc_matrix(self.A)
+            lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+            lp.a_matrix_.start_ = M.indptr
+            lp.a_matrix_.index_ = M.indices
+            lp.a_matrix_.value_ = M.data
+            h.passModel(lp)
+            self._model = (h, highspy, np.arange(nv, dtype=np.int32))
+        return self._model
+
+    def argmax(self, a) -> tuple:
+        """(status, x*) with x* the x-part of argmax a'x over C_z; status "optimal", "infeasible",
+        "unbounded" or "failed" (counted as an LP failure)."""
+        c = np.concatenate([np.zeros(self.n_u), -np.asarray(a, dtype=float)])
+        t0 = time.perf_counter()
+        try:
+            out = self._argmax_highs(c)
+            if out is None:        # ambiguous status: ask scipy's HiGHS wrapper (presolve on)
+                out = self._argmax_linprog(c)
+            return out
+        finally:
+            self.stats.lp_time_s += time.perf_counter() - t0
+            self.stats.lps += 1
+
+    def _argmax_highs(self, c):
+        try:
+            h, highspy, idx = self._highs()
+        except ImportError:
+            return None
+        h.changeColsCost(len(idx), idx, c)
+        h.run()
+        st = h.getModelStatus()
+        if st == highspy.HighsModelStatus.kOptimal:
+            return "optimal", np.array(h.getSolution().col_value[self.n_u:], dtype=float)
+        if st == highspy.HighsModelStatus.kInfeasible:
+            return "infeasible", None
+        if st == highspy.HighsModelStatus.kUnbounded:
+            return "unbounded", None
+        return None
+
+    def _argmax_linprog(self, c):
+        res = linprog(c, A_ub=self.A, b_ub=self.b, bounds=(None, None), method="highs")
+        if res.status == 0:
+            return "optimal", np.asarray(res.x[self.n_u:], dtype=float)
+        if res.status == 2:
+            return "infeasible", None
+        if res.status == 3:
+            return "unbounded", None
+        self.stats.lp_failures += 1
+        return "failed", None
+
+
+class InnerApproximation:
+    """conv(vertices), a subset of X_f^z, with its facets {x | D x <= d} (Algorithms 3 and 4).
+
+    Create it with ``InnerApproximation.initialize`` (Algorithm 4) or ``from_vertices`` (resuming
+    from a stored map); grow it with ``grow`` (Algorithm 3).
+    """
+
+    def __init__(self, lifted: LiftedPolytope, vertices: np.ndarray):
+        self.lifted = lifted
+        self.stats = lifted.stats
+        self.n = lifted.n
+        self._points = np.array(vertices, dtype=float).reshape(-1, self.n)
+        self._hull = None
+        self._rebuild()
+
+    # construction -----------------------------------------------------------------------
+    @classmethod
+    def initialize(cls, lifted: LiftedPolytope, x_hint, rng: np.random.Generator,
+                   width_tol: float = WIDTH_TOL) -> "InnerApproximation":
+        """Algorithm 4: n + 1 LPs over C_z give the vertices of a full-dimensional simplex in X_f^z.
+
+        The first two maximize and minimize a random direction a'x; each further one pushes away
+        from a hyperplane through the points found so far, on the side of ``x_hint`` (the sample
+        that triggered the approximation), and on the other side if that side is flat.
+        Raises DegenerateSetError when C_z is empty or X_f^z has no interior.
+        """
+        n = lifted.n
+        x_hint = np.asarray(x_hint, dtype=float)
+        a = rng.standard_normal(n)
+        a /= np.linalg.norm(a)
+        st1, p1 = lifted.argmax(a)
+        st2, p2 = lifted.argmax(-a)
+        if st1 != "optimal" or st2 != "optimal":
+            lifted.stats.degenerate += 1
+            raise DegenerateSetError(f"Algorithm 4: the first LPs over C_z returned {st1}, {st2}")
+        if a @ (p1 - p2) < width_tol:
+            lifted.stats.degenerate += 1
+            raise DegenerateSetError(f"X_f^z is flat in a random direction (width {a @ (p1 - p2):.3g})")
+        pts = [p1, p2]
+        for _ in range(2, n + 1):
+            # a normal of a hyperplane through all points so far: orthogonal to their affine span
+            span = np.array([p - pts[0] for p in pts[1:]])
+            q, _ = np.linalg.qr(span.T)
+            r = rng.standard_normal(n)
+            a = r - q @ (q.T @ r)
+            a /= np.linalg.norm(a)
+            b = a @ pts[0]
+            side = 1.0 if a @ x_hint - b >= 0 else -1.0
+            best = None
+            for sgn in (side, -side):
+                st, p = lifted.argmax(sgn * a)
+                if st == "optimal" and sgn * (a @ p - b) >= width_tol:
+                    best = p
+                    break
+            if best is None:
+                lifted.stats.degenerate += 1
+                raise DegenerateSetError(
+                    f"X_f^z is lower-dimensional: no LP leaves the hyperplane through the first "
+                    f"{len(pts)} points")
+            pts.append(best)
+        return cls(lifted, np.array(pts))
+
+    @classmethod
+    def from_vertices(cls, lifted: LiftedPolytope, vertices) -> "InnerApproximation":
+        """Rebuild from stored vertices (true points of X_f^z; used to resume a build)."""
+        return cls(lifted, vertices)
+
+    # hull -------------------------------------------------------------------------------
+    def _rebuild(self):
+        t0 = time.perf_counter()
+        self.stats.hull_rebuilds += 1
+        try:
+            self._set_hull(self._points, incremental=True)
+        finally:
+            self.stats.hull_time_s += time.perf_counter() - t0
+
+    def _set_hull(self, points, incremental):
+        if self.n == 1:
+            lo, hi = float(points.min()), float(points.max())
+            self._hull = None
+            self.D = np.array([[1.0], [-1.0]])
+            self.d = np.array([hi, -lo])
+            self._vertex_idx = np.array([int(points.argmax()), int(points.argmin())])
+            return
+        hull = ConvexHull(points, incremental=incremental)
+        self._hull = hull
+        self._facets_from(hull)
+
+    def _facets_from(self, hull):
+        eq = hull.equations
+        # Qhull triangulates: coplanar simplices repeat a hyperplane; keep one row per hyperplane
+        key = np.round(eq, 10)
+        _, first = np.unique(key, axis=0, return_index=True)
+        eq = eq[np.sort(first)]
+        self.D = eq[:, :-1]
+        self.d = -eq[:, -1]
+        self._vertex_idx = hull.vertices
+
+    def _add_vertex(self, y) -> bool:
+        t0 = time.perf_counter()
+        try:
+            points = np.vstack([self._points, y])
+            if self.n == 1 or self._hull is None:
+                self._set_hull(points, incremental=True)
+            else:
+                try:
+                    self._hull.add_points(y.reshape(1, -1))
+                    self._facets_from(self._hull)
+                except QhullError:
+                    self.stats.hull_rebuilds += 1
+                    self._set_hull(points, incremental=True)
+            self._points = points
+            self.stats.hull_updates += 1
+            return True
+        except QhullError:
+            self.stats.hull_failures += 1
+            # restore the previous, valid hull
+            self._set_hull(self._points, incremental=True)
+            return False
+        finally:
+            self.stats.hull_time_s += time.perf_counter() - t0
+
+    # queries ----------------------------------------------------------------------------
+    @property
+    def vertices(self) -> np.ndarray:
+        """The extreme points of the approximation (interior points dropped)."""
+        return self._points[np.sort(self._vertex_idx)]
+
+    @property
+    def n_facets(self) -> int:
+        return self.D.shape[0]
+
+    def violation(self, x) -> float:
+        return float(np.max(self.D @ np.asarray(x, dtype=float) - self.d))
+
+    def contains(self, x, tol: float = CONTAINS_TOL) -> bool:
+        return self.violation(x) <= tol
+
+    def polytope(self) -> Polytope:
+        return Polytope(self.D.copy(), self.d.copy())
+
+    # Algorithm 3 --------------------------------------------------------------------------
+    def grow(self, x, tol: float = CONTAINS_TOL, max_steps: int = 1000) -> str:
+        """Algorithm 3: add vertices of X_f^z until x is inside.
+
+        Each step takes the facet i most violated by x and adds argmax D_i x over C_z. Returns
+        "contained" (x is inside), "not_reached" (an LP made no progress: x is outside X_f^z up to
+        the tolerances), "lp_failure", "hull_failure" or "max_steps". The approximation stays a
+        valid inner approximation whatever the outcome.
+        """
+        x = np.asarray(x, dtype=float)
+        for _ in range(max_steps):
+            viol = self.D @ x - self.d
+            i = int(np.argmax(viol))
+            if viol[i] <= tol:
+                return "contained"
+            st, y = self.lifted.argmax(self.D[i])
+            if st != "optimal":
+                if st != "failed":
+                    self.stats.lp_failures += 1
+                return "lp_failure"
+            if self.D[i] @ y - self.d[i] <= PROGRESS_TOL:
+                self.stats.not_reached += 1
+                return "not_reached"
+            if not self._add_vertex(y):
+                return "hull_failure"
+        return "max_steps"
+
+
+def max_lifted_violation(qp, x) -> float:
+    """min over u of the largest normalized violation of G u <= w + E x (an LP); <= 0 iff
+    x is in X_f^z. Used by tests and checks to prove that a point is a true point of X_f^z."""
+    G = qp.G
+    rhs = qp.rhs(x)
+    norms = np.linalg.norm(np.hstack([qp.G, -qp.E]), axis=1)
+    norms = np.where(norms > 1e-12, norms, 1.0)
+    # variables (u, t): minimize t subject to G u - norms t <= rhs
+    A = np.hstack([G, -norms[:, None]])
+    c = np.zeros(G.shape[1] + 1)
+    c[-1] = 1.0
+    res = linprog(c, A_ub=A, b_ub=rhs, bounds=[(None, None)] * G.shape[1] + [(-1.0, None)],
+                  method="highs")
+    if res.status != 0:
+        raise RuntimeError(f"feasibility LP failed: {res.message}")
+    return float(res.x[-1])
