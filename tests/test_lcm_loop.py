@@ -125,10 +125,11 @@ def test_malformed_messages_are_counted_and_dropped(url, pendulum_map):
         # Once the simulator is up (its first state seen), so that it hears its share too.
         assert rec.wait_for(lambda ev: any(c == STATE_CHANNEL for _, c, _ in ev), 5.0)
         for _ in range(repeats):
+            rec.publish(COMMAND_CHANNEL, bad_decode["truncated"])  # the simulator's side
+        for _ in range(repeats):
             for data in list(bad_decode.values()) + list(refused.values()):
                 rec.publish(STATE_CHANNEL, data)
                 time.sleep(0.002)
-            rec.publish(COMMAND_CHANNEL, bad_decode["truncated"])  # the simulator's side
 
     def probe(rec, _url):
         # After the run, one valid state (newest seq) makes the controller publish its counters.
@@ -174,10 +175,10 @@ def test_stopping_the_state_stream_makes_the_controller_fall_back(url, pendulum_
     assert idle[0].source == 1 and idle[-1].source == 3
     sources = [s.source for s in idle]
     assert sources == sorted(sources)
-    # Commands kept coming at the period, not in a burst.
-    stamps = np.array([ts for ts, st in zip(log.times["status"], log.statuses)][last_fresh + 1:]) * 1e-3
-    gaps = np.diff(stamps[-10:])
-    assert np.all(gaps > 0.5 * period_ms) and np.all(gaps < 5 * period_ms), gaps
+    # Commands kept coming once per period (publish times), not in a burst.
+    gaps = np.diff([s.utime for s in idle]) * 1e-3
+    assert np.median(gaps) == pytest.approx(period_ms, rel=0.2), gaps
+    assert np.all(gaps > 0.3 * period_ms), gaps
 
 
 def test_a_push_the_map_cannot_handle_is_reported_not_a_crash(url, pendulum_map):

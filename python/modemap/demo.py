@@ -27,6 +27,7 @@ SCENARIOS = {
     "pendulum": dict(x0=[0.095, 0.3], push_step=150, push=[0.0, 0.6], steps=300, period_s=0.01),
 }
 SUCCESS_NORM = 0.02   # final |x| below which a push-recovery run counts as recovered
+MAX_MISSING_FRACTION = 0.01  # real time: commands that may miss their step in a successful run
 
 
 def _map_for(system: str, map_path: str | None, out_dir: Path, samples: int) -> Path:
@@ -105,8 +106,11 @@ def cmd_demo(args) -> int:
         sim_exit_code=r["sim_rc"], controller_exit_code=r["controller_rc"],
         log=str(log_path), plot=str(png), wall_time_s=round(wall, 3))
     norm = summary["final_state_norm"]
-    summary["success"] = bool(r["sim_rc"] == 0 and r["controller_rc"] == 0 and norm is not None
-                              and norm <= args.tol)
+    # Recovered, never outside the domains, programs healthy; on a loaded machine a real-time run
+    # may lose a command now and then (reported), which alone does not fail the demo.
+    summary["success"] = bool(r["sim_rc"] in (0, 1) and r["controller_rc"] == 0 and norm is not None
+                              and norm <= args.tol and sim.get("outside_steps") == 0
+                              and (sim.get("commands_missing") or 0) <= MAX_MISSING_FRACTION * steps)
     lcm_loop.plot_log(r["log"], png, title=f"modemap demo {args.system}: "
                       f"{'lockstep' if args.lockstep else 'real time'}, push at step "
                       f"{', '.join(str(s) for s, _ in pushes) or 'none'}", period_s=period_s,

@@ -44,6 +44,7 @@ STATUS_CHANNEL, PUSH_CHANNEL = "MODEMAP_STATUS", "MODEMAP_PUSH"
 DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=0"
 #: command_t.source / controller_status_t.source.
 SOURCES = {0: "qp", 1: "shifted_plan", 2: "lqr", 3: "safe_default"}
+RECORDER_RECV_BUF = 8 << 20  # bytes
 
 
 class LcmUnavailable(RuntimeError):
@@ -273,6 +274,10 @@ class Recorder:
     def __init__(self, url: str, path: str | os.PathLike | None = None, channels: str = ".*"):
         import lcm
 
+        # A large socket buffer (capped by net.core.rmem_max): this Python thread may fall behind
+        # the two compiled programs for a while on a loaded machine and must not lose messages.
+        if url.startswith("udpm://") and "recv_buf_size" not in url:
+            url += ("&" if "?" in url else "?") + f"recv_buf_size={RECORDER_RECV_BUF}"
         self.lc = new_lcm(url)
         self.events: list[tuple[int, str, bytes]] = []
         self._log = lcm.EventLog(str(path), "w", overwrite=True) if path else None
