@@ -47,7 +47,7 @@ def test_demo_pendulum_json_log_and_plot(demo_map, tmp_path, mode):
     for key in ("success", "final_state_norm", "steps", "latency_p50_us", "latency_p99_us",
                 "deadline_misses", "mode_switches", "contacts"):
         assert key in s, key
-    assert s["steps"] == 300 and s["pushes_applied"] == 1
+    assert s["steps"] == 400 and s["pushes_applied"] == 1
     # Lockstep never misses; real time on a loaded 2-core machine may, rarely (reported).
     assert s["commands_missing"] == 0 if mode == "--lockstep" else s["commands_missing"] <= 15
     assert s["contacts"] >= 1                 # the scenario starts moving into the wall
@@ -63,7 +63,7 @@ def test_demo_pendulum_json_log_and_plot(demo_map, tmp_path, mode):
     p = modemap("plot", "log", log, "-o", png, "--json")
     assert p.returncode == 0, p.stderr
     q = json.loads(p.stdout)
-    assert q["steps"] == 300 and q["mode_switches"] == s["mode_switches"]
+    assert q["steps"] == 400 and q["mode_switches"] == s["mode_switches"]
     assert png.stat().st_size > 10_000
 
 
