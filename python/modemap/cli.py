@@ -98,6 +98,214 @@ def cmd_solve(args):
     return 0 if res.status != "error" else 1
 
 
+# modemap build / inspect / query / plot coverage / simulate (issue 3) ------------------------
+def cmd_build(args):
+    from .coverage import build_map, make_oracle
+    from .map_file import read_map, write_map
+    from .systems import load_problem
+
+    prob = load_problem(args.system)
+    if args.samples < 0:
+        raise UsageError(f"--samples must be >= 0, got {args.samples}")
+    oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, args.time_limit)
+    resume = None
+    if args.resume:
+        from pathlib import Path
+
+        if Path(args.output).is_file():
+            resume = read_map(args.output)
+        else:
+            print(f"modemap: {args.output} does not exist yet; starting a new build", file=sys.stderr)
+    try:
+        b = build_map(prob, args.samples, seed=args.seed, oracle=oracle,
+                      progress=not args.no_progress and sys.stderr.isatty(),
+                      checkpoint=args.output, resume_from=resume)
+    except KeyboardInterrupt:
+        print(f"modemap: interrupted; {args.output} holds the map of the samples processed so far "
+              f"(continue with --resume)", file=sys.stderr)
+        return 130
+    import os
+
+    summary = b.summary()
+    summary["output"] = args.output
+    summary["file_size"] = os.path.getsize(args.output)
+    text = (f"{args.output}: {summary['sequences']} mode sequences from {summary['samples']} samples "
+            f"(covered {summary['covered']}, infeasible {summary['infeasible']} + "
+            f"{summary['relaxation_infeasible']} by relaxation + {summary['outside_domains']} outside "
+            f"the domains, grown {summary['grown']}, incomplete {summary['grow_incomplete']}, "
+            f"degenerate {summary['degenerate']}); {summary['oracle_calls']} oracle calls; "
+            f"{summary['wall_time_s']:.1f} s; {summary['file_size']} bytes")
+    emit(args, summary, text)
+    return 0
+
+
+def _stats(values):
+    values = list(values)
+    if not values:
+        return {"min": 0, "mean": 0.0, "max": 0}
+    return {"min": int(min(values)), "mean": float(np.mean(values)), "max": int(max(values))}
+
+
+def cmd_inspect(args):
+    import os
+    import struct
+
+    from .map_file import read_map
+
+    mmap = read_map(args.map)
+    prob = mmap.problem
+    with open(args.map, "rb") as f:
+        data = f.read()
+    (crc,) = struct.unpack_from("<I", data, len(data) - 4)
+    facets = _stats(s.region.n_facets for s in mmap.sequences)
+    verts = _stats(len(s.vertices) for s in mmap.sequences)
+    obj = {"path": args.map, "size": os.path.getsize(args.map), "checksum": f"{crc:08x}",
+           "n": prob.n, "m": prob.m, "n_modes": prob.system.n_modes, "horizon": prob.N,
+           "mode_names": [md.name for md in prob.system.modes],
+           "terminal_set_facets": prob.terminal_set.n_facets,
+           "sequences": len(mmap.sequences), "facets": facets, "vertices": verts,
+           "mode_sequences": [[i + 1 for i in s.z] for s in mmap.sequences],
+           "metadata": mmap.metadata}
+    lines = [f"{args.map}: {obj['size']} bytes, crc32 {obj['checksum']}",
+             f"  system {prob.name}: n = {prob.n}, m = {prob.m}, {prob.system.n_modes} modes, "
+             f"N = {prob.N}, X_g with {obj['terminal_set_facets']} facets",
+             f"  {len(mmap.sequences)} mode sequences; facets min/mean/max {facets['min']}/"
+             f"{facets['mean']:.1f}/{facets['max']}; vertices {verts['min']}/{verts['mean']:.1f}/"
+             f"{verts['max']}"]
+    md = mmap.metadata
+    lines.append(f"  built {md.get('created', '?')} by modemap {md.get('tool_version', '?')}: seed "
+                 f"{md.get('seed', '?')}, {md.get('samples', '?')} samples, oracle "
+                 f"{(md.get('oracle') or {}).get('oracle', '?')}")
+    for k, s in enumerate(mmap.sequences):
+        lines.append(f"  [{k}] {' '.join(str(i + 1) for i in s.z)}: {s.region.n_facets} facets, "
+                     f"{len(s.vertices)} vertices")
+    emit(args, obj, "\n".join(lines))
+    return 0
+
+
+def _states(args, n):
+    if (args.x0 is None) == (args.x0_file is None):
+        raise UsageError("give exactly one of --x0 and --x0-file")
+    if args.x0 is not None:
+        return [parse_vector(args.x0, n)], False
+    from pathlib import Path
+
+    path = Path(args.x0_file)
+    if not path.is_file():
+        raise UsageError(f"--x0-file {path} does not exist")
+    states = []
+    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        states.append(parse_vector(line, n, what=f"{path} line {lineno}"))
+    return states, True
+
+
+def cmd_query(args):
+    from .map_file import read_map
+
+    mmap = read_map(args.map)
+    states, many = _states(args, mmap.problem.n)
+    out, lines = [], []
+    for x in states:
+        ks = mmap.candidates(x)
+        out.append({"x0": x, "candidates": [{"index": k, "mode_sequence": [i + 1 for i in mmap.sequences[k].z]}
+                                            for k in ks]})
+        seqs = "; ".join(" ".join(str(i + 1) for i in mmap.sequences[k].z) for k in ks)
+        lines.append(f"x0 = {np.round(x, 6).tolist()}: {len(ks)} candidate(s)" + (f": {seqs}" if ks else
+                                                                                 " (not covered)"))
+    emit(args, out if many else out[0], "\n".join(lines))
+    return 0
+
+
+def cmd_plot_coverage(args):
+    from .map_file import read_map
+    from .plotting import plot_coverage
+
+    mmap = read_map(args.map)
+    dims = (0, 1) if args.dims is None else tuple(int(v) - 1 for v in parse_vector(args.dims, 2, "--dims"))
+    at = None if args.at is None else parse_vector(args.at, mmap.problem.n, "--at")
+    info = plot_coverage(mmap, args.output, dims=dims, at=at, label_sequences=args.labels)
+    emit(args, info, f"wrote {args.output}: {info['drawn']} of {info['sequences']} regions drawn")
+    return 0
+
+
+def _controller(args, mmap):
+    if args.controller == "python":
+        from .controller import ReferenceController
+
+        return ReferenceController(mmap, max_qps=args.max_qps)
+    if args.controller == "exact":
+        from .controller import ExactController
+        from .coverage import make_oracle
+
+        return ExactController(mmap.problem, make_oracle(mmap.problem, args.oracle))
+    try:
+        from . import core
+    except ImportError as e:
+        raise UsageError(f"--controller cpp needs the compiled module modemap.core, which is not "
+                         f"built ({e}); run tools/setup.sh, or use --controller python") from None
+    return _CppController(core, args.map, args.max_qps)
+
+
+class _CppController:
+    """modemap.core.Controller behind the ReferenceController step interface."""
+
+    def __init__(self, core, path, max_qps):
+        self._ctl = core.Controller(core.load_map(path), max_qps=0 if max_qps is None else max_qps)
+
+    def reset(self):
+        self._ctl.reset()
+
+    def step(self, x):
+        from .controller import ControlStep
+
+        r = self._ctl.step(np.asarray(x, dtype=float))
+        fb = r["fallback"]
+        return ControlStep(np.array(r["u"]), r["z"], r["cost"], r["n_candidates"], r["qps_solved"],
+                           None if fb in (None, "none") else str(fb), qps_feasible=r["qps_feasible"],
+                           chosen_index=r["chosen_index"], shifted_chosen=r["shifted_chosen"],
+                           uncovered=r["uncovered"], state_refused=r["state_refused"],
+                           qp_indices=list(r["qp_indices"]), qp_costs=list(r["qp_costs"]))
+
+
+def cmd_simulate(args):
+    from .controller import run_closed_loop
+    from .map_file import read_map
+
+    mmap = read_map(args.map)
+    prob = mmap.problem
+    x0 = parse_vector(args.x0, prob.n)
+    if args.steps < 1:
+        raise UsageError(f"--steps must be >= 1, got {args.steps}")
+    if args.max_qps is not None and args.max_qps < 1:
+        raise UsageError(f"--max-qps must be >= 1, got {args.max_qps}")
+    run = run_closed_loop(prob, _controller(args, mmap), x0, args.steps)
+    seqs = [None if s.z is None else [i + 1 for i in s.z] for s in run.steps]
+    fallbacks = {}
+    for s in run.steps:
+        if s.fallback:
+            fallbacks[s.fallback] = fallbacks.get(s.fallback, 0) + 1
+    obj = {"controller": args.controller, "max_qps": args.max_qps, "steps": len(run.steps),
+           "total_cost": run.cost, "states": run.states, "inputs": run.inputs,
+           "modes": [i + 1 for i in run.modes], "mode_sequences": seqs,
+           "qps_solved": [s.qps_solved for s in run.steps],
+           "candidates": [s.n_candidates for s in run.steps],
+           "uncovered_steps": sum(1 for s in run.steps if s.uncovered), "fallbacks": fallbacks,
+           "final_state": run.states[-1], "error": run.error}
+    lines = [f"t={t:4d}  x = {np.round(run.states[t], 5).tolist()}  u = {np.round(run.inputs[t], 5).tolist()}"
+             f"  mode {run.modes[t] + 1}  z = {' '.join(map(str, seqs[t])) if seqs[t] else '-'}"
+             + (f"  [{run.steps[t].fallback}]" if run.steps[t].fallback else "")
+             for t in range(len(run.steps))]
+    lines.append(f"total cost {run.cost:.6g} over {len(run.steps)} steps; final state "
+                 f"{np.round(run.states[-1], 6).tolist()}; fallbacks {fallbacks or 'none'}")
+    if run.error:
+        lines.append(f"stopped early: {run.error}")
+    emit(args, obj, "\n".join(lines))
+    return 0 if not run.error else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="modemap", description=__doc__.split("\n")[0] +
                                 " Approximate hybrid MPC with a mode-sequence map.")
@@ -118,6 +326,58 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_solve)
 
     # further commands register here
+    s = sub.add_parser("build", help="build a mode-sequence map (Algorithm 2) and write it")
+    s.add_argument("system", help="built-in name or a Python file defining problem()")
+    s.add_argument("-o", "--output", required=True, help="map file to write (maps/NAME.modemap)")
+    s.add_argument("--samples", type=int, default=50000, help="samples in all (default 50000)")
+    s.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    s.add_argument("--resume", action="store_true",
+                   help="continue the build saved in OUTPUT (checkpoints are written every 30 s)")
+    s.add_argument("--oracle", choices=["auto", "miqp", "enumeration"], default="auto",
+                   help="exact hybrid MPC at a sample: MIQP, or enumeration of the s^N condensed "
+                        "QPs (auto: enumeration when s^N <= 4096)")
+    s.add_argument("--formulation", choices=["bigm", "convex-hull"], default="convex-hull",
+                   help="MIQP formulation (oracle miqp)")
+    s.add_argument("--solver", choices=["scip", "gurobi"], default="scip", help="MIQP solver")
+    s.add_argument("--time-limit", type=float, default=None, metavar="S", help="per MIQP, seconds")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.add_argument("--json", action="store_true", help="print one JSON object (the build summary)")
+    s.set_defaults(func=cmd_build)
+
+    s = sub.add_parser("inspect", help="describe a map file: dims, sequences, facets, metadata")
+    s.add_argument("map", help="map file")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_inspect)
+
+    s = sub.add_parser("query", help="candidate mode sequences (1-based) of the map at states")
+    s.add_argument("map", help="map file")
+    s.add_argument("--x0", help="state, comma separated")
+    s.add_argument("--x0-file", help="CSV with one state per line (JSON output: a list, same order)")
+    s.add_argument("--json", action="store_true", help="print JSON")
+    s.set_defaults(func=cmd_query)
+
+    plot = sub.add_parser("plot", help="figures")
+    plot_sub = plot.add_subparsers(dest="plot_kind", required=True, metavar="KIND")
+    s = plot_sub.add_parser("coverage", help="the map's inner approximations (paper Fig. 5 top)")
+    s.add_argument("map", help="map file")
+    s.add_argument("-o", "--output", required=True, help="PNG to write")
+    s.add_argument("--dims", help="two 1-based state coordinates to draw (default 1,2)")
+    s.add_argument("--at", help="for n > 2: the state the slice passes through (default 0)")
+    s.add_argument("--labels", action="store_true", help="write each region's mode sequence")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_plot_coverage)
+
+    s = sub.add_parser("simulate", help="closed loop of the nominal system with Algorithm 1")
+    s.add_argument("map", help="map file")
+    s.add_argument("--x0", required=True, help="initial state, comma separated")
+    s.add_argument("--steps", type=int, default=100, help="control steps (default 100)")
+    s.add_argument("--max-qps", type=int, default=None, help="QPs per step (default: all)")
+    s.add_argument("--controller", choices=["python", "exact", "cpp"], default="python",
+                   help="python reference Algorithm 1, exact hybrid MPC, or modemap.core (C++)")
+    s.add_argument("--oracle", choices=["auto", "miqp", "enumeration"], default="auto",
+                   help="exact hybrid MPC solver for --controller exact")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_simulate)
 
     # `demo` and `plot log` (LCM loop, python/modemap/demo.py); after the `plot` group exists.
     from .demo import register as register_demo

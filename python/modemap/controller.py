@@ -1,0 +1,215 @@
+"""The Python reference of Algorithm 1 (the online controller on a mode-sequence map).
+
+The C++ controller (cpp/src/controller.cpp, ``modemap.core``) is checked against this class, so
+the logic is spelled out step by step and mirrors it field for field.
+
+One step at state x:
+  1. A state of the wrong size or with NaN/Inf is refused (``state_refused``); a fallback runs.
+  2. Candidates: the stored sequences whose region contains x (A x <= b + MEMBERSHIP_TOL), in map
+     order. None: ``uncovered`` (reliability.md item 6).
+  3. QPs, in this order, at most ``max_qps`` of them (None = all): the shifted previous sequence
+     (z_1, ..., z_{N-1}, mode 1) when there is a previous plan (Theorem 1: feasible on the nominal
+     system), then the candidates in map order, skipping a candidate equal to the shifted sequence.
+  4. The cheapest solved QP wins, ties going to the earlier one; its u_0 is applied and its
+     (z, u) becomes the plan.
+  5. No QP solved: the fallbacks of reliability.md item 5, in order: "shifted_plan" (the next
+     input of the previous plan, its sequence shifted with mode 1 appended; at most N - 1 times in
+     a row), "lqr" (u = K x when x is in X_g), "safe_default" (u = 0, or ``safe_input``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+
+from .condensing import condense
+from .qp import solve_condensed
+
+MEMBERSHIP_TOL = 1e-9
+TERMINAL_TOL = 1e-9
+FALLBACKS = (None, "shifted_plan", "lqr", "safe_default")
+
+
+@dataclass
+class ControlStep:
+    """Outcome of one step (mirrors modemap::StepResult of the C++ controller)."""
+
+    u: np.ndarray                   # applied input u_0, always finite
+    z: Optional[tuple]              # 0-based mode sequence of the applied plan; None after lqr/default
+    cost: float                     # q_z(u, x) of the applied QP; inf after a fallback
+    n_candidates: int               # stored regions that contain x
+    qps_solved: int                 # QPs attempted in this step
+    fallback: Optional[str] = None  # None, "shifted_plan", "lqr" or "safe_default"
+    qps_feasible: int = 0           # of those, solved
+    chosen_index: int = -1          # stored index of the applied sequence; -1: shifted or fallback
+    shifted_chosen: bool = False    # the shifted previous sequence won
+    uncovered: bool = False         # x lies in no stored region
+    state_refused: bool = False     # x had the wrong size or NaN/Inf
+    qp_indices: list = field(default_factory=list)  # per QP attempted: stored index, -1 = shifted
+    qp_costs: list = field(default_factory=list)    # per QP attempted: cost, inf unless solved
+
+    def to_json(self) -> dict:
+        return {"u": self.u.tolist(), "mode_sequence": None if self.z is None else
+                [i + 1 for i in self.z], "cost": self.cost if np.isfinite(self.cost) else None,
+                "candidates": self.n_candidates, "qps_solved": self.qps_solved,
+                "qps_feasible": self.qps_feasible, "fallback": self.fallback,
+                "chosen_index": self.chosen_index, "shifted_chosen": self.shifted_chosen,
+                "uncovered": self.uncovered, "state_refused": self.state_refused}
+
+
+class ReferenceController:
+    """Algorithm 1 on a ModeSequenceMap (see the module docstring for the exact rules)."""
+
+    def __init__(self, mmap, max_qps: Optional[int] = None, safe_input=None):
+        if max_qps is not None and int(max_qps) < 1:
+            raise ValueError(f"max_qps must be >= 1 (or None for all), got {max_qps}")
+        self.map = mmap
+        self.problem = mmap.problem
+        self.n, self.m, self.N = self.problem.n, self.problem.m, self.problem.N
+        self.max_qps = None if max_qps is None else int(max_qps)
+        self.safe_input = (np.zeros(self.m) if safe_input is None
+                           else np.asarray(safe_input, dtype=float).reshape(self.m))
+        self._qps = {}
+        self.stored_qps = [self._qp(s.z) for s in mmap.sequences]
+        if mmap.sequences:
+            self._D = np.vstack([s.region.A for s in mmap.sequences])
+            self._d = np.concatenate([s.region.b for s in mmap.sequences])
+            counts = [s.region.n_facets for s in mmap.sequences]
+            self._starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+        self.reset()
+
+    def _qp(self, z):
+        z = tuple(int(i) for i in z)
+        if z not in self._qps:
+            self._qps[z] = condense(self.problem, z)
+        return self._qps[z]
+
+    def reset(self):
+        """Forget the previous plan: the next step is a tau = 0 step."""
+        self.plan_z: Optional[tuple] = None
+        self.plan_u: Optional[np.ndarray] = None   # (N, m)
+        self.plan_remaining = 0
+
+    def candidates(self, x) -> list:
+        """Stored indices whose region contains x, in map order."""
+        if not self.map.sequences:
+            return []
+        worst = np.maximum.reduceat(self._D @ x - self._d, self._starts)
+        return [int(k) for k in np.flatnonzero(worst <= MEMBERSHIP_TOL)]
+
+    def step(self, x) -> ControlStep:
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.size != self.n or not np.all(np.isfinite(x)):
+            r = ControlStep(self.safe_input.copy(), None, np.inf, 0, 0, state_refused=True)
+            return self._fallback(r, None)
+        cands = self.candidates(x)
+        r = ControlStep(self.safe_input.copy(), None, np.inf, len(cands), 0, uncovered=not cands)
+        tasks = []                                          # (stored index or -1, qp)
+        shifted = None
+        if self.plan_z is not None:
+            shifted = self.plan_z[1:] + (0,)
+            tasks.append((-1, self._qp(shifted)))
+        limit = self.max_qps if self.max_qps is not None else len(cands) + 1
+        for k in cands:
+            if len(tasks) >= limit:
+                break
+            if shifted is not None and self.map.sequences[k].z == shifted:
+                continue
+            tasks.append((k, self.stored_qps[k]))
+        tasks = tasks[:limit]
+        best = None
+        for k, qp in tasks:
+            sol = solve_condensed(qp, x)
+            r.qps_solved += 1
+            r.qp_indices.append(k)
+            r.qp_costs.append(sol.cost if sol.solved else np.inf)
+            if sol.solved:
+                r.qps_feasible += 1
+                if best is None or sol.cost < best[2]:
+                    best = (k, qp, sol.cost, sol.u)
+        if best is None:
+            return self._fallback(r, x)
+        k, qp, cost, u = best
+        r.u = u[:self.m].copy()
+        r.z, r.cost, r.chosen_index, r.shifted_chosen = qp.z, cost, k, k < 0
+        self.plan_z, self.plan_u, self.plan_remaining = qp.z, u.reshape(self.N, self.m), self.N - 1
+        return r
+
+    def _fallback(self, r: ControlStep, x) -> ControlStep:
+        r.cost, r.chosen_index, r.shifted_chosen = np.inf, -1, False
+        if self.plan_z is not None and self.plan_remaining > 0:
+            self.plan_z = self.plan_z[1:] + (0,)
+            self.plan_u = np.vstack([self.plan_u[1:], np.zeros((1, self.m))])
+            self.plan_remaining -= 1
+            r.u, r.z, r.fallback = self.plan_u[0].copy(), self.plan_z, "shifted_plan"
+            return r
+        self.plan_z, self.plan_u, self.plan_remaining = None, None, 0
+        if x is not None and self.problem.terminal_set.contains(x, TERMINAL_TOL):
+            u = self.problem.K @ x
+            if np.all(np.isfinite(u)):
+                r.u, r.fallback = u, "lqr"
+                return r
+        r.u, r.fallback = self.safe_input.copy(), "safe_default"
+        return r
+
+
+class ExactController:
+    """Exact hybrid MPC (2) with the same step interface: the oracle's z*(x), then its QP."""
+
+    def __init__(self, problem, oracle=None):
+        from .coverage import make_oracle
+
+        self.problem = problem
+        self.oracle = oracle if oracle is not None else make_oracle(problem)
+        self._qps = {}
+
+    def reset(self):
+        pass
+
+    def step(self, x) -> ControlStep:
+        x = np.asarray(x, dtype=float).reshape(-1)
+        m = self.problem.m
+        res = self.oracle(x)
+        if res.z is None:
+            return ControlStep(np.zeros(m), None, np.inf, 0, 0, fallback="safe_default")
+        z = tuple(res.z)
+        if z not in self._qps:
+            self._qps[z] = condense(self.problem, z)
+        sol = solve_condensed(self._qps[z], x)
+        if not sol.solved:
+            return ControlStep(np.zeros(m), None, np.inf, 0, 1, fallback="safe_default")
+        return ControlStep(sol.u[:m].copy(), z, sol.cost, 0, 1, qps_feasible=1)
+
+
+@dataclass
+class ClosedLoop:
+    states: np.ndarray      # (T + 1, n)
+    inputs: np.ndarray      # (T, m)
+    modes: list             # active mode (0-based) at each step
+    steps: list             # ControlStep per step
+    cost: float             # sum of x'Qx + u'Ru over the run (the closed-loop cost)
+    error: str = ""         # why the run stopped early, if it did
+
+
+def run_closed_loop(problem, controller, x0, steps: int) -> ClosedLoop:
+    """The nominal PWA system (1) in closed loop with ``controller.step``."""
+    x = np.asarray(x0, dtype=float).reshape(-1)
+    if x.size != problem.n:
+        raise ValueError(f"x0 has {x.size} entries, the system has state dimension {problem.n}")
+    controller.reset()
+    X, U, modes, log, cost, err = [x], [], [], [], 0.0, ""
+    for _ in range(int(steps)):
+        st = controller.step(x)
+        try:
+            x_next, mode = problem.system.step(x, st.u)
+        except ValueError as e:
+            err = str(e)
+            break
+        cost += float(x @ problem.Q @ x + st.u @ problem.R @ st.u)
+        X.append(x_next)
+        U.append(st.u)
+        modes.append(mode)
+        log.append(st)
+        x = x_next
+    return ClosedLoop(np.array(X), np.array(U).reshape(-1, problem.m), modes, log, cost, err)
