@@ -12,7 +12,7 @@ import pytest
 from modemap import lcm_loop
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMITTED_MAP = ROOT / "maps" / "pendulum.modemap"
+COMMITTED_MAP = Path(os.environ.get("MODEMAP_TEST_PENDULUM_MAP", ROOT / "maps" / "pendulum.modemap"))
 
 
 @pytest.fixture(scope="module")

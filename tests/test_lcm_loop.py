@@ -36,7 +36,7 @@ def programs():
 @pytest.fixture(scope="module")
 def pendulum_map(tmp_path_factory):
     """maps/pendulum.modemap when committed, else the C++ tests' stand-in map (tests/core_maps.py)."""
-    committed = ROOT / "maps" / "pendulum.modemap"
+    committed = Path(os.environ.get("MODEMAP_TEST_PENDULUM_MAP", ROOT / "maps" / "pendulum.modemap"))
     if committed.is_file():
         return str(committed)
     sys.path.insert(0, str(Path(__file__).parent))
