@@ -1,0 +1,134 @@
+"""The Python reference Algorithm 1 on maps/pendulum.modemap: from the 17 states of the paper's
+Fig. 6 it drives the pendulum to the origin at a cost never more than a small margin above exact
+hybrid MPC; the QP order, the budget and every fallback behave as documented."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modemap.controller import ExactController, ReferenceController, run_closed_loop
+from modemap.coverage import EnumerationOracle
+from modemap.map_file import read_map
+from modemap.systems import pendulum
+
+ROOT = Path(__file__).resolve().parents[1]
+PENDULUM_MAP = ROOT / "maps" / "pendulum.modemap"
+STEPS = 300
+#: approximate closed-loop cost <= exact * (1 + COST_MARGIN)
+COST_MARGIN = 1e-3
+
+
+@pytest.fixture(scope="module")
+def mmap():
+    return read_map(PENDULUM_MAP)
+
+
+@pytest.fixture(scope="module")
+def exact_runs(mmap):
+    prob = mmap.problem
+    ex = ExactController(prob, EnumerationOracle(prob))
+    return [run_closed_loop(prob, ex, x0, STEPS) for x0 in pendulum.FIG6_STATES]
+
+
+def test_fig6_states_reach_the_origin_at_no_more_than_exact_cost(mmap, exact_runs):
+    prob = mmap.problem
+    ctl = ReferenceController(mmap)
+    worst = -np.inf
+    for x0, ex in zip(pendulum.FIG6_STATES, exact_runs):
+        run = run_closed_loop(prob, ctl, x0, STEPS)
+        assert not run.error and not ex.error
+        assert all(s.fallback is None for s in run.steps)
+        assert all(not s.uncovered for s in run.steps)
+        assert np.linalg.norm(run.states[-1]) < 1e-3
+        assert run.cost <= ex.cost * (1 + COST_MARGIN), (x0, run.cost, ex.cost)
+        worst = max(worst, run.cost / ex.cost - 1)
+    assert worst <= 1e-9          # with all QPs the map never loses against exact MPC here
+
+
+def test_one_qp_per_step_is_still_stabilizing(mmap):
+    prob = mmap.problem
+    ctl = ReferenceController(mmap, max_qps=1)
+    for x0 in pendulum.FIG6_STATES:
+        run = run_closed_loop(prob, ctl, x0, STEPS)
+        assert not run.error
+        assert all(s.qps_solved == 1 for s in run.steps)
+        assert all(s.shifted_chosen for s in run.steps[1:])      # Theorem 1: the shift is feasible
+        costs = [s.cost for s in run.steps]
+        # the optimal cost of the shifted sequence decreases along the run (Lyapunov function)
+        assert all(b <= a + 1e-7 for a, b in zip(costs, costs[1:]))
+        assert np.linalg.norm(run.states[-1]) < 1e-2
+
+
+def test_qp_order_shifted_first_then_map_order(mmap):
+    ctl = ReferenceController(mmap)
+    x = np.array([0.095, 0.1])
+    first = ctl.step(x)
+    cands = ctl.candidates(x)
+    assert first.n_candidates == len(cands) == 4
+    assert first.qp_indices == cands                            # tau = 0: map order, no shift
+    assert first.cost == min(first.qp_costs)
+    x1, _ = mmap.problem.system.step(x, first.u)
+    second = ctl.step(x1)
+    assert second.qp_indices[0] == -1                           # the shifted sequence first
+    shifted = first.z[1:] + (0,)
+    assert all(mmap.sequences[k].z != shifted for k in second.qp_indices[1:])
+    assert second.qps_solved == len(second.qp_indices)
+    assert ReferenceController(mmap, max_qps=2).step(x).qps_solved == 2
+
+
+def test_fallbacks_in_order(mmap):
+    prob = mmap.problem
+    ctl = ReferenceController(mmap)
+    # tau = 0, outside every region and outside X_g: safe default
+    r = ctl.step(np.array([0.12, 1.0]))
+    assert r.uncovered and r.fallback == "safe_default" and np.array_equal(r.u, [0.0])
+    assert r.z is None and r.cost == np.inf
+    # inside X_g with no plan and no QP allowed to succeed: LQR
+    ctl.reset()
+    x = np.array([0.001, 0.0])
+    assert prob.terminal_set.contains(x)
+    empty = ReferenceController(type(mmap)(prob, [], mmap.metadata))
+    r = empty.step(x)
+    assert r.fallback == "lqr" and np.allclose(r.u, prob.K @ x)
+    # after a valid step, a refused state (NaN) applies the shifted plan's next input
+    ctl.reset()
+    ok = ctl.step(np.array([0.05, 0.2]))
+    r = ctl.step(np.array([np.nan, 0.0]))
+    assert r.state_refused and r.fallback == "shifted_plan"
+    assert r.z == ok.z[1:] + (0,)
+    assert np.allclose(r.u, ctl.plan_u[0])
+    # a disturbance to an infeasible state: the shifted plan again, at most N - 1 times in a row
+    fallbacks = [ctl.step(np.array([0.12, 1.0])).fallback for _ in range(prob.N)]
+    assert fallbacks == ["shifted_plan"] * (prob.N - 2) + ["safe_default"] * 2
+    with pytest.raises(ValueError, match="max_qps"):
+        ReferenceController(mmap, max_qps=0)
+
+
+def test_cpp_core_matches_the_reference(mmap):
+    core = pytest.importorskip("modemap.core")
+    cpp = core.Controller(core.load_map(str(PENDULUM_MAP)), max_qps=0)
+    ref = ReferenceController(mmap)
+    prob = mmap.problem
+    for x0 in pendulum.FIG6_STATES[::4]:
+        cpp.reset()
+        ref.reset()
+        x = x0.copy()
+        for _ in range(60):
+            a, b = ref.step(x), cpp.step(x)
+            assert a.z == b["z"] and a.qp_indices == list(b["qp_indices"])
+            assert np.allclose(a.u, b["u"], atol=1e-6)
+            x, _ = prob.system.step(x, a.u)
+
+
+def test_cli_simulate_json(capsys):
+    import json
+
+    from modemap.cli import main
+
+    assert main(["simulate", str(PENDULUM_MAP), "--x0", "0.095,-0.5", "--steps", "50",
+                 "--max-qps", "2", "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["steps"] == 50 and len(obj["states"]) == 51 and obj["fallbacks"] == {}
+    assert obj["mode_sequences"][0] == [1] * 10
+    assert main(["simulate", str(PENDULUM_MAP), "--x0", "0.1", "--steps", "5"]) == 2
+    assert "has 1 entries" in capsys.readouterr().err
