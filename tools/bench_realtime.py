@@ -38,6 +38,8 @@ def main(argv=None) -> int:
     ap.add_argument("--backend", default="daqp")
     ap.add_argument("--push-every", type=int, default=150, help="steps between pushes (0 = none)")
     ap.add_argument("--push", type=float, default=0.6, help="velocity push, rad/s")
+    ap.add_argument("--rt-priority", type=int, default=0,
+                    help="SCHED_FIFO priority for both programs (root; 0 = normal scheduling)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -52,8 +54,9 @@ def main(argv=None) -> int:
         try:
             r = lcm_loop.run_loop(args.map, x0, steps, pushes, lockstep=False, speed=args.speed,
                                   threads=args.threads, max_qps=args.max_qps, url=url, recorder=rec,
-                                  sim_args=["--period-ms", args.period_ms],
-                                  controller_args=["--period-ms", args.period_ms, "--backend", args.backend])
+                                  sim_args=["--period-ms", args.period_ms, "--rt-priority", args.rt_priority],
+                                  controller_args=["--period-ms", args.period_ms, "--backend", args.backend,
+                                                   "--rt-priority", args.rt_priority])
         finally:
             rec.close()
     log = lcm_loop.decode_events(rec.events)
@@ -65,14 +68,16 @@ def main(argv=None) -> int:
     pct = lambda a, q: float(np.percentile(a, q)) if a.size else None
     out = {
         "steps": sim.get("steps"), "simulated_s": args.seconds, "period_ms": args.period_ms,
-        "speed": args.speed, "threads": args.threads, "max_qps": args.max_qps, "backend": args.backend,
+        "speed": args.speed, "rt_priority": args.rt_priority, "threads": args.threads, "max_qps": args.max_qps, "backend": args.backend,
         "pushes": len(pushes), "map": args.map,
         "step_latency_p50_us": pct(lat, 50), "step_latency_p99_us": pct(lat, 99),
         "step_latency_max_us": float(lat.max()) if lat.size else None,
         "solve_time_p50_us": pct(solve, 50), "solve_time_p99_us": pct(solve, 99),
         "solve_time_max_us": float(solve.max()) if solve.size else None,
         "deadline_misses": int(last.deadline_misses), "periods_skipped": int(last.periods_skipped),
-        "fallbacks": int(last.fallbacks), "outside_map": int(last.outside_map),
+        # Fallbacks while states came (not the safe defaults before the first one, nor the
+        # watchdog's once the simulator has finished).
+        "fallbacks": int(sum(s.source != 0 for s in fresh)), "outside_map": int(last.outside_map),
         "e2e_latency_p50_us": sim.get("e2e_latency_p50_us"), "e2e_latency_p99_us": sim.get("e2e_latency_p99_us"),
         "e2e_latency_max_us": sim.get("e2e_latency_max_us"),
         "commands_missing": sim.get("commands_missing"), "commands_late": sim.get("commands_late"),
@@ -86,7 +91,8 @@ def main(argv=None) -> int:
     f = lambda v: "n/a" if v is None else f"{v:.1f}"
     print(f"pendulum, {out['steps']} steps in real time ({args.seconds:g} s at {1e3 / args.period_ms:g} Hz, "
           f"speed {args.speed:g}), {len(pushes)} pushes, {args.threads} threads, max_qps {args.max_qps}, "
-          f"{args.backend}; {out['machine']}")
+          f"{args.backend}, {'SCHED_FIFO ' + str(args.rt_priority) if args.rt_priority else 'normal scheduling'}; "
+          f"{out['machine']}")
     print("| quantity | p50 | p99 | max |")
     print("|---|---|---|---|")
     print(f"| controller step (state receipt -> command publish), us | {f(out['step_latency_p50_us'])} | "

@@ -4,6 +4,8 @@
 #pragma once
 
 #include <poll.h>
+#include <sched.h>
+#include <sys/mman.h>
 #include <time.h>
 
 #include <algorithm>
@@ -92,6 +94,22 @@ inline int HandleFor(lcm::LCM& lc, std::int64_t timeout_ns) {
     r = poll(&pfd, 1, 0);
   }
   return handled;
+}
+
+// ---------------------------------------------------------------------------------------------
+// --rt-priority: SCHED_FIFO for this thread and the threads it creates afterwards (LCM's receive
+// thread, the controller's workers), and memory locked, as real-time controllers run. Needs root
+// or CAP_SYS_NICE; on failure a warning, and the run goes on at normal priority. The kernel's RT
+// throttling (sched_rt_runtime_us) still leaves the rest of the machine its share.
+inline void EnableRealtime(int priority, const char* prog) {
+  if (priority <= 0) return;
+  sched_param sp{};
+  sp.sched_priority = priority;
+  if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0)
+    std::fprintf(stderr, "%s: warning: SCHED_FIFO priority %d refused (%s); running at normal priority\n",
+                 prog, priority, std::strerror(errno));
+  if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
+    std::fprintf(stderr, "%s: warning: mlockall failed (%s)\n", prog, std::strerror(errno));
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -57,6 +57,7 @@ options:
                            (default: 3 periods)
   --safe-input V,V,...     the safe default input (default: zero)
   --max-steps N            exit after N control steps (default 0 = run until a signal)
+  --rt-priority P          run with SCHED_FIFO priority P (1-99) and locked memory (root); 0 = off
   --lcm-url URL            LCM provider URL (default: LCM's default, or $LCM_DEFAULT_URL)
   --verbose                one line per step on stderr
   --help                   this text
@@ -78,6 +79,7 @@ struct Options {
   std::vector<double> safe_input;
   long max_steps = 0;
   std::string lcm_url;
+  int rt_priority = 0;
   bool verbose = false;
 };
 
@@ -118,6 +120,9 @@ Options ParseOptions(int argc, char** argv) {
       o.safe_input = mp::ParseVector(a.Value(), "--safe-input");
     } else if (name == "--max-steps") {
       o.max_steps = mp::ParseInt(a.Value(), "--max-steps");
+    } else if (name == "--rt-priority") {
+      o.rt_priority = static_cast<int>(mp::ParseInt(a.Value(), "--rt-priority"));
+      if (o.rt_priority < 0 || o.rt_priority > 99) throw mp::UsageError("--rt-priority must be in 0..99");
     } else if (name == "--lcm-url") {
       o.lcm_url = a.Value();
     } else if (name == "--verbose") {
@@ -396,6 +401,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "modemap-controller: error: %s\n", e.what());
     return mp::kExitUsage;
   }
+  mp::EnableRealtime(o.rt_priority, "modemap-controller");
   std::shared_ptr<const modemap::ModeSequenceMap> map;
   std::unique_ptr<modemap::Controller> controller;
   try {

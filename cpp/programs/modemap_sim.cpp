@@ -52,6 +52,7 @@ options:
   --stop-outside          stop when (x, u) leaves every domain (default: flag it and go on)
   --log-csv FILE          write one row per step: step, utime, x, u, mode, flags, latency
   --json                  print a one-line JSON summary on stdout at the end
+  --rt-priority P         run with SCHED_FIFO priority P (1-99) and locked memory (root); 0 = off
   --lcm-url URL           LCM provider URL (default: LCM's default, or $LCM_DEFAULT_URL)
   --quiet                 only errors and the summary on stderr
   --help                  this text
@@ -76,6 +77,7 @@ struct Options {
   std::string log_csv;
   bool json = false;
   std::string lcm_url;
+  int rt_priority = 0;
   bool quiet = false;
 };
 
@@ -125,6 +127,9 @@ Options ParseOptions(int argc, char** argv) {
     } else if (name == "--json") {
       o.json = true;
       a.Skip();
+    } else if (name == "--rt-priority") {
+      o.rt_priority = static_cast<int>(mp::ParseInt(a.Value(), "--rt-priority"));
+      if (o.rt_priority < 0 || o.rt_priority > 99) throw mp::UsageError("--rt-priority must be in 0..99");
     } else if (name == "--lcm-url") {
       o.lcm_url = a.Value();
     } else if (name == "--quiet") {
@@ -470,6 +475,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "modemap-sim: error: %s\n", e.what());
     return mp::kExitUsage;
   }
+  mp::EnableRealtime(o.rt_priority, "modemap-sim");
   std::shared_ptr<const modemap::ModeSequenceMap> map;
   try {
     map = std::make_shared<const modemap::ModeSequenceMap>(modemap::LoadMap(o.map_path));
