@@ -152,7 +152,8 @@ class EnumerationOracle:
 
     def describe(self) -> dict:
         return {"oracle": "enumeration", "sequences": self.n_sequences,
-                "nonempty_sequences": len(self.qps)}
+                "nonempty_sequences": len(self.qps), "setup_time_s": self.setup_time_s,
+                "setup_lps": self.lp_count}
 
 
 def make_oracle(problem, kind="auto", formulation="convex-hull", solver="scip", time_limit=None):
@@ -291,6 +292,7 @@ class BuildStats:
     oracle_time_s: float = 0.0
     filter_lps: int = 0
     filter_time_s: float = 0.0
+    membership_time_s: float = 0.0
     wall_time_s: float = 0.0
 
     def to_json(self) -> dict:
@@ -470,8 +472,10 @@ class MapBuilder:
             while self.samples_done < total_samples:
                 count = min(batch_size, total_samples - self.samples_done)
                 X = self._samples(self.samples_done, count)
+                t_mem = time.perf_counter()
                 covered = self.covered_mask(X)
                 outer = self.filter.outer_rejects(X) & ~covered
+                self.stats.membership_time_s += time.perf_counter() - t_mem
                 dirty: set = set()
                 for j in range(count):
                     x = X[j]
@@ -524,6 +528,7 @@ class MapBuilder:
             "vertices_total": int(sum(verts)),
             **{k: v for k, v in self.stats.to_json().items()},
             "approximation": self.approx_stats.to_json(),
+            "oracle": self.oracle.describe() if hasattr(self.oracle, "describe") else {},
         }
 
     def to_map(self, target_samples: Optional[int] = None) -> ModeSequenceMap:
