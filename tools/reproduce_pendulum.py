@@ -55,6 +55,20 @@ def overlap_on_grid(mmap, oracle, shape):
     return best_map, at_map, best_all, at_all
 
 
+def map_overlap_fine(mmap, shape=(1200, 1000)):
+    """Largest number of map regions containing one state, on a fine grid of cell centres
+    (vectorized membership)."""
+    lo, hi = mmap.problem.sample_box
+    g1 = lo[0] + (np.arange(shape[0]) + 0.5) * (hi[0] - lo[0]) / shape[0]
+    g2 = lo[1] + (np.arange(shape[1]) + 0.5) * (hi[1] - lo[1]) / shape[1]
+    X = np.array(np.meshgrid(g1, g2, indexing="ij")).reshape(2, -1).T
+    count = np.zeros(len(X), dtype=int)
+    for s in mmap.sequences:
+        count += np.all(X @ s.region.A.T <= s.region.b + 1e-9, axis=1)
+    k = int(np.argmax(count))
+    return int(count[k]), X[k]
+
+
 def refine_max(oracle, x, scale, rng, rounds=400):
     """Local random search around the grid's best state for the largest feasible count."""
     best, at = len(oracle.feasible_sequences(x)), x
@@ -122,6 +136,8 @@ def main(argv=None):
                max_feasible_grid_at=aa.tolist(), max_feasible_refined=ba_ref,
                max_feasible_refined_at=aa_ref.tolist(), grid=list(shape))
 
+    bm_fine, am_fine = map_overlap_fine(mmap)
+    res.update(max_overlap_map_fine=bm_fine, max_overlap_map_fine_at=am_fine.tolist())
     deltas = [-1e-3, -1e-4, 1e-4, 1e-3, 2e-3, 5e-3]
     prof = wall_profile(oracle, 0.1, np.linspace(-0.3, 0.3, 61), deltas)
     res["max_feasible_near_wall"] = {str(k): v for k, v in prof.items()}
@@ -188,7 +204,7 @@ def main(argv=None):
     print(f"| selected mode sequences | {res['sequences']} of {res['all_sequences']} "
           f"({res['nonempty_sequences']} nonempty) | 17 of 1024 |")
     print(f"| max selected regions containing one state (grid {shape[0]}x{shape[1]}) | "
-          f"{bm} at {np.round(am, 4).tolist()} | 6 |")
+          f"{bm} at {np.round(am, 4).tolist()}; 1200x1000 grid: {bm_fine} | 6 |")
     print(f"| max feasible sequences at one state (grid; refined) | {ba}; {ba_ref} at "
           f"{np.round(aa_ref, 5).tolist()} | 256-257 |")
     print("| max feasible sequences at x1 = 0.1 + d (over x2) | " +
