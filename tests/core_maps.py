@@ -82,3 +82,44 @@ def write_test_maps(folder) -> dict:
 if __name__ == "__main__":
     import sys
     print(write_test_maps(sys.argv[1] if len(sys.argv) > 1 else "build/test_maps"))
+
+
+ROOT = Path(__file__).resolve().parents[1]
+COMMITTED_PENDULUM_MAP = ROOT / "maps" / "pendulum.modemap"
+
+
+def cached_test_maps() -> dict:
+    """write_test_maps() into build/test_maps/<hash of this file>/, once (the maps are seeded)."""
+    import hashlib
+
+    digest = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:12]
+    folder = ROOT / "build" / "test_maps" / digest
+    names = {"pendulum": folder / "pendulum_test.modemap", "empty": folder / "empty.modemap"}
+    if not all(p.is_file() for p in names.values()):
+        write_test_maps(folder)
+    return names
+
+
+def pendulum_maps() -> list:
+    """The maps the core tests run on: the stand-in, and maps/pendulum.modemap once committed."""
+    out = [cached_test_maps()["pendulum"]]
+    if COMMITTED_PENDULUM_MAP.is_file():
+        out.append(COMMITTED_PENDULUM_MAP)
+    return out
+
+
+def enumeration_map(folder) -> Path:
+    """A map holding every one of the 2^N pendulum mode sequences with the whole sample box as
+    its region: the C++ controller on it with max_qps = all solves the QP of every sequence, i.e.
+    it is exact hybrid MPC (2) by enumeration (the MIQP's optimum is the cheapest feasible QP)."""
+    import itertools
+
+    prob = pendulum.problem()
+    lo, hi = prob.sample_box
+    box = Polytope.from_box(lo - 1.0, hi + 1.0)
+    V = np.array([[a, b] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])])
+    seqs = [StoredSequence(z, box, V) for z in itertools.product((0, 1), repeat=prob.N)]
+    path = Path(folder) / "pendulum_enumeration.modemap"
+    if not path.is_file():
+        write_map(ModeSequenceMap(prob, seqs, {"system": "pendulum", "note": "all sequences"}), path)
+    return path

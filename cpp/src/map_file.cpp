@@ -205,7 +205,7 @@ class Reader {
   }
 
   // Row-major storage into a column-major Eigen matrix. rows/cols < 0: any.
-  Eigen::MatrixXd Matrix(const std::string& what, long rows, long cols) {
+  Eigen::MatrixXd Matrix(const std::string& what, long long rows, long long cols) {
     std::size_t at = pos_;
     std::uint32_t r = U32(what + " dimensions");
     std::uint32_t c = U32(what + " dimensions");
@@ -218,11 +218,11 @@ class Reader {
     return ReadRowMajor(r, c, what);
   }
 
-  Polytope ReadPolytope(const std::string& what, int dim) {
+  Polytope ReadPolytope(const std::string& what, std::uint64_t dim) {
     std::size_t at = pos_;
     std::uint32_t r = U32(what + " dimensions");
     std::uint32_t c = U32(what + " dimensions");
-    if (c != static_cast<std::uint32_t>(dim)) {
+    if (c != dim) {
       Fail(MapError::kDimensions, at,
            what + " is a polytope in R^" + std::to_string(c) + ", expected R^" + std::to_string(dim));
     }
@@ -324,19 +324,8 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
     std::uint32_t v = ReadU32(data + off);
     if (v < 1) Fail(MapError::kDimensions, off, std::string(name) + " = " + std::to_string(v) + ", must be >= 1");
   }
-  // Every mode needs > 8 bytes and every sequence > 4 N bytes: refuse absurd counts before any
-  // allocation (the reads below would report them as truncation anyway).
+  // Counts are not trusted for allocation: every mode needs > 8 bytes, every sequence > 4 N.
   const std::size_t body = size - 4 - kHeaderSize;
-  if (s > body / 8 || static_cast<std::uint64_t>(nseq) * N * 4 > body ||
-      (nseq > 0 && N > body / 4)) {
-    Fail(MapError::kTruncated, 32, "truncated: the header counts (" + std::to_string(s) + " modes, " +
-         std::to_string(nseq) + " sequences of " + std::to_string(N) + " modes) do not fit in " +
-         std::to_string(body) + " bytes");
-  }
-  if (n > (1u << 20) || m > (1u << 20)) {
-    Fail(MapError::kDimensions, n > (1u << 20) ? 24 : 28, "state or input dimension too large");
-  }
-
   ModeSequenceMap map;
   map.n = static_cast<int>(n);
   map.m = static_cast<int>(m);
@@ -346,8 +335,8 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
   if (!JsonChecker(map.metadata_json.data(), map.metadata_json.size()).IsObject()) {
     Fail(MapError::kMetadata, kHeaderSize + 4, "metadata is not a JSON object");
   }
-  const long ln = n, lm = m;
-  map.modes.reserve(s);
+  const long long ln = n, lm = m;
+  map.modes.reserve(std::min<std::size_t>(s, body / 8));
   for (std::uint32_t i = 0; i < s; ++i) {
     const std::string tag = "mode " + std::to_string(i + 1);
     Mode md;
@@ -355,23 +344,24 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
     md.A = rd.Matrix(tag + " A", ln, ln);
     md.B = rd.Matrix(tag + " B", ln, lm);
     md.c = rd.Matrix(tag + " c", ln, 1);
-    md.domain = rd.ReadPolytope(tag + " domain", static_cast<int>(n + m));
+    md.domain = rd.ReadPolytope(tag + " domain", static_cast<std::uint64_t>(n) + m);
     map.modes.push_back(std::move(md));
   }
   map.Q = rd.Matrix("Q", ln, ln);
   map.R = rd.Matrix("R", lm, lm);
   map.P = rd.Matrix("P", ln, ln);
   map.K = rd.Matrix("K", lm, ln);
-  map.terminal_set = rd.ReadPolytope("terminal set", static_cast<int>(n));
-  map.sequences.reserve(nseq);
+  map.terminal_set = rd.ReadPolytope("terminal set", n);
+  map.sequences.reserve(std::min<std::size_t>(nseq, body / (4 * static_cast<std::size_t>(N))));
   for (std::uint32_t k = 0; k < nseq; ++k) {
     const std::string tag = "sequence " + std::to_string(k);
     std::size_t at = rd.pos();
     StoredSequence seq;
+    const std::uint8_t* zp = rd.Take(4ull * N, tag + " modes");  // all N at once, as Python
     seq.modes.resize(N);
     std::uint32_t max_mode = 0;
     for (std::uint32_t t = 0; t < N; ++t) {
-      std::uint32_t z = rd.U32(tag + " modes");
+      std::uint32_t z = ReadU32(zp + 4 * t);
       max_mode = std::max(max_mode, z);
       seq.modes[t] = static_cast<int>(std::min<std::uint32_t>(z, 0x7FFFFFFF));
     }
@@ -379,7 +369,7 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
       Fail(MapError::kModeIndex, at, tag + " uses mode index " + std::to_string(max_mode) +
                                          ", the system has " + std::to_string(s) + " modes");
     }
-    seq.region = rd.ReadPolytope(tag + " region", static_cast<int>(n));
+    seq.region = rd.ReadPolytope(tag + " region", n);
     std::size_t vat = rd.pos();
     seq.vertices = rd.Matrix(tag + " vertices", -1, ln);
     if (seq.vertices.rows() == 0) Fail(MapError::kEmptyPolytope, vat, tag + " region has no vertices");

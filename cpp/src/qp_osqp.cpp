@@ -1,6 +1,10 @@
 // OSQP 0.6.3 backend: min 0.5 u'(2H)u + (2(F x + f))'u  s.t.  -inf <= G u <= w + E x.
 // Set up once (KKT factorized by QDLDL); a solve updates q and u only, warm-started from the
-// previous primal/dual solution, then polished. The returned u is checked by QpWorkspace::Finish.
+// previous primal/dual solution. OSQP's own polish allocates (it builds a reduced KKT system with
+// malloc), so the polish here is ours and allocation-free: the equality QP on the active set that
+// OSQP's duals identify, solved through a Cholesky factor of 2H computed at setup, accepted only
+// if primal and dual feasible. The returned u is checked by QpWorkspace::Finish.
+#include <algorithm>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -75,10 +79,21 @@ class OsqpWorkspace final : public QpWorkspace {
     // so infeasibility needs a much sharper certificate than OSQP's default 1e-4.
     settings.eps_prim_inf = s.osqp_eps_infeasible;
     settings.eps_dual_inf = s.osqp_eps_infeasible;
-    settings.polish = s.osqp_polish ? 1 : 0;
+    settings.polish = 0;  // see Polish()
     settings.warm_start = s.warm_start ? 1 : 0;
     settings.verbose = 0;
     settings.time_limit = 0;
+    // Polish data: 2H = L L', Mt = L^-1 G' (nu x rows), buffers sized for up to nu active rows.
+    Eigen::LLT<Eigen::MatrixXd> llt(2.0 * qp_->H);
+    if (llt.info() != Eigen::Success) throw std::runtime_error("OSQP setup: H is not positive definite");
+    L_ = llt.matrixL();
+    Mt_ = L_.triangularView<Eigen::Lower>().solve(qp_->G.transpose());
+    v_ = Eigen::VectorXd::Zero(nu);
+    up_ = Eigen::VectorXd::Zero(nu);
+    lam_.assign(nu, 0.0);
+    S_.assign(static_cast<std::size_t>(nu) * nu, 0.0);
+    MA_.assign(static_cast<std::size_t>(nu) * nu, 0.0);
+    active_.assign(nu, 0);
     c_int flag = osqp_setup(&work_, &data, &settings);
     if (flag != 0 || !work_) {
       work_ = nullptr;
@@ -109,6 +124,7 @@ class OsqpWorkspace final : public QpWorkspace {
     iterations_ = static_cast<int>(work_->info->iter);
     switch (work_->info->status_val) {
       case OSQP_SOLVED:
+        if (settings_.osqp_polish && Polish()) return Finish(x, up_.data());
         return Finish(x, work_->solution->x);
       case OSQP_PRIMAL_INFEASIBLE:
       case OSQP_PRIMAL_INFEASIBLE_INACCURATE:
@@ -123,7 +139,72 @@ class OsqpWorkspace final : public QpWorkspace {
   }
 
  private:
+  // Equality-constrained QP on the active set {i : slack_i < y_i}: with v = L^-1 q and M = G L^-T,
+  // (M_A M_A') lam = -(b_A + M_A v) and u = -L^-T (v + M_A' lam). True when the result is
+  // dual feasible (lam >= 0) and primal feasible; then up_ holds it.
+  bool Polish() {
+    const int nu = static_cast<int>(v_.size());
+    const int rows = static_cast<int>(rhs_.size());
+    const c_float* y = work_->solution->y;
+    const c_float* u_admm = work_->solution->x;
+    // OSQP's own rule: row i is active at the upper bound when its slack is below its dual.
+    int k = 0;
+    for (int i = 0; i < rows; ++i) {
+      double gi = 0.0;
+      for (int j = 0; j < nu; ++j) gi += qp_->G(i, j) * u_admm[j];
+      if (rhs_[i] - gi < y[i]) {
+        if (k == nu) return false;  // more active rows than variables: degenerate, keep ADMM's
+        active_[k++] = i;
+      }
+    }
+    for (int j = 0; j < nu; ++j) v_[j] = q_[j];
+    L_.triangularView<Eigen::Lower>().solveInPlace(v_);
+    const double tol = 1e-2 * settings_.feasibility_tol;
+    // A few primal-dual active-set corrections when the guess is slightly off.
+    for (int iter = 0; iter < 2 * nu + 2; ++iter) {
+      Eigen::Map<Eigen::MatrixXd> MA(MA_.data(), k, nu);
+      Eigen::Map<Eigen::VectorXd> lam(lam_.data(), k);
+      for (int a = 0; a < k; ++a) {
+        MA.row(a) = Mt_.col(active_[a]).transpose();
+        lam[a] = -(rhs_[active_[a]] + Mt_.col(active_[a]).dot(v_));
+      }
+      up_ = v_;
+      if (k > 0) {
+        Eigen::Map<Eigen::MatrixXd> S(S_.data(), k, k);
+        S.noalias() = MA * MA.transpose();
+        Eigen::LLT<Eigen::Ref<Eigen::MatrixXd>> chol(S);
+        if (chol.info() != Eigen::Success) return false;
+        chol.solveInPlace(lam);
+        int worst = -1;
+        for (int a = 0; a < k; ++a) {
+          if (lam[a] < -1e-10 && (worst < 0 || lam[a] < lam[worst])) worst = a;
+        }
+        if (worst >= 0) {  // dual infeasible: release that row
+          active_[worst] = active_[--k];
+          continue;
+        }
+        up_.noalias() += MA.transpose() * lam;
+      }
+      up_ = -up_;
+      L_.transpose().triangularView<Eigen::Upper>().solveInPlace(up_);
+      int worst = -1;
+      double worst_v = tol;
+      for (int i = 0; i < rows; ++i) {
+        double v = qp_->G.row(i).dot(up_) - rhs_[i];
+        if (v > worst_v) { worst_v = v; worst = i; }
+      }
+      if (worst < 0) return up_.allFinite();
+      if (k == nu) return false;
+      active_[k++] = worst;  // primal infeasible: add the most violated row
+    }
+    return false;
+  }
+
   Csc P_, A_;
+  Eigen::MatrixXd L_, Mt_;
+  Eigen::VectorXd v_, up_;
+  std::vector<double> lam_, S_, MA_;
+  std::vector<int> active_;
   std::vector<c_float> q_, l_, u_bound_;
   OSQPWorkspace* work_ = nullptr;
 };

@@ -125,7 +125,8 @@ TEST(ControllerTest, PreparedStepsDoNotAllocate) {
   PwaModel model(map);
   struct Case { QpBackend backend; int threads; bool polish; };
   for (Case cs : {Case{QpBackend::kDaqp, 1, true}, Case{QpBackend::kDaqp, 2, true},
-                  Case{QpBackend::kOsqp, 1, false}, Case{QpBackend::kOsqp, 2, false}}) {
+                  Case{QpBackend::kOsqp, 1, false}, Case{QpBackend::kOsqp, 1, true},
+                  Case{QpBackend::kOsqp, 2, true}}) {
     ControllerSettings s;
     s.backend = cs.backend;
     s.threads = cs.threads;
@@ -155,23 +156,6 @@ TEST(ControllerTest, PreparedStepsDoNotAllocate) {
   }
 }
 
-TEST(ControllerTest, OsqpPolishAllocates) {
-  // Documented limitation: OSQP 0.6's polish sets up a reduced KKT system with malloc, so the
-  // no-allocation guarantee holds for DAQP (default) and for OSQP without polish.
-  MODEMAP_REQUIRE_MAP(path);
-  auto map = Map();
-  ControllerSettings s;
-  s.backend = QpBackend::kOsqp;
-  s.qp.osqp_polish = true;
-  Controller c(map, s);
-  Eigen::VectorXd x = map->sequences[0].vertices.colwise().mean().transpose();
-  c.Step(x);
-  g_allocations = 0;
-  g_counting = true;
-  c.Step(x);
-  g_counting = false;
-  RecordProperty("osqp_polish_allocations", static_cast<int>(g_allocations.load()));
-}
 #endif
 
 TEST(ControllerTest, ForcedSolverFailureUsesShiftedPlanThenTerminalOrDefault) {

@@ -1,0 +1,160 @@
+"""The C++ controller (modemap.core.Controller) against the Python reference Algorithm 1
+(modemap.controller.ReferenceController) step by step, against exact hybrid MPC on the paper's
+Fig. 6 closed loops, and its fallbacks."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import core_maps  # noqa: E402
+
+core = pytest.importorskip("modemap.core")
+from modemap.map_file import read_map  # noqa: E402
+from modemap.systems import pendulum  # noqa: E402
+
+FIG6_STEPS = 150
+
+
+def _cpp_closed_loop(ctrl, problem, x0, steps):
+    ctrl.reset()
+    x = np.asarray(x0, float)
+    X, log = [x], []
+    for _ in range(steps):
+        r = ctrl.step(x)
+        log.append(r)
+        try:
+            x, _ = problem.system.step(x, r["u"])
+        except ValueError:
+            break
+        X.append(x)
+    return np.array(X), log
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return pendulum.problem()
+
+
+@pytest.mark.parametrize("map_path", core_maps.pendulum_maps(), ids=lambda p: p.name)
+@pytest.mark.parametrize("max_qps", [1, 2, None])
+def test_matches_reference_controller_step_by_step(map_path, max_qps):
+    controller = pytest.importorskip("modemap.controller")
+    py_map = read_map(map_path)
+    ref = controller.ReferenceController(py_map, max_qps=max_qps)
+    cpp = core.Controller(core.load_map(str(map_path)), max_qps=max_qps or 0, threads=2)
+    prob = py_map.problem
+    compared = 0
+    for x0 in pendulum.FIG6_STATES[::2]:
+        ref.reset()
+        cpp.reset()
+        x = np.array(x0, float)
+        for t in range(25):
+            a = ref.step(x)
+            b = cpp.step(x)
+            where = f"x0={x0.tolist()} t={t}"
+            assert b["fallback"] == a.fallback, where
+            assert b["z"] == (tuple(a.z) if a.z is not None else None), where
+            assert b["n_candidates"] == a.n_candidates, where
+            assert b["qps_solved"] == a.qps_solved, where
+            assert b["qp_indices"] == a.qp_indices, where
+            assert b["chosen_index"] == a.chosen_index, where
+            np.testing.assert_allclose(b["u"], a.u, rtol=1e-6, atol=1e-7, err_msg=where)
+            if np.isfinite(a.cost):
+                assert abs(b["cost"] - a.cost) <= 1e-6 * max(1.0, abs(a.cost)), where
+            compared += 1
+            try:
+                x, _ = prob.system.step(x, a.u)
+            except ValueError:
+                break
+    assert compared > 50
+
+
+def test_fig6_closed_loop_matches_exact_hybrid_mpc(problem, tmp_path_factory):
+    """Paper Fig. 6: with all QPs of Z_f(x) solved, Algorithm 1 and the MIQP closed loops are
+    indistinguishable. Exact hybrid MPC here = the C++ controller on the map of all 2^N sequences
+    (enumeration; cross-checked against the Python oracle at the initial states in
+    test_enumeration_is_exact)."""
+    if not core_maps.COMMITTED_PENDULUM_MAP.is_file():
+        pytest.skip("maps/pendulum.modemap not built yet")
+    exact = core.Controller(core.load_map(str(core_maps.enumeration_map(tmp_path_factory.mktemp("enum")))),
+                            max_qps=0, prepare_shifts=False)
+    approx = core.Controller(core.load_map(str(core_maps.COMMITTED_PENDULUM_MAP)), max_qps=0)
+    deviations, losses = [], []
+    for x0 in pendulum.FIG6_STATES:
+        Xa, la = _cpp_closed_loop(approx, problem, x0, FIG6_STEPS)
+        Xe, le = _cpp_closed_loop(exact, problem, x0, FIG6_STEPS)
+        assert len(Xa) == len(Xe) == FIG6_STEPS + 1, f"x0={x0}: a run left the domains"
+        assert all(r["fallback"] is None for r in la), f"x0={x0}: fallback in the approximate loop"
+        assert np.linalg.norm(Xa[-1]) < 0.02 and np.linalg.norm(Xe[-1]) < 0.02
+        deviations.append(float(np.max(np.abs(Xa - Xe))))
+        ca = sum(float(x @ problem.Q @ x + r["u"] @ problem.R @ r["u"]) for x, r in zip(Xa, la))
+        ce = sum(float(x @ problem.Q @ x + r["u"] @ problem.R @ r["u"]) for x, r in zip(Xe, le))
+        losses.append(ca / ce - 1.0)
+    print(f"Fig. 6: max |x_approx - x_exact| per run {np.round(deviations, 4).tolist()}, "
+          f"closed-loop cost loss {np.round(100 * np.array(losses), 3).tolist()} %")
+    identical = sum(d < 1e-6 for d in deviations)
+    assert identical >= 15, deviations          # the paper: "not possible to distinguish"
+    assert max(deviations) < 0.05
+    assert max(losses) < 0.01
+
+
+def test_enumeration_is_exact(problem, tmp_path_factory):
+    controller = pytest.importorskip("modemap.controller")
+    oracle = controller.ExactController(problem)
+    exact = core.Controller(core.load_map(str(core_maps.enumeration_map(tmp_path_factory.mktemp("enum")))),
+                            max_qps=0, prepare_shifts=False)
+    for x0 in pendulum.FIG6_STATES[::4]:
+        a = oracle.step(x0)
+        exact.reset()
+        b = exact.step(x0)
+        assert b["z"] == tuple(a.z)
+        assert abs(b["cost"] - a.cost) <= 1e-6 * a.cost
+
+
+def test_forced_solver_failure_uses_the_shifted_plan():
+    cpp = core.Controller(core.load_map(str(core_maps.cached_test_maps()["pendulum"])))
+    x = pendulum.FIG6_STATES[0]
+    r0 = cpp.step(x)
+    assert r0["fallback"] is None and r0["status"] == "solved"
+    cpp.set_force_solver_failure(True)
+    r1 = cpp.step(x)
+    assert r1["fallback"] == "shifted_plan"
+    assert r1["status"] == "forced_failure" and np.isinf(r1["cost"])
+    assert r1["z"] == r0["z"][1:] + (0,)
+    assert cpp.statistics()["fallback_shifted_plan"] == 1
+
+
+def test_uncovered_state_and_nan_fall_back():
+    path = core_maps.cached_test_maps()["pendulum"]
+    cpp = core.Controller(core.load_map(str(path)), safe_input=np.array([0.5]))
+    r = cpp.step(np.array([0.5, 3.0]))
+    assert r["uncovered"] and r["n_candidates"] == 0 and r["fallback"] == "safe_default"
+    np.testing.assert_array_equal(r["u"], [0.5])
+    cpp.reset()
+    r = cpp.step(np.array([np.nan, 0.0]))
+    assert r["state_refused"] and r["fallback"] == "safe_default"
+    r = cpp.step(np.zeros(3))
+    assert r["state_refused"]
+    # uncovered but inside X_g: the terminal LQR law
+    m = read_map(path)
+    Xg = m.problem.terminal_set
+    for q in np.linspace(-0.1, 0.1, 41):
+        for v in np.linspace(-1, 1, 41):
+            x = np.array([q, v])
+            if Xg.contains(x, 0.0) and not m.candidates(x):
+                cpp.reset()
+                r = cpp.step(x)
+                assert r["fallback"] == "lqr"
+                np.testing.assert_allclose(r["u"], m.problem.K @ x, atol=1e-12)
+                return
+    pytest.fail("no uncovered state inside X_g")
+
+
+def test_empty_map_and_statistics():
+    cpp = core.Controller(core.load_map(str(core_maps.cached_test_maps()["empty"])), threads=2)
+    r = cpp.step(np.array([0.0, 0.0]))
+    assert r["fallback"] == "lqr" and r["uncovered"]
+    s = cpp.statistics()
+    assert s["steps"] == 1 and s["fallback_lqr"] == 1 and s["latency_max"] > 0

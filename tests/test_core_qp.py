@@ -1,0 +1,47 @@
+"""C++ QP solutions equal the Python reference solve (modemap.qp.solve_condensed): DAQP to cost
+relative 1e-6, OSQP (polished) within its tolerance."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+import core_maps  # noqa: E402
+
+core = pytest.importorskip("modemap.core")
+from modemap.condensing import condense  # noqa: E402
+from modemap.map_file import read_map  # noqa: E402
+from modemap.qp import solve_condensed  # noqa: E402
+
+
+@pytest.mark.parametrize("map_path", core_maps.pendulum_maps(), ids=lambda p: p.name)
+def test_qp_costs_match_reference(map_path):
+    py = read_map(map_path)
+    cpp = core.load_map(str(map_path))
+    n_checked = 0
+    for k, s in enumerate(py.sequences[:60]):
+        qp = condense(py.problem, s.z)
+        c = s.vertices.mean(axis=0)
+        points = [c] + [c + 0.95 * (v - c) for v in s.vertices]
+        for x in points:
+            ref = solve_condensed(qp, x)
+            if not ref.solved:
+                continue
+            d = core.solve_qp(cpp, list(s.z), x, "daqp")
+            assert d["status"] == "solved"
+            assert abs(d["cost"] - ref.cost) <= 1e-6 * max(1.0, abs(ref.cost)), (k, x)
+            o = core.solve_qp(cpp, list(s.z), x, "osqp")
+            assert o["status"] == "solved", (k, x, o)
+            assert abs(o["cost"] - ref.cost) <= 1e-4 * max(1.0, abs(ref.cost)), (k, x, o["cost"], ref.cost)
+            assert o["violation"] <= 1e-6
+            n_checked += 1
+    assert n_checked > 20
+
+
+def test_infeasible_state_is_not_solved():
+    path = core_maps.cached_test_maps()["pendulum"]
+    cpp = core.load_map(str(path))
+    for backend in ("daqp", "osqp"):
+        r = core.solve_qp(cpp, list(cpp.sequences[0]), np.array([5.0, 5.0]), backend)
+        assert r["status"] != "solved" and r["u"] is None and np.isinf(r["cost"])
