@@ -54,7 +54,8 @@ def main(argv=None) -> int:
         try:
             r = lcm_loop.run_loop(args.map, x0, steps, pushes, lockstep=False, speed=args.speed,
                                   threads=args.threads, max_qps=args.max_qps, url=url, recorder=rec,
-                                  sim_args=["--period-ms", args.period_ms, "--rt-priority", args.rt_priority],
+                                  sim_args=["--period-ms", args.period_ms, "--rt-priority", args.rt_priority,
+                                            "--max-missing", 0],  # count misses, never stop early
                                   controller_args=["--period-ms", args.period_ms, "--backend", args.backend,
                                                    "--rt-priority", args.rt_priority])
         finally:
