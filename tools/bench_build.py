@@ -50,16 +50,17 @@ def bench_miqp(system, states, seed, time_limit):
     X = np.random.default_rng(seed).uniform(lo, hi, size=(states, prob.n))
     exact = EnumerationOracle(prob) if prob.system.n_modes ** prob.N <= 4096 else None
     rows = []
-    for form in ("convex-hull", "bigm"):
+    for form, solver in (("convex-hull", "bnb"), ("bigm", "bnb"), ("convex-hull", "scip"),
+                         ("bigm", "scip")):
         times, statuses, agree = [], {}, 0
         for x in X:
-            r = solve_miqp(prob, x, formulation=form, time_limit=time_limit)
+            r = solve_miqp(prob, x, formulation=form, solver=solver, time_limit=time_limit)
             times.append(r.solve_time_s)
             statuses[r.status] = statuses.get(r.status, 0) + 1
             if exact is not None:
                 e = exact(x)
                 agree += (e.z == r.z) or (e.z is None and r.z is None)
-        rows.append((form, np.median(times), np.max(times), statuses,
+        rows.append((f"{form}, {solver}", np.median(times), np.max(times), statuses,
                      agree if exact is not None else None))
     return rows
 
@@ -71,7 +72,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--oracle", default="auto", choices=["auto", "miqp", "enumeration"])
     ap.add_argument("--miqp-states", type=int, default=0,
-                    help="also time the MIQP oracle (SCIP, both formulations) at this many states")
+                    help="also time the MIQP oracle (bnb and SCIP, both formulations) at this many states")
     ap.add_argument("--miqp-time-limit", type=float, default=10.0)
     args = ap.parse_args(argv)
 
@@ -100,9 +101,9 @@ def main(argv=None):
     print(f"| sequences, facets total (max) | {s['sequences']}, {s['facets_total']} "
           f"({s['facets_max']}) |")
     if args.miqp_states:
-        print(f"\nMIQP oracle (`solve_miqp`, SCIP through cvxpy, time limit {args.miqp_time_limit:g} s)"
+        print(f"\nMIQP oracle (`solve_miqp`, time limit {args.miqp_time_limit:g} s)"
               f" at {args.miqp_states} random states of the sample box:\n")
-        print("| formulation | median s | max s | statuses | same z as enumeration |\n|---|---|---|---|---|")
+        print("| formulation, solver | median s | max s | statuses | same z as enumeration |\n|---|---|---|---|---|")
         for form, med, mx, st, agree in bench_miqp(args.system, args.miqp_states, args.seed,
                                                    args.miqp_time_limit):
             print(f"| {form} | {med:.3f} | {mx:.3f} | {st} | "

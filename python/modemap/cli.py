@@ -336,9 +336,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--oracle", choices=["auto", "miqp", "enumeration"], default="auto",
                    help="exact hybrid MPC at a sample: MIQP, or enumeration of the s^N condensed "
                         "QPs (auto: enumeration when s^N <= 4096)")
-    s.add_argument("--formulation", choices=["bigm", "convex-hull"], default="convex-hull",
-                   help="MIQP formulation (oracle miqp)")
-    s.add_argument("--solver", choices=["scip", "gurobi"], default="scip", help="MIQP solver")
+    s.add_argument("--formulation", choices=["bigm", "convex-hull"], default=None,
+                   help="MIQP formulation (oracle miqp; default: that of modemap solve)")
+    s.add_argument("--solver", choices=["bnb", "scip", "gurobi"], default=None,
+                   help="MIQP solver (oracle miqp; default: that of modemap solve)")
     s.add_argument("--time-limit", type=float, default=None, metavar="S", help="per MIQP, seconds")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--json", action="store_true", help="print one JSON object (the build summary)")

@@ -193,23 +193,17 @@ class ClosedLoop:
 
 
 def run_closed_loop(problem, controller, x0, steps: int) -> ClosedLoop:
-    """The nominal PWA system (1) in closed loop with ``controller.step``."""
-    x = np.asarray(x0, dtype=float).reshape(-1)
-    if x.size != problem.n:
-        raise ValueError(f"x0 has {x.size} entries, the system has state dimension {problem.n}")
+    """The nominal PWA system (1) in closed loop with ``controller.step`` (reset first), through
+    modemap.simulation.closed_loop."""
+    from .simulation import closed_loop
+
     controller.reset()
-    X, U, modes, log, cost, err = [x], [], [], [], 0.0, ""
-    for _ in range(int(steps)):
+
+    def policy(x):
         st = controller.step(x)
-        try:
-            x_next, mode = problem.system.step(x, st.u)
-        except ValueError as e:
-            err = str(e)
-            break
-        cost += float(x @ problem.Q @ x + st.u @ problem.R @ st.u)
-        X.append(x_next)
-        U.append(st.u)
-        modes.append(mode)
-        log.append(st)
-        x = x_next
-    return ClosedLoop(np.array(X), np.array(U).reshape(-1, problem.m), modes, log, cost, err)
+        return st.u, st
+
+    res = closed_loop(problem, policy, x0, steps)
+    log = res.infos[:res.steps]
+    return ClosedLoop(res.states, res.inputs, list(res.modes), log,
+                      res.stage_cost(problem.Q, problem.R), res.stopped)

@@ -56,9 +56,12 @@ class MiqpOracle:
 
     name = "miqp"
 
-    def __init__(self, problem, formulation="convex-hull", solver="scip", time_limit=None):
-        self.problem, self.formulation, self.solver, self.time_limit = (
-            problem, formulation, solver, time_limit)
+    def __init__(self, problem, formulation=None, solver=None, time_limit=None):
+        from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER
+
+        self.problem, self.time_limit = problem, time_limit
+        self.formulation = formulation or DEFAULT_FORMULATION
+        self.solver = solver or DEFAULT_SOLVER
 
     def __call__(self, x) -> OracleResult:
         from .hybrid_mpc import solve_miqp
@@ -156,7 +159,7 @@ class EnumerationOracle:
                 "setup_lps": self.lp_count}
 
 
-def make_oracle(problem, kind="auto", formulation="convex-hull", solver="scip", time_limit=None):
+def make_oracle(problem, kind="auto", formulation=None, solver=None, time_limit=None):
     """``kind``: "miqp", "enumeration", or "auto" (enumeration when s^N <= ENUMERATION_LIMIT)."""
     if kind == "auto":
         kind = "enumeration" if problem.system.n_modes ** problem.N <= ENUMERATION_LIMIT else "miqp"
