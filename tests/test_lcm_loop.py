@@ -304,3 +304,77 @@ def test_pushes_from_the_push_channel(url, pendulum_map):
     pushed = [s for s in r["log"].states if s.pushed]
     assert len(pushed) == 1 and r["sim"]["pushes"] == 1
     assert abs(pushed[0].x[1] - 0.2) < 0.05   # from rest: the velocity is mostly the push's
+
+
+def test_overruns_are_counted_and_skipped_never_caught_up(url, pendulum_map):
+    """reliability.md 2: every step made 25 ms long (fault injection) against a 10 ms period."""
+    steps = 50
+    r = run_loop(pendulum_map, X0, steps, lockstep=False, speed=1.0, url=url, threads=THREADS,
+                 controller_args=["--inject-step-delay-ms", 25], sim_args=["--max-missing", 0])
+    assert r["controller_rc"] == 0, r["controller_stderr"]
+    fresh = [s for s in r["log"].statuses if s.state_fresh]
+    last = fresh[-1]
+    assert last.deadline_misses == len(fresh)           # each step ended after its deadline
+    assert len(fresh) <= 0.6 * steps                     # ~1 in 2.5 states answered ...
+    assert last.periods_skipped >= 0.3 * steps           # ... the others superseded, counted
+    # Never two steps back to back to catch up: consecutive answers are >= one step apart and
+    # each answers the newest state, skipping those that queued up.
+    gaps = np.diff([s.utime for s in fresh]) * 1e-3
+    assert np.all(gaps >= 20), gaps
+    seqs = [s.state_seq for s in fresh]
+    assert all(b > a for a, b in zip(seqs, seqs[1:])) and seqs[-1] - seqs[0] > len(seqs)
+    assert r["sim"]["commands_missing"] >= 0.4 * steps   # the simulator saw it too
+
+
+def test_fuzzed_state_messages_are_all_accounted_for(url, pendulum_map):
+    """Random corruptions of state messages: the controller survives, and every message is
+    either dropped as undecodable, refused by a named check, answered, or superseded."""
+    t = lcm_loop.lcm_types()
+    rng = np.random.default_rng(0)
+    count = 300
+    argv = ["--map", pendulum_map, "--lcm-url", url, "--threads", THREADS, "--state-timeout-ms", 60000]
+    with lcm_loop.Recorder(url) as rec, lcm_loop.Program("modemap-controller", argv) as ctl:
+        assert rec.wait_for(lambda ev: any(c == STATUS_CHANNEL for _, c, _ in ev), 5.0)
+        for i in range(count):
+            b = bytearray(lcm_loop.encode_state(rng.normal(0, [0.03, 0.3]), seq=100 + i))
+            op = rng.integers(5)
+            if op == 0:                                   # flip 1-4 random bytes
+                for j in rng.integers(0, len(b), rng.integers(1, 5)):
+                    b[j] ^= int(rng.integers(1, 256))
+            elif op == 1:                                 # truncate
+                b = b[: int(rng.integers(0, len(b)))]
+            elif op == 2:                                 # trailing garbage
+                b += bytes(rng.integers(0, 256, int(rng.integers(1, 16)), dtype=np.uint8))
+            elif op == 3:                                 # random array length
+                b[32:36] = int(rng.integers(-2 ** 31, 2 ** 31)).to_bytes(4, "big", signed=True)
+            # op == 4: unchanged
+            rec.publish(STATE_CHANNEL, bytes(b))
+            time.sleep(0.0005)
+        probe_seq = 2 ** 62
+        rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.0, 0.0], seq=probe_seq))
+        probe = {}
+
+        def probed(ev):  # the status of the command answering the probe (fresh or refused)
+            for _, c, d in ev:
+                if c == COMMAND_CHANNEL and "cmd" not in probe:
+                    m = lcm_loop.decode_strict(t.command_t, d)
+                    if m.state_seq == probe_seq:
+                        probe["cmd"] = m
+                elif c == STATUS_CHANNEL and "cmd" in probe:
+                    m = lcm_loop.decode_strict(t.controller_status_t, d)
+                    if m.seq == probe["cmd"].seq:
+                        probe["s"] = m
+            return "s" in probe
+
+        assert rec.wait_for(probed, 5.0), "the controller did not answer after the fuzzing"
+        assert ctl.running()
+        statuses = [lcm_loop.decode_strict(t.controller_status_t, d) for _, c, d in list(rec.events)
+                    if c == STATUS_CHANNEL]
+    s = probe["s"]
+    answered = sum(1 for x in statuses if x.state_fresh and x.seq < s.seq)
+    refused = s.states_stale + s.states_out_of_order + s.states_wrong_size + s.states_nonfinite
+    assert s.bad_messages > 0 and refused > 0 and answered > 0
+    # The probe itself is in the counters if it was refused (a fuzzed seq or utime ahead of it).
+    assert s.bad_messages + refused + answered + s.periods_skipped == count + (not s.state_fresh), \
+        (s.bad_messages, refused, answered, s.periods_skipped)
+    assert ctl.proc.returncode == 0

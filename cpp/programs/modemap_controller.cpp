@@ -57,6 +57,7 @@ options:
                            (default: 3 periods)
   --safe-input V,V,...     the safe default input (default: zero)
   --max-steps N            exit after N control steps (default 0 = run until a signal)
+  --inject-step-delay-ms T fault injection for tests: every step takes T longer (overruns)
   --rt-priority P          run with SCHED_FIFO priority P (1-99) and locked memory (root); 0 = off
   --lcm-url URL            LCM provider URL (default: LCM's default, or $LCM_DEFAULT_URL)
   --verbose                one line per step on stderr
@@ -78,6 +79,7 @@ struct Options {
   double state_timeout_s = 0.0;
   std::vector<double> safe_input;
   long max_steps = 0;
+  double inject_delay_s = 0.0;
   std::string lcm_url;
   int rt_priority = 0;
   bool verbose = false;
@@ -118,6 +120,9 @@ Options ParseOptions(int argc, char** argv) {
       if (!(o.state_timeout_s > 0)) throw mp::UsageError("--state-timeout-ms must be > 0");
     } else if (name == "--safe-input") {
       o.safe_input = mp::ParseVector(a.Value(), "--safe-input");
+    } else if (name == "--inject-step-delay-ms") {
+      o.inject_delay_s = mp::ParseDouble(a.Value(), "--inject-step-delay-ms") * 1e-3;
+      if (o.inject_delay_s < 0) throw mp::UsageError("--inject-step-delay-ms must be >= 0");
     } else if (name == "--max-steps") {
       o.max_steps = mp::ParseInt(a.Value(), "--max-steps");
     } else if (name == "--rt-priority") {
@@ -278,6 +283,7 @@ class ControllerNode {
       if (reset_pending_) controller_->Reset();
       reset_pending_ = false;
       r = &controller_->Step(Eigen::Map<const Eigen::VectorXd>(st.x.data(), n_), st.utime);
+      if (o_.inject_delay_s > 0) mp::SleepUntilNs(mp::SteadyNs() + static_cast<std::int64_t>(o_.inject_delay_s * 1e9));
     } else if (have_state_) {
       r = &controller_->Step(nan_state_, st.utime);
     }
