@@ -70,3 +70,15 @@ def test_demo_pendulum_json_log_and_plot(demo_map, tmp_path, mode):
 def test_plot_log_refuses_a_missing_or_empty_log(tmp_path):
     r = modemap("plot", "log", tmp_path / "nope.lcmlog", "-o", tmp_path / "x.png")
     assert r.returncode == 2 and "does not exist" in r.stderr
+
+
+def test_demo_builds_the_map_when_none_is_committed(monkeypatch, tmp_path):
+    from modemap import demo
+    from modemap.map_file import read_map
+
+    monkeypatch.setattr(lcm_loop, "ROOT", tmp_path)  # no maps/ there
+    path = demo._map_for("pendulum", None, tmp_path / "out", samples=1000)
+    assert path == tmp_path / "out" / "pendulum.modemap"
+    m = read_map(path)
+    assert m.metadata["samples"] == 1000 and len(m.sequences) > 0
+    assert demo._map_for("pendulum", None, tmp_path / "out", samples=1000) == path  # reused
