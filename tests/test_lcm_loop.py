@@ -378,3 +378,25 @@ def test_fuzzed_state_messages_are_all_accounted_for(url, pendulum_map):
     assert s.bad_messages + refused + answered + s.periods_skipped == count + (not s.state_fresh), \
         (s.bad_messages, refused, answered, s.periods_skipped)
     assert ctl.proc.returncode == 0
+
+
+def test_without_root_or_route_the_fix_is_explained(monkeypatch):
+    monkeypatch.delenv("MODEMAP_LCM_URL", raising=False)
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    monkeypatch.setattr(lcm_loop, "_host_has_multicast_route", lambda: False)
+    with pytest.raises(lcm_loop.LcmUnavailable, match="ip route add 224.0.0.0/4 dev lo"):
+        with lcm_loop.lcm_network():
+            pass
+    monkeypatch.setenv("MODEMAP_LCM_URL", "udpm://239.255.76.67:7667?ttl=0")
+    with lcm_loop.lcm_network() as u:
+        assert u == "udpm://239.255.76.67:7667?ttl=0"
+
+
+def test_strict_decoding_in_python():
+    t = lcm_loop.lcm_types()
+    good = lcm_loop.encode_state([0.1, -0.2], seq=3)
+    s = lcm_loop.decode_strict(t.state_t, good)
+    assert (s.seq, s.n, list(s.x)) == (3, 2, [0.1, -0.2])
+    for bad in (good[:-1], good + b"\x00", good[:32] + b"\xff\xff\xff\xfd" + good[36:], b"", b"\x00" * 8):
+        assert lcm_loop.decode_strict(t.state_t, bad) is None
+    assert lcm_loop.decode_strict(t.command_t, good) is None   # fingerprint
