@@ -307,6 +307,11 @@ struct Controller::Impl {
   // are done and no more can be claimed.
   void RunTasks() {
     if (n_tasks == 0) return;
+    if (n_tasks == 1 || workers.empty()) {
+      // One QP (the common case once a plan exists): waking a worker would only add latency.
+      for (int i = 0; i < n_tasks; ++i) RunTask(i);
+      return;
+    }
     done.store(0, std::memory_order_relaxed);
     published_tasks.store(n_tasks, std::memory_order_relaxed);
     ++generation;

@@ -38,7 +38,9 @@ const char* QpStatusMessage(QpStatus status);
 /// QP solver settings; defaults are named constants. Validated by MakeQpWorkspace().
 struct QpSettings {
   static constexpr double kDefaultFeasibilityTol = 1e-6;
-  static constexpr double kDefaultOsqpEps = 1e-6;
+  // Loose on purpose: the polish (an active-set equality QP) makes the answer exact, and OSQP
+  // needs thousands of iterations at 1e-6 on these ill-conditioned QPs (stiff wall modes).
+  static constexpr double kDefaultOsqpEps = 1e-4;
   static constexpr double kDefaultOsqpEpsInfeasible = 1e-9;
   static constexpr int kDefaultOsqpMaxIter = 10000;
   static constexpr bool kDefaultOsqpPolish = true;
