@@ -88,8 +88,10 @@ def cmd_demo(args) -> int:
               f"{'lockstep' if args.lockstep else f'real time x{args.speed:g}'}", file=sys.stderr)
     t0 = time.monotonic()
     try:
+        rt = ["--rt-priority", args.rt_priority] if args.rt_priority else []
         r = lcm_loop.run_loop(str(map_path), x0, steps, pushes, lockstep=args.lockstep, speed=args.speed,
-                     threads=args.threads, max_qps=args.max_qps, log_path=log_path)
+                              threads=args.threads, max_qps=args.max_qps, log_path=log_path,
+                              sim_args=rt, controller_args=rt)
     except lcm_loop.LcmUnavailable as e:
         print(f"modemap: error: {e}", file=sys.stderr)
         return 2
@@ -172,6 +174,8 @@ def register(sub) -> None:
     s.add_argument("--no-push", action="store_true", help="no push")
     s.add_argument("--threads", type=int, default=2, help="controller threads (default 2)")
     s.add_argument("--max-qps", type=int, default=0, help="QPs per step, 0 = all (default)")
+    s.add_argument("--rt-priority", type=int, default=0,
+                   help="run both programs with SCHED_FIFO at this priority (root; default 0 = off)")
     s.add_argument("--tol", type=float, default=SUCCESS_NORM,
                    help=f"success: final distance to the origin at most this (default {SUCCESS_NORM})")
     s.add_argument("--out-dir", default=str(lcm_loop.ROOT / "build" / "demo"),
