@@ -82,9 +82,11 @@ def last_status(log):
 
 
 # ---------------------------------------------------------------------------------------------
-def test_lockstep_over_lcm_gives_the_in_process_commands(url, pendulum_map):
+def test_lockstep_over_lcm_gives_the_in_process_commands(url, pendulum_map, tmp_path):
     steps = 80
-    r = run_loop(pendulum_map, X0, steps, [PUSH], lockstep=True, url=url, threads=THREADS)
+    csv = tmp_path / "sim.csv"
+    r = run_loop(pendulum_map, X0, steps, [PUSH], lockstep=True, url=url, threads=THREADS,
+                 sim_args=["--log-csv", csv])
     assert r["sim_rc"] in (0, 1), r["sim_stderr"]
     assert r["controller_rc"] == 0, r["controller_stderr"]
     assert r["sim"]["steps"] == steps and r["sim"]["commands_missing"] == 0
@@ -98,6 +100,12 @@ def test_lockstep_over_lcm_gives_the_in_process_commands(url, pendulum_map):
     np.testing.assert_array_equal(X, X_ref)
     np.testing.assert_array_equal(U, U_ref)
     assert states[PUSH[0]].pushed and not states[PUSH[0] - 1].pushed
+    # The simulator's CSV holds the same trajectory, to the last digit (%.17g).
+    rows = np.genfromtxt(csv, delimiter=",", names=True, dtype=None, encoding=None)
+    assert len(rows) == steps and list(rows["step"]) == list(range(steps))
+    np.testing.assert_array_equal(np.c_[rows["x0"], rows["x1"]], X_ref)
+    np.testing.assert_array_equal(rows["u0"], U_ref[:, 0])
+    assert set(rows["command"]) == {"received"} and rows["pushed"][PUSH[0]] == 1
 
 
 def test_malformed_messages_are_counted_and_dropped(url, pendulum_map):
