@@ -107,6 +107,8 @@ def cmd_build(args):
     prob = load_problem(args.system)
     if args.samples < 0:
         raise UsageError(f"--samples must be >= 0, got {args.samples}")
+    if args.workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {args.workers}")
     oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, args.time_limit)
     resume = None
     if args.resume:
@@ -119,7 +121,7 @@ def cmd_build(args):
     try:
         b = build_map(prob, args.samples, seed=args.seed, oracle=oracle,
                       progress=not args.no_progress and sys.stderr.isatty(),
-                      checkpoint=args.output, resume_from=resume)
+                      checkpoint=args.output, resume_from=resume, workers=args.workers)
     except KeyboardInterrupt:
         print(f"modemap: interrupted; {args.output} holds the map of the samples processed so far "
               f"(continue with --resume)", file=sys.stderr)
@@ -319,8 +321,10 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("solve", help="exact hybrid MPC (MIQP, problem (2)) at one state")
     s.add_argument("system", help="built-in name or a Python file defining problem()")
     s.add_argument("--x0", required=True, help="initial state, comma separated")
-    s.add_argument("--formulation", choices=["bigm", "convex-hull"], default="convex-hull")
-    s.add_argument("--solver", choices=["scip", "gurobi"], default="scip")
+    s.add_argument("--formulation", choices=["bigm", "convex-hull"], default="convex-hull",
+                   help="MIQP formulation (default: convex-hull, the tighter relaxation)")
+    s.add_argument("--solver", choices=["bnb", "scip", "gurobi"], default="bnb",
+                   help="bnb: modemap's branch and bound (default); scip, gurobi: through cvxpy")
     s.add_argument("--time-limit", type=float, default=None, metavar="S", help="seconds")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_solve)
@@ -341,6 +345,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--solver", choices=["bnb", "scip", "gurobi"], default=None,
                    help="MIQP solver (oracle miqp; default: that of modemap solve)")
     s.add_argument("--time-limit", type=float, default=None, metavar="S", help="per MIQP, seconds")
+    s.add_argument("--workers", type=int, default=1,
+                   help="processes solving the MIQPs of the coming samples ahead of the loop "
+                        "(oracle miqp; same map as 1 worker)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.add_argument("--json", action="store_true", help="print one JSON object (the build summary)")
     s.set_defaults(func=cmd_build)

@@ -367,6 +367,20 @@ def _solve_bnb(problem, data: MiqpData, x0, time_limit, rel_gap=1e-7, abs_gap=1e
     return best_z, best_cost, nodes, timed_out, time.perf_counter() - t_start
 
 
+def fixed_sequence_objective(problem, z, x0, formulation: str = DEFAULT_FORMULATION) -> float:
+    """Objective of the MIQP formulation with its binaries fixed to the mode sequence z (0-based).
+
+    An independent check of condensing: it must equal the condensed QP (4)'s optimal cost.
+    Returns inf when the sequence is infeasible from x0.
+    """
+    data = formulate(problem, formulation)
+    relax = _Relaxation(data, np.asarray(x0, dtype=float))
+    fixed = {int(data.binary[t, i]): (1.0 if i == zt else 0.0)
+             for t, zt in enumerate(z) for i in range(data.binary.shape[1])}
+    status, value, _ = relax.solve(fixed, 60.0)
+    return value if status == "solved" else np.inf
+
+
 # cvxpy backends ------------------------------------------------------------------------------
 def _solve_cvxpy(data: MiqpData, x0, solver, time_limit, verbose):
     import cvxpy as cp

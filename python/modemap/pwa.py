@@ -45,7 +45,7 @@ def _describe_row(row: np.ndarray, rhs: float, n: int) -> str:
         if abs(a) > 1e-12:
             var = f"x{j + 1}" if j < n else f"u{j - n + 1}"
             terms.append(f"{a:+.4g}*{var}")
-    return (" ".join(terms) or "0") + f" <= {rhs:.4g}"
+    return (" ".join(terms) or "0") + f" <= {rhs + 0.0:.4g}"
 
 
 @dataclass
@@ -120,8 +120,11 @@ class PwaSystem:
             if not r > tol:
                 raise IllPosedSystemError(
                     f"mode {i} ({md.name}): domain D_{i} is empty or has no interior")
-            if r >= 1e6 - 1:
-                raise IllPosedSystemError(f"mode {i} ({md.name}): domain D_{i} is unbounded")
+            lo, hi = md.domain.bounding_box()
+            if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+                k = int(np.where(~(np.isfinite(lo) & np.isfinite(hi)))[0][0])
+                var = f"x{k + 1}" if k < n else f"u{k - n + 1}"
+                raise IllPosedSystemError(f"mode {i} ({md.name}): domain D_{i} is unbounded in {var}")
         m1 = self.modes[0]
         if np.any(np.abs(m1.c) > 1e-12):
             raise IllPosedSystemError(f"mode 1: c_1 must be 0 (the origin is its equilibrium), "
