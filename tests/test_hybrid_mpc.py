@@ -45,8 +45,8 @@ def test_fixed_optimal_sequence_condensed_qp_gives_the_miqp_cost(pendulum, fig6_
 def test_exact_closed_loop_converges_with_decreasing_cost(pendulum):
     policy = exact_mpc_policy(pendulum)
     for x0 in (pendulum_mod.FIG6_STATES[0], pendulum_mod.FIG6_STATES[-1]):
-        res = closed_loop(pendulum, policy, x0, steps=100)
-        assert res.stopped == "" and res.steps == 100
+        res = closed_loop(pendulum, policy, x0, steps=150)
+        assert res.stopped == "" and res.steps == 150
         V = np.array([info["cost"] for info in res.infos])
         # Theorem 1: V(x_{t+1}) <= V(x_t) - |x_t|_Q^2 - |u_t|_R^2
         decrease = V[:-1] - V[1:]
