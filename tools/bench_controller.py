@@ -59,6 +59,20 @@ def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0)
     return np.array(times), float(np.mean(qps)), fallbacks, cost
 
 
+def run_fresh(core, cmap, states, backend, threads, max_qps, repeats=5):
+    """tau = 0 steps (reset before each): every candidate of Z_f(x), no shifted sequence."""
+    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend)
+    times, qps, fallbacks = [], [], 0
+    for _ in range(repeats):
+        for x in states:
+            ctrl.reset()
+            r = ctrl.step(x)
+            times.append(r["total_time"])
+            qps.append(r["qps_solved"])
+            fallbacks += r["fallback"] is not None
+    return np.array(times), float(np.mean(qps)), fallbacks
+
+
 def run_python(mmap_py, prob, x0s, steps, max_qps):
     from modemap.controller import ReferenceController
 
@@ -102,6 +116,7 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=100, help="closed-loop steps per initial state")
     ap.add_argument("--random-states", type=int, default=33)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fresh-states", type=int, default=400, help="random covered states for tau = 0 steps")
     ap.add_argument("--python-steps", type=int, default=20, help="steps per state for the Python reference")
     ap.add_argument("--miqp-states", type=int, default=3, help="states for the exact MIQP (0 = skip)")
     ap.add_argument("--miqp-time-limit", type=float, default=60.0)
@@ -131,6 +146,15 @@ def main(argv=None):
                 rows.append(dict(controller=f"C++ {backend}", threads=threads,
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
                                  closed_loop_cost=cost, **stats(t)))
+    # tau = 0 steps at random covered states: several candidate QPs per step
+    fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1)[17:]
+    for backend in ("daqp", "osqp"):
+        for threads in (1, 2):
+            for max_qps in (1, 2, 5, 0):
+                t, q, fb = run_fresh(core, cmap, fresh, backend, threads, max_qps)
+                rows.append(dict(controller=f"C++ {backend}, tau = 0 steps", threads=threads,
+                                 max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
+                                 closed_loop_cost=None, **stats(t)))
     if args.paced:
         for threads in (1, 2):
             t, q, fb, cost = run_cpp(core, cmap, prob, x0s[:17], 30, "daqp", threads, 0, period=0.01)

@@ -346,7 +346,7 @@ class ControllerNode {
       if (!status_.reason.empty()) status_.reason += "; ";
       status_.reason += "safe default";
     }
-    status_.cost = (r && source <= 1) ? r->cost : NAN;
+    status_.cost = (r && source == 0) ? r->cost : NAN;
     status_.sequence.clear();
     if (r) status_.sequence.assign(r->sequence.begin(), r->sequence.end());
     status_.horizon = static_cast<int>(status_.sequence.size());

@@ -122,10 +122,13 @@ PYBIND11_MODULE(core, mod) {
       }, py::arg("map"), py::arg("z"), "Condensed QP (4) of 0-based mode sequence z, as numpy arrays.");
 
   mod.def("solve_qp", [](const MapPtr& mp, const std::vector<int>& z, const Eigen::VectorXd& x,
-                         const std::string& backend, bool polish, double eps) {
+                         const std::string& backend, bool polish, double eps, double eps_infeasible,
+                         int max_iter) {
         QpSettings s;
         s.osqp_polish = polish;
         s.osqp_eps = eps;
+        s.osqp_eps_infeasible = eps_infeasible;
+        s.osqp_max_iter = max_iter;
         auto ws = MakeQpWorkspace(ParseQpBackend(backend), std::make_shared<CondensedQp>(Condense(*mp, z)), s);
         if (x.size() != mp->n || !x.allFinite()) throw std::invalid_argument("x must be finite of size n");
         QpStatus st = ws->Solve(x);
@@ -138,6 +141,8 @@ PYBIND11_MODULE(core, mod) {
         return d;
       }, py::arg("map"), py::arg("z"), py::arg("x"), py::arg("backend") = "daqp",
       py::arg("polish") = QpSettings::kDefaultOsqpPolish, py::arg("eps") = QpSettings::kDefaultOsqpEps,
+      py::arg("eps_infeasible") = QpSettings::kDefaultOsqpEpsInfeasible,
+      py::arg("max_iter") = QpSettings::kDefaultOsqpMaxIter,
       "One condensed QP solved from scratch (testing helper).");
 
   py::class_<PwaModel>(mod, "PwaModel", "The PWA system of a map, for simulation")
@@ -157,7 +162,7 @@ PYBIND11_MODULE(core, mod) {
       .def(py::init([](const MapPtr& mp, int max_qps, int threads, const std::string& backend,
                        double time_budget, bool prepare_shifts, int shifted_cache_size,
                        py::object safe_input, double osqp_eps, bool osqp_polish,
-                       double feasibility_tol) {
+                       double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter) {
              ControllerSettings s;
              s.max_qps = max_qps;
              s.threads = threads;
@@ -169,6 +174,8 @@ PYBIND11_MODULE(core, mod) {
              s.qp.osqp_eps = osqp_eps;
              s.qp.osqp_polish = osqp_polish;
              s.qp.feasibility_tol = feasibility_tol;
+             s.qp.osqp_eps_infeasible = osqp_eps_infeasible;
+             s.qp.osqp_max_iter = osqp_max_iter;
              py::gil_scoped_release release;
              return std::make_unique<Controller>(mp, s);
            }),
@@ -178,7 +185,9 @@ PYBIND11_MODULE(core, mod) {
            py::arg("shifted_cache_size") = ControllerSettings::kDefaultShiftedCacheSize,
            py::arg("safe_input") = py::none(), py::arg("osqp_eps") = QpSettings::kDefaultOsqpEps,
            py::arg("osqp_polish") = QpSettings::kDefaultOsqpPolish,
-           py::arg("feasibility_tol") = QpSettings::kDefaultFeasibilityTol)
+           py::arg("feasibility_tol") = QpSettings::kDefaultFeasibilityTol,
+           py::arg("osqp_eps_infeasible") = QpSettings::kDefaultOsqpEpsInfeasible,
+           py::arg("osqp_max_iter") = QpSettings::kDefaultOsqpMaxIter)
       .def("step", [](Controller& c, py::array_t<double, py::array::c_style | py::array::forcecast> x,
                       std::int64_t utime) {
              auto buf = x.request();

@@ -76,7 +76,8 @@ class OsqpWorkspace final : public QpWorkspace {
     settings.eps_rel = s.osqp_eps;
     settings.max_iter = s.osqp_max_iter;
     // The regions' vertices lie on the boundary of X_f^z: nearly infeasible QPs are the rule,
-    // so infeasibility needs a much sharper certificate than OSQP's default 1e-4.
+    // so infeasibility needs a sharper certificate than OSQP's default 1e-4 (1e-6: no false
+    // verdict in tests/, and far fewer iterations on truly infeasible QPs than 1e-9).
     settings.eps_prim_inf = s.osqp_eps_infeasible;
     settings.eps_dual_inf = s.osqp_eps_infeasible;
     settings.polish = 0;  // see Polish()

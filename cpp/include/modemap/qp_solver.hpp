@@ -41,7 +41,7 @@ struct QpSettings {
   // Loose on purpose: the polish (an active-set equality QP) makes the answer exact, and OSQP
   // needs thousands of iterations at 1e-6 on these ill-conditioned QPs (stiff wall modes).
   static constexpr double kDefaultOsqpEps = 1e-4;
-  static constexpr double kDefaultOsqpEpsInfeasible = 1e-9;
+  static constexpr double kDefaultOsqpEpsInfeasible = 1e-6;
   static constexpr int kDefaultOsqpMaxIter = 10000;
   static constexpr bool kDefaultOsqpPolish = true;
   static constexpr int kDefaultDaqpIterLimit = 1000;
