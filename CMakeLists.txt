@@ -66,6 +66,23 @@ if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cpp/programs/CMakeLists.txt)
   add_subdirectory(cpp/programs)
 endif()
 
+# find_package(modemap) for outside consumers: the static core, its headers and the two static
+# solver libraries it links (tests/cpp/consumer checks it). Not part of the Python wheel.
+if(NOT DEFINED SKBUILD)
+  include(CMakePackageConfigHelpers)
+  set_target_properties(modemap_core PROPERTIES EXPORT_NAME core)
+  install(TARGETS modemap_core EXPORT modemapTargets ARCHIVE DESTINATION lib)
+  install(DIRECTORY cpp/include/modemap DESTINATION include)
+  install(FILES "${MODEMAP_OSQP_LIB}" "${MODEMAP_DAQP_LIB}" DESTINATION lib/modemap)
+  install(EXPORT modemapTargets NAMESPACE modemap:: DESTINATION lib/cmake/modemap)
+  configure_package_config_file(cmake/modemapConfig.cmake.in
+    "${CMAKE_CURRENT_BINARY_DIR}/modemapConfig.cmake" INSTALL_DESTINATION lib/cmake/modemap)
+  write_basic_package_version_file("${CMAKE_CURRENT_BINARY_DIR}/modemapConfigVersion.cmake"
+    COMPATIBILITY SameMinorVersion)
+  install(FILES "${CMAKE_CURRENT_BINARY_DIR}/modemapConfig.cmake"
+                "${CMAKE_CURRENT_BINARY_DIR}/modemapConfigVersion.cmake" DESTINATION lib/cmake/modemap)
+endif()
+
 if(MODEMAP_BUILD_TESTS)
   find_package(GTest REQUIRED)
   enable_testing()

@@ -32,3 +32,24 @@ def test_cpp_tests_pass_under_ctest():
     print(run.stdout[-4000:])
     assert run.returncode == 0, run.stdout[-8000:] + run.stderr[-2000:]
     assert "100% tests passed" in run.stdout
+
+
+def test_installed_package_is_found_by_an_outside_project(tmp_path):
+    """cmake --install, then tests/cpp/consumer (find_package(modemap), modemap::core) builds,
+    links and runs one controller step."""
+    if not (BUILD / "CMakeCache.txt").is_file():
+        pytest.skip("needs the ctest build of test_cpp_tests_pass_under_ctest")
+    prefix = tmp_path / "install"
+    inst = subprocess.run(["cmake", "--install", str(BUILD), "--prefix", str(prefix)],
+                          capture_output=True, text=True)
+    assert inst.returncode == 0, inst.stdout[-2000:] + inst.stderr[-2000:]
+    build = tmp_path / "consumer"
+    cfg = subprocess.run(["cmake", "-S", str(ROOT / "tests" / "cpp" / "consumer"), "-B", str(build),
+                          f"-DCMAKE_PREFIX_PATH={prefix}", "-DCMAKE_BUILD_TYPE=Release"],
+                         capture_output=True, text=True)
+    assert cfg.returncode == 0, cfg.stdout[-2000:] + cfg.stderr[-2000:]
+    b = subprocess.run(["cmake", "--build", str(build)], capture_output=True, text=True)
+    assert b.returncode == 0, b.stdout[-3000:] + b.stderr[-2000:]
+    run = subprocess.run([str(build / "consumer"), str(core_maps.cached_test_maps()["pendulum"])],
+                         capture_output=True, text=True)
+    assert run.returncode == 0 and "fallback none" in run.stdout, run.stdout + run.stderr
