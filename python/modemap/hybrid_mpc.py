@@ -141,6 +141,13 @@ def _domain_boxes(problem):
     return cache
 
 
+def _sqrt_psd(M):
+    """L with L'L = M for a symmetric PSD M (rows of zero eigenvalues dropped)."""
+    w, V = np.linalg.eigh(0.5 * (M + M.T))
+    keep = w > 1e-12 * max(1.0, float(w.max()))
+    return (V[:, keep] * np.sqrt(w[keep])).T
+
+
 def _interval_max(row, lo, hi):
     """max row'v over the box lo <= v <= hi."""
     return float(np.sum(np.maximum(row * lo, row * hi)))
@@ -363,8 +370,7 @@ def _solve_bnb(problem, data: MiqpData, x0, time_limit, rel_gap=1e-7, abs_gap=1e
             for k in range(s):
                 child[int(data.binary[t, k])] = 1.0 if k == i else 0.0
             stack.append((child, bound))
-    _solve_bnb.last_failed = failed_relaxations
-    return best_z, best_cost, nodes, timed_out, time.perf_counter() - t_start
+    return best_z, best_cost, nodes, timed_out, time.perf_counter() - t_start, failed_relaxations
 
 
 def fixed_sequence_objective(problem, z, x0, formulation: str = DEFAULT_FORMULATION) -> float:
@@ -397,10 +403,7 @@ def _solve_cvxpy(data: MiqpData, x0, solver, time_limit, verbose):
     cons = [data.A_eq @ v == data.b_eq + data.B_eq @ x0, data.A_in @ v <= data.b_in]
     fl, fh = np.isfinite(data.lower), np.isfinite(data.upper)
     cons += [v[np.where(fl)[0]] >= data.lower[fl], v[np.where(fh)[0]] <= data.upper[fh]]
-    H = data.H.toarray()
-    w, V = np.linalg.eigh(0.5 * (H + H.T))
-    keep = w > 1e-12 * max(1.0, w.max())
-    L = (V[:, keep] * np.sqrt(w[keep])).T
+    L = _sqrt_psd(data.H.toarray())
     prob = cp.Problem(cp.Minimize(cp.sum_squares(L @ v) + 2 * data.q @ v + data.r), cons)
     if solver == "scip":
         params = {"display/verblevel": 4 if verbose else 0}
@@ -455,9 +458,10 @@ def solve_miqp(problem, x0, formulation: str = DEFAULT_FORMULATION, solver: str 
     data = formulate(problem, formulation)
     t0 = time.perf_counter()
     nodes = 0
+    failed = 0
     try:
         if solver == "bnb":
-            z, solver_cost, nodes, timed_out, _ = _solve_bnb(problem, data, x0, time_limit)
+            z, solver_cost, nodes, timed_out, _, failed = _solve_bnb(problem, data, x0, time_limit)
             if z is None:
                 status = "time_limit" if timed_out else "infeasible"
             else:
@@ -482,5 +486,8 @@ def solve_miqp(problem, x0, formulation: str = DEFAULT_FORMULATION, solver: str 
                           f"the solver's mode sequence {[i + 1 for i in z]} is infeasible as a QP "
                           f"({sol.status})", formulation, solver, solver_cost, nodes)
     msg = "time limit reached; best incumbent returned" if status == "time_limit" else ""
+    if failed:
+        msg += (("; " if msg else "") + f"{failed} QP relaxation(s) could not be solved; their "
+                "subtrees were searched without a bound")
     return MiqpResult(status, sol.cost, z, sol.u.reshape(problem.N, problem.m), qp.trajectory(sol.u, x0),
                       elapsed, msg, formulation, solver, solver_cost, nodes)
