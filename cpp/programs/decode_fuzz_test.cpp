@@ -1,0 +1,120 @@
+// Strict LCM decoding (lcm_util.hpp, reliability.md item 8): each kind of malformed message gets
+// its error, and 100000 seeded random corruptions of each message type decode or are refused
+// without a crash, a huge allocation or an inconsistent array (run under MODEMAP_SANITIZE too).
+#include <cstdio>
+#include <random>
+#include <vector>
+
+#include "lcm_util.hpp"
+#include "modemap/command_t.hpp"
+#include "modemap/push_t.hpp"
+#include "modemap/state_t.hpp"
+
+namespace mp = modemap_programs;
+
+namespace {
+
+int failures = 0;
+#define EXPECT(cond)                                                       \
+  do {                                                                     \
+    if (!(cond)) {                                                         \
+      std::fprintf(stderr, "%s:%d: expected %s\n", __FILE__, __LINE__, #cond); \
+      ++failures;                                                          \
+    }                                                                      \
+  } while (0)
+
+template <typename Msg>
+std::vector<std::uint8_t> Encode(const Msg& m) {
+  std::vector<std::uint8_t> b(m.getEncodedSize());
+  m.encode(b.data(), 0, static_cast<int>(b.size()));
+  return b;
+}
+
+void PutI32(std::vector<std::uint8_t>* b, int at, std::int32_t v) {
+  auto u = static_cast<std::uint32_t>(v);
+  for (int i = 0; i < 4; ++i) (*b)[at + i] = static_cast<std::uint8_t>(u >> (24 - 8 * i));
+}
+
+// Length field offsets used by the programs.
+constexpr int kStateLen = 32, kCommandLen = 40, kPushLen = 24;
+
+template <typename Msg>
+void Fuzz(const std::vector<std::uint8_t>& good, int length_offset, std::mt19937* rng) {
+  for (int it = 0; it < 100000; ++it) {
+    std::vector<std::uint8_t> b = good;
+    switch ((*rng)() % 5) {
+      case 0:
+        for (int j = 0, k = 1 + (*rng)() % 4; j < k; ++j) b[(*rng)() % b.size()] ^= 1 + (*rng)() % 255;
+        break;
+      case 1: b.resize((*rng)() % b.size()); break;
+      case 2:
+        for (int j = 0, k = 1 + (*rng)() % 16; j < k; ++j) b.push_back(static_cast<std::uint8_t>((*rng)()));
+        break;
+      case 3: PutI32(&b, length_offset, static_cast<std::int32_t>((*rng)())); break;
+      default:
+        b.resize((*rng)() % 200);
+        for (auto& c : b) c = static_cast<std::uint8_t>((*rng)());
+    }
+    Msg out;
+    if (mp::DecodeStrict(b.data(), static_cast<int>(b.size()), length_offset, 8, &out) == mp::DecodeError::kOk)
+      EXPECT(static_cast<int>(out.getEncodedSize()) == static_cast<int>(b.size()));
+  }
+}
+
+}  // namespace
+
+int main() {
+  modemap::state_t s;
+  s.utime = 1;
+  s.seq = 2;
+  s.step = 2;
+  s.n = 2;
+  s.x = {0.1, -0.2};
+  s.mode = 0;
+  s.outside = false;
+  s.pushed = false;
+  const auto good = Encode(s);
+  modemap::state_t out;
+  auto dec = [&](std::vector<std::uint8_t> b) {
+    return mp::DecodeStrict(b.data(), static_cast<int>(b.size()), kStateLen, 8, &out);
+  };
+  EXPECT(dec(good) == mp::DecodeError::kOk && out.n == 2 && out.x.size() == 2 && out.x[1] == -0.2);
+  EXPECT(dec({good.begin(), good.begin() + 5}) == mp::DecodeError::kTooShort);
+  auto b = good;
+  b[0] ^= 1;
+  EXPECT(dec(b) == mp::DecodeError::kFingerprint);
+  EXPECT(dec({good.begin(), good.end() - 1}) == mp::DecodeError::kTruncated);
+  b = good;
+  b.push_back(0);
+  EXPECT(dec(b) == mp::DecodeError::kTrailingBytes);
+  b = good;
+  PutI32(&b, kStateLen, -3);
+  EXPECT(dec(b) == mp::DecodeError::kBadLength);
+  PutI32(&b, kStateLen, 1 << 30);
+  EXPECT(dec(b) == mp::DecodeError::kBadLength);
+  PutI32(&b, kStateLen, 3);  // claims more doubles than the bytes hold
+  EXPECT(dec(b) == mp::DecodeError::kTruncated);
+  modemap::command_t c;
+  EXPECT(mp::DecodeStrict(good.data(), static_cast<int>(good.size()), kCommandLen, 8, &c) ==
+         mp::DecodeError::kFingerprint);
+
+  modemap::command_t cmd;
+  cmd.utime = 1;
+  cmd.seq = 0;
+  cmd.state_seq = 2;
+  cmd.state_utime = 1;
+  cmd.m = 1;
+  cmd.u = {0.5};
+  cmd.source = 0;
+  modemap::push_t push;
+  push.utime = 1;
+  push.seq = 0;
+  push.n = 2;
+  push.dx = {0.0, 0.3};
+  std::mt19937 rng(0);
+  Fuzz<modemap::state_t>(good, kStateLen, &rng);
+  Fuzz<modemap::command_t>(Encode(cmd), kCommandLen, &rng);
+  Fuzz<modemap::push_t>(Encode(push), kPushLen, &rng);
+  if (failures == 0) std::printf("lcm decode: all checks passed\n");
+  return failures == 0 ? 0 : 1;
+}
