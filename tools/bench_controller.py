@@ -97,12 +97,13 @@ def run_python(mmap_py, prob, x0s, steps, max_qps):
 def run_miqp(prob, x0s, n_states, time_limit):
     from modemap.hybrid_mpc import solve_miqp
 
-    times, statuses = [], []
+    times, statuses, label = [], [], ""
     for x0 in x0s[:n_states]:
         r = solve_miqp(prob, x0, time_limit=time_limit)
         times.append(r.solve_time_s)
         statuses.append(r.status)
-    return np.array(times), statuses
+        label = f"{r.solver}, {r.formulation}"
+    return np.array(times), statuses, label
 
 
 def stats(t):
@@ -120,6 +121,8 @@ def main(argv=None):
     ap.add_argument("--python-steps", type=int, default=20, help="steps per state for the Python reference")
     ap.add_argument("--miqp-states", type=int, default=3, help="states for the exact MIQP (0 = skip)")
     ap.add_argument("--miqp-time-limit", type=float, default=60.0)
+    ap.add_argument("--no-enumeration", dest="enumeration", action="store_false",
+                    help="skip the rows on the map of all 2^N sequences")
     ap.add_argument("--paced", action="store_true", help="also run with a 10 ms period (workers asleep)")
     ap.add_argument("--rt", action="store_true",
                     help="run under SCHED_FIFO priority 10 (root; the workers inherit it), as a "
@@ -155,6 +158,21 @@ def main(argv=None):
                 rows.append(dict(controller=f"C++ {backend}, tau = 0 steps", threads=threads,
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
                                  closed_loop_cost=None, **stats(t)))
+    # Many QPs per step: the map of all 2^N sequences (exact hybrid MPC by enumeration).
+    if args.enumeration and prob.n == 2:
+        import tempfile
+
+        sys.path.insert(0, str(ROOT / "tests"))
+        import core_maps
+
+        with tempfile.TemporaryDirectory() as tmp:
+            emap = core.load_map(str(core_maps.enumeration_map(tmp)))
+        for threads in (1, 2):
+            for max_qps in (5, 0):
+                t, q, fb = run_fresh(core, emap, fresh[:50], "daqp", threads, max_qps, repeats=2)
+                rows.append(dict(controller=f"C++ daqp, all {emap.n_sequences} sequences, tau = 0",
+                                 threads=threads, max_qps=max_qps or "all", mean_qps=q,
+                                 fallbacks=fb, closed_loop_cost=None, **stats(t)))
     if args.paced:
         for threads in (1, 2):
             t, q, fb, cost = run_cpp(core, cmap, prob, x0s[:17], 30, "daqp", threads, 0, period=0.01)
@@ -166,8 +184,8 @@ def main(argv=None):
                          mean_qps=q, fallbacks=None, closed_loop_cost=None, **stats(t)))
     miqp = None
     if args.miqp_states > 0:
-        t, st = run_miqp(prob, x0s, args.miqp_states, args.miqp_time_limit)
-        miqp = dict(controller=f"exact MIQP (SCIP, {args.miqp_states} states, limit {args.miqp_time_limit:g} s)",
+        t, st, label = run_miqp(prob, x0s, args.miqp_states, args.miqp_time_limit)
+        miqp = dict(controller=f"exact MIQP ({label}; {args.miqp_states} states, limit {args.miqp_time_limit:g} s)",
                     threads=1, max_qps="-", mean_qps=None, fallbacks=None, closed_loop_cost=None,
                     statuses=st, **stats(t))
         rows.append(miqp)

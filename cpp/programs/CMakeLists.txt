@@ -58,6 +58,11 @@ foreach(prog modemap-sim modemap-controller)
   add_executable(${prog} ${src}.cpp)
   target_link_libraries(${prog} PRIVATE modemap::core modemap_lcmtypes)
   target_compile_options(${prog} PRIVATE -Wall -Wextra)
+  if(MODEMAP_SANITIZE)
+    # UBSan's vptr check breaks LCM 1.3's C++ subscription dispatch (even a 10-line program
+    # crashes in LCMMHUntypedSubscription::cb_func); ASan and the other UBSan checks stay on.
+    target_compile_options(${prog} PRIVATE -fno-sanitize=vptr)
+  endif()
 endforeach()
 
 # Installed next to the Python entry point (.venv/bin) by scikit-build-core, else into bin/.

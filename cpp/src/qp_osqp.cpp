@@ -52,6 +52,7 @@ struct Csc {
 
 class OsqpWorkspace final : public QpWorkspace {
  public:
+  static constexpr double kRefineEps = 1e-7;
   OsqpWorkspace(std::shared_ptr<const CondensedQp> qp, const QpSettings& s)
       : QpWorkspace(QpBackend::kOsqp, std::move(qp), s) {
     const int nu = static_cast<int>(qp_->H.rows()), rows = static_cast<int>(qp_->G.rows());
@@ -124,9 +125,21 @@ class OsqpWorkspace final : public QpWorkspace {
     osqp_solve(work_);
     iterations_ = static_cast<int>(work_->info->iter);
     switch (work_->info->status_val) {
-      case OSQP_SOLVED:
+      case OSQP_SOLVED: {
+        if (settings_.osqp_polish && Polish()) return Finish(x, up_.data());
+        QpStatus st = Finish(x, work_->solution->x);
+        if (st != QpStatus::kConstraintViolation || settings_.osqp_eps <= kRefineEps) return st;
+        // Loose ADMM answer and no polish: continue from it (warm) to a tight tolerance, once.
+        osqp_update_eps_abs(work_, kRefineEps);
+        osqp_update_eps_rel(work_, kRefineEps);
+        osqp_solve(work_);
+        iterations_ += static_cast<int>(work_->info->iter);
+        osqp_update_eps_abs(work_, settings_.osqp_eps);
+        osqp_update_eps_rel(work_, settings_.osqp_eps);
+        if (work_->info->status_val != OSQP_SOLVED) return st;
         if (settings_.osqp_polish && Polish()) return Finish(x, up_.data());
         return Finish(x, work_->solution->x);
+      }
       case OSQP_PRIMAL_INFEASIBLE:
       case OSQP_PRIMAL_INFEASIBLE_INACCURATE:
         return QpStatus::kInfeasible;
