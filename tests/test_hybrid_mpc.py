@@ -83,3 +83,14 @@ def test_humanoid_fig7_state_gives_a_feasible_incumbent_within_the_time_limit(hu
         np.testing.assert_allclose(md.step(r.x[t], r.u[t]), r.x[t + 1], atol=1e-8)
     assert humanoid.terminal_set.contains(r.x[-1], tol=1e-6)
     assert 1 in r.z  # a push toward the wall uses the wall contact mode (lh1, rh0)
+
+
+def test_gurobi_without_a_usable_license_is_an_error_status_not_a_crash(pendulum):
+    try:
+        import gurobipy  # noqa: F401
+        pytest.skip("gurobipy is installed here; this test checks the missing-solver path")
+    except ImportError:
+        pass
+    r = solve_miqp(pendulum, pendulum_mod.FIG6_STATES[0], solver="gurobi")
+    assert r.status == "error" and r.z is None
+    assert "Gurobi failed" in r.message and "GUROBI" in r.message.upper()
