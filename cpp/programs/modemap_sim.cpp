@@ -311,8 +311,12 @@ class Sim {
         // rather than publishing a burst.
         std::int64_t due = t0 + static_cast<std::int64_t>((k + 1) * period * 1e9);
         std::int64_t now = mp::SteadyNs();
-        if (now > due + static_cast<std::int64_t>(period * 1e9)) ++sim_overruns_;
-        else mp::SleepUntilNs(due);
+        if (now > due + static_cast<std::int64_t>(period * 1e9)) {
+          ++sim_overruns_;
+          t0 += now - due;  // shift the schedule: the missed periods are not stepped in a burst
+        } else {
+          mp::SleepUntilNs(due);
+        }
       }
     }
     long done = std::min(k, o_.steps);
