@@ -163,3 +163,28 @@ def test_cli_build_json_and_errors(tmp_path, capsys):
     assert "unknown system 'nosuchsystem'" in capsys.readouterr().err
     assert main(["build", "pendulum", "-o", str(out), "--samples", "-1"]) == 2
     assert "--samples must be >= 0" in capsys.readouterr().err
+
+
+def test_cli_plot_coverage(tmp_path, capsys):
+    from pathlib import Path
+
+    from modemap.cli import main
+
+    pend_map = Path(__file__).resolve().parents[1] / "maps" / "pendulum.modemap"
+    png = tmp_path / "cov.png"
+    assert main(["plot", "coverage", str(pend_map), "-o", str(png), "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["drawn"] == obj["sequences"] == 17
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_miqp_oracle_with_workers_builds_the_sequential_map(prob, oracle):
+    seq = build_map(prob, 300, seed=0, oracle=MiqpOracle(prob))
+    par = build_map(prob, 300, seed=0, oracle=MiqpOracle(prob), workers=2)
+    assert _summary(par) == _summary(seq)
+    assert [e.z for e in par.entries] == [e.z for e in seq.entries]
+    for a, b in zip(seq.entries, par.entries):
+        assert np.array_equal(a.approx.vertices, b.approx.vertices)
+    # the MIQP oracle agrees with the enumeration on the sequences it selects
+    enum = build_map(prob, 300, seed=0, oracle=oracle)
+    assert [e.z for e in enum.entries] == [e.z for e in seq.entries]

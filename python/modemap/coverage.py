@@ -275,6 +275,30 @@ class FeasibilityFilter:
         return res.status != 2
 
 
+def _decide(filt, oracle, lp_prefilter, x):
+    if lp_prefilter and not filt.admitted(x):
+        return "outside_domains"
+    if lp_prefilter and not filt.relaxation_feasible(x):
+        return "relaxation_infeasible"
+    return oracle(x)
+
+
+_WORKER = {}
+
+
+def _worker_init(problem, spec, seed, lp_prefilter):
+    _WORKER["filter"] = FeasibilityFilter(problem, np.random.default_rng([seed, 1]))
+    _WORKER["oracle"] = MiqpOracle(problem, *spec)
+    _WORKER["lp_prefilter"] = lp_prefilter
+
+
+def _worker_decide(x):
+    f = _WORKER["filter"]
+    lps, t = f.lp_count, f.lp_time_s
+    out = _decide(f, _WORKER["oracle"], _WORKER["lp_prefilter"], x)
+    return out, f.lp_count - lps, f.lp_time_s - t
+
+
 # the builder ------------------------------------------------------------------------------
 @dataclass
 class BuildStats:
@@ -335,6 +359,7 @@ class MapBuilder:
         self.stats = BuildStats()
         self.approx_stats = ApproximationStats()
         self.filter = FeasibilityFilter(problem, np.random.default_rng([self.seed, 1]))
+        self.stats.filter_lps, self.stats.filter_time_s = self.filter.lp_count, self.filter.lp_time_s
         self.samples_done = 0
         self.record = record
         self.recorded_x: list = []
@@ -358,6 +383,8 @@ class MapBuilder:
         b = cls(problem, seed=meta.get("seed", 0), oracle=oracle, record=record)
         b.samples_done = int(build["samples_done"])
         b.stats = BuildStats.from_json(meta.get("stats", {}))
+        b.stats.filter_lps += b.filter.lp_count            # this builder's outer-bound LPs
+        b.stats.filter_time_s += b.filter.lp_time_s
         for s in mmap.sequences:
             lifted = LiftedPolytope(condense(problem, s.z), stats=b.approx_stats)
             b.index[tuple(s.z)] = len(b.entries)
@@ -409,19 +436,22 @@ class MapBuilder:
             self.recorded_x.append(np.array(x))
             self.recorded_label.append(label)
 
-    def _process(self, x, dirty: set) -> str:
+    def _dirty_contains(self, x, dirty: set) -> bool:
+        return any(self.entries[k].approx.contains(x) for k in dirty)
+
+    def _decide(self, x):
+        """Steps 2-4 at an uncovered sample: a rejection label, or the oracle's OracleResult."""
+        return _decide(self.filter, self.oracle, self.lp_prefilter, x)
+
+    def _process(self, x, dirty: set, decided=None) -> str:
         st = self.stats
-        for k in dirty:
-            if self.entries[k].approx.contains(x):
-                st.covered += 1
-                return "covered"
-        if self.lp_prefilter and not self.filter.admitted(x):
-            st.outside_domains += 1
-            return "outside_domains"
-        if self.lp_prefilter and not self.filter.relaxation_feasible(x):
-            st.relaxation_infeasible += 1
-            return "relaxation_infeasible"
-        res = self.oracle(x)
+        if self._dirty_contains(x, dirty):
+            st.covered += 1
+            return "covered"
+        res = self._decide(x) if decided is None else decided
+        if isinstance(res, str):
+            setattr(st, res, getattr(st, res) + 1)
+            return res
         st.oracle_calls += 1
         st.oracle_time_s += res.solve_time_s
         if res.status == "infeasible":
@@ -454,11 +484,48 @@ class MapBuilder:
         st.grow_incomplete += 1
         return "grow_incomplete"
 
+    def _pool(self, workers: int):
+        """Worker processes that run steps 2-4 ahead of the sequential loop (MIQP oracle only)."""
+        if not isinstance(self.oracle, MiqpOracle):
+            raise ValueError("--workers > 1 needs the MIQP oracle (the enumeration oracle is "
+                             "faster than the inter-process traffic)")
+        import dataclasses
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        prob = dataclasses.replace(self.problem, info={k: v for k, v in self.problem.info.items()
+                                                       if not str(k).startswith("_")})
+        spec = (self.oracle.formulation, self.oracle.solver, self.oracle.time_limit)
+        return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_worker_init,
+                                   initargs=(prob, spec, self.seed, self.lp_prefilter))
+
+    def _run_batch_parallel(self, X, todo, pool, window):
+        """Steps 2-4 of the samples ``todo`` (indices into X) in the pool, ``window`` ahead;
+        results are applied in sample order, so the map is the sequential one."""
+        futures = {}
+        order = list(todo)
+        nxt = 0
+        dirty_now: set = set()
+
+        def top_up(current):
+            nonlocal nxt
+            while nxt < len(order) and len(futures) < window + 1:
+                j = order[nxt]
+                nxt += 1
+                if j > current and self._dirty_contains(X[j], dirty_now):
+                    continue               # already covered: no need to ask the oracle
+                futures[j] = pool.submit(_worker_decide, X[j])
+        return futures, top_up, dirty_now
+
     def run(self, total_samples: int, progress: bool = False, checkpoint: Optional[str] = None,
-            checkpoint_every_s: float = 30.0, batch_size: int = BATCH_SIZE) -> BuildStats:
+            checkpoint_every_s: float = 30.0, batch_size: int = BATCH_SIZE,
+            workers: int = 1) -> BuildStats:
         """Process samples until ``total_samples`` have been drawn. With ``checkpoint`` a complete
         map is written there (atomically) every ``checkpoint_every_s`` seconds and at the end; on
-        KeyboardInterrupt the map of the samples processed so far is written, then it re-raises."""
+        KeyboardInterrupt the map of the samples processed so far is written, then it re-raises.
+        ``workers`` > 1 (MIQP oracle only) runs steps 2-4 of the coming uncovered samples in that
+        many processes while the loop applies their results in order: the same map, sooner."""
         total_samples = int(total_samples)
         if total_samples < 0:
             raise ValueError(f"--samples must be >= 0, got {total_samples}")
@@ -470,7 +537,13 @@ class MapBuilder:
                        unit="sample", dynamic_ncols=True, mininterval=0.5)
         t_start = time.perf_counter()
         wall0 = self.stats.wall_time_s
-        last_ckpt = t_start
+        last_ckpt = last_bar = t_start
+        workers = max(1, int(workers))
+        pool = self._pool(workers) if workers > 1 else None
+        # filter LPs: those of earlier runs (and resumed builds) + this run's, here and in workers
+        base_lps, base_lp_time = self.stats.filter_lps, self.stats.filter_time_s
+        own_lps, own_lp_time = self.filter.lp_count, self.filter.lp_time_s
+        remote_lps, remote_lp_time = 0, 0.0
         try:
             while self.samples_done < total_samples:
                 count = min(batch_size, total_samples - self.samples_done)
@@ -479,7 +552,12 @@ class MapBuilder:
                 covered = self.covered_mask(X)
                 outer = self.filter.outer_rejects(X) & ~covered
                 self.stats.membership_time_s += time.perf_counter() - t_mem
-                dirty: set = set()
+                if pool is not None:
+                    futures, top_up, dirty = self._run_batch_parallel(
+                        X, [j for j in range(count) if not covered[j] and not outer[j]], pool,
+                        2 * workers)
+                else:
+                    dirty = set()
                 for j in range(count):
                     x = X[j]
                     if covered[j]:
@@ -488,25 +566,33 @@ class MapBuilder:
                     elif outer[j]:
                         self.stats.relaxation_infeasible += 1
                         label = "relaxation_infeasible"
+                    elif pool is not None:
+                        top_up(j)
+                        fut = futures.pop(j, None)
+                        decided = None
+                        if fut is not None:
+                            decided, lps, t_lp = fut.result()
+                            remote_lps += lps
+                            remote_lp_time += t_lp
+                        label = self._process(x, dirty, decided)
                     else:
                         label = self._process(x, dirty)
                     self._label(x, label)
                     self.samples_done += 1
                     self.stats.samples = self.samples_done
-                self.stats.filter_lps = self.filter.lp_count
-                self.stats.filter_time_s = self.filter.lp_time_s
-                self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
-                if bar is not None:
-                    bar.n = self.samples_done
-                    bar.set_postfix(seq=len(self.entries), cov=self.stats.covered,
-                                    infeas=self.stats.infeasible + self.stats.relaxation_infeasible
-                                    + self.stats.outside_domains,
-                                    grown=self.stats.grown, oracle=self.stats.oracle_calls,
-                                    refresh=False)
-                    bar.refresh()
-                if checkpoint and time.perf_counter() - last_ckpt >= checkpoint_every_s:
-                    write_map(self.to_map(total_samples), checkpoint)
-                    last_ckpt = time.perf_counter()
+                    if (label != "covered" and label != "relaxation_infeasible") or j == count - 1:
+                        # between two samples the map is complete: report and checkpoint here
+                        now = time.perf_counter()
+                        if bar is not None and (now - last_bar >= 0.5 or j == count - 1):
+                            self._update_bar(bar)
+                            last_bar = now
+                        if checkpoint and now - last_ckpt >= checkpoint_every_s:
+                            self._sync_times(base_lps, base_lp_time, own_lps, own_lp_time,
+                                             remote_lps, remote_lp_time, wall0, t_start)
+                            write_map(self.to_map(total_samples), checkpoint)
+                            last_ckpt = time.perf_counter()
+                self._sync_times(base_lps, base_lp_time, own_lps, own_lp_time, remote_lps,
+                                 remote_lp_time, wall0, t_start)
         except KeyboardInterrupt:
             self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
             if checkpoint:
@@ -515,10 +601,26 @@ class MapBuilder:
         finally:
             if bar is not None:
                 bar.close()
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
         self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
         if checkpoint:
             write_map(self.to_map(total_samples), checkpoint)
         return self.stats
+
+    def _sync_times(self, base_lps, base_lp_time, own_lps, own_lp_time, remote_lps,
+                    remote_lp_time, wall0, t_start):
+        self.stats.filter_lps = base_lps + self.filter.lp_count - own_lps + remote_lps
+        self.stats.filter_time_s = base_lp_time + self.filter.lp_time_s - own_lp_time + remote_lp_time
+        self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
+
+    def _update_bar(self, bar):
+        st = self.stats
+        bar.n = self.samples_done
+        bar.set_postfix(seq=len(self.entries), cov=st.covered,
+                        infeas=st.infeasible + st.relaxation_infeasible + st.outside_domains,
+                        grown=st.grown, oracle=st.oracle_calls, refresh=False)
+        bar.refresh()
 
     # output -------------------------------------------------------------------------------
     def summary(self) -> dict:
@@ -586,11 +688,11 @@ def _check_same_problem(stored, problem):
 
 def build_map(problem, samples: int, seed: int = 0, oracle=None, progress: bool = False,
               checkpoint: Optional[str] = None, resume_from: Optional[ModeSequenceMap] = None,
-              record: bool = False) -> MapBuilder:
+              record: bool = False, workers: int = 1) -> MapBuilder:
     """Run Algorithm 2 and return the builder (``.to_map()``, ``.stats``, ``.summary()``)."""
     if resume_from is not None:
         b = MapBuilder.resume(resume_from, problem, oracle=oracle, record=record)
     else:
         b = MapBuilder(problem, seed=seed, oracle=oracle, record=record)
-    b.run(samples, progress=progress, checkpoint=checkpoint)
+    b.run(samples, progress=progress, checkpoint=checkpoint, workers=workers)
     return b

@@ -187,7 +187,13 @@ class InnerApproximation:
         self.n = lifted.n
         self._points = np.array(vertices, dtype=float).reshape(-1, self.n)
         self._hull = None
-        self._rebuild()
+        try:
+            self._rebuild()
+        except QhullError as e:
+            self.stats.hull_failures += 1
+            self.stats.degenerate += 1
+            raise DegenerateSetError(f"Qhull cannot build the hull of the first vertices "
+                                     f"(nearly flat): {str(e).splitlines()[0]}") from None
 
     # construction -----------------------------------------------------------------------
     @classmethod
