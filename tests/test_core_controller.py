@@ -111,6 +111,16 @@ def test_enumeration_is_exact(problem, tmp_path_factory):
         b = exact.step(x0)
         assert b["z"] == tuple(a.z)
         assert abs(b["cost"] - a.cost) <= 1e-6 * a.cost
+    # and against the MIQP (2) itself at two states
+    from modemap.hybrid_mpc import solve_miqp
+
+    for x0 in (pendulum.FIG6_STATES[0], pendulum.FIG6_STATES[15]):
+        m = solve_miqp(problem, x0)
+        assert m.status == "optimal", m.message
+        exact.reset()
+        b = exact.step(x0)
+        assert b["z"] == tuple(m.z)
+        assert abs(b["cost"] - m.cost) <= 1e-5 * m.cost
 
 
 def test_forced_solver_failure_uses_the_shifted_plan():

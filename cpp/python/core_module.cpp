@@ -32,7 +32,8 @@ py::dict ResultDict(const StepResult& r) {
   for (QpStatus s : r.qp_statuses) statuses.append(QpStatusMessage(s));
   d["utime"] = r.utime;
   d["u"] = Eigen::VectorXd(r.u);
-  d["z"] = r.sequence.empty() ? py::object(py::none()) : py::object(py::tuple(py::cast(r.sequence)));
+  d["z"] =
+      r.sequence.empty() ? py::object(py::none()) : py::object(py::tuple(py::cast(r.sequence)));
   d["cost"] = r.cost;
   d["n_candidates"] = r.candidates;
   d["qps_solved"] = r.qps_solved;
@@ -55,7 +56,8 @@ py::dict ResultDict(const StepResult& r) {
 }  // namespace
 
 PYBIND11_MODULE(core, mod) {
-  mod.doc() = "modemap C++ core: map loader, condensing, QP workspaces and the Algorithm 1 controller";
+  mod.doc() =
+      "modemap C++ core: map loader, condensing, QP workspaces and the Algorithm 1 controller";
   static py::exception<MapFileError> map_error(mod, "MapFileError", PyExc_ValueError);
   py::register_exception_translator([](std::exception_ptr p) {
     try {
@@ -75,23 +77,28 @@ PYBIND11_MODULE(core, mod) {
       .def_readonly("m", &ModeSequenceMap::m)
       .def_readonly("horizon", &ModeSequenceMap::horizon)
       .def_property_readonly("n_modes", &ModeSequenceMap::n_modes)
-      .def_property_readonly("n_sequences", [](const ModeSequenceMap& mp) { return mp.sequences.size(); })
+      .def_property_readonly("n_sequences",
+                             [](const ModeSequenceMap& mp) { return mp.sequences.size(); })
       .def_readonly("metadata_json", &ModeSequenceMap::metadata_json)
-      .def_property_readonly("sequences", [](const ModeSequenceMap& mp) {
-        py::list out;
-        for (const auto& s : mp.sequences) out.append(py::tuple(py::cast(s.modes)));
-        return out;
-      })
-      .def("region", [](const ModeSequenceMap& mp, int k) {
-        const auto& s = mp.sequences.at(k);
-        return py::make_tuple(s.region.A, s.region.b, s.vertices);
-      })
-      .def("mode", [](const ModeSequenceMap& mp, int i) {
-        const auto& md = mp.modes.at(i);
-        return py::dict(py::arg("name") = md.name, py::arg("A") = md.A, py::arg("B") = md.B,
-                        py::arg("c") = md.c, py::arg("domain_A") = md.domain.A,
-                        py::arg("domain_b") = md.domain.b);
-      })
+      .def_property_readonly("sequences",
+                             [](const ModeSequenceMap& mp) {
+                               py::list out;
+                               for (const auto& s : mp.sequences)
+                                 out.append(py::tuple(py::cast(s.modes)));
+                               return out;
+                             })
+      .def("region",
+           [](const ModeSequenceMap& mp, int k) {
+             const auto& s = mp.sequences.at(k);
+             return py::make_tuple(s.region.A, s.region.b, s.vertices);
+           })
+      .def("mode",
+           [](const ModeSequenceMap& mp, int i) {
+             const auto& md = mp.modes.at(i);
+             return py::dict(py::arg("name") = md.name, py::arg("A") = md.A, py::arg("B") = md.B,
+                             py::arg("c") = md.c, py::arg("domain_A") = md.domain.A,
+                             py::arg("domain_b") = md.domain.b);
+           })
       .def_readonly("Q", &ModeSequenceMap::Q)
       .def_readonly("R", &ModeSequenceMap::R)
       .def_readonly("P", &ModeSequenceMap::P)
@@ -100,65 +107,97 @@ PYBIND11_MODULE(core, mod) {
         return py::make_tuple(mp.terminal_set.A, mp.terminal_set.b);
       });
 
-  mod.def("load_map", [](const std::string& path) { return std::make_shared<ModeSequenceMap>(LoadMap(path)); },
-          py::arg("path"), "Read and validate a map file; raises MapFileError (a ValueError).");
-  mod.def("parse_map", [](py::bytes data) {
+  mod.def(
+      "load_map",
+      [](const std::string& path) { return std::make_shared<ModeSequenceMap>(LoadMap(path)); },
+      py::arg("path"), "Read and validate a map file; raises MapFileError (a ValueError).");
+  mod.def(
+      "parse_map",
+      [](py::bytes data) {
         std::string s = data;
         return std::make_shared<ModeSequenceMap>(
             ParseMap(reinterpret_cast<const std::uint8_t*>(s.data()), s.size()));
-      }, py::arg("data"));
-  mod.def("crc32", [](py::bytes data) {
+      },
+      py::arg("data"));
+  mod.def(
+      "crc32",
+      [](py::bytes data) {
         std::string s = data;
         return Crc32(reinterpret_cast<const std::uint8_t*>(s.data()), s.size());
-      }, py::arg("data"));
+      },
+      py::arg("data"));
 
-  mod.def("condense", [](const MapPtr& mp, const std::vector<int>& z) {
+  mod.def(
+      "condense",
+      [](const MapPtr& mp, const std::vector<int>& z) {
         CondensedQp q = Condense(*mp, z);
         py::dict d;
         d["z"] = py::tuple(py::cast(q.z));
-        d["H"] = q.H; d["F"] = q.F; d["f"] = q.f; d["Y"] = q.Y; d["y"] = q.y; d["y0"] = q.y0;
-        d["G"] = q.G; d["w"] = q.w; d["E"] = q.E;
+        d["H"] = q.H;
+        d["F"] = q.F;
+        d["f"] = q.f;
+        d["Y"] = q.Y;
+        d["y"] = q.y;
+        d["y0"] = q.y0;
+        d["G"] = q.G;
+        d["w"] = q.w;
+        d["E"] = q.E;
         return d;
-      }, py::arg("map"), py::arg("z"), "Condensed QP (4) of 0-based mode sequence z, as numpy arrays.");
+      },
+      py::arg("map"), py::arg("z"),
+      "Condensed QP (4) of 0-based mode sequence z, as numpy arrays.");
 
-  mod.def("solve_qp", [](const MapPtr& mp, const std::vector<int>& z, const Eigen::VectorXd& x,
-                         const std::string& backend, bool polish, double eps, double eps_infeasible,
-                         int max_iter) {
+  mod.def(
+      "solve_qp",
+      [](const MapPtr& mp, const std::vector<int>& z, const Eigen::VectorXd& x,
+         const std::string& backend, bool polish, double eps, double eps_infeasible, int max_iter) {
         QpSettings s;
         s.osqp_polish = polish;
         s.osqp_eps = eps;
         s.osqp_eps_infeasible = eps_infeasible;
         s.osqp_max_iter = max_iter;
-        auto ws = MakeQpWorkspace(ParseQpBackend(backend), std::make_shared<CondensedQp>(Condense(*mp, z)), s);
-        if (x.size() != mp->n || !x.allFinite()) throw std::invalid_argument("x must be finite of size n");
+        auto ws = MakeQpWorkspace(ParseQpBackend(backend),
+                                  std::make_shared<CondensedQp>(Condense(*mp, z)), s);
+        if (x.size() != mp->n || !x.allFinite())
+          throw std::invalid_argument("x must be finite of size n");
         QpStatus st = ws->Solve(x);
         py::dict d;
         d["status"] = QpStatusMessage(st);
-        d["u"] = st == QpStatus::kSolved ? py::object(py::cast(Eigen::VectorXd(ws->u()))) : py::object(py::none());
+        d["u"] = st == QpStatus::kSolved ? py::object(py::cast(Eigen::VectorXd(ws->u())))
+                                         : py::object(py::none());
         d["cost"] = st == QpStatus::kSolved ? ws->cost() : std::numeric_limits<double>::infinity();
         d["iterations"] = ws->iterations();
         d["violation"] = ws->violation();
         return d;
-      }, py::arg("map"), py::arg("z"), py::arg("x"), py::arg("backend") = "daqp",
-      py::arg("polish") = QpSettings::kDefaultOsqpPolish, py::arg("eps") = QpSettings::kDefaultOsqpEps,
+      },
+      py::arg("map"), py::arg("z"), py::arg("x"), py::arg("backend") = "daqp",
+      py::arg("polish") = QpSettings::kDefaultOsqpPolish,
+      py::arg("eps") = QpSettings::kDefaultOsqpEps,
       py::arg("eps_infeasible") = QpSettings::kDefaultOsqpEpsInfeasible,
       py::arg("max_iter") = QpSettings::kDefaultOsqpMaxIter,
       "One condensed QP solved from scratch (testing helper).");
 
   py::class_<PwaModel>(mod, "PwaModel", "The PWA system of a map, for simulation")
       .def(py::init<MapPtr>(), py::arg("map"))
-      .def("active_mode", [](const PwaModel& p, const Eigen::VectorXd& x, const Eigen::VectorXd& u, double tol) {
-             return p.ActiveMode(x, u, tol);
-           }, py::arg("x"), py::arg("u"), py::arg("tol") = PwaModel::kDefaultDomainTol)
-      .def("step", [](const PwaModel& p, const Eigen::VectorXd& x, const Eigen::VectorXd& u, double tol) {
-             int mode = -1;
-             Eigen::VectorXd xn = p.Step(x, u, &mode, tol);
-             return py::make_tuple(xn, mode);
-           }, py::arg("x"), py::arg("u"), py::arg("tol") = PwaModel::kDefaultDomainTol,
-           "(x+, mode) of (1); raises ValueError outside every domain.");
+      .def(
+          "active_mode",
+          [](const PwaModel& p, const Eigen::VectorXd& x, const Eigen::VectorXd& u, double tol) {
+            return p.ActiveMode(x, u, tol);
+          },
+          py::arg("x"), py::arg("u"), py::arg("tol") = PwaModel::kDefaultDomainTol)
+      .def(
+          "step",
+          [](const PwaModel& p, const Eigen::VectorXd& x, const Eigen::VectorXd& u, double tol) {
+            int mode = -1;
+            Eigen::VectorXd xn = p.Step(x, u, &mode, tol);
+            return py::make_tuple(xn, mode);
+          },
+          py::arg("x"), py::arg("u"), py::arg("tol") = PwaModel::kDefaultDomainTol,
+          "(x+, mode) of (1); raises ValueError outside every domain.");
   py::register_exception<std::domain_error>(mod, "OutsideDomainsError", PyExc_ValueError);
 
-  py::class_<Controller>(mod, "Controller", "Algorithm 1 on a map (see cpp/include/modemap/controller.hpp)")
+  py::class_<Controller>(mod, "Controller",
+                         "Algorithm 1 on a map (see cpp/include/modemap/controller.hpp)")
       .def(py::init([](const MapPtr& mp, int max_qps, int threads, const std::string& backend,
                        double time_budget, bool prepare_shifts, int shifted_cache_size,
                        py::object safe_input, double osqp_eps, bool osqp_polish,
@@ -179,8 +218,9 @@ PYBIND11_MODULE(core, mod) {
              py::gil_scoped_release release;
              return std::make_unique<Controller>(mp, s);
            }),
-           py::arg("map"), py::arg("max_qps") = 0, py::arg("threads") = ControllerSettings::kDefaultThreads,
-           py::arg("backend") = "daqp", py::arg("time_budget") = ControllerSettings::kDefaultTimeBudgetS,
+           py::arg("map"), py::arg("max_qps") = 0,
+           py::arg("threads") = ControllerSettings::kDefaultThreads, py::arg("backend") = "daqp",
+           py::arg("time_budget") = ControllerSettings::kDefaultTimeBudgetS,
            py::arg("prepare_shifts") = ControllerSettings::kDefaultPrepareShifts,
            py::arg("shifted_cache_size") = ControllerSettings::kDefaultShiftedCacheSize,
            py::arg("safe_input") = py::none(), py::arg("osqp_eps") = QpSettings::kDefaultOsqpEps,
@@ -188,34 +228,49 @@ PYBIND11_MODULE(core, mod) {
            py::arg("feasibility_tol") = QpSettings::kDefaultFeasibilityTol,
            py::arg("osqp_eps_infeasible") = QpSettings::kDefaultOsqpEpsInfeasible,
            py::arg("osqp_max_iter") = QpSettings::kDefaultOsqpMaxIter)
-      .def("step", [](Controller& c, py::array_t<double, py::array::c_style | py::array::forcecast> x,
-                      std::int64_t utime) {
-             auto buf = x.request();
-             const double* data = static_cast<const double*>(buf.ptr);
-             int size = static_cast<int>(buf.size);
-             const StepResult* r;
-             {
-               py::gil_scoped_release release;
-               r = &c.Step(data, size, utime);
-             }
-             return ResultDict(*r);
-           }, py::arg("x"), py::arg("utime") = 0,
-           "One step of Algorithm 1: dict with u, z, cost, n_candidates, qps_solved, fallback, status, times.")
+      .def(
+          "step",
+          [](Controller& c, py::array_t<double, py::array::c_style | py::array::forcecast> x,
+             std::int64_t utime) {
+            auto buf = x.request();
+            const double* data = static_cast<const double*>(buf.ptr);
+            int size = static_cast<int>(buf.size);
+            const StepResult* r;
+            {
+              py::gil_scoped_release release;
+              r = &c.Step(data, size, utime);
+            }
+            return ResultDict(*r);
+          },
+          py::arg("x"), py::arg("utime") = 0,
+          "One step of Algorithm 1: dict with u, z, cost, n_candidates, qps_solved, fallback, "
+          "status, times.")
       .def("reset", &Controller::Reset)
       .def("set_force_solver_failure", &Controller::SetForceSolverFailure, py::arg("on"))
-      .def("candidates", [](const Controller& c, const Eigen::VectorXd& x) { return c.Candidates(x); }, py::arg("x"))
-      .def_property_readonly("backend", [](const Controller& c) { return QpBackendName(c.settings().backend); })
+      .def(
+          "candidates",
+          [](const Controller& c, const Eigen::VectorXd& x) { return c.Candidates(x); },
+          py::arg("x"))
+      .def_property_readonly(
+          "backend", [](const Controller& c) { return QpBackendName(c.settings().backend); })
       .def_property_readonly("max_qps", [](const Controller& c) { return c.settings().max_qps; })
       .def_property_readonly("threads", [](const Controller& c) { return c.settings().threads; })
       .def("statistics", [](const Controller& c) {
         ControllerStatistics s = c.Statistics();
         py::dict d;
-        d["steps"] = s.steps; d["refused_states"] = s.refused_states;
-        d["uncovered_states"] = s.uncovered_states; d["qps_solved"] = s.qps_solved;
-        d["qp_failures"] = s.qp_failures; d["fallback_shifted_plan"] = s.fallback_shifted_plan;
-        d["fallback_lqr"] = s.fallback_lqr; d["fallback_safe_default"] = s.fallback_safe_default;
-        d["shifted_condensed_online"] = s.shifted_condensed_online; d["prepared_qps"] = s.prepared_qps;
-        d["latency_p50"] = s.latency_p50_s; d["latency_p99"] = s.latency_p99_s; d["latency_max"] = s.latency_max_s;
+        d["steps"] = s.steps;
+        d["refused_states"] = s.refused_states;
+        d["uncovered_states"] = s.uncovered_states;
+        d["qps_solved"] = s.qps_solved;
+        d["qp_failures"] = s.qp_failures;
+        d["fallback_shifted_plan"] = s.fallback_shifted_plan;
+        d["fallback_lqr"] = s.fallback_lqr;
+        d["fallback_safe_default"] = s.fallback_safe_default;
+        d["shifted_condensed_online"] = s.shifted_condensed_online;
+        d["prepared_qps"] = s.prepared_qps;
+        d["latency_p50"] = s.latency_p50_s;
+        d["latency_p99"] = s.latency_p99_s;
+        d["latency_max"] = s.latency_max_s;
         return d;
       });
 }

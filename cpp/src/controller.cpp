@@ -46,26 +46,34 @@ std::uint64_t HashSequence(const int* z, int n) {
 
 const char* FallbackName(Fallback fallback) {
   switch (fallback) {
-    case Fallback::kNone: return "none";
-    case Fallback::kShiftedPlan: return "shifted_plan";
-    case Fallback::kLqr: return "lqr";
-    case Fallback::kSafeDefault: return "safe_default";
+    case Fallback::kNone:
+      return "none";
+    case Fallback::kShiftedPlan:
+      return "shifted_plan";
+    case Fallback::kLqr:
+      return "lqr";
+    case Fallback::kSafeDefault:
+      return "safe_default";
   }
   return "unknown";
 }
 
 void ControllerSettings::Validate(int m) const {
   if (max_qps < 0) throw std::invalid_argument("ControllerSettings.max_qps must be >= 0 (0 = all)");
-  if (threads < 1 || threads > 64) throw std::invalid_argument("ControllerSettings.threads must be in [1, 64]");
+  if (threads < 1 || threads > 64)
+    throw std::invalid_argument("ControllerSettings.threads must be in [1, 64]");
   if (!(time_budget_s >= 0.0) || !std::isfinite(time_budget_s))
-    throw std::invalid_argument("ControllerSettings.time_budget_s must be finite and >= 0 (0 = none)");
+    throw std::invalid_argument(
+        "ControllerSettings.time_budget_s must be finite and >= 0 (0 = none)");
   if (!(membership_tol >= 0.0) || !std::isfinite(membership_tol))
     throw std::invalid_argument("ControllerSettings.membership_tol must be finite and >= 0");
   if (!(terminal_tol >= 0.0) || !std::isfinite(terminal_tol))
     throw std::invalid_argument("ControllerSettings.terminal_tol must be finite and >= 0");
-  if (shifted_cache_size < 1) throw std::invalid_argument("ControllerSettings.shifted_cache_size must be >= 1");
+  if (shifted_cache_size < 1)
+    throw std::invalid_argument("ControllerSettings.shifted_cache_size must be >= 1");
   if (safe_input.size() != 0 && safe_input.size() != m)
-    throw std::invalid_argument("ControllerSettings.safe_input must be empty or have size m = " + std::to_string(m));
+    throw std::invalid_argument("ControllerSettings.safe_input must be empty or have size m = " +
+                                std::to_string(m));
   if (safe_input.size() != 0 && !safe_input.allFinite())
     throw std::invalid_argument("ControllerSettings.safe_input must be finite");
   qp.Validate();
@@ -148,7 +156,10 @@ struct Controller::Impl {
   void RemoveIndex(QpWorkspace* ws) {
     auto range = index.equal_range(HashSequence(ws->qp().z.data(), N));
     for (auto it = range.first; it != range.second; ++it) {
-      if (it->second == ws) { index.erase(it); return; }
+      if (it->second == ws) {
+        index.erase(it);
+        return;
+      }
     }
   }
 
@@ -203,8 +214,10 @@ struct Controller::Impl {
     regions_b.resize(total_rows);
     regions_v.resize(total_rows);
     for (int k = 0; k < nseq; ++k) {
-      regions_A.middleRows(region_start[k], map.sequences[k].region.rows()) = map.sequences[k].region.A;
-      regions_b.segment(region_start[k], map.sequences[k].region.rows()) = map.sequences[k].region.b;
+      regions_A.middleRows(region_start[k], map.sequences[k].region.rows()) =
+          map.sequences[k].region.A;
+      regions_b.segment(region_start[k], map.sequences[k].region.rows()) =
+          map.sequences[k].region.b;
     }
     candidates.reserve(nseq);
     shift_buf.assign(N, 0);
@@ -230,16 +243,12 @@ struct Controller::Impl {
 
   ~Impl() {
     stop.store(true);
-    {
-      std::lock_guard<std::mutex> lock(mu);
-    }
+    { std::lock_guard<std::mutex> lock(mu); }
     cv.notify_all();
     for (auto& t : workers) t.join();
   }
 
-  int PrepareCount() const {
-    return static_cast<int>(stored.size() + extra.size() + cache.size());
-  }
+  int PrepareCount() const { return static_cast<int>(stored.size() + extra.size() + cache.size()); }
 
   // Runs task i (claimed by this thread).
   void RunTask(int i) {
@@ -264,7 +273,8 @@ struct Controller::Impl {
     while (true) {
       if (static_cast<std::uint32_t>(v >> 32) != gen) return;
       std::uint32_t idx = static_cast<std::uint32_t>(v);
-      if (idx >= static_cast<std::uint32_t>(published_tasks.load(std::memory_order_relaxed))) return;
+      if (idx >= static_cast<std::uint32_t>(published_tasks.load(std::memory_order_relaxed)))
+        return;
       if (claim.compare_exchange_weak(v, v + 1, std::memory_order_acq_rel)) {
         RunTask(static_cast<int>(idx));
         done.fetch_add(1, std::memory_order_release);
@@ -323,7 +333,8 @@ struct Controller::Impl {
     Drain(generation);
     // Every task is claimed (Drain returned): close the generation so that no late worker can
     // claim against the next step's task count, then wait for the claimed tasks.
-    claim.store((static_cast<std::uint64_t>(generation) << 32) | 0xFFFFFFFFull, std::memory_order_release);
+    claim.store((static_cast<std::uint64_t>(generation) << 32) | 0xFFFFFFFFull,
+                std::memory_order_release);
     while (done.load(std::memory_order_acquire) < n_tasks) MODEMAP_PAUSE();
   }
 
@@ -401,7 +412,10 @@ struct Controller::Impl {
       for (int k = 0; k < nseq; ++k) {
         bool inside = true;
         for (int row = region_start[k]; row < region_start[k + 1]; ++row) {
-          if (regions_v[row] > regions_b[row] + settings.membership_tol) { inside = false; break; }
+          if (regions_v[row] > regions_b[row] + settings.membership_tol) {
+            inside = false;
+            break;
+          }
         }
         if (inside) candidates.push_back(k);
       }
@@ -487,7 +501,8 @@ struct Controller::Impl {
   }
 };
 
-Controller::Controller(std::shared_ptr<const ModeSequenceMap> map, const ControllerSettings& settings)
+Controller::Controller(std::shared_ptr<const ModeSequenceMap> map,
+                       const ControllerSettings& settings)
     : map_(std::move(map)), settings_(settings) {
   if (!map_) throw std::invalid_argument("Controller: map is null");
   settings_.Validate(map_->m);

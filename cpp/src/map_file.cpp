@@ -4,8 +4,8 @@
 #include <algorithm>
 #include <array>
 #include <cctype>
-#include <cstdio>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <fstream>
 #include <iterator>
@@ -35,7 +35,8 @@ std::uint32_t ReadU32(const std::uint8_t* p) {
 }
 
 std::uint64_t ReadU64(const std::uint8_t* p) {
-  return static_cast<std::uint64_t>(ReadU32(p)) | (static_cast<std::uint64_t>(ReadU32(p + 4)) << 32);
+  return static_cast<std::uint64_t>(ReadU32(p)) |
+         (static_cast<std::uint64_t>(ReadU32(p + 4)) << 32);
 }
 
 double ReadF64(const std::uint8_t* p) {
@@ -46,7 +47,8 @@ double ReadF64(const std::uint8_t* p) {
 }
 
 [[noreturn]] void Fail(MapError error, std::size_t offset, const std::string& what) {
-  throw MapFileError(error, offset, "map file invalid at byte " + std::to_string(offset) + ": " + what);
+  throw MapFileError(error, offset,
+                     "map file invalid at byte " + std::to_string(offset) + ": " + what);
 }
 
 // Strict UTF-8 check (no overlongs, no surrogates, <= U+10FFFF), like Python's decoder.
@@ -56,17 +58,28 @@ bool IsValidUtf8(const std::uint8_t* s, std::size_t n) {
     std::uint8_t c = s[i];
     int len;
     std::uint32_t cp;
-    if (c < 0x80) { ++i; continue; }
-    if ((c & 0xE0) == 0xC0) { len = 2; cp = c & 0x1F; }
-    else if ((c & 0xF0) == 0xE0) { len = 3; cp = c & 0x0F; }
-    else if ((c & 0xF8) == 0xF0) { len = 4; cp = c & 0x07; }
-    else return false;
+    if (c < 0x80) {
+      ++i;
+      continue;
+    }
+    if ((c & 0xE0) == 0xC0) {
+      len = 2;
+      cp = c & 0x1F;
+    } else if ((c & 0xF0) == 0xE0) {
+      len = 3;
+      cp = c & 0x0F;
+    } else if ((c & 0xF8) == 0xF0) {
+      len = 4;
+      cp = c & 0x07;
+    } else
+      return false;
     if (i + len > n) return false;
     for (int k = 1; k < len; ++k) {
       if ((s[i + k] & 0xC0) != 0x80) return false;
       cp = (cp << 6) | (s[i + k] & 0x3F);
     }
-    if ((len == 2 && cp < 0x80) || (len == 3 && cp < 0x800) || (len == 4 && cp < 0x10000)) return false;
+    if ((len == 2 && cp < 0x80) || (len == 3 && cp < 0x800) || (len == 4 && cp < 0x10000))
+      return false;
     if (cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return false;
     i += len;
   }
@@ -87,7 +100,9 @@ class JsonChecker {
   }
 
  private:
-  void Ws() { while (i_ < n_ && (s_[i_] == ' ' || s_[i_] == '\t' || s_[i_] == '\n' || s_[i_] == '\r')) ++i_; }
+  void Ws() {
+    while (i_ < n_ && (s_[i_] == ' ' || s_[i_] == '\t' || s_[i_] == '\n' || s_[i_] == '\r')) ++i_;
+  }
   bool Lit(const char* w) {
     std::size_t k = std::strlen(w);
     if (n_ - i_ < k || std::strncmp(s_ + i_, w, k) != 0) return false;
@@ -99,7 +114,10 @@ class JsonChecker {
     ++i_;
     while (i_ < n_) {
       unsigned char c = static_cast<unsigned char>(s_[i_]);
-      if (c == '"') { ++i_; return true; }
+      if (c == '"') {
+        ++i_;
+        return true;
+      }
       if (c < 0x20) return false;
       if (c == '\\') {
         if (++i_ >= n_) return false;
@@ -121,8 +139,10 @@ class JsonChecker {
     if (i_ < n_ && s_[i_] == '-') ++i_;
     if (Lit("Infinity")) return true;
     if (i_ >= n_ || !std::isdigit(static_cast<unsigned char>(s_[i_]))) return false;
-    if (s_[i_] == '0') ++i_;
-    else while (i_ < n_ && std::isdigit(static_cast<unsigned char>(s_[i_]))) ++i_;
+    if (s_[i_] == '0')
+      ++i_;
+    else
+      while (i_ < n_ && std::isdigit(static_cast<unsigned char>(s_[i_]))) ++i_;
     if (i_ < n_ && s_[i_] == '.') {
       ++i_;
       if (i_ >= n_ || !std::isdigit(static_cast<unsigned char>(s_[i_]))) return false;
@@ -142,8 +162,12 @@ class JsonChecker {
     if (i_ >= n_) return false;
     char c = s_[i_];
     if (c == '{') {
-      ++i_; Ws();
-      if (i_ < n_ && s_[i_] == '}') { ++i_; return true; }
+      ++i_;
+      Ws();
+      if (i_ < n_ && s_[i_] == '}') {
+        ++i_;
+        return true;
+      }
       while (true) {
         Ws();
         if (!String()) return false;
@@ -152,19 +176,35 @@ class JsonChecker {
         ++i_;
         if (!Value(depth + 1)) return false;
         Ws();
-        if (i_ < n_ && s_[i_] == ',') { ++i_; continue; }
-        if (i_ < n_ && s_[i_] == '}') { ++i_; return true; }
+        if (i_ < n_ && s_[i_] == ',') {
+          ++i_;
+          continue;
+        }
+        if (i_ < n_ && s_[i_] == '}') {
+          ++i_;
+          return true;
+        }
         return false;
       }
     }
     if (c == '[') {
-      ++i_; Ws();
-      if (i_ < n_ && s_[i_] == ']') { ++i_; return true; }
+      ++i_;
+      Ws();
+      if (i_ < n_ && s_[i_] == ']') {
+        ++i_;
+        return true;
+      }
       while (true) {
         if (!Value(depth + 1)) return false;
         Ws();
-        if (i_ < n_ && s_[i_] == ',') { ++i_; continue; }
-        if (i_ < n_ && s_[i_] == ']') { ++i_; return true; }
+        if (i_ < n_ && s_[i_] == ',') {
+          ++i_;
+          continue;
+        }
+        if (i_ < n_ && s_[i_] == ']') {
+          ++i_;
+          return true;
+        }
         return false;
       }
     }
@@ -224,7 +264,8 @@ class Reader {
     std::uint32_t c = U32(what + " dimensions");
     if (c != dim) {
       Fail(MapError::kDimensions, at,
-           what + " is a polytope in R^" + std::to_string(c) + ", expected R^" + std::to_string(dim));
+           what + " is a polytope in R^" + std::to_string(c) + ", expected R^" +
+               std::to_string(dim));
     }
     if (r == 0) Fail(MapError::kEmptyPolytope, at, what + " is empty (no inequalities)");
     Polytope p;
@@ -267,17 +308,28 @@ bool Polytope::Contains(const Eigen::Ref<const Eigen::VectorXd>& x, double tol) 
 
 const char* MapErrorMessage(MapError error) {
   switch (error) {
-    case MapError::kIo: return "cannot read the file";
-    case MapError::kTruncated: return "truncated";
-    case MapError::kTrailingBytes: return "trailing bytes";
-    case MapError::kMagic: return "wrong magic";
-    case MapError::kVersion: return "unsupported format version";
-    case MapError::kChecksum: return "checksum mismatch";
-    case MapError::kDimensions: return "inconsistent dimensions";
-    case MapError::kNonFinite: return "non-finite number";
-    case MapError::kModeIndex: return "mode index out of range";
-    case MapError::kEmptyPolytope: return "empty polytope";
-    case MapError::kMetadata: return "invalid metadata";
+    case MapError::kIo:
+      return "cannot read the file";
+    case MapError::kTruncated:
+      return "truncated";
+    case MapError::kTrailingBytes:
+      return "trailing bytes";
+    case MapError::kMagic:
+      return "wrong magic";
+    case MapError::kVersion:
+      return "unsupported format version";
+    case MapError::kChecksum:
+      return "checksum mismatch";
+    case MapError::kDimensions:
+      return "inconsistent dimensions";
+    case MapError::kNonFinite:
+      return "non-finite number";
+    case MapError::kModeIndex:
+      return "mode index out of range";
+    case MapError::kEmptyPolytope:
+      return "empty polytope";
+    case MapError::kMetadata:
+      return "invalid metadata";
   }
   return "unknown map error";
 }
@@ -296,11 +348,13 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
                            " bytes, the header and checksum alone need " +
                            std::to_string(kHeaderSize + 4));
   }
-  if (std::memcmp(data, kMagic, 8) != 0) Fail(MapError::kMagic, 0, "wrong magic, expected \"MODEMAP\\0\"");
+  if (std::memcmp(data, kMagic, 8) != 0)
+    Fail(MapError::kMagic, 0, "wrong magic, expected \"MODEMAP\\0\"");
   std::uint32_t version = ReadU32(data + 8);
   if (version != kVersion) {
     Fail(MapError::kVersion, 8,
-         "format version " + std::to_string(version) + ", this reader supports " + std::to_string(kVersion));
+         "format version " + std::to_string(version) + ", this reader supports " +
+             std::to_string(kVersion));
   }
   std::uint64_t file_size = ReadU64(data + 16);
   if (file_size != size) {
@@ -314,15 +368,19 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
   std::uint32_t actual_crc = Crc32(data, size - 4);
   if (stored_crc != actual_crc) {
     char buf[96];
-    std::snprintf(buf, sizeof buf, "checksum mismatch (stored %08x, computed %08x)", stored_crc, actual_crc);
+    std::snprintf(buf, sizeof buf, "checksum mismatch (stored %08x, computed %08x)", stored_crc,
+                  actual_crc);
     Fail(MapError::kChecksum, size - 4, buf);
   }
   const std::uint32_t n = ReadU32(data + 24), m = ReadU32(data + 28), s = ReadU32(data + 32),
                       N = ReadU32(data + 36), nseq = ReadU32(data + 40);
-  const std::pair<std::size_t, const char*> fields[] = {{24, "n"}, {28, "m"}, {32, "n_modes"}, {36, "horizon"}};
+  const std::pair<std::size_t, const char*> fields[] = {
+      {24, "n"}, {28, "m"}, {32, "n_modes"}, {36, "horizon"}};
   for (const auto& [off, name] : fields) {
     std::uint32_t v = ReadU32(data + off);
-    if (v < 1) Fail(MapError::kDimensions, off, std::string(name) + " = " + std::to_string(v) + ", must be >= 1");
+    if (v < 1)
+      Fail(MapError::kDimensions, off,
+           std::string(name) + " = " + std::to_string(v) + ", must be >= 1");
   }
   // Counts are not trusted for allocation: every mode needs > 8 bytes, every sequence > 4 N.
   const std::size_t body = size - 4 - kHeaderSize;
@@ -366,15 +424,17 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
       seq.modes[t] = static_cast<int>(std::min<std::uint32_t>(z, 0x7FFFFFFF));
     }
     if (max_mode >= s) {
-      Fail(MapError::kModeIndex, at, tag + " uses mode index " + std::to_string(max_mode) +
-                                         ", the system has " + std::to_string(s) + " modes");
+      Fail(MapError::kModeIndex, at,
+           tag + " uses mode index " + std::to_string(max_mode) + ", the system has " +
+               std::to_string(s) + " modes");
     }
     seq.region = rd.ReadPolytope(tag + " region", n);
     std::size_t vat = rd.pos();
     seq.vertices = rd.Matrix(tag + " vertices", -1, ln);
-    if (seq.vertices.rows() == 0) Fail(MapError::kEmptyPolytope, vat, tag + " region has no vertices");
-    double viol = ((seq.vertices * seq.region.A.transpose()).rowwise() -
-                   seq.region.b.transpose()).maxCoeff();
+    if (seq.vertices.rows() == 0)
+      Fail(MapError::kEmptyPolytope, vat, tag + " region has no vertices");
+    double viol =
+        ((seq.vertices * seq.region.A.transpose()).rowwise() - seq.region.b.transpose()).maxCoeff();
     if (viol > kVertexTol) {
       char buf[48];
       std::snprintf(buf, sizeof buf, "%.3g", viol);
@@ -394,7 +454,8 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
 ModeSequenceMap LoadMap(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) throw MapFileError(MapError::kIo, 0, "map file " + path + " cannot be opened");
-  std::vector<std::uint8_t> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  std::vector<std::uint8_t> bytes((std::istreambuf_iterator<char>(in)),
+                                  std::istreambuf_iterator<char>());
   if (in.bad()) throw MapFileError(MapError::kIo, 0, "map file " + path + " cannot be read");
   try {
     return ParseMap(bytes.data(), bytes.size());

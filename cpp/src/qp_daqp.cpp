@@ -11,8 +11,8 @@
 
 extern "C" {
 #include "api.h"
-#include "utils.h"
 #include "auxiliary.h"
+#include "utils.h"
 }
 
 namespace modemap {

@@ -87,7 +87,8 @@ class OsqpWorkspace final : public QpWorkspace {
     settings.time_limit = 0;
     // Polish data: 2H = L L', Mt = L^-1 G' (nu x rows), buffers sized for up to nu active rows.
     Eigen::LLT<Eigen::MatrixXd> llt(2.0 * qp_->H);
-    if (llt.info() != Eigen::Success) throw std::runtime_error("OSQP setup: H is not positive definite");
+    if (llt.info() != Eigen::Success)
+      throw std::runtime_error("OSQP setup: H is not positive definite");
     L_ = llt.matrixL();
     Mt_ = L_.triangularView<Eigen::Lower>().solve(qp_->G.transpose());
     v_ = Eigen::VectorXd::Zero(nu);
@@ -205,7 +206,10 @@ class OsqpWorkspace final : public QpWorkspace {
       double worst_v = tol;
       for (int i = 0; i < rows; ++i) {
         double v = qp_->G.row(i).dot(up_) - rhs_[i];
-        if (v > worst_v) { worst_v = v; worst = i; }
+        if (v > worst_v) {
+          worst_v = v;
+          worst = i;
+        }
       }
       if (worst < 0) return up_.allFinite();
       if (k == nu) return false;

@@ -8,8 +8,10 @@ namespace modemap {
 
 const char* QpBackendName(QpBackend backend) {
   switch (backend) {
-    case QpBackend::kDaqp: return "daqp";
-    case QpBackend::kOsqp: return "osqp";
+    case QpBackend::kDaqp:
+      return "daqp";
+    case QpBackend::kOsqp:
+      return "osqp";
   }
   return "unknown";
 }
@@ -22,15 +24,24 @@ QpBackend ParseQpBackend(const std::string& name) {
 
 const char* QpStatusMessage(QpStatus status) {
   switch (status) {
-    case QpStatus::kSolved: return "solved";
-    case QpStatus::kInfeasible: return "infeasible";
-    case QpStatus::kMaxIterations: return "max_iterations";
-    case QpStatus::kTimeLimit: return "time_limit";
-    case QpStatus::kNonFinite: return "nonfinite";
-    case QpStatus::kConstraintViolation: return "constraint_violation";
-    case QpStatus::kNumericalError: return "numerical_error";
-    case QpStatus::kForcedFailure: return "forced_failure";
-    case QpStatus::kNotSolved: return "not_solved";
+    case QpStatus::kSolved:
+      return "solved";
+    case QpStatus::kInfeasible:
+      return "infeasible";
+    case QpStatus::kMaxIterations:
+      return "max_iterations";
+    case QpStatus::kTimeLimit:
+      return "time_limit";
+    case QpStatus::kNonFinite:
+      return "nonfinite";
+    case QpStatus::kConstraintViolation:
+      return "constraint_violation";
+    case QpStatus::kNumericalError:
+      return "numerical_error";
+    case QpStatus::kForcedFailure:
+      return "forced_failure";
+    case QpStatus::kNotSolved:
+      return "not_solved";
   }
   return "unknown";
 }
@@ -88,8 +99,10 @@ std::unique_ptr<QpWorkspace> MakeQpWorkspace(QpBackend backend,
   if (!qp) throw std::invalid_argument("MakeQpWorkspace: qp is null");
   settings.Validate();
   switch (backend) {
-    case QpBackend::kDaqp: return MakeDaqpWorkspace(std::move(qp), settings);
-    case QpBackend::kOsqp: return MakeOsqpWorkspace(std::move(qp), settings);
+    case QpBackend::kDaqp:
+      return MakeDaqpWorkspace(std::move(qp), settings);
+    case QpBackend::kOsqp:
+      return MakeOsqpWorkspace(std::move(qp), settings);
   }
   throw std::invalid_argument("MakeQpWorkspace: unknown backend");
 }

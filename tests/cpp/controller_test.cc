@@ -15,7 +15,8 @@ namespace {
 std::atomic<bool> g_counting{false};
 std::atomic<long> g_allocations{0};
 inline void Count() {
-  if (g_counting.load(std::memory_order_relaxed)) g_allocations.fetch_add(1, std::memory_order_relaxed);
+  if (g_counting.load(std::memory_order_relaxed))
+    g_allocations.fetch_add(1, std::memory_order_relaxed);
 }
 }  // namespace
 
@@ -25,9 +26,18 @@ void* __libc_malloc(std::size_t);
 void* __libc_calloc(std::size_t, std::size_t);
 void* __libc_realloc(void*, std::size_t);
 void __libc_free(void*);
-void* malloc(std::size_t n) { Count(); return __libc_malloc(n); }
-void* calloc(std::size_t a, std::size_t b) { Count(); return __libc_calloc(a, b); }
-void* realloc(void* p, std::size_t n) { Count(); return __libc_realloc(p, n); }
+void* malloc(std::size_t n) {
+  Count();
+  return __libc_malloc(n);
+}
+void* calloc(std::size_t a, std::size_t b) {
+  Count();
+  return __libc_calloc(a, b);
+}
+void* realloc(void* p, std::size_t n) {
+  Count();
+  return __libc_realloc(p, n);
+}
 void free(void* p) { __libc_free(p); }
 }
 void* operator new(std::size_t n) {
@@ -123,7 +133,11 @@ TEST(ControllerTest, PreparedStepsDoNotAllocate) {
   MODEMAP_REQUIRE_MAP(path);
   auto map = Map();
   PwaModel model(map);
-  struct Case { QpBackend backend; int threads; bool polish; };
+  struct Case {
+    QpBackend backend;
+    int threads;
+    bool polish;
+  };
   for (Case cs : {Case{QpBackend::kDaqp, 1, true}, Case{QpBackend::kDaqp, 2, true},
                   Case{QpBackend::kOsqp, 1, false}, Case{QpBackend::kOsqp, 1, true},
                   Case{QpBackend::kOsqp, 2, true}}) {
@@ -142,8 +156,8 @@ TEST(ControllerTest, PreparedStepsDoNotAllocate) {
         g_counting = true;
         const StepResult& r = c.Step(x);
         g_counting = false;
-        EXPECT_EQ(g_allocations.load(), 0) << QpBackendName(cs.backend) << " threads " << cs.threads
-                                           << " step " << t;
+        EXPECT_EQ(g_allocations.load(), 0)
+            << QpBackendName(cs.backend) << " threads " << cs.threads << " step " << t;
         ++steps;
         u = r.u;
         int mode = model.ActiveMode(x, u);
@@ -168,7 +182,8 @@ TEST(ControllerTest, ForcedSolverFailureUsesShiftedPlanThenTerminalOrDefault) {
   ASSERT_EQ(r0.fallback, Fallback::kNone);
   ASSERT_EQ(r0.status, QpStatus::kSolved);
   // The plan that would be applied: re-solve the winner to read u_1.
-  auto ws = MakeQpWorkspace(QpBackend::kDaqp, std::make_shared<CondensedQp>(Condense(*map, r0.sequence)));
+  auto ws =
+      MakeQpWorkspace(QpBackend::kDaqp, std::make_shared<CondensedQp>(Condense(*map, r0.sequence)));
   ASSERT_EQ(ws->Solve(x), QpStatus::kSolved);
   Eigen::VectorXd plan = ws->u();
   std::vector<int> z0 = r0.sequence;

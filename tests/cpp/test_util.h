@@ -1,13 +1,13 @@
 // Shared helpers of the C++ core tests.
 #pragma once
 
+#include <gtest/gtest.h>
+
 #include <cstdlib>
 #include <fstream>
 #include <iterator>
 #include <string>
 #include <vector>
-
-#include <gtest/gtest.h>
 
 namespace modemap::test {
 
@@ -20,11 +20,12 @@ inline std::string TestMapPath(const std::string& file = "pendulum_test.modemap"
 
 inline std::vector<std::uint8_t> ReadBytes(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
-  return std::vector<std::uint8_t>((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  return std::vector<std::uint8_t>((std::istreambuf_iterator<char>(in)),
+                                   std::istreambuf_iterator<char>());
 }
 
-#define MODEMAP_REQUIRE_MAP(path)                                                   \
-  const std::string path = ::modemap::test::TestMapPath();                          \
+#define MODEMAP_REQUIRE_MAP(path)                          \
+  const std::string path = ::modemap::test::TestMapPath(); \
   if (path.empty()) GTEST_SKIP() << "MODEMAP_TEST_MAP_DIR not set (run via pytest)";
 
 }  // namespace modemap::test

@@ -2,9 +2,8 @@
 // python/modemap/condensing.py (row for row).
 #pragma once
 
-#include <vector>
-
 #include <Eigen/Dense>
+#include <vector>
 
 #include "modemap/map_file.hpp"
 

@@ -1,24 +1,23 @@
 // Algorithm 1 of the paper: the real-time controller on a mode-sequence map.
 //
 // Per step at state x: (1) refuse a state of the wrong size or with NaN/Inf; (2) find the stored
-// polytopes that contain x (membership, vectorized over the stacked regions, bounding-box
-// precheck); (3) solve, on a persistent worker pool, first the QP of the shifted previous
-// sequence (z_1, ..., z_{N-1}, mode 1) if there is one, then the QPs of the candidates in map
-// order (a candidate equal to the shifted sequence is not solved twice), stopping after
-// `max_qps` QPs or when the time budget runs out; (4) apply u_0 of the cheapest solved QP, ties
-// going to the earlier one in that order. If no QP was solved, the fallbacks of
-// shared/docs/reliability.md item 5 run in order: the shifted previous plan (its next input),
-// the terminal LQR law u = K x if x is in X_g, the safe default input.
+// polytopes that contain x (membership: one product with the stacked region matrices; no
+// bounding-box precheck, see StepResult::membership_time_s); (3) solve, on a persistent worker
+// pool, first the QP of the shifted previous sequence (z_1, ..., z_{N-1}, mode 1) if there is
+// one, then the QPs of the candidates in map order (a candidate equal to the shifted sequence is
+// not solved twice), stopping after `max_qps` QPs or when the time budget runs out; (4) apply
+// u_0 of the cheapest solved QP, ties going to the earlier one in that order. If no QP was
+// solved, the fallbacks of shared/docs/reliability.md item 5 run in order: the shifted previous
+// plan (its next input), the terminal LQR law u = K x if x is in X_g, the safe default input.
 //
 // Determinism: when only max_qps limits the work (time_budget_s = 0), the result depends only on
 // the input sequence, whatever the thread count.
 #pragma once
 
+#include <Eigen/Dense>
 #include <cstdint>
 #include <memory>
 #include <vector>
-
-#include <Eigen/Dense>
 
 #include "modemap/map_file.hpp"
 #include "modemap/qp_solver.hpp"
@@ -71,23 +70,23 @@ struct ControllerSettings {
 /// filling them does not allocate.
 struct StepResult {
   std::int64_t utime = 0;
-  Eigen::VectorXd u;             // applied input u_0 (size m); always finite
-  std::vector<int> sequence;     // mode sequence of the applied plan (empty after lqr/default)
-  double cost = 0.0;             // q_z(u, x) of the applied QP; +inf after a fallback
-  int candidates = 0;            // stored regions that contain x
-  int qps_solved = 0;            // QPs attempted in this step
-  int qps_feasible = 0;          // of those, status kSolved
+  Eigen::VectorXd u;          // applied input u_0 (size m); always finite
+  std::vector<int> sequence;  // mode sequence of the applied plan (empty after lqr/default)
+  double cost = 0.0;          // q_z(u, x) of the applied QP; +inf after a fallback
+  int candidates = 0;         // stored regions that contain x
+  int qps_solved = 0;         // QPs attempted in this step
+  int qps_feasible = 0;       // of those, status kSolved
   /// Index of the applied stored sequence in the map; -1 = the shifted previous sequence or a
   /// fallback.
   int chosen_index = -1;
-  bool shifted_chosen = false;   // the shifted previous sequence won
-  bool state_refused = false;    // x had the wrong size or NaN/Inf
-  bool uncovered = false;        // x lies in no stored region (reliability.md item 6)
+  bool shifted_chosen = false;  // the shifted previous sequence won
+  bool state_refused = false;   // x had the wrong size or NaN/Inf
+  bool uncovered = false;       // x lies in no stored region (reliability.md item 6)
   Fallback fallback = Fallback::kNone;
   /// Status of the applied QP; after a fallback, the last failing QP's status (kNotSolved if
   /// no QP ran).
   QpStatus status = QpStatus::kNotSolved;
-  double total_time_s = 0.0;     // whole step
+  double total_time_s = 0.0;  // whole step
   double membership_time_s = 0.0;
   std::vector<double> qp_times_s;     // per QP attempted, in order (shifted first)
   std::vector<QpStatus> qp_statuses;  // per QP attempted
@@ -101,12 +100,12 @@ struct ControllerStatistics {
   std::int64_t refused_states = 0;
   std::int64_t uncovered_states = 0;
   std::int64_t qps_solved = 0;
-  std::int64_t qp_failures = 0;          // attempted QPs not kSolved
+  std::int64_t qp_failures = 0;  // attempted QPs not kSolved
   std::int64_t fallback_shifted_plan = 0;
   std::int64_t fallback_lqr = 0;
   std::int64_t fallback_safe_default = 0;
   std::int64_t shifted_condensed_online = 0;  // cache misses (allocating steps)
-  int prepared_qps = 0;                  // workspaces set up (stored + shifts + cache)
+  int prepared_qps = 0;                       // workspaces set up (stored + shifts + cache)
   // Latency of the last min(steps, kLatencyWindow) steps, seconds.
   double latency_p50_s = 0.0;
   double latency_p99_s = 0.0;

@@ -1,14 +1,13 @@
 // The binary map file (docs/map-format.md, format version 1): loader and in-memory map.
 #pragma once
 
+#include <Eigen/Dense>
 #include <cstddef>
 #include <cstdint>
 #include <memory>
 #include <stdexcept>
 #include <string>
 #include <vector>
-
-#include <Eigen/Dense>
 
 namespace modemap {
 
@@ -56,17 +55,17 @@ struct ModeSequenceMap {
 
 /// Why a map file was refused (the message table is MapErrorMessage()).
 enum class MapError {
-  kIo = 1,          // the file cannot be opened or read
-  kTruncated,       // fewer bytes than a field needs, or fewer than the header says
-  kTrailingBytes,   // more bytes than the header says, or bytes left before the checksum
-  kMagic,           // wrong magic
-  kVersion,         // unsupported format version
-  kChecksum,        // CRC-32 mismatch
-  kDimensions,      // a matrix/polytope whose size differs from the one implied by n, m, N
-  kNonFinite,       // NaN or Inf
-  kModeIndex,       // a sequence uses a mode index >= n_modes
-  kEmptyPolytope,   // a polytope with no rows, a region without vertices or violated by one
-  kMetadata,        // invalid UTF-8 or not a JSON object
+  kIo = 1,         // the file cannot be opened or read
+  kTruncated,      // fewer bytes than a field needs, or fewer than the header says
+  kTrailingBytes,  // more bytes than the header says, or bytes left before the checksum
+  kMagic,          // wrong magic
+  kVersion,        // unsupported format version
+  kChecksum,       // CRC-32 mismatch
+  kDimensions,     // a matrix/polytope whose size differs from the one implied by n, m, N
+  kNonFinite,      // NaN or Inf
+  kModeIndex,      // a sequence uses a mode index >= n_modes
+  kEmptyPolytope,  // a polytope with no rows, a region without vertices or violated by one
+  kMetadata,       // invalid UTF-8 or not a JSON object
 };
 
 /// A short, fixed description of each MapError value ("wrong magic", ...).

@@ -1,10 +1,9 @@
 // The PWA system (1) of a map, for simulation: x+ = A_i x + B_i u + c_i when (x, u) in D_i.
 #pragma once
 
+#include <Eigen/Dense>
 #include <memory>
 #include <stdexcept>
-
-#include <Eigen/Dense>
 
 #include "modemap/map_file.hpp"
 
@@ -28,8 +27,7 @@ class PwaModel {
   /// 0-based index of the first mode whose domain contains (x, u) within `tol`, or -1 if none.
   /// Precondition: x.size() == n(), u.size() == m().
   int ActiveMode(const Eigen::Ref<const Eigen::VectorXd>& x,
-                 const Eigen::Ref<const Eigen::VectorXd>& u,
-                 double tol = kDefaultDomainTol) const;
+                 const Eigen::Ref<const Eigen::VectorXd>& u, double tol = kDefaultDomainTol) const;
 
   /// x+ = A_i x + B_i u + c_i of a given mode (no domain check).
   /// @throws std::out_of_range if mode is not in [0, n_modes()).

@@ -3,10 +3,9 @@
 // interface: DAQP (dense dual active set) and OSQP 0.6 (ADMM, polished).
 #pragma once
 
+#include <Eigen/Dense>
 #include <memory>
 #include <string>
-
-#include <Eigen/Dense>
 
 #include "modemap/condensing.hpp"
 
@@ -21,15 +20,15 @@ QpBackend ParseQpBackend(const std::string& name);
 
 /// Outcome of one QP solve (message table: QpStatusMessage). Only kSolved is ever applied.
 enum class QpStatus {
-  kSolved = 0,            // optimal, finite, and checked feasible by us
-  kInfeasible,            // the solver proved (primal) infeasibility
-  kMaxIterations,         // iteration limit reached
-  kTimeLimit,             // the time budget ran out in the solver
-  kNonFinite,             // the solver returned NaN/Inf
-  kConstraintViolation,   // returned u violates G u <= w + E x by more than feasibility_tol
-  kNumericalError,        // any other solver failure (cycling, non-convex, setup error, ...)
-  kForcedFailure,         // injected by QpSettings::force_failure (tests of the fallbacks)
-  kNotSolved,             // not attempted (budget exhausted before this QP)
+  kSolved = 0,           // optimal, finite, and checked feasible by us
+  kInfeasible,           // the solver proved (primal) infeasibility
+  kMaxIterations,        // iteration limit reached
+  kTimeLimit,            // the time budget ran out in the solver
+  kNonFinite,            // the solver returned NaN/Inf
+  kConstraintViolation,  // returned u violates G u <= w + E x by more than feasibility_tol
+  kNumericalError,       // any other solver failure (cycling, non-convex, setup error, ...)
+  kForcedFailure,        // injected by QpSettings::force_failure (tests of the fallbacks)
+  kNotSolved,            // not attempted (budget exhausted before this QP)
 };
 
 /// A fixed description of each QpStatus ("solved", "primal infeasible", ...).

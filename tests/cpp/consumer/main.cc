@@ -10,7 +10,8 @@ int main(int argc, char** argv) {
   }
   auto map = std::make_shared<const modemap::ModeSequenceMap>(modemap::LoadMap(argv[1]));
   modemap::Controller controller(map);
-  const modemap::StepResult& r = controller.Step(map->sequences.at(0).vertices.colwise().mean().transpose());
+  const modemap::StepResult& r =
+      controller.Step(map->sequences.at(0).vertices.colwise().mean().transpose());
   std::printf("u0 %.6f fallback %s\n", r.u[0], modemap::FallbackName(r.fallback));
   return r.fallback == modemap::Fallback::kNone ? 0 : 1;
 }
