@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from itertools import combinations
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
@@ -61,6 +61,9 @@ class PwaSystem:
     allow_discontinuity: bool = field(default=False, repr=False)
     #: Remove redundant rows of each domain once validated (smaller QPs online).
     simplify_domains: bool = field(default=True, repr=False)
+    #: Sampling period in seconds, when known (set by from_continuous); the real-time programs
+    #: run at this period (map metadata ``sampling_period_s``).
+    sampling_period: Optional[float] = None
 
     def __post_init__(self):
         if not self.modes:
@@ -90,7 +93,7 @@ class PwaSystem:
             cc = np.asarray(md.get("c", np.zeros(Ac.shape[0])), dtype=float).reshape(-1)
             out.append(Mode(np.eye(Ac.shape[0]) + h * Ac, h * Bc, h * cc, md["domain"],
                             md.get("name", f"mode{k + 1}")))
-        return cls(out, name=name, **kwargs)
+        return cls(out, name=name, sampling_period=float(h), **kwargs)
 
     @property
     def n_modes(self) -> int:
