@@ -109,6 +109,16 @@ def cmd_build(args):
         raise UsageError(f"--samples must be >= 0, got {args.samples}")
     if args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    import os
+    from pathlib import Path
+
+    parent = Path(args.output).resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"cannot create the folder of {args.output}: {e.strerror}") from None
+    if Path(args.output).is_dir() or not os.access(parent, os.W_OK):
+        raise UsageError(f"cannot write the map file {args.output}")
     oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, args.time_limit)
     resume = None
     if args.resume:
