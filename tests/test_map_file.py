@@ -167,3 +167,23 @@ def test_cli_inspect_json(capsys):
     assert obj["sequences"] == 17 and obj["n"] == 2 and obj["horizon"] == 10
     assert obj["facets"]["max"] >= obj["facets"]["min"] >= 3
     assert len(obj["checksum"]) == 8
+
+
+def test_cli_query_states_and_csv(tmp_path, capsys):
+    from modemap.cli import main
+
+    assert main(["query", str(PENDULUM_MAP), "--x0", "0.095,0.1", "--json"]) == 0
+    one = json.loads(capsys.readouterr().out)
+    assert [c["mode_sequence"] for c in one["candidates"]][0] == [1] * 10
+    assert len(one["candidates"]) == 4
+    csv = tmp_path / "states.csv"
+    csv.write_text("0.095,0.1\n# comment\n0.12,1.0\n0,0\n")
+    assert main(["query", str(PENDULUM_MAP), "--x0-file", str(csv), "--json"]) == 0
+    many = json.loads(capsys.readouterr().out)
+    assert [len(r["candidates"]) for r in many] == [4, 0, 1]
+    assert many[1]["x0"] == [0.12, 1.0]
+    csv.write_text("0.1,0.2,0.3\n")
+    assert main(["query", str(PENDULUM_MAP), "--x0-file", str(csv)]) == 2
+    assert "line 1" in capsys.readouterr().err
+    assert main(["query", str(PENDULUM_MAP)]) == 2
+    assert "exactly one of --x0 and --x0-file" in capsys.readouterr().err
