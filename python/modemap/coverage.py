@@ -646,6 +646,8 @@ class MapBuilder:
             "tool_version": __version__,
             "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "sample_box": {"lower": lo.tolist(), "upper": hi.tolist()},
+            **({"sampling_period_s": self.problem.system.sampling_period}
+               if self.problem.system.sampling_period else {}),
             "formulation": oracle_info.get("formulation", ""),
             "solver": oracle_info.get("solver", ""),
             "oracle": oracle_info,

@@ -221,8 +221,10 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
     P = rd.matrix("P", n, n)
     K = rd.matrix("K", m, n)
     Xg, _ = rd.polytope("terminal set", n)
+    period = metadata.get("sampling_period_s")
     system = PwaSystem(modes, name=metadata.get("system", "pwa"), validate=False,
-                       simplify_domains=False)
+                       simplify_domains=False,
+                       sampling_period=float(period) if isinstance(period, (int, float)) else None)
     box = metadata.get("sample_box")
     sample_box = (np.array(box["lower"]), np.array(box["upper"])) if box else None
     problem = MpcProblem(system, N, Q, R, P, K, Xg, sample_box, system.name)
