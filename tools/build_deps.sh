@@ -22,12 +22,6 @@ fetch() {  # name version sha256 -> path of the verified tarball
   local name=$1 version=$2 sha=$3
   local file=$CACHE/$name-$version.tar.gz
   if [ -f "$file" ] && echo "$sha  $file" | sha256sum -c --status; then echo "$file"; return; fi
-  local local_copy
-  for local_copy in /tmp/sd/$name-$version.tar.gz; do
-    if [ -f "$local_copy" ] && echo "$sha  $local_copy" | sha256sum -c --status; then
-      cp "$local_copy" "$file"; echo "$file"; return
-    fi
-  done
   log "fetching $name $version from the PyPI simple index"
   local url
   url=$(curl -fsSL "https://pypi.org/simple/$name/" | grep -o "href=\"[^\"]*/$name-$version\.tar\.gz#sha256=$sha\"" \
