@@ -325,7 +325,9 @@ struct Controller::Impl {
     done.store(0, std::memory_order_relaxed);
     published_tasks.store(n_tasks, std::memory_order_relaxed);
     ++generation;
-    claim.store(static_cast<std::uint64_t>(generation) << 32, std::memory_order_release);
+    // seq_cst: ordered before the read of `sleepers` (a worker between its check and its wait
+    // then sees the new generation).
+    claim.store(static_cast<std::uint64_t>(generation) << 32, std::memory_order_seq_cst);
     if (!workers.empty() && sleepers.load() > 0) {
       { std::lock_guard<std::mutex> lock(mu); }
       cv.notify_all();
