@@ -1,5 +1,6 @@
 #include "modemap/controller.hpp"
 
+#include <algorithm>
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
@@ -106,6 +107,46 @@ TEST(ControllerTest, DeterministicAcrossThreadCounts) {
       EXPECT_EQ(a.z, b.z);
       EXPECT_EQ(a.fallback, b.fallback);
     }
+  }
+}
+
+// Many QPs per step: a map holding all 2^N sequences, each with the whole box as region (exact
+// hybrid MPC by enumeration); 1 and 2 threads must agree exactly and equal the cheapest QP.
+TEST(ControllerTest, PoolSolvesManyQpsDeterministically) {
+  MODEMAP_REQUIRE_MAP(path);
+  ModeSequenceMap all = LoadMap(path);
+  const StoredSequence box_template = all.sequences.front();
+  all.sequences.clear();
+  const int N = all.horizon;
+  for (int code = 0; code < (1 << N); ++code) {
+    StoredSequence s;
+    for (int t = 0; t < N; ++t) s.modes.push_back((code >> t) & 1);
+    s.region.A.resize(4, 2);
+    s.region.A << 1, 0, 0, 1, -1, 0, 0, -1;
+    s.region.b = Eigen::Vector4d::Constant(10.0);
+    s.vertices = box_template.vertices;
+    all.sequences.push_back(std::move(s));
+  }
+  auto map = std::make_shared<const ModeSequenceMap>(std::move(all));
+  ControllerSettings s1;
+  s1.prepare_shifts = false;
+  ControllerSettings s2 = s1;
+  s2.threads = 2;
+  Controller c1(map, s1), c2(map, s2);
+  for (const auto& x : Fig6States()) {
+    c1.Reset();
+    c2.Reset();
+    const StepResult& a = c1.Step(x);
+    std::vector<double> costs_a = a.qp_costs;
+    Eigen::VectorXd ua = a.u;
+    std::vector<int> za = a.sequence;
+    const StepResult& b = c2.Step(x);
+    ASSERT_EQ(b.qps_solved, 1 << N);
+    EXPECT_EQ(b.qp_costs, costs_a);
+    EXPECT_EQ(b.sequence, za);
+    EXPECT_EQ(b.u, ua);
+    double best = *std::min_element(costs_a.begin(), costs_a.end());
+    EXPECT_EQ(b.cost, best);
   }
 }
 
