@@ -21,10 +21,13 @@ from . import lcm_loop
 
 #: Push-recovery scenarios: initial state, one push (step, state increment), steps.
 #: Pendulum (paper Section V-A): the wall is at q = 0.1 rad; starting at q = 0.095 rad moving
-#: towards it, the controller has to use the wall; at t = 1.5 s a push of +0.7 rad/s towards the
-#: wall (near the largest the map covers at rest, 0.78) must be absorbed; 4 s in all.
+#: towards it, the controller has to use the wall; at t = 0.3 s, while the pendulum is still
+#: close to the wall, a push of +0.7 rad/s throws it back into the wall, a second contact that
+#: the controller must use to recover; 4 s in all. (A push from rest near the origin cannot reach
+#: the wall inside the map: at q = 0 the feasible set ends near 0.78 rad/s, and the controller
+#: brakes anything below that before contact.)
 SCENARIOS = {
-    "pendulum": dict(x0=[0.095, 0.3], push_step=150, push=[0.0, 0.7], steps=400, period_s=0.01),
+    "pendulum": dict(x0=[0.095, 0.3], push_step=30, push=[0.0, 0.7], steps=400, period_s=0.01),
 }
 SUCCESS_NORM = 0.02   # final |x| below which a push-recovery run counts as recovered
 MAX_MISSING_FRACTION = 0.01  # real time: commands that may miss their step in a successful run
