@@ -9,6 +9,8 @@ import sys
 
 import numpy as np
 
+from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER, FORMULATIONS, SOLVERS
+
 
 class UsageError(Exception):
     """Bad input on the command line: printed as 'modemap: error: ...' with exit code 2."""
@@ -331,9 +333,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("solve", help="exact hybrid MPC (MIQP, problem (2)) at one state")
     s.add_argument("system", help="built-in name or a Python file defining problem()")
     s.add_argument("--x0", required=True, help="initial state, comma separated")
-    s.add_argument("--formulation", choices=["bigm", "convex-hull"], default="convex-hull",
+    s.add_argument("--formulation", choices=FORMULATIONS, default=DEFAULT_FORMULATION,
                    help="MIQP formulation (default: convex-hull, the tighter relaxation)")
-    s.add_argument("--solver", choices=["bnb", "scip", "gurobi"], default="bnb",
+    s.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER,
                    help="bnb: modemap's branch and bound (default); scip, gurobi: through cvxpy")
     s.add_argument("--time-limit", type=float, default=None, metavar="S", help="seconds")
     s.add_argument("--json", action="store_true", help="print one JSON object")
@@ -350,9 +352,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--oracle", choices=["auto", "miqp", "enumeration"], default="auto",
                    help="exact hybrid MPC at a sample: MIQP, or enumeration of the s^N condensed "
                         "QPs (auto: enumeration when s^N <= 4096)")
-    s.add_argument("--formulation", choices=["bigm", "convex-hull"], default=None,
+    s.add_argument("--formulation", choices=FORMULATIONS, default=None,
                    help="MIQP formulation (oracle miqp; default: that of modemap solve)")
-    s.add_argument("--solver", choices=["bnb", "scip", "gurobi"], default=None,
+    s.add_argument("--solver", choices=SOLVERS, default=None,
                    help="MIQP solver (oracle miqp; default: that of modemap solve)")
     s.add_argument("--time-limit", type=float, default=None, metavar="S", help="per MIQP, seconds")
     s.add_argument("--workers", type=int, default=1,
