@@ -40,3 +40,16 @@ def test_bad_data_is_refused():
         Polytope(np.eye(2), [1, 2, 3])
     with pytest.raises(ValueError, match="NaN"):
         Polytope(np.eye(2), [1, np.nan])
+
+
+def test_polytope_stack_membership_equals_one_by_one(rng):
+    from modemap.polytope import PolytopeStack
+
+    boxes = [Polytope.from_box(lo, lo + 1.0) for lo in rng.uniform(-2, 1, (7, 3))]
+    boxes.append(Polytope(np.vstack([np.eye(3), -np.ones((1, 3))]), np.array([1.0, 1, 1, 0.5])))
+    stack = PolytopeStack(boxes, 3)
+    X = rng.uniform(-2.5, 2.5, (400, 3))
+    expected = np.column_stack([p.contains_many(X) for p in boxes])
+    np.testing.assert_array_equal(stack.membership(X), expected)
+    assert stack.containing(X[0]) == [k for k in range(8) if expected[0, k]]
+    assert PolytopeStack([], 3).membership(X).shape == (400, 0)

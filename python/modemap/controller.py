@@ -24,6 +24,7 @@ from typing import Optional
 import numpy as np
 
 from .condensing import condense
+from .polytope import PolytopeStack
 from .qp import solve_condensed
 
 MEMBERSHIP_TOL = 1e-9
@@ -72,11 +73,7 @@ class ReferenceController:
                            else np.asarray(safe_input, dtype=float).reshape(self.m))
         self._qps = {}
         self.stored_qps = [self._qp(s.z) for s in mmap.sequences]
-        if mmap.sequences:
-            self._D = np.vstack([s.region.A for s in mmap.sequences])
-            self._d = np.concatenate([s.region.b for s in mmap.sequences])
-            counts = [s.region.n_facets for s in mmap.sequences]
-            self._starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+        self._regions = PolytopeStack([s.region for s in mmap.sequences], self.n)
         self.reset()
 
     def _qp(self, z):
@@ -93,10 +90,7 @@ class ReferenceController:
 
     def candidates(self, x) -> list:
         """Stored indices whose region contains x, in map order."""
-        if not self.map.sequences:
-            return []
-        worst = np.maximum.reduceat(self._D @ x - self._d, self._starts)
-        return [int(k) for k in np.flatnonzero(worst <= MEMBERSHIP_TOL)]
+        return self._regions.containing(x, MEMBERSHIP_TOL)
 
     def step(self, x) -> ControlStep:
         x = np.asarray(x, dtype=float).reshape(-1)

@@ -35,6 +35,7 @@ from .condensing import condense
 from .inner_approximation import (ApproximationStats, DegenerateSetError, InnerApproximation,
                                   LiftedPolytope, CONTAINS_TOL)
 from .map_file import ModeSequenceMap, StoredSequence, write_map
+from .polytope import Polytope, PolytopeStack
 
 BATCH_SIZE = 1024
 #: The enumeration oracle is used by "auto" when s^N is at most this.
@@ -392,29 +393,17 @@ class MapBuilder:
         return b
 
     # membership ---------------------------------------------------------------------------
-    def _stack(self):
+    def _stack(self) -> PolytopeStack:
         """All facets of all approximations in one matrix, for vectorized membership."""
         if self._stack_dirty:
-            n = self.problem.n
-            if self.entries:
-                self._D = np.vstack([e.approx.D for e in self.entries])
-                self._d = np.concatenate([e.approx.d for e in self.entries])
-                counts = [e.approx.n_facets for e in self.entries]
-                self._starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
-            else:
-                self._D, self._d, self._starts = np.zeros((0, n)), np.zeros(0), np.zeros(0, int)
+            self._regions = PolytopeStack([Polytope(e.approx.D, e.approx.d) for e in self.entries],
+                                          self.problem.n)
             self._stack_dirty = False
-        return self._D, self._d, self._starts
+        return self._regions
 
     def covered_mask(self, X, tol: float = CONTAINS_TOL) -> np.ndarray:
         """For each row of X: is it inside some stored approximation?"""
-        X = np.atleast_2d(X)
-        D, d, starts = self._stack()
-        if D.shape[0] == 0:
-            return np.zeros(X.shape[0], dtype=bool)
-        viol = X @ D.T - d                                  # (samples, all facets)
-        worst = np.maximum.reduceat(viol, starts, axis=1)   # (samples, sequences)
-        return np.any(worst <= tol, axis=1)
+        return np.any(self._stack().membership(X, tol), axis=1)
 
     # Algorithm 2 ---------------------------------------------------------------------------
     def _samples(self, start: int, count: int) -> np.ndarray:

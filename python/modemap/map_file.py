@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .polytope import Polytope
+from .polytope import Polytope, PolytopeStack
 from .problem import MpcProblem
 from .pwa import Mode, PwaSystem
 
@@ -43,8 +43,7 @@ class ModeSequenceMap:
 
     def candidates(self, x, tol: float = 1e-9) -> list:
         """Indices of the stored sequences whose region contains x (the map Z_f(x))."""
-        x = np.asarray(x, dtype=float)
-        return [k for k, s in enumerate(self.sequences) if s.region.contains(x, tol)]
+        return PolytopeStack([s.region for s in self.sequences], self.problem.n).containing(x, tol)
 
 
 # writing ----------------------------------------------------------------------------------

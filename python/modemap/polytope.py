@@ -156,3 +156,34 @@ class Polytope:
             if -val > b[i] + tol:
                 keep[i] = True
         return Polytope(A[keep], b[keep])
+
+
+class PolytopeStack:
+    """Many H-polytopes stacked for vectorized membership: one matrix product for all of them.
+
+    The map's online evaluation (is D_z x <= d_z, for every stored z?) in Python: the coverage
+    builder, the reference controller and ``modemap query`` all use it.
+    """
+
+    def __init__(self, polytopes, dim: int):
+        polytopes = list(polytopes)
+        self.count = len(polytopes)
+        if polytopes:
+            self.A = np.vstack([p.A for p in polytopes])
+            self.b = np.concatenate([p.b for p in polytopes])
+            counts = [p.n_facets for p in polytopes]
+            self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(int)
+        else:
+            self.A, self.b, self.starts = np.zeros((0, dim)), np.zeros(0), np.zeros(0, int)
+
+    def membership(self, X, tol: float = TOL) -> np.ndarray:
+        """Boolean (len(X), count): row i of X inside polytope k."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        if self.count == 0:
+            return np.zeros((X.shape[0], 0), dtype=bool)
+        worst = np.maximum.reduceat(X @ self.A.T - self.b, self.starts, axis=1)
+        return worst <= tol
+
+    def containing(self, x, tol: float = TOL) -> list:
+        """Indices of the polytopes that contain the single point x, in order."""
+        return [int(k) for k in np.flatnonzero(self.membership(x, tol)[0])]
