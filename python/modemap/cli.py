@@ -321,8 +321,12 @@ def cmd_simulate(args):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="modemap", description=__doc__.split("\n")[0] +
-                                " Approximate hybrid MPC with a mode-sequence map.")
+    p = argparse.ArgumentParser(
+        prog="modemap",
+        description="Approximate hybrid MPC with a mode-sequence map (Marcucci et al. 2017): "
+                    "exact hybrid MPC, map building, inspection, simulation and the LCM demo.",
+        epilog="Every command that reports numbers takes --json and then prints one JSON object. "
+               "SYSTEM is a built-in name (pendulum, humanoid) or a Python file defining problem().")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("system", help="describe a system: dims, modes, facets, P, K")
@@ -419,6 +423,11 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("modemap: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # stdout closed early (e.g. piped into head): not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":
