@@ -83,8 +83,9 @@ def cmd_demo(args) -> int:
         pushes = []
     else:
         pushes = [(scen["push_step"], scen["push"])]
-    log_path = Path(args.log) if args.log else out_dir / f"{args.system}.lcmlog"
-    png = Path(args.plot) if args.plot else out_dir / f"{args.system}.png"
+    stem = Path(args.system).stem  # a built-in name, or a system file's name without .py
+    log_path = Path(args.log) if args.log else out_dir / f"{stem}.lcmlog"
+    png = Path(args.plot) if args.plot else out_dir / f"{stem}.png"
     period_s = scen.get("period_s", 0.01)
     if not args.json:
         print(f"[demo] {args.system}: map {map_path}, x0 = {x0}, {steps} steps, pushes {pushes}, "
