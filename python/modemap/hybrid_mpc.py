@@ -27,6 +27,7 @@ the solver's own objective is kept as ``solver_cost``.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Optional
 
@@ -416,7 +417,10 @@ def _solve_cvxpy(data: MiqpData, x0, solver, time_limit, verbose):
             params["TimeLimit"] = float(time_limit)
         kwargs = dict(solver=cp.GUROBI, **params)
     t0 = time.perf_counter()
-    prob.solve(**kwargs)
+    with warnings.catch_warnings():
+        # cvxpy warns "Solution may be inaccurate" at a time limit; the status says it already
+        warnings.simplefilter("ignore", UserWarning)
+        prob.solve(**kwargs)
     elapsed = time.perf_counter() - t0
     st = prob.status
     if st in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
