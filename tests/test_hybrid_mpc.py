@@ -94,3 +94,11 @@ def test_gurobi_without_a_usable_license_is_an_error_status_not_a_crash(pendulum
     r = solve_miqp(pendulum, pendulum_mod.FIG6_STATES[0], solver="gurobi")
     assert r.status == "error" and r.z is None
     assert "Gurobi failed" in r.message and "GUROBI" in r.message.upper()
+
+
+def test_perspective_formulation_gives_the_same_optimum(pendulum, fig6_solutions):
+    for x0, r in list(zip(pendulum_mod.FIG6_STATES, fig6_solutions["convex-hull"]))[::4]:
+        p = solve_miqp(pendulum, x0, formulation="perspective")
+        assert p.status == "optimal" and p.cost == pytest.approx(r.cost, rel=1e-6)
+        # with the binaries fixed, the cone relaxation is exact: the condensed QP's cost
+        assert fixed_sequence_objective(pendulum, r.z, x0, "perspective") == pytest.approx(r.cost, rel=1e-6)

@@ -36,9 +36,9 @@ def main():
     args = ap.parse_args()
     pend, hum = pendulum.problem(), humanoid.problem()
     cases = []
-    for f in ("convex-hull", "bigm"):
+    for f in ("convex-hull", "perspective", "bigm"):
         cases.append(("pendulum (17 Fig. 6 states)", pend, pendulum.FIG6_STATES, f, "bnb"))
-    for f in ("convex-hull", "bigm"):
+    for f in ("convex-hull", "perspective", "bigm"):
         cases.append(("humanoid (3 Fig. 7 states)", hum, list(humanoid.FIG7_STATES.values()), f, "bnb"))
     if not args.skip_scip:
         for f in ("convex-hull", "bigm"):

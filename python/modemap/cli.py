@@ -338,7 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("system", help="built-in name or a Python file defining problem()")
     s.add_argument("--x0", required=True, help="initial state, comma separated")
     s.add_argument("--formulation", choices=FORMULATIONS, default=DEFAULT_FORMULATION,
-                   help="MIQP formulation (default: convex-hull, the tighter relaxation)")
+                   help="MIQP formulation (default: convex-hull; perspective: convex hull with "
+                        "cone-relaxed stage costs, tighter bounds for bnb, slower nodes)")
     s.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER,
                    help="bnb: modemap's branch and bound (default); scip, gurobi: through cvxpy")
     s.add_argument("--time-limit", type=float, default=None, metavar="S", help="seconds")

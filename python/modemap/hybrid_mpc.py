@@ -11,6 +11,9 @@ in one of two formulations of the disjunction "(x_t, u_t) in D_{z_t} and x_{t+1}
   bounding boxes (LPs, never guessed);
 - ``convex-hull``: per step and mode a copy (x^i, u^i) of the state and input, D_i homogenized by
   the binary; its relaxation is the convex hull of the disjunction, far tighter.
+- ``perspective``: the convex hull with the stage cost of each copy relaxed by its perspective
+  |x^i|_Q^2 / lam + |u^i|_R^2 / lam (one second-order cone per copy; ``bnb`` only, the cvxpy
+  solvers get the convex hull). Tighter bounds, slower nodes: measured in docs/benchmarks.md.
 
 Solvers:
 - ``bnb`` (default): modemap's branch and bound over the binaries, each node a convex QP solved by
@@ -37,7 +40,7 @@ import scipy.sparse as sp
 from .condensing import condense
 from .qp import solve_condensed
 
-FORMULATIONS = ("bigm", "convex-hull")
+FORMULATIONS = ("bigm", "convex-hull", "perspective")
 SOLVERS = ("bnb", "scip", "gurobi")
 DEFAULT_SOLVER = "bnb"
 DEFAULT_FORMULATION = "convex-hull"
@@ -96,6 +99,9 @@ class MiqpData:
     upper: np.ndarray
     n_vars: int
     formulation: str
+    #: perspective only: per (t, i) the indices of the copies x^i_t, u^i_t and of the binary
+    copies: Optional[list] = None
+    xN: Optional[np.ndarray] = None
 
 
 class _Builder:
@@ -173,7 +179,7 @@ def formulate(problem, formulation: str = DEFAULT_FORMULATION) -> MiqpData:
     eq, ineq = _Rows(), _Rows()
     lam = np.zeros((N, s), dtype=int)
     # index arrays of x_t and u_t as linear combinations: list of (indices, coefficient matrix)
-    if formulation == "convex-hull":
+    if formulation in ("convex-hull", "perspective"):
         xs = np.zeros((N, s, n), dtype=int)
         us = np.zeros((N, s, m), dtype=int)
         for t in range(N):
@@ -203,6 +209,8 @@ def formulate(problem, formulation: str = DEFAULT_FORMULATION) -> MiqpData:
                 eq.add(nxt + terms, 0.0)
         # x_t = sum_i xs[t, i], u_t = sum_i us[t, i]
         x_of = [xs[t] for t in range(N)] + [xN[None, :]]
+        copies = ([(xs[t, i], us[t, i], lam[t, i]) for t in range(N) for i in range(s)]
+                  if formulation == "perspective" else None)
         u_of = [us[t] for t in range(N)]
     else:
         x = np.array([b.var(n, xlo, xhi) for _ in range(N + 1)])
@@ -234,6 +242,7 @@ def formulate(problem, formulation: str = DEFAULT_FORMULATION) -> MiqpData:
                               (lam[t, i], M_up)], md.c[k] + M_up)
                     ineq.add([(x[t + 1, k], -1.0), (x[t], md.A[k]), (u[t], md.B[k]),
                               (lam[t, i], M_dn)], -md.c[k] + M_dn)
+        copies = None
         x_of = [x[t][None, :] for t in range(N + 1)]
         u_of = [u[t][None, :] for t in range(N)]
         xN = x[N]
@@ -258,41 +267,82 @@ def formulate(problem, formulation: str = DEFAULT_FORMULATION) -> MiqpData:
     A_eq, b_eq, B_eq = eq.matrix(nv, n)
     A_in, b_in, _ = ineq.matrix(nv, n)
     data = MiqpData(sp.csc_matrix(H), np.zeros(nv), 0.0, A_eq, b_eq, B_eq, A_in, b_in, lam,
-                    np.array(b.lower), np.array(b.upper), nv, formulation)
+                    np.array(b.lower), np.array(b.upper), nv, formulation, copies, np.asarray(xN))
     cache[formulation] = data
     return data
 
 
 # branch and bound ----------------------------------------------------------------------------
 class _Relaxation:
-    """The QP relaxation of (2) with some binaries fixed, solved by Clarabel."""
+    """The relaxation of (2) with some binaries fixed, solved by Clarabel: a QP, or for the
+    perspective formulation a second-order cone program (one cone per mode copy)."""
 
-    def __init__(self, data: MiqpData, x0):
+    def __init__(self, data: MiqpData, x0, problem=None):
         import clarabel
 
         self.data = data
         self.clarabel = clarabel
         nv = data.n_vars
+        persp = data.copies is not None
+        if persp and problem is None:
+            raise ValueError("the perspective relaxation needs the problem's weights")
+        n_sig = len(data.copies) if persp else 0
+        ntot = nv + n_sig
         fin_lo = np.isfinite(data.lower)
         fin_hi = np.isfinite(data.upper)
         I = sp.identity(nv, format="csr")
-        self.A = sp.vstack([data.A_eq, data.A_in, I[fin_hi], -I[fin_lo]]).tocsc()
-        self.neq = data.A_eq.shape[0]
-        self.nin = self.A.shape[0] - self.neq
+
+        def pad(M):
+            return sp.hstack([M, sp.csr_matrix((M.shape[0], n_sig))]).tocsr() if n_sig else M
+
+        blocks = [pad(data.A_eq), pad(data.A_in), pad(I[fin_hi]), pad(-I[fin_lo])]
+        rhs = [data.b_eq + data.B_eq @ x0, data.b_in, data.upper[fin_hi], -data.lower[fin_lo]]
+        self.cones = [clarabel.ZeroConeT(data.A_eq.shape[0]),
+                      clarabel.NonnegativeConeT(data.A_in.shape[0] + int(fin_hi.sum() + fin_lo.sum()))]
+        if persp:
+            Lq, Lr = _sqrt_psd(problem.Q), _sqrt_psd(problem.R)
+            r2 = 1.0 / np.sqrt(2.0)
+            rows, cols, vals = [], [], []
+            r = 0
+            for k, (xi, ui, li) in enumerate(data.copies):
+                # 2 (sig/2) lam >= |Lq x^i|^2 + |Lr u^i|^2 as a second-order cone:
+                # (sig/2 + lam)/sqrt2 >= |(Lq x^i, Lr u^i, (sig/2 - lam)/sqrt2)|   (s = -A v)
+                sig = nv + k
+                entries = [[(sig, -0.5 * r2), (li, -r2)]]
+                entries += [[(int(j), -c) for j, c in zip(xi, row) if c != 0] for row in Lq]
+                entries += [[(int(j), -c) for j, c in zip(ui, row) if c != 0] for row in Lr]
+                entries += [[(sig, -0.5 * r2), (li, r2)]]
+                for e in entries:
+                    for j, c in e:
+                        rows.append(r)
+                        cols.append(j)
+                        vals.append(c)
+                    r += 1
+                self.cones.append(clarabel.SecondOrderConeT(len(entries)))
+            extra = sp.csr_matrix((vals, (rows, cols)), shape=(r, ntot))
+            blocks.append(extra)
+            rhs.append(np.zeros(r))
+            # objective: the epigraph variables plus the terminal cost |x_N|_P^2
+            Sx = sp.csr_matrix((np.ones(problem.n), (np.arange(problem.n), data.xN)),
+                               shape=(problem.n, ntot))
+            H = Sx.T @ sp.csr_matrix(problem.P) @ Sx
+            self.q = np.concatenate([2.0 * data.q, np.ones(n_sig)])
+        else:
+            H = data.H
+            self.q = 2.0 * data.q
+        self.A = sp.vstack(blocks).tocsc()
+        self.b0 = np.concatenate(rhs)
+        base = data.A_eq.shape[0] + data.A_in.shape[0]
         self.hi_rows = np.full(nv, -1)
-        self.hi_rows[fin_hi] = self.neq + data.A_in.shape[0] + np.arange(fin_hi.sum())
+        self.hi_rows[fin_hi] = base + np.arange(fin_hi.sum())
         self.lo_rows = np.full(nv, -1)
-        self.lo_rows[fin_lo] = self.neq + data.A_in.shape[0] + fin_hi.sum() + np.arange(fin_lo.sum())
-        self.b0 = np.concatenate([data.b_eq + data.B_eq @ x0, data.b_in, data.upper[fin_hi],
-                                  -data.lower[fin_lo]])
-        self.P = sp.triu(2.0 * data.H, format="csc")
-        self.q = 2.0 * data.q
+        self.lo_rows[fin_lo] = base + fin_hi.sum() + np.arange(fin_lo.sum())
+        self.P = sp.triu(2.0 * H, format="csc")
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
         self.settings.tol_gap_abs = 1e-8
         self.settings.tol_gap_rel = 1e-8
         self.settings.tol_feas = 1e-8
-        self.cones = [clarabel.ZeroConeT(self.neq), clarabel.NonnegativeConeT(self.nin)]
 
     def solve(self, fixed: dict, time_left: float):
         """fixed: binary index -> 0/1. Returns (status, objective, v)."""
@@ -305,7 +355,7 @@ class _Relaxation:
         sol = solver.solve()
         st = str(sol.status)
         if st in ("Solved", "AlmostSolved"):
-            return "solved", float(sol.obj_val) + self.data.r, np.array(sol.x)
+            return "solved", float(sol.obj_val) + self.data.r, np.array(sol.x)[:self.data.n_vars]
         if "Infeasible" in st:
             return "infeasible", np.inf, None
         return st.lower(), np.inf, None
@@ -315,7 +365,7 @@ def _solve_bnb(problem, data: MiqpData, x0, time_limit, rel_gap=1e-7, abs_gap=1e
     """Depth-first branch and bound on the mode of one step at a time (the most fractional)."""
     t_start = time.perf_counter()
     deadline = np.inf if time_limit is None else t_start + time_limit
-    relax = _Relaxation(data, x0)
+    relax = _Relaxation(data, x0, problem)
     N, s = data.binary.shape
     best_cost, best_z = np.inf, None
     nodes = 0
@@ -381,7 +431,7 @@ def fixed_sequence_objective(problem, z, x0, formulation: str = DEFAULT_FORMULAT
     Returns inf when the sequence is infeasible from x0.
     """
     data = formulate(problem, formulation)
-    relax = _Relaxation(data, np.asarray(x0, dtype=float))
+    relax = _Relaxation(data, np.asarray(x0, dtype=float), problem)
     fixed = {int(data.binary[t, i]): (1.0 if i == zt else 0.0)
              for t, zt in enumerate(z) for i in range(data.binary.shape[1])}
     status, value, _ = relax.solve(fixed, 60.0)
