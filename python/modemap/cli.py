@@ -80,6 +80,29 @@ def cmd_system(args):
     return 0
 
 
+def positive_seconds(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}")
+    if not (np.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text!r}")
+    return v
+
+
+def add_miqp_options(s, where=""):
+    """--formulation, --solver, --time-limit of the exact hybrid MPC (one definition)."""
+    s.add_argument("--formulation", choices=FORMULATIONS, default=None,
+                   help=f"{where}MIQP formulation (default: condensed with daqp, convex-hull with "
+                        "the others; perspective: convex hull with cone-relaxed stage costs)")
+    s.add_argument("--solver", choices=SOLVERS, default=None,
+                   help=f"{where}daqp: the condensed model tightened at the state, DAQP's branch "
+                        "and bound (default); bnb: modemap's branch and bound on the lifted "
+                        "formulations; scip, gurobi: through cvxpy")
+    s.add_argument("--time-limit", type=positive_seconds, default=None, metavar="S",
+                   help="seconds per MIQP (the answer is then marked time_limit, never optimal)")
+
+
 # modemap solve ----------------------------------------------------------------------------
 def cmd_solve(args):
     from .hybrid_mpc import solve_miqp
@@ -254,7 +277,8 @@ def _controller(args, mmap):
         from .controller import ExactController
         from .coverage import make_oracle
 
-        return ExactController(mmap.problem, make_oracle(mmap.problem, args.oracle))
+        return ExactController(mmap.problem, make_oracle(mmap.problem, args.oracle, args.formulation,
+                                                         args.solver, args.time_limit))
     try:
         from . import core
     except ImportError as e:
@@ -337,12 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("solve", help="exact hybrid MPC (MIQP, problem (2)) at one state")
     s.add_argument("system", help="built-in name or a Python file defining problem()")
     s.add_argument("--x0", required=True, help="initial state, comma separated")
-    s.add_argument("--formulation", choices=FORMULATIONS, default=DEFAULT_FORMULATION,
-                   help="MIQP formulation (default: convex-hull; perspective: convex hull with "
-                        "cone-relaxed stage costs, tighter bounds for bnb, slower nodes)")
-    s.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER,
-                   help="bnb: modemap's branch and bound (default); scip, gurobi: through cvxpy")
-    s.add_argument("--time-limit", type=float, default=None, metavar="S", help="seconds")
+    add_miqp_options(s)
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_solve)
 
@@ -401,6 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="python reference Algorithm 1, exact hybrid MPC, or modemap.core (C++)")
     s.add_argument("--oracle", choices=["auto", "miqp", "enumeration"], default="auto",
                    help="exact hybrid MPC solver for --controller exact")
+    add_miqp_options(s, "for --controller exact with the miqp oracle; ")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_simulate)
 

@@ -157,14 +157,19 @@ class ExactController:
         self.problem = problem
         self.oracle = oracle if oracle is not None else make_oracle(problem)
         self._qps = {}
+        self._last = None
+        self.last_status = ""
 
     def reset(self):
-        pass
+        self._last = None
 
     def step(self, x) -> ControlStep:
         x = np.asarray(x, dtype=float).reshape(-1)
         m = self.problem.m
-        res = self.oracle(x)
+        # the previous sequence shifted (ending in mode 1) is a feasible incumbent (Theorem 1)
+        inc = [] if self._last is None else [tuple(self._last[1:]) + (0,)]
+        res = self.oracle(x, incumbents=inc)
+        self.last_status = res.status
         if res.z is None:
             return ControlStep(np.zeros(m), None, np.inf, 0, 0, fallback="safe_default")
         z = tuple(res.z)
@@ -173,6 +178,7 @@ class ExactController:
         sol = solve_condensed(self._qps[z], x)
         if not sol.solved:
             return ControlStep(np.zeros(m), None, np.inf, 0, 1, fallback="safe_default")
+        self._last = z
         return ControlStep(sol.u[:m].copy(), z, sol.cost, 0, 1, qps_feasible=1)
 
 

@@ -58,17 +58,16 @@ class MiqpOracle:
     name = "miqp"
 
     def __init__(self, problem, formulation=None, solver=None, time_limit=None):
-        from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER
+        from .hybrid_mpc import resolve_choice
 
         self.problem, self.time_limit = problem, time_limit
-        self.formulation = formulation or DEFAULT_FORMULATION
-        self.solver = solver or DEFAULT_SOLVER
+        self.formulation, self.solver = resolve_choice(formulation, solver)
 
-    def __call__(self, x) -> OracleResult:
+    def __call__(self, x, incumbents=()) -> OracleResult:
         from .hybrid_mpc import solve_miqp
 
         r = solve_miqp(self.problem, x, formulation=self.formulation, solver=self.solver,
-                       time_limit=self.time_limit)
+                       time_limit=self.time_limit, incumbents=incumbents)
         return OracleResult(r.status, r.z, r.cost, r.solve_time_s, r.message)
 
     def describe(self) -> dict:
@@ -130,7 +129,8 @@ class EnumerationOracle:
         self.outer_A = dirs
         self.outer_b = np.array(outer_b).reshape(len(self.qps), len(dirs)) + 1e-7
 
-    def __call__(self, x) -> OracleResult:
+    def __call__(self, x, incumbents=()) -> OracleResult:
+        # incumbents are not needed: every sequence's QP is solved
         from .qp import solve_condensed
 
         t0 = time.perf_counter()

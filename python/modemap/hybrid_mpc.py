@@ -15,8 +15,12 @@ in one of two formulations of the disjunction "(x_t, u_t) in D_{z_t} and x_{t+1}
   |x^i|_Q^2 / lam + |u^i|_R^2 / lam (one second-order cone per copy; ``bnb`` only, the cvxpy
   solvers get the convex hull). Tighter bounds, slower nodes: measured in docs/benchmarks.md.
 
+- ``condensed`` (default): the condensed big-M model tightened at each state, solved by DAQP's
+  branch and bound (``modemap.condensed_miqp``: the fast exact oracle).
+
 Solvers:
-- ``bnb`` (default): modemap's branch and bound over the binaries, each node a convex QP solved by
+- ``daqp`` (default, the ``condensed`` formulation only): see ``modemap.condensed_miqp``.
+- ``bnb``: modemap's branch and bound over the binaries, each node a convex QP solved by
   Clarabel; depth first, children in the order of the relaxation's mode weights, pruned by bound.
 - ``scip``: the same matrices through cvxpy to SCIP (PySCIPOpt). cvxpy hands SCIP a conic (SOC)
   problem; measured here it is orders of magnitude slower (docs/benchmarks.md), so not the default.
@@ -40,10 +44,31 @@ import scipy.sparse as sp
 from .condensing import condense
 from .qp import solve_condensed
 
-FORMULATIONS = ("bigm", "convex-hull", "perspective")
-SOLVERS = ("bnb", "scip", "gurobi")
-DEFAULT_SOLVER = "bnb"
-DEFAULT_FORMULATION = "convex-hull"
+FORMULATIONS = ("condensed", "bigm", "convex-hull", "perspective")
+SOLVERS = ("daqp", "bnb", "scip", "gurobi")
+DEFAULT_SOLVER = "daqp"
+DEFAULT_FORMULATION = "condensed"
+#: the formulation a solver gets when none is named
+SOLVER_DEFAULT_FORMULATION = {"daqp": "condensed", "bnb": "convex-hull", "scip": "convex-hull",
+                              "gurobi": "convex-hull"}
+
+
+def resolve_choice(formulation: Optional[str], solver: Optional[str]) -> tuple:
+    """(formulation, solver) with defaults filled in; ValueError for an unknown or unsupported
+    pair (the condensed formulation is solved by DAQP only, and DAQP solves only it)."""
+    if solver is None:
+        solver = DEFAULT_SOLVER if formulation in (None, "condensed") else "bnb"
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver {solver!r}; use one of {', '.join(SOLVERS)}")
+    if formulation is None:
+        formulation = SOLVER_DEFAULT_FORMULATION[solver]
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"unknown formulation {formulation!r}; use one of {', '.join(FORMULATIONS)}")
+    if (formulation == "condensed") != (solver == "daqp"):
+        raise ValueError(f"formulation {formulation!r} cannot be solved by {solver!r}: the "
+                         "condensed formulation is solved by daqp, the others by bnb, scip or "
+                         "gurobi")
+    return formulation, solver
 
 
 @dataclass
@@ -58,7 +83,8 @@ class MiqpResult:
     formulation: str = ""
     solver: str = ""
     solver_cost: float = np.inf  # the MIQP solver's own objective value
-    nodes: int = 0               # branch-and-bound nodes (bnb only)
+    nodes: int = 0               # branch-and-bound nodes (bnb and daqp)
+    bound: float = -np.inf       # proven lower bound on the optimal cost (= cost when optimal)
 
     @property
     def has_solution(self) -> bool:
@@ -77,6 +103,7 @@ class MiqpResult:
             "solver": self.solver,
             "solver_cost": fin(self.solver_cost),
             "nodes": self.nodes,
+            "bound": fin(self.bound),
             "message": self.message,
         }
 
@@ -162,8 +189,9 @@ def _interval_max(row, lo, hi):
 
 def formulate(problem, formulation: str = DEFAULT_FORMULATION) -> MiqpData:
     """Problem (2) as an MIQP in the given formulation (cached on the problem)."""
-    if formulation not in FORMULATIONS:
-        raise ValueError(f"unknown formulation {formulation!r}; use one of {', '.join(FORMULATIONS)}")
+    if formulation not in FORMULATIONS or formulation == "condensed":
+        raise ValueError(f"formulate() writes one of {', '.join(FORMULATIONS[1:])}, not "
+                         f"{formulation!r} (see modemap.condensed_miqp)")
     cache = problem.info.setdefault("_miqp_data", {})
     if formulation in cache:
         return cache[formulation]
@@ -495,33 +523,51 @@ def _gurobi_message(err) -> str:
 
 
 # entry point ---------------------------------------------------------------------------------
-def solve_miqp(problem, x0, formulation: str = DEFAULT_FORMULATION, solver: str = DEFAULT_SOLVER,
-               time_limit: Optional[float] = None, verbose: bool = False) -> MiqpResult:
+def solve_miqp(problem, x0, formulation: Optional[str] = None, solver: Optional[str] = None,
+               time_limit: Optional[float] = None, verbose: bool = False,
+               incumbents=()) -> MiqpResult:
     """Solve (2) at x0. Never raises for solver trouble: the status says what happened.
 
+    ``formulation`` / ``solver``: None picks the defaults (condensed / daqp; see resolve_choice).
     ``time_limit`` (seconds): on expiry the best incumbent, if any, is returned with status
-    "time_limit" (with no solution if none was found).
+    "time_limit" and ``bound`` the proven lower bound; never reported as optimal.
+    ``incumbents``: mode sequences (0-based) known to be good, e.g. the previous step's shifted
+    sequence or a map's candidates (daqp only; each is checked by its QP, so any list is safe).
     """
-    if solver not in SOLVERS:
-        raise ValueError(f"unknown solver {solver!r}; use one of {', '.join(SOLVERS)}")
+    formulation, solver = resolve_choice(formulation, solver)
+    if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
+        raise ValueError(f"time_limit must be a positive number of seconds, got {time_limit}")
     x0 = np.asarray(x0, dtype=float).reshape(-1)
     if x0.size != problem.n:
         raise ValueError(f"x0 has {x0.size} entries, the system has state dimension {problem.n}")
     if not np.all(np.isfinite(x0)):
         raise ValueError("x0 contains NaN or Inf")
-    data = formulate(problem, formulation)
     t0 = time.perf_counter()
     nodes = 0
     failed = 0
+    bound = -np.inf
     try:
-        if solver == "bnb":
-            z, solver_cost, nodes, timed_out, _, failed = _solve_bnb(problem, data, x0, time_limit)
-            if z is None:
-                status = "time_limit" if timed_out else "infeasible"
-            else:
-                status = "time_limit" if timed_out else "optimal"
+        if solver == "daqp":
+            from . import condensed_miqp
+
+            r = condensed_miqp.solve(problem, x0, time_limit=time_limit, incumbents=incumbents)
+            if r.z is None:
+                return MiqpResult(r.status, np.inf, None, None, None, r.solve_time_s, r.message,
+                                  formulation, solver, nodes=r.nodes, bound=r.bound)
+            z, solver_cost, nodes, bound, status = r.z, r.cost, r.nodes, r.bound, r.status
+            msg0 = r.message
         else:
-            status, z, solver_cost, _ = _solve_cvxpy(data, x0, solver, time_limit, verbose)
+            data = formulate(problem, formulation)
+            msg0 = ""
+            if solver == "bnb":
+                z, solver_cost, nodes, timed_out, _, failed = _solve_bnb(problem, data, x0,
+                                                                         time_limit)
+                if z is None:
+                    status = "time_limit" if timed_out else "infeasible"
+                else:
+                    status = "time_limit" if timed_out else "optimal"
+            else:
+                status, z, solver_cost, _ = _solve_cvxpy(data, x0, solver, time_limit, verbose)
     except Exception as e:  # solver libraries raise their own error types (GurobiError, ...)
         elapsed = time.perf_counter() - t0
         msg = _gurobi_message(e) if solver == "gurobi" else f"{solver} failed: {e}"
@@ -539,9 +585,12 @@ def solve_miqp(problem, x0, formulation: str = DEFAULT_FORMULATION, solver: str 
         return MiqpResult("error", np.inf, None, None, None, elapsed,
                           f"the solver's mode sequence {[i + 1 for i in z]} is infeasible as a QP "
                           f"({sol.status})", formulation, solver, solver_cost, nodes)
-    msg = "time limit reached; best incumbent returned" if status == "time_limit" else ""
+    if status == "optimal":
+        bound = sol.cost if solver != "daqp" else min(bound, sol.cost)
+    msg = msg0 or ("time limit reached; best incumbent returned" if status == "time_limit" else "")
     if failed:
         msg += (("; " if msg else "") + f"{failed} QP relaxation(s) could not be solved; their "
                 "subtrees were searched without a bound")
-    return MiqpResult(status, sol.cost, z, sol.u.reshape(problem.N, problem.m), qp.trajectory(sol.u, x0),
-                      elapsed, msg, formulation, solver, solver_cost, nodes)
+    return MiqpResult(status, sol.cost, z, sol.u.reshape(problem.N, problem.m),
+                      qp.trajectory(sol.u, x0), elapsed, msg, formulation, solver, solver_cost,
+                      nodes, bound)

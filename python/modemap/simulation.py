@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER, solve_miqp
+from .hybrid_mpc import solve_miqp
 
 
 @dataclass
@@ -31,13 +31,20 @@ class ClosedLoopResult:
                 "stopped": self.stopped}
 
 
-def exact_mpc_policy(problem, formulation=DEFAULT_FORMULATION, solver=DEFAULT_SOLVER, time_limit=None):
-    """u = first input of the exact hybrid MPC (2) solution at x; info has cost and sequence."""
+def exact_mpc_policy(problem, formulation=None, solver=None, time_limit=None):
+    """u = first input of the exact hybrid MPC (2) solution at x; info has cost and sequence.
+
+    The previous step's sequence, shifted and ended in mode 1 (feasible on the nominal system,
+    Theorem 1), is handed to the solver as an incumbent."""
+    last = {"z": None}
 
     def policy(x):
-        res = solve_miqp(problem, x, formulation=formulation, solver=solver, time_limit=time_limit)
+        inc = [] if last["z"] is None else [tuple(last["z"][1:]) + (0,)]
+        res = solve_miqp(problem, x, formulation=formulation, solver=solver, time_limit=time_limit,
+                         incumbents=inc)
         if not res.has_solution:
             return None, {"status": res.status, "message": res.message}
+        last["z"] = res.z
         return res.u[0], {"status": res.status, "cost": res.cost, "z": res.z,
                           "solve_time_s": res.solve_time_s}
 

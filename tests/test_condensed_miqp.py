@@ -1,0 +1,160 @@
+"""The fast exact oracle (modemap.condensed_miqp, the default of solve_miqp) against independent
+exact answers: enumeration of every mode sequence's QP (pendulum, a user system), SCIP and the
+SCIP-proven optima of the three Fig. 7 humanoid states; honest statuses (infeasible, time limit
+with incumbent and bound); incumbents never change the answer."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modemap import condensed_miqp
+from modemap.condensing import condense
+from modemap.coverage import EnumerationOracle
+from modemap.hybrid_mpc import resolve_choice, solve_miqp
+from modemap.qp import solve_condensed
+from modemap.systems import humanoid as humanoid_mod
+from modemap.systems import load_problem
+
+TWO_CARTS = str(Path(__file__).parent / "data" / "two_carts_system.py")
+# optimal costs proven by SCIP (convex-hull formulation through cvxpy; docs/benchmarks.md)
+FIG7_OPTIMA = {"table_top": (28.17669584, "3344333333"), "table_side": (20.29494762, "1155111111"),
+               "wall": (22.38769512, "1112211111")}
+
+
+def seq(z):
+    return "".join(str(i + 1) for i in z)
+
+
+def _agree_with_enumeration(problem, states):
+    enum = EnumerationOracle(problem)
+    n_feasible = 0
+    for x in states:
+        ref = enum(x)
+        got = solve_miqp(problem, x)
+        assert got.status == ("optimal" if ref.z is not None else "infeasible"), x
+        if ref.z is None:
+            assert got.z is None and got.cost == np.inf
+            continue
+        n_feasible += 1
+        assert got.cost == pytest.approx(ref.cost, rel=1e-6, abs=1e-9), x
+        assert got.bound <= got.cost + 1e-9 and got.bound >= got.cost - 1e-6 * got.cost
+        # the returned sequence is optimal: its own QP has the optimal cost
+        qp = solve_condensed(condense(problem, got.z), x)
+        assert qp.solved and qp.cost == pytest.approx(ref.cost, rel=1e-6, abs=1e-9)
+    return n_feasible
+
+
+def test_pendulum_agrees_with_enumeration_of_all_1024_sequences(pendulum):
+    rng = np.random.default_rng(8)
+    lo, hi = pendulum.sample_box
+    states = list(rng.uniform(lo, hi, size=(50, 2))) + [np.array([0.095, -0.5 + 0.05 * i])
+                                                        for i in range(0, 17, 4)]
+    n_feasible = _agree_with_enumeration(pendulum, states)
+    assert 15 <= n_feasible < len(states)   # both feasible and infeasible states were checked
+
+
+def test_user_system_with_three_modes_and_four_states_agrees_with_enumeration():
+    prob = load_problem(TWO_CARTS)
+    assert (prob.n, prob.m, prob.system.n_modes) == (4, 2, 3)
+    rng = np.random.default_rng(1)
+    lo, hi = prob.sample_box
+    n_feasible = _agree_with_enumeration(prob, list(rng.uniform(lo, hi, size=(40, 4))))
+    assert n_feasible >= 15
+
+
+def test_user_system_agrees_with_the_lifted_convex_hull_branch_and_bound():
+    prob = load_problem(TWO_CARTS)
+    enum = EnumerationOracle(prob)
+    rng = np.random.default_rng(5)
+    feasible = [x for x in rng.uniform(*prob.sample_box, size=(30, 4)) if enum(x).z is not None]
+    assert len(feasible) >= 3
+    for x in feasible[:3]:
+        a = solve_miqp(prob, x)
+        b = solve_miqp(prob, x, formulation="convex-hull", solver="bnb", time_limit=120)
+        assert a.status == b.status == "optimal"
+        assert a.cost == pytest.approx(b.cost, rel=1e-6)
+
+
+@pytest.mark.parametrize("name", list(FIG7_OPTIMA))
+def test_humanoid_fig7_states_proven_optimal(humanoid, name):
+    cost, z = FIG7_OPTIMA[name]
+    r = solve_miqp(humanoid, humanoid_mod.FIG7_STATES[name], time_limit=300)
+    assert r.status == "optimal" and r.formulation == "condensed" and r.solver == "daqp"
+    assert r.cost == pytest.approx(cost, rel=1e-6)
+    assert seq(r.z) == z
+    assert r.bound == pytest.approx(r.cost, rel=1e-9)
+
+
+def test_humanoid_state_agrees_with_scip(humanoid):
+    pytest.importorskip("pyscipopt", reason="SCIP (PySCIPOpt) is the cross-check solver")
+    x = humanoid_mod.FIG7_STATES["wall"]
+    scip = solve_miqp(humanoid, x, formulation="convex-hull", solver="scip", time_limit=600)
+    ours = solve_miqp(humanoid, x)
+    assert scip.status == "optimal", scip.message
+    assert ours.cost == pytest.approx(scip.cost, rel=1e-6)
+    assert ours.z == scip.z
+
+
+def test_infeasible_states_are_proven_infeasible(humanoid, pendulum):
+    # outside every domain: the reachable boxes prove it with no QP at all
+    x = np.array(humanoid_mod.FIG7_STATES["wall"], dtype=float)
+    x[4] = 0.5   # body far outside its box
+    r = solve_miqp(humanoid, x)
+    assert r.status == "infeasible" and r.z is None and r.nodes == 0
+    # inside the domains but unable to reach X_g (enumeration agrees): pendulum at full speed
+    x = np.array([0.1, 1.0])
+    assert EnumerationOracle(pendulum)(x).z is None
+    assert solve_miqp(pendulum, x).status == "infeasible"
+
+
+def test_time_limit_gives_incumbent_and_a_valid_bound(humanoid):
+    cost, _ = FIG7_OPTIMA["table_top"]
+    r = condensed_miqp.solve(humanoid, humanoid_mod.FIG7_STATES["table_top"], time_limit=1e-3)
+    assert r.status == "time_limit"
+    assert r.bound <= cost + 1e-6          # a lower bound of the proven optimum
+    assert r.z is not None                  # the root relaxation's roundings give an incumbent
+    assert r.cost >= cost - 1e-6
+    qp = solve_condensed(condense(humanoid, r.z), humanoid_mod.FIG7_STATES["table_top"])
+    assert qp.solved and qp.cost == pytest.approx(r.cost, rel=1e-9)
+    # through solve_miqp the status stays time_limit (never reported as optimal)
+    res = solve_miqp(humanoid, humanoid_mod.FIG7_STATES["table_top"], time_limit=1e-3)
+    assert res.status == "time_limit" and res.bound <= cost + 1e-6
+
+
+def test_incumbents_never_change_the_answer(pendulum, humanoid):
+    x = humanoid_mod.FIG7_STATES["table_side"]
+    cost, z = FIG7_OPTIMA["table_side"]
+    for inc in ([tuple(int(c) - 1 for c in z)], [(0,) * 10], [(4,) * 10], [(1, 2)], [(9,) * 10]):
+        r = solve_miqp(humanoid, x, incumbents=inc)
+        assert r.status == "optimal" and r.cost == pytest.approx(cost, rel=1e-6), inc
+    r = solve_miqp(pendulum, [0.095, 0.3], incumbents=[(1,) * 10])
+    assert r.status == "optimal" and r.cost == pytest.approx(
+        EnumerationOracle(pendulum)([0.095, 0.3]).cost, rel=1e-6)
+
+
+def test_formulation_and_solver_pairs():
+    assert resolve_choice(None, None) == ("condensed", "daqp")
+    assert resolve_choice(None, "scip") == ("convex-hull", "scip")
+    assert resolve_choice("bigm", None) == ("bigm", "bnb")
+    with pytest.raises(ValueError, match="cannot be solved by 'scip'"):
+        resolve_choice("condensed", "scip")
+    with pytest.raises(ValueError, match="cannot be solved by 'daqp'"):
+        resolve_choice("bigm", "daqp")
+
+
+def test_solve_cli_reports_the_bound_and_refuses_a_bad_time_limit():
+    exe = [sys.executable, "-m", "modemap.cli"]
+    out = subprocess.run(exe + ["solve", "humanoid", "--x0=0,0,0,0,0,0,1,-0.5", "--json"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    obj = json.loads(out.stdout)
+    assert obj["status"] == "optimal" and obj["solver"] == "daqp"
+    assert obj["cost"] == pytest.approx(FIG7_OPTIMA["wall"][0], rel=1e-6)
+    assert obj["bound"] == pytest.approx(obj["cost"], rel=1e-9)
+    for bad in ("-1", "nan", "0"):
+        out = subprocess.run(exe + ["solve", "pendulum", "--x0=0.1,0", "--time-limit", bad],
+                             capture_output=True, text=True, timeout=120)
+        assert out.returncode == 2 and "--time-limit" in out.stderr, out.stderr
