@@ -1,69 +1,160 @@
 #!/usr/bin/env python3
-"""Benchmark: exact hybrid MPC (MIQP) solve time per formulation and solver.
+"""Benchmark: exact hybrid MPC (MIQP) per formulation and solver, side by side in one run.
 
-States: the 17 pendulum Fig. 6 states and the three humanoid Fig. 7 states. Prints a Markdown
-table (median / max solve time, time-outs reported as such). Usage:
+State sets (seeded): the pendulum's 17 Fig. 6 states and 50 states of its sample box (feasible
+and infeasible); the humanoid's three Fig. 7 states, N feasible states drawn in its domains (a mode
+drawn at random, (x, u) uniform in the domain's bounding box until inside the domain) and the
+infeasible states met on the way. Rows: the default oracle (condensed / daqp), DAQP's own branch
+and bound on the plain condensed big-M model (no tightening at the state, no incumbents: the
+issue-8 anchor), and on request modemap's lifted branch and bound and SCIP. Every solution's cost
+is its condensed QP's optimum; costs are cross-checked against SCIP where SCIP finishes.
 
-    .venv/bin/python tools/bench_miqp.py [--time-limit 60] [--scip-states 2] [--skip-scip]
+    .venv/bin/python tools/bench_miqp.py [--states 30] [--time-limit 60] [--scip-states 3]
+                                         [--lifted] [--json]
 """
 import argparse
+import json
 import statistics
 import sys
 import time
 
 import numpy as np
 
-from modemap.hybrid_mpc import solve_miqp
+from modemap import condensed_miqp
+from modemap.hybrid_mpc import MiqpResult, solve_miqp
 from modemap.systems import humanoid, pendulum
 
 
-def run(problem, states, formulation, solver, time_limit):
-    rows = []
-    for x0 in states:
-        r = solve_miqp(problem, x0, formulation=formulation, solver=solver, time_limit=time_limit)
-        rows.append(r)
-        print(f"  {problem.name:9s} {formulation:11s} {solver:5s} {r.status:10s} "
-              f"cost {r.cost:10.4f} {r.solve_time_s:7.2f} s", file=sys.stderr, flush=True)
-    return rows
+def domain_states(problem, count, rng, max_draws=10 ** 6):
+    """States x for which some domain admits an input: a mode at random, then (x, u) uniform in
+    its domain's bounding box until inside the domain."""
+    from modemap.hybrid_mpc import _domain_boxes
+
+    boxes = _domain_boxes(problem)
+    modes = problem.system.modes
+    out = []
+    for _ in range(max_draws):
+        if len(out) == count:
+            break
+        i = rng.integers(len(modes))
+        lo, hi = boxes[i]
+        v = rng.uniform(lo, hi)
+        if modes[i].domain.contains(v, tol=0.0):
+            out.append(v[:problem.n])
+    return out
+
+
+def solve_case(problem, x0, case, time_limit):
+    if case == "baseline":
+        t0 = time.perf_counter()
+        r = condensed_miqp.solve(problem, x0, time_limit=time_limit, tighten=False,
+                                 heuristics=False)
+        return MiqpResult(r.status, r.cost, r.z, None, None, time.perf_counter() - t0, r.message,
+                          "condensed (plain)", "daqp-bnb", nodes=r.nodes, bound=r.bound)
+    formulation, solver = case
+    return solve_miqp(problem, x0, formulation=formulation, solver=solver, time_limit=time_limit)
+
+
+def summarize(label, case, res):
+    t = np.array([r.solve_time_s for r in res])
+    nodes = np.array([max(r.nodes, 1) for r in res])
+    name = ("condensed (plain big-M)", "DAQP own BnB") if case == "baseline" else case
+    return {
+        "states": label, "formulation": name[0], "solver": name[1], "n": len(res),
+        "optimal": sum(r.status == "optimal" for r in res),
+        "infeasible": sum(r.status == "infeasible" for r in res),
+        "time_limit": sum(r.status == "time_limit" for r in res),
+        "error": sum(r.status == "error" for r in res),
+        "median_s": float(np.median(t)), "p95_s": float(np.percentile(t, 95)),
+        "max_s": float(t.max()), "median_nodes": float(np.median(nodes)),
+        "ms_per_node": float(np.median(1e3 * t / nodes)),
+    }
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--states", type=int, default=30, help="feasible humanoid domain states (30)")
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per MIQP (default 60)")
-    ap.add_argument("--scip-states", type=int, default=2,
-                    help="how many pendulum states SCIP is run on (it is slow; default 2)")
-    ap.add_argument("--skip-scip", action="store_true")
+    ap.add_argument("--scip-states", type=int, default=3,
+                    help="humanoid states (Fig. 7 first) cross-checked by SCIP (default 3; 0: none)")
+    ap.add_argument("--lifted", action="store_true",
+                    help="also modemap's lifted branch and bound (bnb; slow on the humanoid)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args()
+    rng = np.random.default_rng(args.seed)
     pend, hum = pendulum.problem(), humanoid.problem()
-    cases = []
-    for f in ("convex-hull", "perspective", "bigm"):
-        cases.append(("pendulum (17 Fig. 6 states)", pend, pendulum.FIG6_STATES, f, "bnb"))
-    for f in ("convex-hull", "perspective", "bigm"):
-        cases.append(("humanoid (3 Fig. 7 states)", hum, list(humanoid.FIG7_STATES.values()), f, "bnb"))
-    if not args.skip_scip:
-        for f in ("convex-hull", "bigm"):
-            cases.append((f"pendulum ({args.scip_states} Fig. 6 states)", pend,
-                          pendulum.FIG6_STATES[:args.scip_states], f, "scip"))
-        cases.append(("humanoid (3 Fig. 7 states)", hum, list(humanoid.FIG7_STATES.values()),
-                      "convex-hull", "scip"))
-    lines = [f"Time limit {args.time_limit:g} s per MIQP; {time.strftime('%Y-%m-%d')}; "
-             "times are wall clock of the solve call.", "",
-             "| states | formulation | solver | optimal | time-outs (incumbent / none) | median s | max s | per-state s |",
-             "|---|---|---|---|---|---|---|---|"]
-    for label, prob, states, f, solver in cases:
-        res = run(prob, states, f, solver, args.time_limit)
-        t = [r.solve_time_s for r in res]
-        opt = sum(r.status == "optimal" for r in res)
-        to_inc = sum(r.status == "time_limit" and r.has_solution for r in res)
-        to_none = sum(r.status == "time_limit" and not r.has_solution for r in res)
-        per = ", ".join(f"{x:.2f}{'*' if r.status == 'time_limit' else ''}" for x, r in zip(t, res)) \
-            if len(res) <= 3 else "-"
-        lines.append(f"| {label} | {f} | {solver} | {opt}/{len(res)} | {to_inc} / {to_none} | "
-                     f"{statistics.median(t):.3f} | {max(t):.3f} | {per} |")
-    lines.append("")
-    lines.append("`*` = stopped by the time limit. Paper (Gurobi 7, 2.4 GHz i7): 2.3 s, 9.6 s, 3.0 s "
-                 "on the three humanoid states.")
-    print("\n".join(lines))
+    pend_box = [np.asarray(x) for x in rng.uniform(*pend.sample_box, size=(50, 2))]
+    # humanoid domain states: keep drawing until `--states` feasible ones (infeasible kept apart)
+    condensed_miqp.get_model(hum)
+    feasible, infeasible = [], []
+    while len(feasible) < args.states:
+        for x in domain_states(hum, 8, rng):
+            r = solve_miqp(hum, x, time_limit=args.time_limit)
+            (infeasible if r.status == "infeasible" else feasible).append(x)
+    feasible = feasible[:args.states]
+    sets = [("pendulum, 17 Fig. 6 states", pend, list(pendulum.FIG6_STATES)),
+            ("pendulum, 50 box states", pend, pend_box),
+            ("humanoid, 3 Fig. 7 states", hum, list(humanoid.FIG7_STATES.values())),
+            (f"humanoid, {len(feasible)} feasible domain states", hum, feasible),
+            (f"humanoid, {len(infeasible)} infeasible domain states", hum, infeasible)]
+    cases = [("condensed", "daqp"), "baseline"]
+    if args.lifted:
+        cases += [("convex-hull", "bnb"), ("perspective", "bnb"), ("bigm", "bnb")]
+    rows, results = [], {}
+    for label, prob, states in sets:
+        condensed_miqp.get_model(prob)
+        for case in cases:
+            res = []
+            for x0 in states:      # the default and the baseline alternate state by state
+                res.append(solve_case(prob, x0, case, args.time_limit))
+            results[(label, str(case))] = res
+            rows.append(summarize(label, case, res))
+            print(f"  {label}: {rows[-1]['formulation']} / {rows[-1]['solver']}: "
+                  f"median {rows[-1]['median_s']:.4f} s, max {rows[-1]['max_s']:.3f} s",
+                  file=sys.stderr, flush=True)
+    # side-by-side ratio on the same states, and the SCIP cross-check
+    ratios = []
+    for label, _, states in sets:
+        a = results[(label, str(("condensed", "daqp")))]
+        b = results[(label, "baseline")]
+        ratios.append((label, float(np.median([y.solve_time_s / x.solve_time_s
+                                               for x, y in zip(a, b)]))))
+    scip = []
+    hum_states = list(humanoid.FIG7_STATES.items()) + [(f"domain {k}", x)
+                                                       for k, x in enumerate(feasible)]
+    for name, x in hum_states[:args.scip_states]:
+        s = solve_miqp(hum, x, formulation="convex-hull", solver="scip", time_limit=args.time_limit)
+        d = solve_miqp(hum, x)
+        rel = abs(s.cost - d.cost) / max(1.0, abs(s.cost)) if s.status == "optimal" else None
+        scip.append({"state": name, "scip_status": s.status, "scip_s": s.solve_time_s,
+                     "scip_cost": s.cost, "daqp_cost": d.cost, "daqp_s": d.solve_time_s,
+                     "rel_diff": rel, "same_sequence": s.z == d.z})
+        print(f"  SCIP {name}: {s.status} {s.solve_time_s:.1f} s, rel diff {rel}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"rows": rows, "ratios": ratios, "scip": scip}, indent=1))
+        return
+    out = [f"{time.strftime('%Y-%m-%d')}; time limit {args.time_limit:g} s; seed {args.seed}; "
+           "wall clock of the solve call.", "",
+           "| states | formulation | solver | optimal / infeasible / time-outs / errors | "
+           "median s | p95 s | max s | median nodes | ms per node |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['states']} | {r['formulation']} | {r['solver']} | {r['optimal']} / "
+                   f"{r['infeasible']} / {r['time_limit']} / {r['error']} | {r['median_s']:.4f} | "
+                   f"{r['p95_s']:.4f} | {r['max_s']:.4f} | {r['median_nodes']:.0f} | "
+                   f"{r['ms_per_node']:.3f} |")
+    out += ["", "Median per-state ratio, DAQP's own branch and bound on the plain condensed big-M "
+            "model over the default (same states, same run):", ""]
+    out += [f"- {label}: {ratio:.1f}x" for label, ratio in ratios]
+    if scip:
+        out += ["", "| state | SCIP status | SCIP s | SCIP cost | default cost | default s | "
+                "relative difference | same sequence |", "|---|---|---|---|---|---|---|---|"]
+        for s in scip:
+            rd = "-" if s["rel_diff"] is None else f"{s['rel_diff']:.1e}"
+            out.append(f"| {s['state']} | {s['scip_status']} | {s['scip_s']:.1f} | "
+                       f"{s['scip_cost']:.8f} | {s['daqp_cost']:.8f} | {s['daqp_s']:.3f} | {rd} | "
+                       f"{s['same_sequence']} |")
+    print("\n".join(out))
 
 
 if __name__ == "__main__":

@@ -17,6 +17,10 @@
 namespace py = pybind11;
 using namespace modemap;
 
+namespace modemap {
+void RegisterExactMiqp(py::module_& mod);  // cpp/python/exact_miqp_module.cpp
+}
+
 namespace {
 
 using MapPtr = std::shared_ptr<ModeSequenceMap>;
@@ -71,6 +75,8 @@ PYBIND11_MODULE(core, mod) {
       Py_DECREF(inst);
     }
   });
+
+  modemap::RegisterExactMiqp(mod);
 
   py::class_<ModeSequenceMap, MapPtr>(mod, "Map", "A loaded, validated map file")
       .def_readonly("n", &ModeSequenceMap::n)

@@ -1,0 +1,115 @@
+// modemap.core.CondensedMiqpModel: the per-state path of the exact oracle (cpp/src/exact_miqp.cpp)
+// for python/modemap/condensed_miqp.py, which builds the model and hands it over as a dict.
+#include <pybind11/eigen.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <memory>
+#include <tuple>
+
+#include "modemap/exact_miqp.hpp"
+
+namespace py = pybind11;
+
+namespace modemap {
+namespace {
+
+using Block = std::tuple<Eigen::MatrixXd, Eigen::VectorXd, Eigen::MatrixXd>;
+
+RowBlock ToBlock(const Block& b) { return RowBlock{std::get<0>(b), std::get<1>(b), std::get<2>(b)}; }
+
+template <class T>
+T Get(const py::dict& d, const char* key) {
+  if (!d.contains(key)) throw std::invalid_argument(std::string("condensed MIQP model: missing ") + key);
+  try {
+    return d[key].cast<T>();
+  } catch (const py::cast_error&) {
+    throw std::invalid_argument(std::string("condensed MIQP model: bad type for ") + key);
+  }
+}
+
+std::shared_ptr<CondensedMiqpModel> FromDict(const py::dict& d) {
+  auto M = std::make_shared<CondensedMiqpModel>();
+  M->n = Get<int>(d, "n");
+  M->m = Get<int>(d, "m");
+  M->N = Get<int>(d, "N");
+  M->s = Get<int>(d, "s");
+  M->r = Get<int>(d, "r");
+  M->nz = Get<int>(d, "nz");
+  M->box_lo = Get<Eigen::MatrixXd>(d, "box_lo");
+  M->box_hi = Get<Eigen::MatrixXd>(d, "box_hi");
+  M->dom_A = Get<std::vector<Eigen::MatrixXd>>(d, "dom_A");
+  M->dom_b = Get<std::vector<Eigen::VectorXd>>(d, "dom_b");
+  M->AB = Get<std::vector<Eigen::MatrixXd>>(d, "AB");
+  M->c = Get<Eigen::MatrixXd>(d, "c");
+  M->x_lo = Get<Eigen::VectorXd>(d, "x_lo");
+  M->x_hi = Get<Eigen::VectorXd>(d, "x_hi");
+  M->xg_lo = Get<Eigen::VectorXd>(d, "xg_lo");
+  M->xg_hi = Get<Eigen::VectorXd>(d, "xg_hi");
+  M->common_A = Get<Eigen::MatrixXd>(d, "common_A");
+  M->common_b = Get<Eigen::VectorXd>(d, "common_b");
+  M->spec_A = Get<std::vector<Eigen::MatrixXd>>(d, "spec_A");
+  M->spec_b = Get<std::vector<Eigen::VectorXd>>(d, "spec_b");
+  for (const Block& b : Get<std::vector<Block>>(d, "common_rows")) M->common_rows.push_back(ToBlock(b));
+  for (const auto& row : Get<std::vector<std::vector<Block>>>(d, "spec_rows")) {
+    M->spec_rows.emplace_back();
+    for (const Block& b : row) M->spec_rows.back().push_back(ToBlock(b));
+  }
+  for (const auto& row : Get<std::vector<std::vector<Block>>>(d, "w_rows")) {
+    M->w_rows.emplace_back();
+    for (const Block& b : row) M->w_rows.back().push_back(ToBlock(b));
+  }
+  M->xg_rows = ToBlock(Get<Block>(d, "xg_rows"));
+  M->Phi = Get<std::vector<Eigen::MatrixXd>>(d, "Phi");
+  M->Hz = Get<Eigen::MatrixXd>(d, "Hz");
+  M->Fz = Get<Eigen::MatrixXd>(d, "Fz");
+  M->fz = Get<Eigen::VectorXd>(d, "fz");
+  M->Y = Get<Eigen::MatrixXd>(d, "Y");
+  M->y = Get<Eigen::VectorXd>(d, "y");
+  M->y0 = Get<double>(d, "y0");
+  M->eps = Get<double>(d, "eps");
+  M->Ax = Get<std::vector<Eigen::MatrixXd>>(d, "Ax");
+  M->Bz = Get<std::vector<Eigen::MatrixXd>>(d, "Bz");
+  M->cx = Get<Eigen::MatrixXd>(d, "cx");
+  M->Validate();
+  return M;
+}
+
+}  // namespace
+
+void RegisterExactMiqp(py::module_& mod) {
+  py::class_<CondensedMiqpModel, std::shared_ptr<CondensedMiqpModel>>(
+      mod, "CondensedMiqpModel",
+      "The exact hybrid MPC oracle's model (built by modemap.condensed_miqp); solve() per state")
+      .def(py::init(&FromDict), py::arg("model"))
+      .def(
+          "solve",
+          [](const CondensedMiqpModel& M, const Eigen::VectorXd& x0, double time_limit,
+             const std::vector<std::vector<int>>& incumbents, bool tighten, bool heuristics) {
+            ExactMiqpOptions opt;
+            opt.time_limit_s = time_limit;
+            opt.tighten = tighten;
+            opt.heuristics = heuristics;
+            ExactMiqpResult r;
+            {
+              py::gil_scoped_release release;
+              r = SolveExactMiqp(M, x0, incumbents, opt);
+            }
+            py::dict d;
+            d["status"] = r.status;
+            d["z"] = r.z.empty() ? py::object(py::none()) : py::object(py::tuple(py::cast(r.z)));
+            d["cost"] = r.cost;
+            d["bound"] = r.bound;
+            d["nodes"] = r.nodes;
+            d["solve_time_s"] = r.solve_time_s;
+            d["message"] = r.message;
+            d["n_binaries"] = r.n_binaries;
+            d["n_rows"] = r.n_rows;
+            return d;
+          },
+          py::arg("x0"), py::arg("time_limit") = 0.0,
+          py::arg("incumbents") = std::vector<std::vector<int>>{}, py::arg("tighten") = true,
+          py::arg("heuristics") = true);
+}
+
+}  // namespace modemap

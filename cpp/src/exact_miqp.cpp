@@ -1,0 +1,592 @@
+// Exact hybrid MPC (2) at one state: see exact_miqp.hpp and python/modemap/condensed_miqp.py.
+#include "modemap/exact_miqp.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <stdexcept>
+#include <string>
+#include <utility>
+
+extern "C" {
+#include "api.h"
+}
+
+namespace modemap {
+namespace {
+
+using Eigen::MatrixXd;
+using Eigen::VectorXd;
+using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using Clock = std::chrono::steady_clock;
+
+constexpr double kBoxTol = 1e-9;  // feasibility tolerance of the interval tests (unit rows)
+constexpr int kSenseIneq = 0;
+constexpr int kSenseEq = 5;
+constexpr int kSenseBinary = 16;
+const double kInf = std::numeric_limits<double>::infinity();
+
+// Per step and mode: is the mode possible, and its box on (x_t, u_t).
+struct Boxes {
+  std::vector<std::vector<char>> alive;
+  std::vector<std::vector<VectorXd>> lo, hi;
+};
+
+VectorXd BoxMax(const MatrixXd& A, const VectorXd& lo, const VectorXd& hi) {
+  const VectorXd cen = 0.5 * (lo + hi), rad = 0.5 * (hi - lo);
+  return A * cen + A.cwiseAbs() * rad;
+}
+
+// Bound tightening of lo <= v <= hi by the rows A v <= b (two Jacobi passes of interval
+// propagation of each row onto each variable). False when the intersection is empty.
+bool Tighten(const MatrixXd& A, const VectorXd& b, VectorXd& lo, VectorXd& hi) {
+  const int rows = static_cast<int>(A.rows()), d = static_cast<int>(A.cols());
+  for (int pass = 0; pass < 2; ++pass) {
+    VectorXd nlo = lo, nhi = hi;
+    for (int k = 0; k < rows; ++k) {
+      double rowmin = 0;
+      for (int j = 0; j < d; ++j) rowmin += std::min(A(k, j) * lo(j), A(k, j) * hi(j));
+      if (rowmin > b(k) + kBoxTol) return false;
+      for (int j = 0; j < d; ++j) {
+        const double a = A(k, j);
+        if (a == 0) continue;
+        const double q = (b(k) - rowmin + std::min(a * lo(j), a * hi(j))) / a;
+        if (a > 0)
+          nhi(j) = std::min(nhi(j), q);
+        else
+          nlo(j) = std::max(nlo(j), q);
+      }
+    }
+    lo = nlo;
+    hi = nhi;
+    for (int j = 0; j < d; ++j) {
+      if (lo(j) > hi(j) + kBoxTol) return false;
+      hi(j) = std::max(lo(j), hi(j));
+    }
+  }
+  return true;
+}
+
+// Boxes containing every (x_t, u_t) of every feasible solution from x0; false if some step (or
+// x_N against X_g) meets no domain: then (2) is infeasible.
+bool Reach(const CondensedMiqpModel& M, const VectorXd& x0, Boxes* B) {
+  const int n = M.n, m = M.m, d = n + m;
+  VectorXd xlo = x0, xhi = x0;
+  B->alive.assign(M.N, std::vector<char>(M.s, 0));
+  B->lo.assign(M.N, std::vector<VectorXd>(M.s));
+  B->hi.assign(M.N, std::vector<VectorXd>(M.s));
+  for (int t = 0; t < M.N; ++t) {
+    VectorXd nlo = VectorXd::Constant(n, kInf), nhi = VectorXd::Constant(n, -kInf);
+    bool any = false;
+    for (int i = 0; i < M.s; ++i) {
+      VectorXd lo(d), hi(d);
+      lo.head(n) = xlo.cwiseMax(M.box_lo.row(i).head(n).transpose());
+      hi.head(n) = xhi.cwiseMin(M.box_hi.row(i).head(n).transpose());
+      lo.tail(m) = M.box_lo.row(i).tail(m).transpose();
+      hi.tail(m) = M.box_hi.row(i).tail(m).transpose();
+      if (((lo.array() - hi.array()) > kBoxTol).any()) continue;
+      hi = hi.cwiseMax(lo);
+      if (!Tighten(M.dom_A[i], M.dom_b[i], lo, hi)) continue;
+      const VectorXd cen = 0.5 * (lo + hi), rad = 0.5 * (hi - lo);
+      const VectorXd ncen = M.AB[i] * cen + M.c.row(i).transpose();
+      const VectorXd nrad = M.AB[i].cwiseAbs() * rad;
+      nlo = nlo.cwiseMin(ncen - nrad);
+      nhi = nhi.cwiseMax(ncen + nrad);
+      B->alive[t][i] = 1;
+      B->lo[t][i] = std::move(lo);
+      B->hi[t][i] = std::move(hi);
+      any = true;
+    }
+    if (!any) return false;
+    const bool last = t + 1 == M.N;
+    xlo = nlo.cwiseMax(last ? M.xg_lo : M.x_lo);
+    xhi = nhi.cwiseMin(last ? M.xg_hi : M.x_hi);
+    if (((xlo.array() - xhi.array()) > kBoxTol).any()) return false;
+    xhi = xhi.cwiseMax(xlo);
+  }
+  return true;
+}
+
+void GlobalBoxes(const CondensedMiqpModel& M, Boxes* B) {
+  B->alive.assign(M.N, std::vector<char>(M.s, 1));
+  B->lo.assign(M.N, std::vector<VectorXd>(M.s));
+  B->hi.assign(M.N, std::vector<VectorXd>(M.s));
+  for (int t = 0; t < M.N; ++t)
+    for (int i = 0; i < M.s; ++i) {
+      B->lo[t][i] = M.box_lo.row(i).transpose();
+      B->hi[t][i] = M.box_hi.row(i).transpose();
+    }
+}
+
+// The DAQP data of the tightened MIQP (binaries first, then zeta = (u, w)).
+struct Instance {
+  int nb = 0, nv = 0, rows = 0, n_sum = 0;
+  std::vector<std::vector<int>> possible;  // [t]
+  std::vector<std::vector<int>> bin_of;    // [t][i]: index of delta_{t,i} or -1
+  RowMatrix A;
+  std::vector<double> bu, bl;  // simple bounds (nv), then rows
+  std::vector<int> sense;
+  MatrixXd H;
+  VectorXd f;
+  double cnst = 0, shift = 0;
+};
+
+struct Block {
+  MatrixXd Gz;
+  VectorXd rhs;
+  bool eq = false;
+  std::vector<std::pair<int, VectorXd>> bins;  // delta index, coefficient per row
+};
+
+// Rows on u_t alone that the simple bounds ulo <= u_t <= uhi imply (the simple bounds are
+// constraints of the model, so dropping them is exact).
+std::vector<char> Needed(const MatrixXd& A, const VectorXd& b, int n, const VectorXd& ulo,
+                         const VectorXd& uhi) {
+  std::vector<char> keep(A.rows(), 1);
+  const int m = static_cast<int>(A.cols()) - n;
+  for (int k = 0; k < A.rows(); ++k) {
+    if (A.row(k).head(n).cwiseAbs().maxCoeff() != 0) continue;
+    double mx = 0;
+    for (int j = 0; j < m; ++j) mx += std::max(A(k, n + j) * ulo(j), A(k, n + j) * uhi(j));
+    if (mx <= b(k) + kBoxTol) keep[k] = 0;
+  }
+  return keep;
+}
+
+void AddBlock(const RowBlock& rb, const VectorXd& x0, const std::vector<char>* keep,
+              std::vector<std::pair<int, VectorXd>> bins, bool eq, bool negate,
+              std::vector<Block>* out) {
+  VectorXd rhs = rb.g0 - rb.Gx * x0;
+  MatrixXd Gz = rb.Gz;
+  if (negate) {
+    Gz = -Gz;
+    rhs = -rhs;
+  }
+  if (keep) {
+    std::vector<int> idx;
+    for (int k = 0; k < static_cast<int>(keep->size()); ++k)
+      if ((*keep)[k]) idx.push_back(k);
+    MatrixXd G2(idx.size(), Gz.cols());
+    VectorXd r2(idx.size());
+    for (size_t a = 0; a < idx.size(); ++a) {
+      G2.row(a) = Gz.row(idx[a]);
+      r2(a) = rhs(idx[a]);
+    }
+    for (auto& bc : bins) {
+      VectorXd c2(idx.size());
+      for (size_t a = 0; a < idx.size(); ++a) c2(a) = bc.second(idx[a]);
+      bc.second = c2;
+    }
+    Gz = std::move(G2);
+    rhs = std::move(r2);
+  }
+  if (Gz.rows() == 0) return;
+  out->push_back(Block{std::move(Gz), std::move(rhs), eq, std::move(bins)});
+}
+
+// forced: a mode sequence whose QP is wanted (one mode per step, no binaries); false if the
+// boxes prove it infeasible.
+bool BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B,
+                   const std::vector<int>* forced, Instance* I) {
+  const int n = M.n, m = M.m, N = M.N, r = M.r, nz = M.nz;
+  I->possible.assign(N, {});
+  I->bin_of.assign(N, std::vector<int>(M.s, -1));
+  for (int t = 0; t < N; ++t) {
+    if (forced) {
+      const int i = (*forced)[t];
+      if (!B.alive[t][i]) return false;
+      I->possible[t] = {i};
+    } else {
+      for (int i = 0; i < M.s; ++i)
+        if (B.alive[t][i]) I->possible[t].push_back(i);
+    }
+  }
+  int nb = 0, n_sum = 0;
+  for (int t = 0; t < N; ++t)
+    if (I->possible[t].size() >= 2) {
+      ++n_sum;
+      for (int i : I->possible[t]) I->bin_of[t][i] = nb++;
+    }
+  std::vector<Block> blocks;
+  VectorXd zlo = VectorXd::Constant(nz, -DAQP_INF), zhi = VectorXd::Constant(nz, DAQP_INF);
+  for (int t = 0; t < N; ++t) {
+    const std::vector<int>& poss = I->possible[t];
+    VectorXd ulo = VectorXd::Constant(m, kInf), uhi = VectorXd::Constant(m, -kInf);
+    for (int i : poss) {
+      ulo = ulo.cwiseMin(B.lo[t][i].tail(m));
+      uhi = uhi.cwiseMax(B.hi[t][i].tail(m));
+    }
+    zlo.segment(t * m, m) = ulo;
+    zhi.segment(t * m, m) = uhi;
+    {
+      std::vector<char> keep = Needed(M.common_A, M.common_b, n, ulo, uhi);
+      AddBlock(M.common_rows[t], x0, &keep, {}, false, false, &blocks);
+    }
+    if (r) {  // w_t = Phi_i (v_t, 1): its range over the possible modes
+      VectorXd wlo = VectorXd::Constant(r, kInf), whi = VectorXd::Constant(r, -kInf);
+      for (int i : poss) {
+        const MatrixXd Px = M.Phi[i].leftCols(n + m);
+        const VectorXd cen =
+            Px * (0.5 * (B.lo[t][i] + B.hi[t][i])) + M.Phi[i].col(n + m);
+        const VectorXd rad = Px.cwiseAbs() * (0.5 * (B.hi[t][i] - B.lo[t][i]));
+        wlo = wlo.cwiseMin(cen - rad);
+        whi = whi.cwiseMax(cen + rad);
+      }
+      zlo.segment(N * m + t * r, r) = wlo;
+      zhi.segment(N * m + t * r, r) = whi;
+    }
+    if (poss.size() == 1) {  // a fixed step: its rows hard, w_t an equality
+      const int i = poss[0];
+      std::vector<char> keep = Needed(M.spec_A[i], M.spec_b[i], n, ulo, uhi);
+      AddBlock(M.spec_rows[t][i], x0, &keep, {}, false, false, &blocks);
+      if (r) AddBlock(M.w_rows[t][i], x0, nullptr, {}, true, false, &blocks);
+      continue;
+    }
+    // multiple big-M: a'v <= b + sum_{k != i} M_k delta_k with M_k from mode k's box
+    for (int i : poss) {
+      if (M.spec_A[i].rows() > 0) {
+        std::vector<std::pair<int, VectorXd>> bins;
+        for (int k : poss) {
+          if (k == i) continue;
+          VectorXd Mk = (BoxMax(M.spec_A[i], B.lo[t][k], B.hi[t][k]) - M.spec_b[i]).cwiseMax(0.0);
+          bins.emplace_back(I->bin_of[t][k], -Mk);
+        }
+        std::vector<char> keep = Needed(M.spec_A[i], M.spec_b[i], n, ulo, uhi);
+        AddBlock(M.spec_rows[t][i], x0, &keep, std::move(bins), false, false, &blocks);
+      }
+      if (r) {
+        std::vector<std::pair<int, VectorXd>> up, dn;
+        for (int k : poss) {
+          if (k == i) continue;
+          const MatrixXd D = M.Phi[k] - M.Phi[i];  // w - Phi_i v = (Phi_k - Phi_i)(v, 1)
+          const MatrixXd Dx = D.leftCols(n + m);
+          const VectorXd cen = Dx * (0.5 * (B.lo[t][k] + B.hi[t][k])) + D.col(n + m);
+          const VectorXd rad = Dx.cwiseAbs() * (0.5 * (B.hi[t][k] - B.lo[t][k]));
+          up.emplace_back(I->bin_of[t][k], -(cen + rad).cwiseMax(0.0));
+          dn.emplace_back(I->bin_of[t][k], -(-(cen - rad)).cwiseMax(0.0));
+        }
+        AddBlock(M.w_rows[t][i], x0, nullptr, std::move(up), false, false, &blocks);
+        AddBlock(M.w_rows[t][i], x0, nullptr, std::move(dn), false, true, &blocks);
+      }
+    }
+  }
+  AddBlock(M.xg_rows, x0, nullptr, {}, false, false, &blocks);
+  int rows_z = 0;
+  for (const Block& b : blocks) rows_z += static_cast<int>(b.Gz.rows());
+  const int rows = rows_z + n_sum, nv = nb + nz;
+  I->nb = nb;
+  I->nv = nv;
+  I->rows = rows;
+  I->n_sum = n_sum;
+  I->A = RowMatrix::Zero(rows, nv);
+  I->bu.assign(nv + rows, 0.0);
+  I->bl.assign(nv + rows, -DAQP_INF);
+  I->sense.assign(nv + rows, kSenseIneq);
+  for (int j = 0; j < nb; ++j) {
+    I->bl[j] = 0.0;
+    I->bu[j] = 1.0;
+    I->sense[j] = kSenseBinary;
+  }
+  for (int j = 0; j < nz; ++j) {
+    I->bl[nb + j] = zlo(j);
+    I->bu[nb + j] = zhi(j);
+  }
+  int k = 0;
+  for (const Block& b : blocks) {
+    const int h = static_cast<int>(b.Gz.rows());
+    I->A.block(k, nb, h, nz) = b.Gz;
+    for (const auto& bc : b.bins) I->A.block(k, bc.first, h, 1) += bc.second;
+    for (int a = 0; a < h; ++a) {
+      I->bu[nv + k + a] = b.rhs(a);
+      if (b.eq) {
+        I->bl[nv + k + a] = b.rhs(a);
+        I->sense[nv + k + a] = kSenseEq;
+      }
+    }
+    k += h;
+  }
+  for (int t = 0; t < N; ++t) {  // exactly one mode per branching step
+    if (I->possible[t].size() < 2) continue;
+    for (int i : I->possible[t]) I->A(k, I->bin_of[t][i]) = 1.0;
+    I->bu[nv + k] = I->bl[nv + k] = 1.0;
+    I->sense[nv + k] = kSenseEq;
+    ++k;
+  }
+  I->H = MatrixXd::Zero(nv, nv);
+  I->H.topLeftCorner(nb, nb).diagonal().setConstant(2.0 * M.eps);
+  I->H.bottomRightCorner(nz, nz) = 2.0 * M.Hz;
+  I->f = VectorXd::Zero(nv);
+  I->f.tail(nz) = 2.0 * (M.Fz * x0 + M.fz);
+  I->cnst = x0.dot(M.Y * x0) + 2.0 * M.y.dot(x0) + M.y0;
+  I->shift = M.eps * n_sum;
+  return true;
+}
+
+struct DaqpOut {
+  int flag = 0;
+  double fval = 0;
+  int nodes = 0;
+  VectorXd x;
+};
+
+DaqpOut RunDaqp(const Instance& I, bool relax, double fval_bound, double time_limit) {
+  std::vector<int> sense = I.sense;
+  if (relax)
+    for (int& s : sense)
+      if (s == kSenseBinary) s = kSenseIneq;
+  std::vector<double> bu = I.bu, bl = I.bl;
+  MatrixXd H = I.H;  // symmetric: column-major is row-major
+  VectorXd f = I.f;
+  RowMatrix A = I.A;
+  DAQPProblem qp{};
+  qp.n = I.nv;
+  qp.m = I.nv + I.rows;
+  qp.ms = I.nv;
+  qp.H = H.data();
+  qp.f = f.data();
+  qp.A = I.rows > 0 ? A.data() : nullptr;
+  qp.bupper = bu.data();
+  qp.blower = bl.data();
+  qp.sense = sense.data();
+  qp.break_points = nullptr;
+  qp.nh = 0;
+  qp.problem_type = 0;
+  DAQPSettings st;
+  daqp_default_settings(&st);
+  if (fval_bound < kInf) st.fval_bound = fval_bound;
+  if (time_limit > 0) st.time_limit = time_limit;
+  DaqpOut out;
+  out.x = VectorXd::Zero(I.nv);
+  std::vector<double> lam(I.nv + I.rows + 1, 0.0);
+  DAQPResult res{};
+  res.x = out.x.data();
+  res.lam = lam.data();
+  daqp_quadprog(&res, &qp, &st);
+  out.flag = res.exitflag;
+  out.fval = res.fval;
+  out.nodes = res.nodes;
+  return out;
+}
+
+std::vector<int> SequenceOf(const Instance& I, const VectorXd& y) {
+  std::vector<int> z;
+  for (size_t t = 0; t < I.possible.size(); ++t) {
+    const std::vector<int>& poss = I.possible[t];
+    int best = poss[0];
+    if (poss.size() > 1)
+      for (int i : poss)
+        if (y(I.bin_of[t][i]) > y(I.bin_of[t][best])) best = i;
+    z.push_back(best);
+  }
+  return z;
+}
+
+// The mode whose domain the relaxed (x_t, u_t) violates least, per step.
+std::vector<int> DomainRounding(const CondensedMiqpModel& M, const Instance& I, const VectorXd& x0,
+                                const VectorXd& y) {
+  const VectorXd zeta = y.tail(M.nz);
+  std::vector<int> z;
+  VectorXd v(M.n + M.m);
+  for (int t = 0; t < M.N; ++t) {
+    v.head(M.n) = M.Ax[t] * x0 + M.Bz[t] * zeta + M.cx.row(t).transpose();
+    v.tail(M.m) = zeta.segment(t * M.m, M.m);
+    int best = -1;
+    double best_viol = kInf;
+    for (int i : I.possible[t]) {
+      const double viol = (M.dom_A[i] * v - M.dom_b[i]).maxCoeff();
+      if (viol < best_viol) {
+        best_viol = viol;
+        best = i;
+      }
+    }
+    z.push_back(best);
+  }
+  return z;
+}
+
+void CheckSize(bool ok, const std::string& what) {
+  if (!ok) throw std::invalid_argument("condensed MIQP model: inconsistent " + what);
+}
+
+}  // namespace
+
+void CondensedMiqpModel::Validate() const {
+  CheckSize(n >= 1 && m >= 1 && N >= 1 && s >= 1 && r >= 0 && nz == N * (m + r), "dimensions");
+  const int d = n + m;
+  CheckSize(box_lo.rows() == s && box_lo.cols() == d && box_hi.rows() == s && box_hi.cols() == d,
+            "box_lo/box_hi");
+  CheckSize(static_cast<int>(dom_A.size()) == s && static_cast<int>(dom_b.size()) == s &&
+                static_cast<int>(AB.size()) == s && static_cast<int>(spec_A.size()) == s &&
+                static_cast<int>(spec_b.size()) == s && static_cast<int>(Phi.size()) == s,
+            "per-mode lists");
+  for (int i = 0; i < s; ++i) {
+    CheckSize(dom_A[i].cols() == d && dom_A[i].rows() == dom_b[i].size(), "dom_A/dom_b");
+    CheckSize(spec_A[i].cols() == d && spec_A[i].rows() == spec_b[i].size(), "spec_A/spec_b");
+    CheckSize(AB[i].rows() == n && AB[i].cols() == d, "AB");
+    CheckSize(Phi[i].rows() == r && Phi[i].cols() == d + 1, "Phi");
+  }
+  CheckSize(c.rows() == s && c.cols() == n, "c");
+  CheckSize(x_lo.size() == n && x_hi.size() == n && xg_lo.size() == n && xg_hi.size() == n,
+            "state boxes");
+  CheckSize(common_A.cols() == d && common_A.rows() == common_b.size(), "common rows");
+  auto block_ok = [&](const RowBlock& b, int rows) {
+    return b.Gz.cols() == nz && b.Gx.cols() == n && b.Gz.rows() == b.g0.size() &&
+           b.Gx.rows() == b.g0.size() && (rows < 0 || b.Gz.rows() == rows);
+  };
+  CheckSize(static_cast<int>(common_rows.size()) == N && static_cast<int>(spec_rows.size()) == N &&
+                static_cast<int>(w_rows.size()) == N,
+            "row blocks per step");
+  for (int t = 0; t < N; ++t) {
+    CheckSize(block_ok(common_rows[t], static_cast<int>(common_A.rows())), "common_rows");
+    CheckSize(static_cast<int>(spec_rows[t].size()) == s && static_cast<int>(w_rows[t].size()) == s,
+              "row blocks per mode");
+    for (int i = 0; i < s; ++i) {
+      CheckSize(block_ok(spec_rows[t][i], static_cast<int>(spec_A[i].rows())), "spec_rows");
+      CheckSize(block_ok(w_rows[t][i], r), "w_rows");
+    }
+  }
+  CheckSize(block_ok(xg_rows, -1), "xg_rows");
+  CheckSize(Hz.rows() == nz && Hz.cols() == nz && Fz.rows() == nz && Fz.cols() == n &&
+                fz.size() == nz && Y.rows() == n && Y.cols() == n && y.size() == n,
+            "cost");
+  CheckSize(static_cast<int>(Ax.size()) == N + 1 && static_cast<int>(Bz.size()) == N + 1 &&
+                cx.rows() == N + 1 && cx.cols() == n,
+            "condensed dynamics");
+  CheckSize(std::isfinite(eps) && eps > 0, "eps");
+}
+
+ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
+                               const std::vector<std::vector<int>>& incumbents,
+                               const ExactMiqpOptions& opt) {
+  const auto t0 = Clock::now();
+  auto elapsed = [&] { return std::chrono::duration<double>(Clock::now() - t0).count(); };
+  if (x0.size() != M.n || !x0.allFinite())
+    throw std::invalid_argument("x0 must have " + std::to_string(M.n) + " finite entries");
+  ExactMiqpResult res;
+  Boxes B;
+  if (opt.tighten) {
+    if (!Reach(M, x0, &B)) {
+      res.status = "infeasible";
+      res.cost = res.bound = kInf;
+      res.message =
+          "problem (2) is infeasible at this state (proven by the reachable boxes: some step "
+          "meets no domain)";
+      res.solve_time_s = elapsed();
+      return res;
+    }
+  } else {
+    GlobalBoxes(M, &B);
+  }
+  Instance I;
+  BuildInstance(M, x0, B, nullptr, &I);
+  res.n_binaries = I.nb;
+  res.n_rows = I.rows;
+  auto done = [&](const std::string& status, std::vector<int> z, double cost, double bound,
+                  int nodes, const std::string& msg) {
+    res.status = status;
+    res.z = std::move(z);
+    res.cost = cost;
+    res.bound = bound;
+    res.nodes = nodes;
+    res.message = msg;
+    res.solve_time_s = elapsed();
+    return res;
+  };
+  double root_bound = std::numeric_limits<double>::quiet_NaN();
+  VectorXd root_y;
+  bool root_ok = false;
+  auto root = [&]() {
+    DaqpOut o = RunDaqp(I, true, kInf, 0);
+    if (o.flag == 1 || o.flag == 2) {
+      root_y = o.x;
+      root_bound = o.fval + I.cnst - I.shift;  // eps delta^2 <= shift: still a lower bound
+      root_ok = true;
+    } else {
+      root_bound = o.flag == -1 ? kInf : -kInf;
+    }
+    return o.flag;
+  };
+  if (opt.heuristics) {
+    if (root() == -1)
+      return done("infeasible", {}, kInf, kInf, 1,
+                  "problem (2) is infeasible at this state (its relaxation is)");
+    if (root_ok) {
+      bool integral = true;
+      for (int j = 0; j < I.nb; ++j)
+        integral &= std::min(root_y(j), 1.0 - root_y(j)) <= 1e-9;
+      if (integral)  // the relaxation's optimum is integer feasible: optimal
+        return done("optimal", SequenceOf(I, root_y), root_bound, root_bound, 1, "");
+    }
+  }
+  // incumbents: the caller's (validated), then two roundings of the root relaxation
+  std::vector<std::vector<int>> tries;
+  for (const auto& z : incumbents) {
+    bool ok = static_cast<int>(z.size()) == M.N;
+    for (int i : z) ok &= i >= 0 && i < M.s;
+    if (ok) tries.push_back(z);
+  }
+  if (opt.heuristics && root_ok) {
+    tries.push_back(SequenceOf(I, root_y));
+    tries.push_back(DomainRounding(M, I, x0, root_y));
+  }
+  std::vector<int> best_z;
+  double best_cost = kInf;
+  for (size_t a = 0; a < tries.size(); ++a) {
+    if (std::find(tries.begin(), tries.begin() + a, tries[a]) != tries.begin() + a) continue;
+    Instance J;
+    if (!BuildInstance(M, x0, B, &tries[a], &J)) continue;
+    DaqpOut o = RunDaqp(J, false, kInf, 0);
+    if (o.flag != 1 && o.flag != 2) continue;
+    const double cost = o.fval + J.cnst;
+    if (cost < best_cost) {
+      best_cost = cost;
+      best_z = tries[a];
+    }
+  }
+  double fval_bound = kInf;
+  if (!best_z.empty()) {
+    if (opt.heuristics && root_ok &&
+        best_cost <= root_bound + 1e-9 * std::max(1.0, std::abs(best_cost)))
+      return done("optimal", best_z, best_cost, best_cost, 1,
+                  "an incumbent meets the root relaxation's bound");
+    // DAQP's objective 0.5 y'Hy + f'y = J - cnst + shift: prune what cannot beat the incumbent
+    fval_bound = best_cost - I.cnst + I.shift + 1e-7 * std::abs(best_cost) + 1e-9;
+  }
+  double tl = 0;
+  if (opt.time_limit_s > 0) tl = std::max(opt.time_limit_s - elapsed(), 1e-4);
+  DaqpOut o = RunDaqp(I, false, fval_bound, tl);
+  const int nodes = o.nodes + (opt.heuristics ? 1 : 0);
+  if (std::isnan(root_bound) && o.flag != 1 && o.flag != -1) root();
+  if (o.flag == 1 || o.flag == 5) {
+    std::vector<int> z = SequenceOf(I, o.x);
+    double cost = o.fval + I.cnst - I.shift;
+    if (!best_z.empty() && best_cost <= cost) {
+      z = best_z;
+      cost = best_cost;
+    }
+    if (o.flag == 1) return done("optimal", z, cost, cost, nodes, "");
+    return done("time_limit", z, cost, root_bound, nodes,
+                "time limit reached; best incumbent returned");
+  }
+  if (o.flag == -1) {
+    if (!best_z.empty())
+      return done("optimal", best_z, best_cost, best_cost, nodes,
+                  "no mode sequence beats the incumbent");
+    return done("infeasible", {}, kInf, kInf, nodes, "problem (2) is infeasible at this state");
+  }
+  if (o.flag == -7) {
+    if (!best_z.empty())
+      return done("time_limit", best_z, best_cost, root_bound, nodes,
+                  "time limit reached; best incumbent returned");
+    return done("time_limit", {}, kInf, root_bound, nodes,
+                "time limit reached before any feasible mode sequence was found");
+  }
+  const std::string msg = "DAQP branch and bound failed (exit flag " + std::to_string(o.flag) + ")";
+  if (!best_z.empty())
+    return done("error", best_z, best_cost, root_bound, nodes,
+                msg + "; the best incumbent is feasible but not proven optimal");
+  return done("error", {}, kInf, root_bound, nodes, msg);
+}
+
+}  // namespace modemap
