@@ -10,7 +10,7 @@ issue-8 anchor), and on request modemap's lifted branch and bound and SCIP. Ever
 is its condensed QP's optimum; costs are cross-checked against SCIP where SCIP finishes.
 
     .venv/bin/python tools/bench_miqp.py [--states 30] [--time-limit 60] [--scip-states 3]
-                                         [--lifted] [--json]
+                                         [--scip-time-limit 300] [--lifted] [--json]
 """
 import argparse
 import json
@@ -77,6 +77,8 @@ def main():
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per MIQP (default 60)")
     ap.add_argument("--scip-states", type=int, default=3,
                     help="humanoid states (Fig. 7 first) cross-checked by SCIP (default 3; 0: none)")
+    ap.add_argument("--scip-time-limit", type=float, default=300.0,
+                    help="seconds per SCIP cross-check (default 300)")
     ap.add_argument("--lifted", action="store_true",
                     help="also modemap's lifted branch and bound (bnb; slow on the humanoid)")
     ap.add_argument("--seed", type=int, default=0)
@@ -124,7 +126,8 @@ def main():
     hum_states = list(humanoid.FIG7_STATES.items()) + [(f"domain {k}", x)
                                                        for k, x in enumerate(feasible)]
     for name, x in hum_states[:args.scip_states]:
-        s = solve_miqp(hum, x, formulation="convex-hull", solver="scip", time_limit=args.time_limit)
+        s = solve_miqp(hum, x, formulation="convex-hull", solver="scip",
+                       time_limit=args.scip_time_limit)
         d = solve_miqp(hum, x)
         rel = abs(s.cost - d.cost) / max(1.0, abs(s.cost)) if s.status == "optimal" else None
         scip.append({"state": name, "scip_status": s.status, "scip_s": s.solve_time_s,

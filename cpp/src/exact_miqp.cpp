@@ -25,6 +25,7 @@ constexpr double kBoxTol = 1e-9;  // feasibility tolerance of the interval tests
 constexpr int kSenseIneq = 0;
 constexpr int kSenseEq = 5;
 constexpr int kSenseBinary = 16;
+constexpr int kLocalSearchRounds = 3;  // rounds of one-step mode changes on the incumbent
 const double kInf = std::numeric_limits<double>::infinity();
 
 // Per step and mode: is the mode possible, and its box on (x_t, u_t).
@@ -542,6 +543,34 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
     if (cost < best_cost) {
       best_cost = cost;
       best_z = tries[a];
+    }
+  }
+  // local search from the best: change one step's mode at a time (first improvement), a
+  // bounded number of rounds; each try is one QP
+  auto qp_cost = [&](const std::vector<int>& z) {
+    Instance J;
+    if (!BuildInstance(M, x0, B, &z, &J)) return kInf;
+    DaqpOut o = RunDaqp(J, false, kInf, 0);
+    return (o.flag == 1 || o.flag == 2) ? o.fval + J.cnst : kInf;
+  };
+  if (opt.heuristics && !best_z.empty()) {
+    for (int round = 0; round < kLocalSearchRounds; ++round) {
+      if (opt.time_limit_s > 0 && elapsed() > 0.5 * opt.time_limit_s) break;
+      bool improved = false;
+      for (int t = 0; t < M.N; ++t) {
+        for (int i : I.possible[t]) {
+          if (i == best_z[t]) continue;
+          std::vector<int> z = best_z;
+          z[t] = i;
+          const double cost = qp_cost(z);
+          if (cost < best_cost - 1e-12 * std::abs(best_cost)) {
+            best_cost = cost;
+            best_z = z;
+            improved = true;
+          }
+        }
+      }
+      if (!improved) break;
     }
   }
   double fval_bound = kInf;
