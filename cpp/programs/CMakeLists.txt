@@ -38,11 +38,11 @@ if(NOT _lcm_target OR NOT MODEMAP_LCM_GEN)
   return()
 endif()
 
-# lcm-gen --cpp for each type: one header per type under lcmtypes/modemap/.
+# lcm-gen --cpp for each type: one header per type under lcmtypes/modemap_lcm/.
 set(_headers "")
 set(_sources "")
 foreach(t ${_lcm_types})
-  list(APPEND _headers ${_gen_dir}/modemap/${t}.hpp)
+  list(APPEND _headers ${_gen_dir}/modemap_lcm/${t}.hpp)
   list(APPEND _sources ${_lcm_dir}/${t}.lcm)
 endforeach()
 add_custom_command(

@@ -6,9 +6,9 @@
 #include <vector>
 
 #include "lcm_util.hpp"
-#include "modemap/command_t.hpp"
-#include "modemap/push_t.hpp"
-#include "modemap/state_t.hpp"
+#include "modemap_lcm/command_t.hpp"
+#include "modemap_lcm/push_t.hpp"
+#include "modemap_lcm/state_t.hpp"
 
 namespace mp = modemap_programs;
 
@@ -64,7 +64,7 @@ void Fuzz(const std::vector<std::uint8_t>& good, int length_offset, std::mt19937
 }  // namespace
 
 int main() {
-  modemap::state_t s;
+  modemap_lcm::state_t s;
   s.utime = 1;
   s.seq = 2;
   s.step = 2;
@@ -74,7 +74,7 @@ int main() {
   s.outside = false;
   s.pushed = false;
   const auto good = Encode(s);
-  modemap::state_t out;
+  modemap_lcm::state_t out;
   auto dec = [&](std::vector<std::uint8_t> b) {
     return mp::DecodeStrict(b.data(), static_cast<int>(b.size()), kStateLen, 8, &out);
   };
@@ -94,11 +94,11 @@ int main() {
   EXPECT(dec(b) == mp::DecodeError::kBadLength);
   PutI32(&b, kStateLen, 3);  // claims more doubles than the bytes hold
   EXPECT(dec(b) == mp::DecodeError::kTruncated);
-  modemap::command_t c;
+  modemap_lcm::command_t c;
   EXPECT(mp::DecodeStrict(good.data(), static_cast<int>(good.size()), kCommandLen, 8, &c) ==
          mp::DecodeError::kFingerprint);
 
-  modemap::command_t cmd;
+  modemap_lcm::command_t cmd;
   cmd.utime = 1;
   cmd.seq = 0;
   cmd.state_seq = 2;
@@ -106,15 +106,15 @@ int main() {
   cmd.m = 1;
   cmd.u = {0.5};
   cmd.source = 0;
-  modemap::push_t push;
+  modemap_lcm::push_t push;
   push.utime = 1;
   push.seq = 0;
   push.n = 2;
   push.dx = {0.0, 0.3};
   std::mt19937 rng(0);
-  Fuzz<modemap::state_t>(good, kStateLen, &rng);
-  Fuzz<modemap::command_t>(Encode(cmd), kCommandLen, &rng);
-  Fuzz<modemap::push_t>(Encode(push), kPushLen, &rng);
+  Fuzz<modemap_lcm::state_t>(good, kStateLen, &rng);
+  Fuzz<modemap_lcm::command_t>(Encode(cmd), kCommandLen, &rng);
+  Fuzz<modemap_lcm::push_t>(Encode(push), kPushLen, &rng);
   if (failures == 0) std::printf("lcm decode: all checks passed\n");
   return failures == 0 ? 0 : 1;
 }

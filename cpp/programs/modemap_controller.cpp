@@ -26,11 +26,11 @@
 #include <lcm/lcm-cpp.hpp>
 
 #include "lcm_util.hpp"
-#include "modemap/command_t.hpp"
+#include "modemap_lcm/command_t.hpp"
 #include "modemap/controller.hpp"
-#include "modemap/controller_status_t.hpp"
+#include "modemap_lcm/controller_status_t.hpp"
 #include "modemap/map_file.hpp"
-#include "modemap/state_t.hpp"
+#include "modemap_lcm/state_t.hpp"
 
 namespace mp = modemap_programs;
 
@@ -219,7 +219,7 @@ class ControllerNode {
  private:
   void OnState(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     std::int64_t recv = mp::SteadyNs();
-    modemap::state_t st;
+    modemap_lcm::state_t st;
     // state_t: fingerprint, utime, seq, step (8 bytes each), then n.
     auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 32, 8, &st);
     if (err != mp::DecodeError::kOk) {
@@ -245,7 +245,7 @@ class ControllerNode {
   }
 
   // Refusal reason of a decoded state, or nullptr if it is valid (reliability.md item 3).
-  const char* Check(const modemap::state_t& st) {
+  const char* Check(const modemap_lcm::state_t& st) {
     if (st.n != n_ || static_cast<int>(st.x.size()) != n_) {
       ++wrong_size_;
       return "wrong state dimension";
@@ -277,7 +277,7 @@ class ControllerNode {
 
   // Answers one state: Algorithm 1 if it was accepted (refused == nullptr), else the core's
   // fallback chain in the same step (or the safe default while no state was ever accepted).
-  void Process(const modemap::state_t& st, std::int64_t recv_ns, const char* refused) {
+  void Process(const modemap_lcm::state_t& st, std::int64_t recv_ns, const char* refused) {
     const modemap::StepResult* r = nullptr;
     if (!refused) {
       if (reset_pending_) controller_->Reset();
@@ -383,7 +383,7 @@ class ControllerNode {
   lcm::LCM* lc_;
   int n_ = 0, m_ = 0;
   Eigen::VectorXd nan_state_, safe_input_;
-  std::optional<modemap::state_t> pending_valid_, pending_refused_;
+  std::optional<modemap_lcm::state_t> pending_valid_, pending_refused_;
   std::int64_t valid_recv_ns_ = 0, refused_recv_ns_ = 0;
   const char* refused_reason_ = nullptr;
   bool reset_pending_ = false;
@@ -392,8 +392,8 @@ class ControllerNode {
   long steps_ = 0, misses_ = 0, periods_skipped_ = 0, fallbacks_ = 0, outside_map_ = 0;
   long restarts_ = 0;
   long stale_ = 0, out_of_order_ = 0, wrong_size_ = 0, nonfinite_ = 0, bad_messages_ = 0;
-  modemap::command_t command_;
-  modemap::controller_status_t status_;
+  modemap_lcm::command_t command_;
+  modemap_lcm::controller_status_t status_;
   mp::LatencyWindow latency_;
 };
 

@@ -23,9 +23,9 @@
 #include "lcm_util.hpp"
 #include "modemap/map_file.hpp"
 #include "modemap/pwa_model.hpp"
-#include "modemap/command_t.hpp"
-#include "modemap/push_t.hpp"
-#include "modemap/state_t.hpp"
+#include "modemap_lcm/command_t.hpp"
+#include "modemap_lcm/push_t.hpp"
+#include "modemap_lcm/state_t.hpp"
 
 namespace mp = modemap_programs;
 
@@ -221,7 +221,7 @@ class Sim {
       received_pushes_.clear();
 
       // Publish state k.
-      modemap::state_t st;
+      modemap_lcm::state_t st;
       st.utime = mp::WallUs();
       st.seq = k;
       st.step = k;
@@ -365,7 +365,7 @@ class Sim {
 
   void OnCommand(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     heard_controller_ = true;
-    modemap::command_t cmd;
+    modemap_lcm::command_t cmd;
     // command_t: fingerprint, utime, seq, state_seq, state_utime (8 bytes each), then m.
     auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 40, 8, &cmd);
     if (err != mp::DecodeError::kOk || cmd.m != m_ || static_cast<int>(cmd.u.size()) != m_ ||
@@ -386,7 +386,7 @@ class Sim {
   }
 
   void OnPush(const lcm::ReceiveBuffer* rbuf, const std::string&) {
-    modemap::push_t p;
+    modemap_lcm::push_t p;
     // push_t: fingerprint, utime, seq, then n.
     auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 24, 8, &p);
     if (err != mp::DecodeError::kOk || static_cast<int>(p.dx.size()) != p.n ||
@@ -460,7 +460,7 @@ class Sim {
   int n_ = 0, m_ = 0;
   Eigen::VectorXd u_hold_;
   std::int64_t awaiting_seq_ = -1;
-  std::optional<modemap::command_t> answer_;
+  std::optional<modemap_lcm::command_t> answer_;
   std::int64_t answer_ns_ = 0;
   std::vector<std::vector<double>> received_pushes_;
   std::vector<double> latencies_;

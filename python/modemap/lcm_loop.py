@@ -73,7 +73,7 @@ def lcm_types():
     sources = [LCM_TYPES_DIR / f"{t}.lcm" for t in TYPE_NAMES]
     digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()[:16]
     out = Path(os.environ.get("MODEMAP_LCM_PY_DIR", ROOT / "build" / "lcm_python")) / digest
-    pkg = out / "modemap"
+    pkg = out / "modemap_lcm"
     if not all((pkg / f"{t}.py").exists() for t in TYPE_NAMES):
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix="lcmgen-", dir=out.parent))
@@ -82,7 +82,7 @@ def lcm_types():
                            check=True, capture_output=True)
             pkg.mkdir(parents=True, exist_ok=True)
             for t in TYPE_NAMES:  # rename: atomic if concurrent processes race here
-                os.replace(tmp / "modemap" / f"{t}.py", pkg / f"{t}.py")
+                os.replace(tmp / "modemap_lcm" / f"{t}.py", pkg / f"{t}.py")
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
 
