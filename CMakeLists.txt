@@ -7,7 +7,8 @@ project(modemap VERSION 0.1.0 LANGUAGES C CXX)
 #                                         QP workspaces (OSQP, DAQP), Algorithm 1 controller
 #   core                                  pybind11 module modemap.core (MODEMAP_BUILD_PYTHON)
 #   modemap_*_test                        gtest binaries run by ctest (MODEMAP_BUILD_TESTS)
-# The C dependencies come from tools/build_deps.sh, found under MODEMAP_DEPS_PREFIX.
+#   modemap_lcmtypes (modemap::messages)   lcm_types/: generated C++/Python bindings
+# The C dependencies: cmake/modemap_deps.cmake (pinned PyPI sdists of OSQP and DAQP).
 
 set(CMAKE_CXX_STANDARD 17)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -21,19 +22,14 @@ set(CMAKE_C_FLAGS_RELEASE "-O2 -DNDEBUG")
 
 if(DEFINED SKBUILD)
   set(_modemap_default_python ON)
-  set(_modemap_default_tests OFF)
 else()
   set(_modemap_default_python OFF)
-  set(_modemap_default_tests ON)
 endif()
 option(MODEMAP_BUILD_PYTHON "Build the pybind11 module modemap.core" ${_modemap_default_python})
-option(MODEMAP_BUILD_TESTS "Build the gtest tests (ctest)" ${_modemap_default_tests})
+# Off by default: a user who wants the library needs no GTest. The project's own test command
+# (pytest tests/test_core_ctest.py, run by tools/test.sh) turns it on.
+option(MODEMAP_BUILD_TESTS "Build the gtest tests (ctest)" OFF)
 option(MODEMAP_SANITIZE "Build with -fsanitize=address,undefined" OFF)
-set(MODEMAP_DEPS_PREFIX "${CMAKE_CURRENT_SOURCE_DIR}/.cache/deps/install" CACHE PATH
-    "Install prefix of OSQP and DAQP built by tools/build_deps.sh")
-if(DEFINED ENV{MODEMAP_DEPS_PREFIX})
-  set(MODEMAP_DEPS_PREFIX "$ENV{MODEMAP_DEPS_PREFIX}" CACHE PATH "" FORCE)
-endif()
 
 if(MODEMAP_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer)
@@ -43,44 +39,84 @@ endif()
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(Threads REQUIRED)
 
-# OSQP 0.6.3 and DAQP: static PIC libraries from tools/build_deps.sh.
-find_library(MODEMAP_OSQP_LIB NAMES libosqp.a osqp PATHS "${MODEMAP_DEPS_PREFIX}/lib" NO_DEFAULT_PATH)
-find_library(MODEMAP_DAQP_LIB NAMES libdaqp.a daqp PATHS "${MODEMAP_DEPS_PREFIX}/lib" NO_DEFAULT_PATH)
-if(NOT MODEMAP_OSQP_LIB OR NOT MODEMAP_DAQP_LIB)
-  message(FATAL_ERROR "OSQP/DAQP not found under MODEMAP_DEPS_PREFIX=${MODEMAP_DEPS_PREFIX}; "
-                      "run tools/build_deps.sh first")
+# OSQP 0.6 and DAQP (static, PIC) from pinned, sha256-checked PyPI sdists (cmake/modemap_deps.cmake):
+# MODEMAP_DEPS_PREFIX if set (or $MODEMAP_DEPS_PREFIX), else the prefix tools/build_deps.sh made
+# in this source tree when it is there and current, else built here in the build tree.
+include(cmake/modemap_deps.cmake)
+set(MODEMAP_DEPS_PREFIX "$ENV{MODEMAP_DEPS_PREFIX}" CACHE PATH
+    "Prefix of OSQP/DAQP (built there if missing); empty: .cache/deps/install if current, else the build tree")
+set(_modemap_deps_prefix "${MODEMAP_DEPS_PREFIX}")
+if(NOT _modemap_deps_prefix)
+  set(_src_prefix "${CMAKE_CURRENT_SOURCE_DIR}/.cache/deps/install")
+  set(_have "")
+  if(EXISTS "${_src_prefix}/.stamp")
+    file(READ "${_src_prefix}/.stamp" _have)
+    string(STRIP "${_have}" _have)
+  endif()
+  if(_have STREQUAL MODEMAP_DEPS_STAMP)
+    set(_modemap_deps_prefix "${_src_prefix}")
+  else()
+    set(_modemap_deps_prefix "${CMAKE_CURRENT_BINARY_DIR}/_deps/install")
+  endif()
 endif()
-add_library(modemap_osqp STATIC IMPORTED)
-set_target_properties(modemap_osqp PROPERTIES IMPORTED_LOCATION "${MODEMAP_OSQP_LIB}"
-  INTERFACE_INCLUDE_DIRECTORIES "${MODEMAP_DEPS_PREFIX}/include/osqp"
+if(NOT DEFINED MODEMAP_JOBS)
+  set(MODEMAP_JOBS "$ENV{MODEMAP_JOBS}")
+endif()
+modemap_build_deps(PREFIX "${_modemap_deps_prefix}" WORK "${CMAKE_CURRENT_BINARY_DIR}/_deps"
+  DOWNLOAD_DIRS "${CMAKE_CURRENT_BINARY_DIR}/_deps/download" "${CMAKE_CURRENT_SOURCE_DIR}/.cache/deps"
+  GENERATOR "${CMAKE_GENERATOR}" C_COMPILER "${CMAKE_C_COMPILER}" JOBS "${MODEMAP_JOBS}")
+set(MODEMAP_OSQP_LIB "${_modemap_deps_prefix}/lib/libosqp.a")
+set(MODEMAP_DAQP_LIB "${_modemap_deps_prefix}/lib/libdaqp.a")
+add_library(modemap::osqp STATIC IMPORTED)
+set_target_properties(modemap::osqp PROPERTIES IMPORTED_LOCATION "${MODEMAP_OSQP_LIB}"
+  INTERFACE_INCLUDE_DIRECTORIES "${_modemap_deps_prefix}/include/osqp"
   INTERFACE_LINK_LIBRARIES "m;${CMAKE_DL_LIBS}")
-add_library(modemap_daqp STATIC IMPORTED)
-set_target_properties(modemap_daqp PROPERTIES IMPORTED_LOCATION "${MODEMAP_DAQP_LIB}"
-  INTERFACE_INCLUDE_DIRECTORIES "${MODEMAP_DEPS_PREFIX}/include/daqp"
+add_library(modemap::daqp STATIC IMPORTED)
+set_target_properties(modemap::daqp PROPERTIES IMPORTED_LOCATION "${MODEMAP_DAQP_LIB}"
+  INTERFACE_INCLUDE_DIRECTORIES "${_modemap_deps_prefix}/include/daqp"
   INTERFACE_LINK_LIBRARIES "m")
 
 add_subdirectory(cpp)
 
-# The LCM programs (issue 5) build against modemap::core.
+# The message types (modemap_lcmtypes) and the LCM programs (issue 5) against modemap::core.
+add_subdirectory(lcm_types)
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cpp/programs/CMakeLists.txt)
   add_subdirectory(cpp/programs)
 endif()
 
-# find_package(modemap) for outside consumers: the static core, its headers and the two static
-# solver libraries it links (tests/cpp/consumer checks it). Not part of the Python wheel.
+# find_package(modemap) for outside consumers (docs/cpp-core.md; tests/cpp/consumer checks it):
+#   modemap::core      component `library`: the static core, its headers, the two static solver
+#                      libraries it links (as modemap::osqp, modemap::daqp), this config
+#   modemap::messages  component `messages`: generated C++ headers of lcm_types/*.lcm + LCM
+#   modemap-sim, modemap-controller   component `programs`
+# Installed (cmake --install BUILD --prefix P [--component C]) and exported from the build tree
+# (-Dmodemap_DIR=BUILD). Not part of the Python wheel, which ships the module and the programs.
 if(NOT DEFINED SKBUILD)
+  include(GNUInstallDirs)
   include(CMakePackageConfigHelpers)
+  set(_cmake_dir ${CMAKE_INSTALL_LIBDIR}/cmake/modemap)
   set_target_properties(modemap_core PROPERTIES EXPORT_NAME core)
-  install(TARGETS modemap_core EXPORT modemapTargets ARCHIVE DESTINATION lib)
-  install(DIRECTORY cpp/include/modemap DESTINATION include)
-  install(FILES "${MODEMAP_OSQP_LIB}" "${MODEMAP_DAQP_LIB}" DESTINATION lib/modemap)
-  install(EXPORT modemapTargets NAMESPACE modemap:: DESTINATION lib/cmake/modemap)
-  configure_package_config_file(cmake/modemapConfig.cmake.in
-    "${CMAKE_CURRENT_BINARY_DIR}/modemapConfig.cmake" INSTALL_DESTINATION lib/cmake/modemap)
-  write_basic_package_version_file("${CMAKE_CURRENT_BINARY_DIR}/modemapConfigVersion.cmake"
+  install(TARGETS modemap_core EXPORT modemapTargets
+          ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR} COMPONENT library)
+  install(DIRECTORY cpp/include/modemap DESTINATION ${CMAKE_INSTALL_INCLUDEDIR} COMPONENT library)
+  install(FILES "${MODEMAP_OSQP_LIB}" "${MODEMAP_DAQP_LIB}"
+          DESTINATION ${CMAKE_INSTALL_LIBDIR}/modemap COMPONENT library)
+  install(EXPORT modemapTargets NAMESPACE modemap:: DESTINATION ${_cmake_dir} COMPONENT library)
+  export(TARGETS modemap_core NAMESPACE modemap:: FILE ${PROJECT_BINARY_DIR}/modemapTargets.cmake)
+  write_basic_package_version_file("${PROJECT_BINARY_DIR}/modemapConfigVersion.cmake"
     COMPATIBILITY SameMinorVersion)
-  install(FILES "${CMAKE_CURRENT_BINARY_DIR}/modemapConfig.cmake"
-                "${CMAKE_CURRENT_BINARY_DIR}/modemapConfigVersion.cmake" DESTINATION lib/cmake/modemap)
+  # One template, two configs: the installed one finds the solver libraries beside itself, the
+  # build tree's where they were built.
+  set(MODEMAP_CONFIG_SOLVER_DIR "\${PACKAGE_PREFIX_DIR}/${CMAKE_INSTALL_LIBDIR}/modemap")
+  configure_package_config_file(cmake/modemapConfig.cmake.in
+    "${PROJECT_BINARY_DIR}/install-config/modemapConfig.cmake" INSTALL_DESTINATION ${_cmake_dir})
+  install(FILES "${PROJECT_BINARY_DIR}/install-config/modemapConfig.cmake"
+                "${PROJECT_BINARY_DIR}/modemapConfigVersion.cmake"
+          DESTINATION ${_cmake_dir} COMPONENT library)
+  set(MODEMAP_CONFIG_SOLVER_DIR "${_modemap_deps_prefix}/lib")
+  configure_package_config_file(cmake/modemapConfig.cmake.in
+    "${PROJECT_BINARY_DIR}/modemapConfig.cmake" INSTALL_DESTINATION "${PROJECT_BINARY_DIR}"
+    INSTALL_PREFIX "${PROJECT_BINARY_DIR}")
 endif()
 
 if(MODEMAP_BUILD_TESTS)
@@ -95,4 +131,10 @@ if(MODEMAP_BUILD_PYTHON)
   pybind11_add_module(core cpp/python/core_module.cpp)
   target_link_libraries(core PRIVATE modemap::core)
   install(TARGETS core DESTINATION modemap)
+endif()
+
+# The wheel's package data besides lcm_types/ (lcm_types/CMakeLists.txt): the committed maps,
+# which `modemap demo` uses (python/modemap/resources.py finds them).
+if(DEFINED SKBUILD)
+  install(DIRECTORY maps/ DESTINATION modemap/maps FILES_MATCHING PATTERN "*.modemap" PATTERN "*.md")
 endif()

@@ -10,5 +10,5 @@ add_library(modemap::core ALIAS modemap_core)
 target_include_directories(modemap_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:include>)
 target_link_libraries(modemap_core PUBLIC Eigen3::Eigen Threads::Threads
-                      PRIVATE modemap_osqp modemap_daqp)
+                      PRIVATE modemap::osqp modemap::daqp)
 target_compile_options(modemap_core PRIVATE -Wall -Wextra)

@@ -34,22 +34,84 @@ def test_cpp_tests_pass_under_ctest():
     assert "100% tests passed" in run.stdout
 
 
-def test_installed_package_is_found_by_an_outside_project(tmp_path):
-    """cmake --install, then tests/cpp/consumer (find_package(modemap), modemap::core) builds,
-    links and runs one controller step."""
-    if not (BUILD / "CMakeCache.txt").is_file():
-        pytest.skip("needs the ctest build of test_cpp_tests_pass_under_ctest")
-    prefix = tmp_path / "install"
-    inst = subprocess.run(["cmake", "--install", str(BUILD), "--prefix", str(prefix)],
-                          capture_output=True, text=True)
-    assert inst.returncode == 0, inst.stdout[-2000:] + inst.stderr[-2000:]
-    build = tmp_path / "consumer"
+def _consumer(tmp_path, name, *cmake_args):
+    """Configures and builds tests/cpp/consumer with the given way of finding modemap; returns
+    the build directory and the configure output."""
+    build = tmp_path / name
     cfg = subprocess.run(["cmake", "-S", str(ROOT / "tests" / "cpp" / "consumer"), "-B", str(build),
-                          f"-DCMAKE_PREFIX_PATH={prefix}", "-DCMAKE_BUILD_TYPE=Release"],
-                         capture_output=True, text=True)
+                          "-DCMAKE_BUILD_TYPE=Release", *cmake_args], capture_output=True, text=True)
     assert cfg.returncode == 0, cfg.stdout[-2000:] + cfg.stderr[-2000:]
     b = subprocess.run(["cmake", "--build", str(build)], capture_output=True, text=True)
     assert b.returncode == 0, b.stdout[-3000:] + b.stderr[-2000:]
     run = subprocess.run([str(build / "consumer"), str(core_maps.cached_test_maps()["pendulum"])],
                          capture_output=True, text=True)
     assert run.returncode == 0 and "fallback none" in run.stdout, run.stdout + run.stderr
+    return build, cfg.stdout
+
+
+def _check_messages(build):
+    """The consumer's C++ state_t round trip, with the fingerprint of the Python bindings."""
+    from test_lcm_messages import FINGERPRINTS
+
+    run = subprocess.run([str(build / "messages_consumer")], capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert run.stdout.split()[:2] == ["fingerprint", FINGERPRINTS["state_t"]], run.stdout
+    assert "x 0.10 -0.25 mode 1 pushed 1" in run.stdout
+
+
+def _need_build():
+    if not (BUILD / "CMakeCache.txt").is_file():
+        pytest.skip("needs the ctest build of test_cpp_tests_pass_under_ctest")
+
+
+def test_installed_package_is_found_by_an_outside_project(tmp_path):
+    """cmake --install, then tests/cpp/consumer (find_package(modemap), modemap::core and
+    modemap::messages) builds, links and runs one controller step and a message round trip;
+    the installed tree holds the .lcm files and the generated headers."""
+    _need_build()
+    prefix = tmp_path / "install"
+    inst = subprocess.run(["cmake", "--install", str(BUILD), "--prefix", str(prefix)],
+                          capture_output=True, text=True)
+    assert inst.returncode == 0, inst.stdout[-2000:] + inst.stderr[-2000:]
+    for t in ("state_t", "command_t", "controller_status_t", "push_t"):
+        assert (prefix / "share" / "modemap" / "lcm_types" / f"{t}.lcm").is_file()
+        assert (prefix / "include" / "modemap_lcm" / f"{t}.hpp").is_file()
+    assert (prefix / "bin" / "modemap-controller").is_file()
+    # The solver libraries are namespaced: no global modemap_osqp/modemap_daqp in a consumer.
+    cfg_text = (prefix / "lib" / "cmake" / "modemap" / "modemapConfig.cmake").read_text()
+    assert "modemap::osqp" in cfg_text and "add_library(modemap_osqp" not in cfg_text
+    build, out = _consumer(tmp_path, "consumer", f"-DCMAKE_PREFIX_PATH={prefix}")
+    assert "messages TRUE" in out
+    _check_messages(build)
+
+
+def test_library_only_install_needs_no_lcm(tmp_path):
+    """cmake --install --component library: the core, its headers and config, no messages and no
+    programs; the consumer builds its core program and skips the messages one."""
+    _need_build()
+    prefix = tmp_path / "lib-only"
+    inst = subprocess.run(["cmake", "--install", str(BUILD), "--prefix", str(prefix),
+                           "--component", "library"], capture_output=True, text=True)
+    assert inst.returncode == 0, inst.stdout[-2000:] + inst.stderr[-2000:]
+    assert not (prefix / "include" / "modemap_lcm").exists()
+    assert not (prefix / "bin").exists()
+    assert (prefix / "include" / "modemap" / "controller.hpp").is_file()
+    build, out = _consumer(tmp_path, "consumer-lib", f"-DCMAKE_PREFIX_PATH={prefix}")
+    assert "messages FALSE" in out
+    assert not (build / "messages_consumer").exists()
+    # Asking for the messages explicitly fails with the reason.
+    req = tmp_path / "req"
+    req.mkdir()
+    (req / "CMakeLists.txt").write_text("cmake_minimum_required(VERSION 3.18)\nproject(r CXX)\n"
+                                        "find_package(modemap REQUIRED COMPONENTS messages)\n")
+    r = subprocess.run(["cmake", "-S", str(req), "-B", str(req / "b"), f"-DCMAKE_PREFIX_PATH={prefix}"],
+                       capture_output=True, text=True)
+    assert r.returncode != 0 and "component `messages` is not installed" in r.stderr, r.stderr[-2000:]
+
+
+def test_build_tree_is_found_by_an_outside_project(tmp_path):
+    """export(TARGETS): -Dmodemap_DIR=<build tree> works without installing."""
+    _need_build()
+    build, out = _consumer(tmp_path, "consumer-bt", f"-Dmodemap_DIR={BUILD}")
+    assert "messages TRUE" in out
+    _check_messages(build)

@@ -76,7 +76,7 @@ def test_demo_builds_the_map_when_none_is_committed(monkeypatch, tmp_path):
     from modemap import demo
     from modemap.map_file import read_map
 
-    monkeypatch.setattr(lcm_loop, "ROOT", tmp_path)  # no maps/ there
+    monkeypatch.setattr(demo, "data_path", lambda *parts: None)  # no shipped map
     path = demo._map_for("pendulum", None, tmp_path / "out", samples=1000)
     assert path == tmp_path / "out" / "pendulum.modemap"
     m = read_map(path)

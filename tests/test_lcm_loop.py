@@ -391,7 +391,7 @@ def test_fuzzed_state_messages_are_all_accounted_for(url, pendulum_map):
 def test_without_root_or_route_the_fix_is_explained(monkeypatch):
     monkeypatch.delenv("MODEMAP_LCM_URL", raising=False)
     monkeypatch.setattr(os, "geteuid", lambda: 1000)
-    monkeypatch.setattr(lcm_loop, "_host_has_multicast_route", lambda: False)
+    monkeypatch.setattr(lcm_loop.network, "_host_has_multicast_route", lambda: False)
     with pytest.raises(lcm_loop.LcmUnavailable, match="ip route add 224.0.0.0/4 dev lo"):
         with lcm_loop.lcm_network():
             pass

@@ -30,7 +30,7 @@ def _lcm_gen():
 
 def test_lcm_package_is_modemap_lcm():
     for t in lcm_loop.TYPE_NAMES:
-        text = (lcm_loop.LCM_TYPES_DIR / f"{t}.lcm").read_text()
+        text = (lcm_loop.lcm_types_dir() / f"{t}.lcm").read_text()
         assert "package modemap_lcm;" in text, t
 
 
@@ -46,7 +46,7 @@ def test_user_lcm_gen_bindings_import_beside_modemap(tmp_path):
     neither shadows nor is shadowed by the toolchain's `modemap`; its messages decode with the
     toolchain's bindings and back."""
     gen = _lcm_gen()
-    sources = [str(lcm_loop.LCM_TYPES_DIR / f"{t}.lcm") for t in lcm_loop.TYPE_NAMES]
+    sources = [str(lcm_loop.lcm_types_dir() / f"{t}.lcm") for t in lcm_loop.TYPE_NAMES]
     subprocess.run([gen, "-p", "--ppath", str(tmp_path / "user")] + sources, check=True,
                    capture_output=True)
     assert sorted(p.name for p in (tmp_path / "user" / "modemap_lcm").glob("*_t.py")) == \
@@ -80,7 +80,7 @@ def test_user_lcm_gen_bindings_import_beside_modemap(tmp_path):
 def test_user_cpp_bindings_are_namespaced(tmp_path):
     """lcm-gen --cpp writes modemap_lcm/*.hpp with namespace modemap_lcm: no clash with the core's
     include/modemap/ headers or the modemap:: namespace."""
-    sources = [str(lcm_loop.LCM_TYPES_DIR / f"{t}.lcm") for t in lcm_loop.TYPE_NAMES]
+    sources = [str(lcm_loop.lcm_types_dir() / f"{t}.lcm") for t in lcm_loop.TYPE_NAMES]
     subprocess.run(["lcm-gen", "--cpp", "--cpp-hpath", str(tmp_path)] + sources, check=True,
                    capture_output=True)
     hdr = (tmp_path / "modemap_lcm" / "state_t.hpp").read_text()

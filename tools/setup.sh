@@ -34,7 +34,7 @@ want=$(sha256sum pyproject.toml | cut -c1-16)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   log "installing Python dependencies"
   "$VPY" -m pip install -q --upgrade pip >/dev/null
-  "$VPY" -m pip install -q numpy scipy cvxpy PySCIPOpt daqp matplotlib tqdm pytest lcm \
+  "$VPY" -m pip install -q numpy scipy cvxpy clarabel highspy PySCIPOpt daqp matplotlib pillow tqdm pytest lcm \
       "scikit-build-core>=0.10" "pybind11>=2.10"
   echo "$want" > "$stamp"
 fi
@@ -43,8 +43,9 @@ if [ -x tools/build_deps.sh ]; then
   tools/build_deps.sh
 fi
 
-# Editable install (re-run when the C++ sources or the build description change).
-src_hash=$( (cat pyproject.toml CMakeLists.txt; find cpp lcm_types -type f \( -name '*.cpp' -o -name '*.hpp' -o -name '*.h' -o -name '*.lcm' -o -name 'CMakeLists.txt' \) -print0 2>/dev/null | sort -z | xargs -0 -r cat) | sha256sum | cut -c1-16)
+# Editable install (re-run when the C++ sources or the build description change, or a Python
+# module is added or removed: the editable finder knows the files it was installed with).
+src_hash=$( (cat pyproject.toml CMakeLists.txt; find cpp lcm_types cmake -type f \( -name '*.cpp' -o -name '*.hpp' -o -name '*.h' -o -name '*.lcm' -o -name 'CMakeLists.txt' -o -name '*.cmake' -o -name '*.in' \) -print0 2>/dev/null | sort -z | xargs -0 -r cat; find python maps -type f \( -name '*.py' -o -name '*.modemap' \) | sort) | sha256sum | cut -c1-16)
 istamp=.venv/.modemap-install
 if [ "$(cat "$istamp" 2>/dev/null)" != "$src_hash" ] || ! "$VPY" -c "import modemap" 2>/dev/null; then
   log "building and installing modemap (editable)"

@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from . import lcm_loop
+from .plotting import plot_log
+from .resources import data_path
 
 #: Push-recovery scenarios: initial state, one push (step, state increment), steps.
 #: Pendulum (paper Section V-A): the wall is at q = 0.1 rad; starting at q = 0.095 rad moving
@@ -39,13 +41,13 @@ def _map_for(system: str, map_path: str | None, out_dir: Path, samples: int) -> 
         if not p.is_file():
             raise FileNotFoundError(f"map file {p} does not exist")
         return p
-    committed = lcm_loop.ROOT / "maps" / f"{system}.modemap"
-    if committed.is_file():
-        return committed
+    shipped = data_path("maps", f"{system}.modemap")  # maps/ of a checkout, or the wheel's
+    if shipped is not None and shipped.is_file():
+        return shipped
     built = out_dir / f"{system}.modemap"
     if built.is_file():
         return built
-    print(f"[demo] no maps/{system}.modemap: building one ({samples} samples, seed 0) into {built}",
+    print(f"[demo] no shipped map {system}.modemap: building one ({samples} samples, seed 0) into {built}",
           file=sys.stderr)
     out_dir.mkdir(parents=True, exist_ok=True)
     r = subprocess.run([sys.executable, "-m", "modemap.cli", "build", system, "-o", str(built),
@@ -117,7 +119,7 @@ def cmd_demo(args) -> int:
     summary["success"] = bool(r["sim_rc"] in (0, 1) and r["controller_rc"] == 0 and norm is not None
                               and norm <= args.tol and sim.get("outside_steps") == 0
                               and (sim.get("commands_missing") or 0) <= MAX_MISSING_FRACTION * steps)
-    lcm_loop.plot_log(r["log"], png, title=f"modemap demo {args.system}: "
+    plot_log(r["log"], png, title=f"modemap demo {args.system}: "
                       f"{'lockstep' if args.lockstep else 'real time'}, push at step "
                       f"{', '.join(str(s) for s, _ in pushes) or 'none'}", period_s=period_s,
                       mode_names=names)
@@ -150,7 +152,7 @@ def cmd_plot_log(args) -> int:
     if not log.states:
         raise ValueError(f"{args.log} holds no decodable MODEMAP_STATE message")
     names = _mode_names(Path(args.map)) if args.map else None
-    lcm_loop.plot_log(log, args.output, title=args.title or Path(args.log).name,
+    plot_log(log, args.output, title=args.title or Path(args.log).name,
                       period_s=args.period_ms * 1e-3, mode_names=names)
     s = lcm_loop.summarize(log, names)
     if getattr(args, "json", False):
@@ -182,8 +184,9 @@ def register(sub) -> None:
                    help="run both programs with SCHED_FIFO at this priority (root; default 0 = off)")
     s.add_argument("--tol", type=float, default=SUCCESS_NORM,
                    help=f"success: final distance to the origin at most this (default {SUCCESS_NORM})")
-    s.add_argument("--out-dir", default=str(lcm_loop.ROOT / "build" / "demo"),
-                   help="where the log, the plot and a built map go (default build/demo)")
+    s.add_argument("--out-dir", default=str(Path("build") / "demo"),
+                   help="where the log, the plot and a built map go (default build/demo under "
+                        "the current directory)")
     s.add_argument("--log", help="LCM log file (default OUT_DIR/SYSTEM.lcmlog)")
     s.add_argument("--plot", help="PNG (default OUT_DIR/SYSTEM.png)")
     s.add_argument("--build-samples", type=int, default=20000,

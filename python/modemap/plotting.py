@@ -109,3 +109,42 @@ def plot_phase_trajectories(path, runs, title="", xlabel="x1", ylabel="x2", regi
     fig.tight_layout()
     fig.savefig(path, dpi=150)
     plt.close(fig)
+def plot_log(log, png, title: str = "", period_s: float = 0.01,
+             mode_names=None) -> str:
+    """PNG of state, input and mode against time; pushes as dashed lines, fallback steps marked."""
+    from .lcm_loop.logs import trajectory
+
+    plt = _pyplot()
+    steps, X, U, modes, pushed, sources, _ = trajectory(log)
+    t = steps * period_s
+    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True, constrained_layout=True)
+    for i in range(X.shape[1]):
+        ax[0].plot(t, X[:, i], label=f"x{i + 1}")
+    ax[0].set_ylabel("state")
+    for i in range(U.shape[1]):
+        ax[1].step(t, U[:, i], where="post", label=f"u{i + 1}")
+    fb = sources > 0
+    if fb.any():
+        ax[1].plot(t[fb], U[fb, 0], "rx", label="fallback")
+    ax[1].set_ylabel("input")
+    ax[2].step(t, np.where(modes >= 0, modes + 1, np.nan), where="post", color="k")
+    ax[2].set_ylabel("mode")
+    nm = int(np.nanmax(np.r_[modes, 0])) + 1
+    ax[2].set_yticks(range(1, nm + 1))
+    if mode_names:
+        ax[2].set_yticks(range(1, len(mode_names) + 1))
+        ax[2].set_yticklabels([f"{i + 1} {n}" for i, n in enumerate(mode_names)])
+    ax[2].set_xlabel("time [s]")
+    for a in ax:
+        for tp in t[pushed]:
+            a.axvline(tp, color="tab:red", ls="--", lw=1)
+        a.grid(alpha=0.3)
+    ax[0].legend(loc="upper right")
+    ax[1].legend(loc="upper right")
+    if title:
+        ax[0].set_title(title)
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return str(png)
+
+

@@ -1,0 +1,138 @@
+"""Reading runs: ``read_log`` (an LCM log file), ``decode_events``, ``trajectory`` and
+``summarize``.
+
+Mode indices here are those of the wire: 0-based (``state_t.mode``, ``sequence``), -1 for none.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .bindings import (COMMAND_CHANNEL, PUSH_CHANNEL, STATE_CHANNEL, STATUS_CHANNEL, decode_strict,
+                       lcm_module, lcm_types)
+
+
+@dataclass
+class LoopLog:
+    """A closed-loop run decoded: messages per channel in arrival order, with their receive time
+    (us), and the count of messages that did not decode (per channel)."""
+
+    states: list = field(default_factory=list)
+    commands: list = field(default_factory=list)
+    statuses: list = field(default_factory=list)
+    pushes: list = field(default_factory=list)
+    times: dict = field(default_factory=lambda: {"state": [], "command": [], "status": [], "push": []})
+    undecodable: dict = field(default_factory=dict)
+
+    def answered_commands(self) -> dict:
+        """state seq -> the first command answering it."""
+        out = {}
+        for c in self.commands:
+            if c.state_seq >= 0 and c.state_seq not in out:
+                out[c.state_seq] = c
+        return out
+
+
+def decode_events(events) -> LoopLog:
+    t = lcm_types()
+    kinds = {STATE_CHANNEL: ("state", t.state_t, "states"), COMMAND_CHANNEL: ("command", t.command_t, "commands"),
+             STATUS_CHANNEL: ("status", t.controller_status_t, "statuses"), PUSH_CHANNEL: ("push", t.push_t, "pushes")}
+    log = LoopLog()
+    for stamp, channel, data in events:
+        if channel not in kinds:
+            continue
+        key, cls, attr = kinds[channel]
+        msg = decode_strict(cls, data)
+        if msg is None:
+            log.undecodable[channel] = log.undecodable.get(channel, 0) + 1
+            continue
+        getattr(log, attr).append(msg)
+        log.times[key].append(stamp)
+    return log
+
+
+def read_log(path: str | os.PathLike) -> LoopLog:
+    """Decode an LCM log file (lcm-logger's or ours)."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"LCM log {path} does not exist")
+    ev = lcm_module().EventLog(str(path), "r")
+    try:
+        events = [(e.timestamp, e.channel, e.data) for e in ev]
+    finally:
+        ev.close()
+    return decode_events(events)
+
+
+def trajectory(log: LoopLog):
+    """The simulated trajectory of a log, one row per state published by the simulator:
+    (steps, X (T x n), U (T x m, NaN where no command answered), modes (T,), pushed (T,),
+    sources (T,), latencies_us (T,) of the answering step)."""
+    states = [s for s in log.states if s.n == len(s.x)]
+    # The simulator's own stream: keep the first state of each seq (injected ones are extra).
+    seen, rows = set(), []
+    for s in states:
+        if s.seq not in seen:
+            seen.add(s.seq)
+            rows.append(s)
+    rows.sort(key=lambda s: s.seq)
+    answers = log.answered_commands()
+    stat_by_seq = {}
+    for st in log.statuses:
+        stat_by_seq.setdefault(st.seq, st)
+    n = rows[0].n if rows else 0
+    m = next((c.m for c in log.commands), 1)
+    X = np.array([s.x for s in rows]).reshape(len(rows), n)
+    U = np.full((len(rows), m), np.nan)
+    sources = np.full(len(rows), -1)
+    lat = np.full(len(rows), np.nan)
+    for i, s in enumerate(rows):
+        c = answers.get(s.seq)
+        if c is not None:
+            U[i] = c.u
+            sources[i] = c.source
+            st = stat_by_seq.get(c.seq)
+            if st is not None:
+                lat[i] = st.step_latency_us
+    steps = np.array([s.step for s in rows])
+    # state_t.mode is the mode of the step *into* the state; shift to "mode used at step k".
+    modes = np.array([s.mode for s in rows[1:]] + [-1]) if rows else np.array([])
+    pushed = np.array([s.pushed for s in rows], dtype=bool)
+    return steps, X, U, modes, pushed, sources, lat
+
+
+def summarize(log: LoopLog, mode_names=None) -> dict:
+    """Numbers of a run: steps, final state and its norm, mode switches, contacts (entries into a
+    mode other than mode 1), pushes, fallbacks, and the controller's latency and misses."""
+    steps, X, U, modes, pushed, sources, lat = trajectory(log)
+    used = modes[modes >= 0]
+    switches = int(np.count_nonzero(np.diff(used) != 0)) if used.size else 0
+    contacts = int(np.count_nonzero((used[1:] != 0) & (used[:-1] == 0))) + int(used.size > 0 and used[0] != 0)
+    fresh_lat = np.array([s.step_latency_us for s in log.statuses if s.state_fresh])
+    last = log.statuses[-1] if log.statuses else None
+    out = {
+        "steps": int(steps[-1]) if steps.size else 0,
+        "final_state": X[-1].tolist() if len(X) else [],
+        "final_state_norm": float(np.linalg.norm(X[-1])) if len(X) else None,
+        "mode_switches": switches,
+        "contacts": contacts,
+        "pushes_applied": int(pushed.sum()),
+        "commands": len(log.commands),
+        "answered_states": int(np.count_nonzero(sources >= 0)),
+        "fallback_steps": int(np.count_nonzero(sources > 0)),
+        "latency_p50_us": float(np.percentile(fresh_lat, 50)) if fresh_lat.size else None,
+        "latency_p99_us": float(np.percentile(fresh_lat, 99)) if fresh_lat.size else None,
+        "latency_max_us": float(fresh_lat.max()) if fresh_lat.size else None,
+        "solve_time_p50_us": float(np.median([s.solve_time_us for s in log.statuses if s.state_fresh]))
+        if fresh_lat.size else None,
+        "deadline_misses": int(last.deadline_misses) if last else 0,
+        "periods_skipped": int(last.periods_skipped) if last else 0,
+        "outside_map": int(last.outside_map) if last else 0,
+        "bad_messages": int(last.bad_messages) if last else 0,
+        "undecodable_in_log": dict(log.undecodable),
+    }
+    if mode_names:
+        out["mode_steps"] = {mode_names[i]: int(np.count_nonzero(used == i)) for i in range(len(mode_names))}
+    return out
