@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from . import lcm_loop
-from .plotting import plot_log
+from .plotting import _names_from_map, animate_log, plot_log
 from .resources import data_path
 
 #: Push-recovery scenarios: initial state, one push (step, state increment), steps.
@@ -57,13 +57,10 @@ def _map_for(system: str, map_path: str | None, out_dir: Path, samples: int) -> 
     return built
 
 
-def _mode_names(map_path: Path):
-    try:
-        from .map_file import read_map
-
-        return [md.name for md in read_map(map_path).problem.system.modes]
-    except Exception:  # names are decoration only
-        return None
+def _map_names(map_path):
+    """(system, metadata, mode names) of a map for names and units in plots; Nones if unreadable."""
+    system, metadata = _names_from_map(map_path)
+    return system, metadata, ([md.name for md in system.modes] if system is not None else None)
 
 
 def cmd_demo(args) -> int:
@@ -102,7 +99,7 @@ def cmd_demo(args) -> int:
         print(f"modemap: error: {e}", file=sys.stderr)
         return 2
     wall = time.monotonic() - t0
-    names = _mode_names(map_path)
+    system, metadata, names = _map_names(map_path)
     summary = lcm_loop.summarize(r["log"], names)
     sim = r["sim"]
     summary.update(
@@ -122,7 +119,11 @@ def cmd_demo(args) -> int:
     plot_log(r["log"], png, title=f"modemap demo {args.system}: "
                       f"{'lockstep' if args.lockstep else 'real time'}, push at step "
                       f"{', '.join(str(s) for s, _ in pushes) or 'none'}", period_s=period_s,
-                      mode_names=names)
+                      mode_names=names, system=system, metadata=metadata)
+    if args.animate:
+        gif = out_dir / f"{stem}.gif"
+        _animate(r["log"], gif, map_path, period_s, f"modemap demo {args.system}")
+        summary["animation"] = str(gif)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -151,15 +152,44 @@ def cmd_plot_log(args) -> int:
     log = lcm_loop.read_log(args.log)
     if not log.states:
         raise ValueError(f"{args.log} holds no decodable MODEMAP_STATE message")
-    names = _mode_names(Path(args.map)) if args.map else None
+    system, metadata, names = _map_names(args.map) if args.map else (None, None, None)
     plot_log(log, args.output, title=args.title or Path(args.log).name,
-                      period_s=args.period_ms * 1e-3, mode_names=names)
+             period_s=args.period_ms * 1e-3, mode_names=names, system=system, metadata=metadata)
     s = lcm_loop.summarize(log, names)
     if getattr(args, "json", False):
         print(json.dumps({"plot": str(args.output), **s}))
     else:
         print(f"wrote {args.output}: {s['steps']} steps, final |x| {s['final_state_norm']:.3g}, "
               f"{s['mode_switches']} mode switches")
+    return 0
+
+
+def _animate(log, gif, map_path, period_s, title, dims=(0, 1), fps=25, max_frames=200) -> dict:
+    mmap = None
+    if map_path:
+        from .map_file import read_map
+
+        mmap = read_map(map_path)
+    return animate_log(log, gif, period_s=period_s, mmap=mmap, dims=dims, fps=fps,
+                       max_frames=max_frames, title=title)
+
+
+def cmd_plot_animation(args) -> int:
+    out = Path(args.output)
+    if out.suffix.lower() != ".gif":
+        raise ValueError(f"--output {out}: the animation is written as a GIF (name it .gif)")
+    log = lcm_loop.read_log(args.log)
+    if not log.states:
+        raise ValueError(f"{args.log} holds no decodable MODEMAP_STATE message")
+    dims = (0, 1)
+    if args.dims:
+        dims = tuple(int(v) - 1 for v in args.dims.split(","))
+    info = _animate(log, out, args.map, args.period_ms * 1e-3, args.title or Path(args.log).name,
+                    dims=dims, fps=args.fps, max_frames=args.max_frames)
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(f"wrote {out}: {info['frames']} frames (every {info['stride']} steps), {info['duration_s']} s")
     return 0
 
 
@@ -191,6 +221,8 @@ def register(sub) -> None:
     s.add_argument("--plot", help="PNG (default OUT_DIR/SYSTEM.png)")
     s.add_argument("--build-samples", type=int, default=20000,
                    help="samples if the map has to be built (default 20000)")
+    s.add_argument("--animate", action="store_true",
+                   help="also write an animated GIF of the run (OUT_DIR/SYSTEM.gif)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_demo)
 
@@ -208,3 +240,17 @@ def register(sub) -> None:
     s.add_argument("--title", help="figure title")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_plot_log)
+
+    s = plot_sub.add_parser("animation", help="animated GIF of a recorded LCM run (state in the map's "
+                                              "plane, and the system if it can draw itself)")
+    s.add_argument("log", help="LCM log (modemap demo --log, lcm-logger)")
+    s.add_argument("-o", "--output", required=True, help="GIF to write")
+    s.add_argument("--map", help="map file: regions, mode domains, names and units")
+    s.add_argument("--dims", help="two 1-based state coordinates of the plane (default 1,2)")
+    s.add_argument("--period-ms", type=float, default=10.0, help="sampling period (default 10)")
+    s.add_argument("--fps", type=int, default=25, help="frames per second (default 25)")
+    s.add_argument("--max-frames", type=int, default=200,
+                   help="at most this many frames: every k-th step (default 200)")
+    s.add_argument("--title", help="figure title")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_plot_animation)

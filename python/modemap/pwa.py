@@ -64,12 +64,20 @@ class PwaSystem:
     #: Sampling period in seconds, when known (set by from_continuous); the real-time programs
     #: run at this period (map metadata ``sampling_period_s``).
     sampling_period: Optional[float] = None
+    #: Optional names of the state and input coordinates with their unit in brackets, e.g.
+    #: ("q [rad]", "qdot [rad/s]"): axis labels of the plots (default x1.., u1..).
+    state_names: Optional[Sequence[str]] = field(default=None, repr=False)
+    input_names: Optional[Sequence[str]] = field(default=None, repr=False)
 
     def __post_init__(self):
         if not self.modes:
             raise IllPosedSystemError("a PWA system needs at least one mode")
         self.n = self.modes[0].A.shape[0]
         self.m = self.modes[0].B.shape[1]
+        for what, names, dim in (("state_names", self.state_names, self.n),
+                                 ("input_names", self.input_names, self.m)):
+            if names is not None and (len(names) != dim or not all(isinstance(v, str) for v in names)):
+                raise IllPosedSystemError(f"{what} must be {dim} strings, got {names!r}")
         self.discontinuities = []
         self._check_dimensions()
         if self.validate:

@@ -21,6 +21,10 @@ N_X, N_U = 8, 8
 # index of each 2-vector in x and in u
 X_IDX = {"lh": 0, "rh": 2, "qb": 4, "vb": 6}
 U_IDX = {"lh": 0, "rh": 2, "lf": 4, "rf": 6}
+STATE_NAMES = ("q_lh,x - qbar [m]", "q_lh,y - qbar [m]", "q_rh,x - qbar [m]", "q_rh,y - qbar [m]",
+               "q_b,x [m]", "q_b,y [m]", "v_b,x [m/s]", "v_b,y [m/s]")
+INPUT_NAMES = ("v_lh,x [m/s]", "v_lh,y [m/s]", "v_rh,x [m/s]", "v_rh,y [m/s]",
+               "f_lf,n - f_eq [N]", "f_lf,t [N]", "f_rf,n - f_eq [N]", "f_rf,t [N]")
 
 # Hand regions in world coordinates: a list of (a, b) rows a.q_h <= b, and the contact surface
 # (a, b) with a.q <= b inside the obstacle, or None when the hand is free.
@@ -141,7 +145,8 @@ def system() -> PwaSystem:
         modes.append(dict(name=f"{ln},{rn}", A=A, B=B, c=c, domain=domain))
     # The paper's model is discontinuous where the table top (rh2) meets the table side (rh3):
     # the two contact laws disagree on that diagonal. Keep the model as published, and record it.
-    return PwaSystem.from_continuous(modes, H, name="humanoid", allow_discontinuity=True)
+    return PwaSystem.from_continuous(modes, H, name="humanoid", allow_discontinuity=True,
+                                     state_names=STATE_NAMES, input_names=INPUT_NAMES)
 
 
 def _cost_matrix():
