@@ -63,6 +63,21 @@ def _map_names(map_path):
     return system, metadata, ([md.name for md in system.modes] if system is not None else None)
 
 
+def _lcm_errors(func):
+    """LcmUnavailable (no `lcm` module, no lcm-gen, no multicast) as a one-line error, exit 2."""
+    import functools
+
+    @functools.wraps(func)
+    def wrapped(args):
+        try:
+            return func(args)
+        except lcm_loop.LcmUnavailable as e:
+            print(f"modemap: error: {e}", file=sys.stderr)
+            return 2
+    return wrapped
+
+
+@_lcm_errors
 def cmd_demo(args) -> int:
     scen = dict(SCENARIOS.get(args.system, {}))
     if not scen and not (args.x0 and args.map):
@@ -148,6 +163,7 @@ def cmd_demo(args) -> int:
     return 0 if summary["success"] else 1
 
 
+@_lcm_errors
 def cmd_plot_log(args) -> int:
     log = lcm_loop.read_log(args.log)
     if not log.states:
@@ -174,6 +190,7 @@ def _animate(log, gif, map_path, period_s, title, dims=(0, 1), fps=25, max_frame
                        max_frames=max_frames, title=title)
 
 
+@_lcm_errors
 def cmd_plot_animation(args) -> int:
     out = Path(args.output)
     if out.suffix.lower() != ".gif":

@@ -268,7 +268,7 @@ def plot_coverage(mmap, path, dims=(0, 1), at=None, title=None, label_sequences=
     plt.close(fig)
     return {"path": str(path), "sequences": len(mmap.sequences), "drawn": drawn,
             "dims": [i + 1 for i in dims], "overlap_box": None if box is None else [float(v) for v in box],
-            "max_overlap": int(count.max()), "mode_numbering": "1-based"}
+            "max_overlap": int(max(count.max(), zcount.max())), "mode_numbering": "1-based"}
 
 
 def plot_phase_trajectories(path, runs, title="", xlabel="x1", ylabel="x2", regions=None):

@@ -102,6 +102,7 @@ def lcm_types():
         return _types
     pkg, digest = _generated_dir()
     ns = _Types()
+    ns.directory = pkg  # where the bindings were loaded from (shipped, or generated into the cache)
     for t in TYPE_NAMES:
         spec = importlib.util.spec_from_file_location(f"_modemap_lcm_{digest}.{t}", pkg / f"{t}.py")
         mod = importlib.util.module_from_spec(spec)

@@ -1,0 +1,109 @@
+"""Figures a user reads: names and units, the mode domains, the overlap panel, the log plot and
+the closed-loop animation (python/modemap/plotting.py)."""
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modemap import plotting
+from modemap.map_file import read_map
+
+ROOT = Path(__file__).resolve().parents[1]
+PENDULUM_MAP = Path(os.environ.get("MODEMAP_TEST_PENDULUM_MAP", ROOT / "maps" / "pendulum.modemap"))
+
+
+@pytest.fixture(scope="module")
+def pmap():
+    if not PENDULUM_MAP.is_file():
+        pytest.skip(f"no pendulum map at {PENDULUM_MAP}")
+    return read_map(PENDULUM_MAP)
+
+
+def test_names_and_units_of_a_map_file(pmap):
+    # A map file does not carry the names: they come from the built-in system of its name.
+    xs, us = plotting.coordinate_names(pmap.problem.system, pmap.metadata)
+    assert xs == ["q [rad]", "qdot [rad/s]"] and us == ["tau [N m]"]
+
+
+def test_names_of_an_unknown_system_default_to_x_u(pmap):
+    import copy
+
+    sys2 = copy.copy(pmap.problem.system)
+    sys2.name = "my_robot"
+    assert plotting.coordinate_names(sys2, {}) == (["x1", "x2"], ["u1"])
+    assert plotting.coordinate_names(sys2, {"state_names": ["a [m]", "b [m/s]"]})[0] == ["a [m]", "b [m/s]"]
+
+
+def test_state_names_are_checked():
+    from modemap.pwa import IllPosedSystemError
+    from modemap.systems import pendulum
+
+    with pytest.raises(IllPosedSystemError, match="state_names must be 2 strings"):
+        from modemap.pwa import PwaSystem
+
+        PwaSystem(pendulum.system().modes, name="p", state_names=("q [rad]",))
+
+
+def test_mode_string():
+    assert plotting.mode_string((1, 1, 0, 0, 0)) == "2x2 1x3"
+    assert plotting.mode_string((0,) * 10) == "1x10"
+
+
+def test_domain_shadow_of_the_pendulum_modes(pmap):
+    """free: q in [-0.12, 0.1], wall: q in [0.1, 0.12], both qdot in [-1, 1] (u eliminated)."""
+    free, wall = pmap.problem.system.modes
+    for md, (q0, q1) in ((free, (-0.12, 0.1)), (wall, (0.1, 0.12))):
+        V = plotting.domain_polygon(md)
+        assert V is not None and len(V) == 4
+        np.testing.assert_allclose([V[:, 0].min(), V[:, 0].max(), V[:, 1].min(), V[:, 1].max()],
+                                   [q0, q1, -1.0, 1.0], atol=1e-7)
+
+
+def test_coverage_plot_overlap_panel(pmap, tmp_path):
+    info = plotting.plot_coverage(pmap, tmp_path / "c.png")
+    assert (tmp_path / "c.png").stat().st_size > 20000
+    assert info["sequences"] == info["drawn"] == len(pmap.sequences)
+    assert info["mode_numbering"] == "1-based"
+    # The zoom box lies in the sample box, and the count it reports is real: some state in the
+    # box is in max_overlap regions, none in more.
+    x0, x1, y0, y1 = info["overlap_box"]
+    assert -0.12 <= x0 < x1 <= 0.12 and -1 <= y0 < y1 <= 1
+    rng = np.random.default_rng(0)
+    P = np.column_stack([rng.uniform(x0, x1, 20000), rng.uniform(y0, y1, 20000)])
+    counts = sum(np.all(P @ s.region.A.T <= s.region.b + 1e-12, axis=1).astype(int) for s in pmap.sequences)
+    # (a grid can miss a thin sliver: at most one less than the sampled maximum, never more)
+    assert counts.max() - 1 <= info["max_overlap"] <= counts.max()
+    assert info["max_overlap"] >= 2
+    # The pendulum's overlap is at the wall (q = 0.1).
+    assert x0 <= 0.1 <= x1
+
+
+def _demo_log(tmp_path):
+    from modemap import lcm_loop
+
+    if not PENDULUM_MAP.is_file():
+        pytest.skip(f"no pendulum map at {PENDULUM_MAP}")
+    try:
+        r = lcm_loop.run_loop(str(PENDULUM_MAP), [0.095, 0.3], 60, pushes=[(20, [0.0, 0.7])],
+                              lockstep=True)
+    except lcm_loop.LcmUnavailable as e:
+        pytest.skip(f"LCM unavailable: {e}")
+    return r["log"]
+
+
+def test_log_plot_and_animation(pmap, tmp_path):
+    log = _demo_log(tmp_path)
+    png = plotting.plot_log(log, tmp_path / "log.png", system=pmap.problem.system,
+                            metadata=pmap.metadata)
+    assert Path(png).stat().st_size > 20000
+    info = plotting.animate_log(log, tmp_path / "run.gif", mmap=pmap, max_frames=8, fps=10)
+    from PIL import Image
+
+    with Image.open(tmp_path / "run.gif") as im:
+        assert im.format == "GIF" and im.n_frames == info["frames"]
+        assert im.size[0] >= 800
+    # 61 states, every 8th, plus the last one.
+    assert info["stride"] == 8 and info["frames"] == 9
+    with pytest.raises(ValueError, match="two different coordinates"):
+        plotting.animate_log(log, tmp_path / "x.gif", mmap=pmap, dims=(0, 0))
