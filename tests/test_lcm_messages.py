@@ -86,3 +86,25 @@ def test_user_cpp_bindings_are_namespaced(tmp_path):
     hdr = (tmp_path / "modemap_lcm" / "state_t.hpp").read_text()
     assert "namespace modemap_lcm" in hdr
     assert not (tmp_path / "modemap").exists()
+
+
+def test_mode_numbering_of_the_cli_json():
+    """CLI JSON: modes 1-based and saying so; a stored sequence's index 0-based (the position in
+    the map file, as controller_status_t.chosen_index) -- docs/lcm.md, docs/map-format.md."""
+    import json
+    from pathlib import Path
+
+    from modemap.map_file import read_map
+
+    path = Path(__file__).resolve().parents[1] / "maps" / "pendulum.modemap"
+    if not path.is_file():
+        pytest.skip(f"no committed map {path}")
+    r = subprocess.run([sys.executable, "-m", "modemap.cli", "query", str(path), "--x0", "0.095,0.3",
+                        "--json"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["mode_numbering"] == "1-based" and out["candidates"]
+    mmap = read_map(path)
+    for c in out["candidates"]:
+        assert c["mode_sequence"] == [i + 1 for i in mmap.sequences[c["index"]].z]
+        assert min(c["mode_sequence"]) >= 1 and max(c["mode_sequence"]) <= mmap.problem.system.n_modes

@@ -58,6 +58,7 @@ def cmd_system(args):
     sys_ = prob.system
     obj = {
         "name": prob.name, "n": sys_.n, "m": sys_.m, "n_modes": sys_.n_modes, "horizon": prob.N,
+        "mode_numbering": "1-based",
         "modes": [{"index": i + 1, "name": md.name, "domain_facets": md.domain.n_facets}
                   for i, md in enumerate(sys_.modes)],
         "terminal_set_facets": prob.terminal_set.n_facets,
@@ -179,7 +180,7 @@ def cmd_inspect(args):
            "terminal_set_facets": prob.terminal_set.n_facets,
            "sequences": len(mmap.sequences), "facets": facets, "vertices": verts,
            "mode_sequences": [[i + 1 for i in s.z] for s in mmap.sequences],
-           "metadata": mmap.metadata}
+           "mode_numbering": "1-based", "metadata": mmap.metadata}
     lines = [f"{args.map}: {obj['size']} bytes, crc32 {obj['checksum']}",
              f"  system {prob.name}: n = {prob.n}, m = {prob.m}, {prob.system.n_modes} modes, "
              f"N = {prob.N}, X_g with {obj['terminal_set_facets']} facets",
@@ -224,8 +225,9 @@ def cmd_query(args):
     out, lines = [], []
     for x in states:
         ks = mmap.candidates(x)
-        out.append({"x0": x, "candidates": [{"index": k, "mode_sequence": [i + 1 for i in mmap.sequences[k].z]}
-                                            for k in ks]})
+        out.append({"x0": x, "mode_numbering": "1-based",
+                    "candidates": [{"index": k, "mode_sequence": [i + 1 for i in mmap.sequences[k].z]}
+                                   for k in ks]})
         seqs = "; ".join(" ".join(str(i + 1) for i in mmap.sequences[k].z) for k in ks)
         lines.append(f"x0 = {np.round(x, 6).tolist()}: {len(ks)} candidate(s)" + (f": {seqs}" if ks else
                                                                                  " (not covered)"))
@@ -303,7 +305,7 @@ def cmd_simulate(args):
             fallbacks[s.fallback] = fallbacks.get(s.fallback, 0) + 1
     obj = {"controller": args.controller, "max_qps": args.max_qps, "steps": len(run.steps),
            "total_cost": run.cost, "states": run.states, "inputs": run.inputs,
-           "modes": [i + 1 for i in run.modes], "mode_sequences": seqs,
+           "modes": [i + 1 for i in run.modes], "mode_sequences": seqs, "mode_numbering": "1-based",
            "qps_solved": [s.qps_solved for s in run.steps],
            "candidates": [s.n_candidates for s in run.steps],
            "uncovered_steps": sum(1 for s in run.steps if s.uncovered), "fallbacks": fallbacks,
