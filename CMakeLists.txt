@@ -101,6 +101,10 @@ if(NOT DEFINED SKBUILD)
   install(DIRECTORY cpp/include/modemap DESTINATION ${CMAKE_INSTALL_INCLUDEDIR} COMPONENT library)
   install(FILES "${MODEMAP_OSQP_LIB}" "${MODEMAP_DAQP_LIB}"
           DESTINATION ${CMAKE_INSTALL_LIBDIR}/modemap COMPONENT library)
+  install(FILES "${_modemap_deps_prefix}/include/osqp/LICENSE" DESTINATION ${CMAKE_INSTALL_DOCDIR}/osqp
+          COMPONENT library)
+  install(FILES "${_modemap_deps_prefix}/include/daqp/LICENSE" DESTINATION ${CMAKE_INSTALL_DOCDIR}/daqp
+          COMPONENT library)
   install(EXPORT modemapTargets NAMESPACE modemap:: DESTINATION ${_cmake_dir} COMPONENT library)
   export(TARGETS modemap_core NAMESPACE modemap:: FILE ${PROJECT_BINARY_DIR}/modemapTargets.cmake)
   write_basic_package_version_file("${PROJECT_BINARY_DIR}/modemapConfigVersion.cmake"
@@ -137,4 +141,7 @@ endif()
 # which `modemap demo` uses (python/modemap/resources.py finds them).
 if(DEFINED SKBUILD)
   install(DIRECTORY maps/ DESTINATION modemap/maps FILES_MATCHING PATTERN "*.modemap" PATTERN "*.md")
+  # OSQP and DAQP are linked into the module and the programs: their licences go along.
+  install(FILES "${_modemap_deps_prefix}/include/osqp/LICENSE" DESTINATION modemap/licenses/osqp)
+  install(FILES "${_modemap_deps_prefix}/include/daqp/LICENSE" DESTINATION modemap/licenses/daqp)
 endif()

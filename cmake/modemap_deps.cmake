@@ -8,7 +8,7 @@
 
 set(MODEMAP_OSQP_SDIST osqp 0.6.7.post3 b0c5e0a721f21c9724097a4fd50108304d296468d124e16f34ac67046f7020e1)
 set(MODEMAP_DAQP_SDIST daqp 0.11.0 2f27baf18d2acca14186498e651b34e0bed455627e777d3fd8ba655e7e40f920)
-set(MODEMAP_DEPS_STAMP "osqp=0.6.7.post3 daqp=0.11.0 v2")
+set(MODEMAP_DEPS_STAMP "osqp=0.6.7.post3 daqp=0.11.0 v3")
 
 function(_modemap_deps_log)
   string(JOIN "" msg ${ARGN})
@@ -97,6 +97,8 @@ function(modemap_build_deps)
   if(A_C_COMPILER)
     list(APPEND gen_args "-DCMAKE_C_COMPILER=${A_C_COMPILER}")
   endif()
+  # Fresh build trees: a stale one (another checkout's copy of .cache) would refuse to configure.
+  file(REMOVE_RECURSE "${A_WORK}/build/osqp" "${A_WORK}/build/daqp" "${A_WORK}/build/daqp-project")
   file(MAKE_DIRECTORY "${A_WORK}/src" "${A_PREFIX}/lib" "${A_PREFIX}/include/osqp" "${A_PREFIX}/include/daqp")
 
   # OSQP: its own CMake (osqp_sources/ of the sdist), only the static library.
@@ -117,7 +119,7 @@ function(modemap_build_deps)
   list(GET osqp_lib 0 osqp_lib)
   file(COPY "${osqp_lib}" DESTINATION "${A_PREFIX}/lib")
   file(GLOB osqp_headers "${osqp_src}/include/*.h" "${osqp_build}/include/*.h")
-  file(COPY ${osqp_headers} DESTINATION "${A_PREFIX}/include/osqp")
+  file(COPY ${osqp_headers} "${osqp_dir}/LICENSE" DESTINATION "${A_PREFIX}/include/osqp")
 
   # DAQP: csrc/ of the sdist, with the flags of its own build (PROFILING for the solve timer).
   _modemap_fetch_sdist(daqp_tar ${MODEMAP_DAQP_SDIST} "${A_DOWNLOAD_DIRS}")

@@ -56,8 +56,11 @@ def decode_events(events) -> LoopLog:
 
 def read_log(path: str | os.PathLike) -> LoopLog:
     """Decode an LCM log file (lcm-logger's or ours)."""
-    if not Path(path).is_file():
+    p = Path(path)
+    if not p.exists():
         raise FileNotFoundError(f"LCM log {path} does not exist")
+    if not p.is_file():
+        raise ValueError(f"LCM log {path} is not a regular file")
     ev = lcm_module().EventLog(str(path), "r")
     try:
         events = [(e.timestamp, e.channel, e.data) for e in ev]
