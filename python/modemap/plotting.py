@@ -215,6 +215,8 @@ def plot_coverage(mmap, path, dims=(0, 1), at=None, title=None, label_sequences=
     # Second panel: the densest overlap, zoomed, with the number of sequences covering each state.
     gx, gy, count = _coverage_count(regions, lo, hi, dims, at, prob.n)
     box = _overlap_box(gx, gy, count)
+    if box is not None and (box[1] - box[0]) * (box[3] - box[2]) > 0.5 * (hi[0] - lo[0]) * (hi[1] - lo[1]):
+        box = None  # the overlap is spread out: a zoom would show the same as the whole box
     zoom = box if box is not None else (lo[0], hi[0], lo[1], hi[1])
     zgx, zgy, zcount = _coverage_count(regions, (zoom[0], zoom[2]), (zoom[1], zoom[3]), dims, at, prob.n)
     vmax = max(1, int(zcount.max()))
@@ -228,7 +230,7 @@ def plot_coverage(mmap, path, dims=(0, 1), at=None, title=None, label_sequences=
     az.set_xlabel(xnames[dims[0]])
     az.set_ylabel(xnames[dims[1]])
     az.set_title("overlap, zoomed: sequences containing x" if box is not None
-                 else "sequences containing x (no overlap)")
+                 else "sequences containing x")
     cb = fig.colorbar(im, ax=az, ticks=range(1, vmax + 1) if vmax <= 12 else None)
     cb.set_label("number of stored sequences whose region contains x")
     if box is not None:
