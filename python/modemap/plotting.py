@@ -461,3 +461,28 @@ def animate_log(log, path, period_s: float = 0.01, mmap=None, dims=(0, 1), fps: 
     plt.close(fig)
     return {"path": str(path), "frames": len(frames), "stride": stride, "fps": fps,
             "duration_s": round(len(frames) / fps, 2)}
+
+
+def plot_frames(path, runs, draw, taus=(0, 1, 2, 4, 8, 16, 100), period_s: float = 0.1,
+                title: str = "") -> dict:
+    """Snapshots of closed loops in the style of the paper's Fig. 7: one row per run, one panel per
+    time step tau in ``taus`` (clipped to the run's length), each drawn by the system's
+    ``draw(ax, x, u)``. ``runs``: list of (label, states (T+1, n), inputs (T, m))."""
+    plt = _pyplot()
+    taus = list(taus)
+    fig, axes = plt.subplots(len(runs), len(taus), figsize=(2.1 * len(taus), 1.9 * len(runs)),
+                             squeeze=False)
+    for row, (label, X, U) in enumerate(runs):
+        for col, tau in enumerate(taus):
+            ax = axes[row][col]
+            k = min(int(tau), len(X) - 1)
+            u = U[k] if k < len(U) else None
+            draw(ax, X[k], u)
+            ax.set_title(f"tau = {k}" + (f" ({k * period_s:.1f} s)" if period_s else ""), fontsize=8)
+            if col == 0:
+                ax.set_ylabel(label, fontsize=9)
+    fig.suptitle(title or "closed loop", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(str(path), dpi=120)
+    plt.close(fig)
+    return {"path": str(path), "runs": len(runs), "taus": taus}

@@ -171,3 +171,70 @@ FIG7_STATES = {
     "table_side": np.array([0.1, -0.1, 0.1, -0.1, 0.1, -0.05, -1, -0.5]),
     "wall": np.array([0, 0, 0, 0, 0, 0, 1, -0.5]),
 }
+
+
+#: The feet's fixed world positions (left, right) and the floor height.
+FEET = {"lf": np.array([0.2, -0.5]), "rf": np.array([-0.2, -0.5])}
+LIMB_BOXES = {"lh": ((0.2, -0.2), (0.4, 0.2)), "rh": ((-0.4, -0.2), (-0.2, 0.2))}
+
+
+def draw(ax, x, u=None):
+    """The humanoid at state x on matplotlib axes ``ax`` (world coordinates, metres), as in the
+    paper's Fig. 7: the body, the limbs to the hands and the feet, each hand's limb box (where the
+    hand may be relative to the body), the wall and the table, the floor, the friction cones at
+    the feet (and at a hand in contact), and with ``u`` the contact forces of the feet. Returns
+    the artists (modemap plot animation removes them between frames)."""
+    from matplotlib.patches import Polygon, Rectangle
+
+    x = np.asarray(x, dtype=float)
+    qb = x[4:6]
+    hands = {"lh": QBAR["lh"] + x[0:2], "rh": QBAR["rh"] + x[2:4]}
+    art = []
+    # environment: floor, wall (left hand, x >= 0.5), table (right hand: top y <= 0, side x <= -0.35)
+    art.append(ax.add_patch(Rectangle((0.5, -0.55), 0.12, 1.0, fc="0.85", ec="0.3", hatch="///")))
+    art.append(ax.add_patch(Rectangle((-0.75, -0.5), 0.40, 0.5, fc="0.85", ec="0.3", hatch="\\\\")))
+    art.append(ax.plot([-0.75, 0.62], [-0.5, -0.5], color="0.3", lw=2)[0])
+    # limb boxes relative to the body
+    for hand, (lo, hi) in LIMB_BOXES.items():
+        art.append(ax.add_patch(Rectangle(qb + lo, hi[0] - lo[0], hi[1] - lo[1], fill=False,
+                                          ec="tab:orange" if hand == "lh" else "tab:green",
+                                          ls="--", lw=0.8)))
+    # friction cones (mu = FRICTION) at the feet, opening along the contact normal (0, 1)
+    cone = 0.08
+
+    def add_cone(p, normal):
+        normal = np.asarray(normal, float)
+        tangent = np.array([normal[1], -normal[0]])
+        tip = np.asarray(p, float)
+        a = tip + cone * (normal + FRICTION * tangent)
+        b = tip + cone * (normal - FRICTION * tangent)
+        art.append(ax.add_patch(Polygon([tip, a, b], closed=True, fc="tab:purple", alpha=0.2,
+                                        ec="tab:purple", lw=0.6)))
+
+    for foot, p in FEET.items():
+        add_cone(p, (0.0, 1.0))
+    if hands["lh"][0] >= 0.5:       # on the wall (inside normal -x): the cone opens into the room
+        add_cone(hands["lh"], (-1.0, 0.0))
+    if hands["rh"][1] <= 0.0 and hands["rh"][0] - hands["rh"][1] <= -0.35:
+        add_cone(hands["rh"], (0.0, 1.0))            # on the table top
+    elif hands["rh"][0] <= -0.35 and hands["rh"][1] - hands["rh"][0] <= 0.35:
+        add_cone(hands["rh"], (1.0, 0.0))            # on the table side
+    # limbs and body
+    for hand, col in (("lh", "tab:orange"), ("rh", "tab:green")):
+        art.append(ax.plot(*np.c_[qb, hands[hand]], color=col, lw=2.5)[0])
+        art.append(ax.plot(*hands[hand], "o", color=col, ms=6)[0])
+    for p in FEET.values():
+        art.append(ax.plot(*np.c_[qb, p], color="0.35", lw=2.5)[0])
+    art.append(ax.add_patch(Rectangle(qb - 0.06, 0.12, 0.12, fc="tab:blue", ec="k")))
+    if u is not None and np.all(np.isfinite(u)):   # foot forces on the body, (-f_t, f_n) at the foot
+        for foot, kn in (("lf", 4), ("rf", 6)):
+            fn, ft = F_EQ_NORMAL + float(u[kn]), float(u[kn + 1])
+            d = 0.015 * np.array([-ft, fn])
+            art.append(ax.annotate("", FEET[foot] + d, FEET[foot],
+                                   arrowprops=dict(arrowstyle="->", color="tab:red", lw=1.2)))
+    ax.set_xlim(-0.75, 0.65)
+    ax.set_ylim(-0.6, 0.45)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    return art
