@@ -90,7 +90,7 @@ class EnumerationOracle:
     #: cheaper than the LP prefilters of MapBuilder, which it makes redundant
     cheap = True
 
-    def __init__(self, problem, limit: int = ENUMERATION_LIMIT):
+    def __init__(self, problem, limit: int = ENUMERATION_LIMIT, progress=None):
         sys_ = problem.system
         s, N, n = sys_.n_modes, problem.N, sys_.n
         if s ** N > limit:
@@ -109,7 +109,9 @@ class EnumerationOracle:
         self.lp_count = 0
         self.qps, outer_b = [], []
         t0 = time.perf_counter()
-        for z in itertools.product(range(s), repeat=N):
+        for count, z in enumerate(itertools.product(range(s), repeat=N)):
+            if progress is not None and count % 64 == 0:
+                progress(count, s ** N)
             qp = condense(problem, z)
             lifted = LiftedPolytope(qp, margin=0.0)
             h = []
@@ -160,12 +162,14 @@ class EnumerationOracle:
                 "setup_lps": self.lp_count}
 
 
-def make_oracle(problem, kind="auto", formulation=None, solver=None, time_limit=None):
-    """``kind``: "miqp", "enumeration", or "auto" (enumeration when s^N <= ENUMERATION_LIMIT)."""
+def make_oracle(problem, kind="auto", formulation=None, solver=None, time_limit=None,
+                progress=None):
+    """``kind``: "miqp", "enumeration", or "auto" (enumeration when s^N <= ENUMERATION_LIMIT).
+    ``progress(done, total)`` is called during a long set-up (the enumeration's LPs)."""
     if kind == "auto":
         kind = "enumeration" if problem.system.n_modes ** problem.N <= ENUMERATION_LIMIT else "miqp"
     if kind == "enumeration":
-        return EnumerationOracle(problem)
+        return EnumerationOracle(problem, progress=progress)
     if kind == "miqp":
         return MiqpOracle(problem, formulation, solver, time_limit)
     raise ValueError(f"unknown oracle {kind!r}; use auto, miqp or enumeration")
@@ -276,37 +280,175 @@ class FeasibilityFilter:
         return res.status != 2
 
 
-def _decide(filt, oracle, lp_prefilter, x):
-    if lp_prefilter and not filt.admitted(x):
-        return "outside_domains"
-    if lp_prefilter and not filt.relaxation_feasible(x):
-        return "relaxation_infeasible"
-    return oracle(x)
+# sampling where a domain admits an input -----------------------------------------------------
+class DomainSampler:
+    """Which states of the sample box some domain admits: exists i, u with (x, u) in D_i.
+
+    Per mode, rows of D_i without an input part are exact conditions on x; when no row couples x
+    and u (and the input rows alone are feasible), they are the exact state projection of D_i.
+    For the other modes an outer polytope of the projection (support functions in the axis
+    directions and 2n seeded random ones, LPs at set-up) rejects cheaply, and one LP per mode
+    decides what remains. Every decision is exact; the cheap tests only save LPs.
+    """
+
+    def __init__(self, problem, rng: np.random.Generator):
+        sys_ = problem.system
+        n, m = sys_.n, sys_.m
+        self.n, self.m = n, m
+        self.lp_count, self.lp_time_s = 0, 0.0
+        self.modes = []
+        dirs = np.vstack([np.eye(n), -np.eye(n), rng.standard_normal((2 * n, n))])
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        for md in sys_.modes:
+            A, b = md.domain.A, md.domain.b
+            F, G = A[:, :n], A[:, n:]
+            x_only = np.all(np.abs(G) <= 1e-14, axis=1)
+            u_only = np.all(np.abs(F) <= 1e-14, axis=1)
+            coupled = ~(x_only | u_only)
+            if np.any(u_only):
+                res = self._lp(np.zeros(m), G[u_only], b[u_only])
+                if res.status == 2:        # the input rows alone are infeasible: mode never admits
+                    continue
+            if not np.any(coupled):
+                self.modes.append({"F": F[x_only], "b": b[x_only], "exact": True})
+                continue
+            # outer polytope of the projection: h(a) = max a'x over D_i
+            hs = []
+            for a in dirs:
+                res = self._lp_full(np.concatenate([-a, np.zeros(m)]), A, b)
+                if res.status == 2:
+                    hs = None
+                    break
+                hs.append(-res.fun if res.status == 0 else np.inf)
+            if hs is None:
+                continue
+            hs = np.array(hs)
+            ok = np.isfinite(hs)
+            self.modes.append({"F": np.vstack([F[x_only], dirs[ok]]),
+                               "b": np.concatenate([b[x_only], hs[ok] + 1e-9]), "exact": False,
+                               "Fx": F, "Gu": G, "bb": b})
+
+    def _lp(self, c, A_ub, b_ub):
+        t0 = time.perf_counter()
+        res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=(None, None), method="highs")
+        self.lp_time_s += time.perf_counter() - t0
+        self.lp_count += 1
+        return res
+
+    _lp_full = _lp
+
+    def admitted(self, X):
+        """(mask, LPs, seconds) over the rows of X: admitted, and the LPs each row took."""
+        X = np.atleast_2d(X)
+        ok = np.zeros(X.shape[0], dtype=bool)
+        lps = np.zeros(X.shape[0], dtype=int)
+        secs = np.zeros(X.shape[0])
+        maybe = []
+        for md in self.modes:
+            inside = np.all(X @ md["F"].T <= md["b"] + 1e-12, axis=1)
+            if md["exact"]:
+                ok |= inside
+            else:
+                maybe.append((md, inside))
+        for j in np.flatnonzero(~ok):
+            k0, t0 = self.lp_count, self.lp_time_s
+            for md, inside in maybe:
+                if inside[j]:
+                    res = self._lp(np.zeros(self.m), md["Gu"], md["bb"] - md["Fx"] @ X[j])
+                    if res.status == 0:
+                        ok[j] = True
+                        break
+            lps[j], secs[j] = self.lp_count - k0, self.lp_time_s - t0
+        return ok, lps, secs
 
 
-_WORKER = {}
+# steps 2-4 of one sample, here or in a worker ------------------------------------------------
+def _decide(filt, oracle, lp_prefilter, x, check_domains=True):
+    """(a rejection label or the oracle's OracleResult, filter LPs, their seconds)."""
+    lps, t = filt.lp_count, filt.lp_time_s
+    if lp_prefilter and check_domains and not filt.admitted(x):
+        out = "outside_domains"
+    elif lp_prefilter and not filt.relaxation_feasible(x):
+        out = "relaxation_infeasible"
+    else:
+        out = oracle(x)
+    return out, filt.lp_count - lps, filt.lp_time_s - t
 
 
-def _worker_init(problem, spec, seed, lp_prefilter):
-    _WORKER["filter"] = FeasibilityFilter(problem, np.random.default_rng([seed, 1]))
-    _WORKER["oracle"] = MiqpOracle(problem, *spec)
-    _WORKER["lp_prefilter"] = lp_prefilter
+_WORKER: dict = {}
 
 
-def _worker_decide(x):
-    f = _WORKER["filter"]
-    lps, t = f.lp_count, f.lp_time_s
-    out = _decide(f, _WORKER["oracle"], _WORKER["lp_prefilter"], x)
-    return out, f.lp_count - lps, f.lp_time_s - t
+def _worker_decide(key, problem, spec, seed, lp_prefilter, check_domains, x):
+    """A Dask task: steps 2-4 at x. The filter and the oracle are set up once per worker process
+    (``key`` names the build) and kept for the following tasks."""
+    st = _WORKER.get(key)
+    if st is None:
+        _WORKER.clear()
+        st = _WORKER[key] = (FeasibilityFilter(problem, np.random.default_rng([seed, 1])),
+                             MiqpOracle(problem, *spec))
+    return _decide(st[0], st[1], lp_prefilter, x, check_domains)
+
+
+class SchedulerError(RuntimeError):
+    """The Dask scheduler given by --scheduler cannot be reached."""
+
+
+class DaskPool:
+    """Steps 2-4 of the coming samples on a dask.distributed cluster: a local one with
+    ``workers`` single-threaded processes, or the scheduler at ``address``."""
+
+    def __init__(self, problem, oracle, seed, lp_prefilter, check_domains, workers=1,
+                 address=None, connect_timeout_s=10.0):
+        import dataclasses
+        import logging
+        import uuid
+
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise SchedulerError("Dask is not installed: pip install 'dask[distributed]' "
+                                 "(tools/setup.sh installs it)") from None
+        self.cluster = None
+        if address is None:
+            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                        dashboard_address=None, silence_logs=logging.ERROR)
+            self.client = Client(self.cluster)
+        else:
+            try:
+                self.client = Client(address, timeout=f"{connect_timeout_s}s")
+            except (OSError, TimeoutError, ValueError) as e:
+                raise SchedulerError(f"cannot reach the Dask scheduler at {address}: "
+                                     f"{type(e).__name__}: {e}") from None
+        self.threads = max(1, sum(self.client.nthreads().values()))
+        prob = dataclasses.replace(problem, info={k: v for k, v in problem.info.items()
+                                                  if not str(k).startswith("_")})
+        self._problem = self.client.scatter(prob, broadcast=True, hash=False)
+        self._args = (uuid.uuid4().hex, self._problem,
+                      (oracle.formulation, oracle.solver, oracle.time_limit), seed,
+                      lp_prefilter, check_domains)
+        self.remote_failures = 0
+
+    def submit(self, x):
+        return self.client.submit(_worker_decide, *self._args, x, pure=False)
+
+    def close(self):
+        try:
+            self.client.close()
+        finally:
+            if self.cluster is not None:
+                self.cluster.close()
 
 
 # the builder ------------------------------------------------------------------------------
 @dataclass
 class BuildStats:
     """Counts of Algorithm 2. samples = covered + outside_domains + relaxation_infeasible +
-    infeasible + oracle_errors + grown + degenerate (+ not yet processed)."""
+    infeasible + oracle_errors + grown + grow_incomplete + degenerate. With domain sampling,
+    ``samples`` counts the states some domain admits and ``box_samples`` every state drawn from
+    the sample box (the others are skipped); with box sampling the two are equal."""
 
     samples: int = 0
+    box_samples: int = 0
     covered: int = 0
     outside_domains: int = 0
     relaxation_infeasible: int = 0
@@ -315,11 +457,15 @@ class BuildStats:
     oracle_time_limit: int = 0
     grown: int = 0
     grow_incomplete: int = 0
+    facet_budget_limited: int = 0
+    new_polytopes_for_budget: int = 0
     degenerate: int = 0
     oracle_calls: int = 0
     oracle_time_s: float = 0.0
     filter_lps: int = 0
     filter_time_s: float = 0.0
+    sampling_lps: int = 0
+    sampling_time_s: float = 0.0
     membership_time_s: float = 0.0
     wall_time_s: float = 0.0
 
@@ -336,61 +482,140 @@ class BuildStats:
 LABELS = ("covered", "outside_domains", "relaxation_infeasible", "infeasible", "oracle_error",
           "grown", "grow_incomplete", "degenerate")
 
+#: Default facet budget per polytope: 32 facets per state dimension (256 in 8-D).
+FACETS_PER_DIMENSION = 32
+
+
+def default_facet_budget(n: int) -> int:
+    return FACETS_PER_DIMENSION * max(int(n), 1)
+
 
 @dataclass
 class _Entry:
     z: tuple
     approx: InnerApproximation
+    proven: bool = True      # some sample that grew it had a proven-optimal oracle answer
+
+
+class BuildInterrupted(KeyboardInterrupt):
+    """SIGTERM / SIGHUP / SIGINT during a build (after the checkpoint was written)."""
+
+    def __init__(self, signum):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _strip_times(obj):
+    """Metadata without timings and timestamps (``--reproducible``)."""
+    if isinstance(obj, dict):
+        return {k: _strip_times(v) for k, v in obj.items()
+                if not (k.endswith("_time_s") or k == "created" or k == "setup_time_s")}
+    return obj
 
 
 class MapBuilder:
     """Algorithm 2 for one MpcProblem. ``run(total_samples)`` processes samples until
-    ``total_samples`` have been drawn in all (so a resumed builder continues where it stopped)."""
+    ``total_samples`` have been drawn in all (so a resumed builder continues where it stopped).
+
+    ``sampling``: "domains" (default: only states that some domain admits are samples; the box
+    draws that no domain admits are skipped and counted in ``box_samples``) or "box" (every draw
+    of the sample box is a sample; step 2 rejects those outside the domains).
+    ``facet_budget``: most facets per polytope (None: ``default_facet_budget(n)``; 0: unbounded).
+    A sequence whose polytope cannot grow within the budget gets another polytope, seeded at the
+    sample; the map then holds several entries with that mode sequence.
+    """
 
     def __init__(self, problem, seed: int = 0, oracle: Optional[Callable] = None,
                  record: bool = False, metadata: Optional[dict] = None,
-                 lp_prefilter: Optional[bool] = None):
+                 lp_prefilter: Optional[bool] = None, sampling: str = "domains",
+                 facet_budget: Optional[int] = None, reproducible: bool = False, phases=None):
+        from .progress import Phases
+
         if problem.sample_box is None:
             raise ValueError(f"system {problem.name!r} defines no sample_box to sample from")
+        if sampling not in ("domains", "box"):
+            raise ValueError(f"sampling must be 'domains' or 'box', got {sampling!r}")
+        if facet_budget is not None and int(facet_budget) < 0:
+            raise ValueError(f"facet budget must be >= 0 (0: unbounded), got {facet_budget}")
+        if facet_budget is not None and 0 < int(facet_budget) < problem.n + 1:
+            raise ValueError(f"facet budget {facet_budget} is below n + 1 = {problem.n + 1}, the "
+                             f"facets of a simplex")
         self.problem = problem
         self.seed = int(seed)
+        self.phases = phases if phases is not None else Phases(enabled=False)
         self.oracle = oracle if oracle is not None else make_oracle(problem)
+        self.sampling = sampling
+        self.facet_budget = (default_facet_budget(problem.n) if facet_budget is None
+                             else (int(facet_budget) or None))
+        self.reproducible = bool(reproducible)
         self.entries: list[_Entry] = []
-        self.index: dict[tuple, int] = {}
+        self.index: dict[tuple, list] = {}
+        self.lifted: dict[tuple, LiftedPolytope] = {}
         self.stats = BuildStats()
         self.approx_stats = ApproximationStats()
-        self.filter = FeasibilityFilter(problem, np.random.default_rng([self.seed, 1]))
-        self.stats.filter_lps, self.stats.filter_time_s = self.filter.lp_count, self.filter.lp_time_s
+        with self.phases.phase("prefilter set-up"):
+            self.filter = FeasibilityFilter(problem, np.random.default_rng([self.seed, 1]))
+        self.sampler = None
+        if sampling == "domains":
+            with self.phases.phase("sampler set-up"):
+                self.sampler = DomainSampler(problem, np.random.default_rng([self.seed, 3]))
+        self.setup_lps = self.filter.lp_count + (self.sampler.lp_count if self.sampler else 0)
         self.samples_done = 0
+        self.box_done = 0
         self.record = record
         self.recorded_x: list = []
         self.recorded_label: list = []
         self.metadata_extra = dict(metadata or {})
         self._stack_dirty = True
+        self.speculative_tasks = 0
+        self.remote_failures = 0
         # the LP tests of steps 2-3 pay only when the oracle is expensive (an MIQP)
         self.lp_prefilter = (not getattr(self.oracle, "cheap", False)) if lp_prefilter is None \
             else bool(lp_prefilter)
 
     # resuming ----------------------------------------------------------------------------
     @classmethod
-    def resume(cls, mmap: ModeSequenceMap, problem, oracle=None, record=False) -> "MapBuilder":
-        """Continue a build from a map written by ``to_map`` (e.g. a checkpoint)."""
+    def resume(cls, mmap: ModeSequenceMap, problem, oracle=None, record=False,
+               **kwargs) -> "MapBuilder":
+        """Continue a build from a map written by ``to_map`` (e.g. a checkpoint). Sampling mode,
+        facet budget and seed come from the map."""
         meta = mmap.metadata
         build = meta.get("build")
         if not isinstance(build, dict) or "samples_done" not in build:
             raise ValueError("cannot resume: the map has no build record (was it written by "
                              "'modemap build'?)")
         _check_same_problem(mmap.problem, problem)
-        b = cls(problem, seed=meta.get("seed", 0), oracle=oracle, record=record)
+        kwargs.setdefault("sampling", build.get("sampling", "box"))
+        kwargs.setdefault("facet_budget", build.get("facet_budget", 0) or 0)
+        b = cls(problem, seed=meta.get("seed", 0), oracle=oracle, record=record, **kwargs)
         b.samples_done = int(build["samples_done"])
+        b.box_done = int(build.get("box_samples_done", b.samples_done))
         b.stats = BuildStats.from_json(meta.get("stats", {}))
-        b.stats.filter_lps += b.filter.lp_count            # this builder's outer-bound LPs
-        b.stats.filter_time_s += b.filter.lp_time_s
-        for s in mmap.sequences:
-            lifted = LiftedPolytope(condense(problem, s.z), stats=b.approx_stats)
-            b.index[tuple(s.z)] = len(b.entries)
-            b.entries.append(_Entry(tuple(s.z), InnerApproximation.from_vertices(lifted, s.vertices)))
+        b.stats.box_samples = b.box_done
+        saved = meta.get("approximation_stats", {})
+        unproven = set(int(k) for k in build.get("unproven_polytopes", []))
+        with b.phases.phase("resume", total=len(mmap.sequences), unit="polytopes") as ph:
+            for k, s in enumerate(mmap.sequences):
+                b._add_entry(tuple(s.z), InnerApproximation.from_vertices(
+                    b._lifted(tuple(s.z)), s.vertices, facet_budget=b.facet_budget),
+                    proven=k not in unproven)
+                ph.update(k + 1)
+        # the counts of the stored build, not those of re-reading its hulls
+        b.approx_stats.__init__(**{f.name: saved.get(f.name, 0) for f in fields(ApproximationStats)})
         return b
+
+    def _lifted(self, z) -> LiftedPolytope:
+        lp = self.lifted.get(z)
+        if lp is None:
+            lp = self.lifted[z] = LiftedPolytope(condense(self.problem, z), stats=self.approx_stats)
+        return lp
+
+    def _add_entry(self, z, approx, proven=True) -> int:
+        k = len(self.entries)
+        self.entries.append(_Entry(z, approx, proven))
+        self.index.setdefault(z, []).append(k)
+        self._stack_dirty = True
+        return k
 
     # membership ---------------------------------------------------------------------------
     def _stack(self) -> PolytopeStack:
@@ -406,7 +631,8 @@ class MapBuilder:
         return np.any(self._stack().membership(X, tol), axis=1)
 
     # Algorithm 2 ---------------------------------------------------------------------------
-    def _samples(self, start: int, count: int) -> np.ndarray:
+    def _box(self, start: int, count: int) -> np.ndarray:
+        """Box draws start .. start+count-1: batches of BATCH_SIZE from default_rng(seed)."""
         lo, hi = self.problem.sample_box
         first_batch = start // BATCH_SIZE
         last_batch = (start + count - 1) // BATCH_SIZE
@@ -429,15 +655,18 @@ class MapBuilder:
         return any(self.entries[k].approx.contains(x) for k in dirty)
 
     def _decide(self, x):
-        """Steps 2-4 at an uncovered sample: a rejection label, or the oracle's OracleResult."""
-        return _decide(self.filter, self.oracle, self.lp_prefilter, x)
+        """Steps 2-4 at an uncovered sample: (label or OracleResult, LPs, seconds)."""
+        return _decide(self.filter, self.oracle, self.lp_prefilter, x,
+                       check_domains=self.sampler is None)
 
     def _process(self, x, dirty: set, decided=None) -> str:
         st = self.stats
         if self._dirty_contains(x, dirty):
             st.covered += 1
             return "covered"
-        res = self._decide(x) if decided is None else decided
+        res, lps, t_lp = self._decide(x) if decided is None else decided
+        st.filter_lps += lps
+        st.filter_time_s += t_lp
         if isinstance(res, str):
             setattr(st, res, getattr(st, res) + 1)
             return res
@@ -446,181 +675,234 @@ class MapBuilder:
         if res.status == "infeasible":
             st.infeasible += 1
             return "infeasible"
-        if res.z is None:
+        if res.z is None or res.status not in ("optimal", "time_limit"):
             st.oracle_errors += 1
             return "oracle_error"
-        if res.status == "time_limit":
+        # a time-limited incumbent is a feasible sequence (coverage stays sound) but not proven
+        # optimal: counted, and its polytopes are marked in the map (build.unproven_polytopes)
+        proven = res.status == "optimal"
+        if not proven:
             st.oracle_time_limit += 1
         z = tuple(int(i) for i in res.z)
-        k = self.index.get(z)
-        if k is None:
-            lifted = LiftedPolytope(condense(self.problem, z), stats=self.approx_stats)
-            rng = np.random.default_rng([self.seed, 2, *z])
+        pieces = self.index.get(z, [])
+        if pieces:
+            k = min(pieces, key=lambda j: self.entries[j].approx.violation(x))
+            outcome = self.entries[k].approx.grow(x)
+            dirty.add(k)
+            self._stack_dirty = True
+            if outcome == "facet_budget":
+                st.new_polytopes_for_budget += 1
+        if not pieces or outcome == "facet_budget":
+            rng = np.random.default_rng([self.seed, 2, *z] + ([len(pieces)] if pieces else []))
             try:
-                approx = InnerApproximation.initialize(lifted, x, rng)
+                approx = InnerApproximation.initialize(self._lifted(z), x, rng,
+                                                       facet_budget=self.facet_budget)
             except DegenerateSetError:
                 st.degenerate += 1
                 return "degenerate"
-            k = len(self.entries)
-            self.index[z] = k
-            self.entries.append(_Entry(z, approx))
-        outcome = self.entries[k].approx.grow(x)
-        dirty.add(k)
-        self._stack_dirty = True
+            k = self._add_entry(z, approx, proven)
+            outcome = approx.grow(x)
+            dirty.add(k)
+        self.entries[k].proven |= proven
         if outcome == "contained":
             st.grown += 1
             return "grown"
+        if outcome == "facet_budget":
+            st.facet_budget_limited += 1
         st.grow_incomplete += 1
         return "grow_incomplete"
 
-    def _pool(self, workers: int):
-        """Worker processes that run steps 2-4 ahead of the sequential loop (MIQP oracle only)."""
-        if not isinstance(self.oracle, MiqpOracle):
-            raise ValueError("--workers > 1 needs the MIQP oracle (the enumeration oracle is "
-                             "faster than the inter-process traffic)")
-        import dataclasses
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+    def _install_signals(self):
+        """SIGTERM and SIGHUP raise BuildInterrupted (SIGINT raises KeyboardInterrupt) in the
+        loop, which then writes the checkpoint. Only in the main thread."""
+        import signal
+        import threading
 
-        prob = dataclasses.replace(self.problem, info={k: v for k, v in self.problem.info.items()
-                                                       if not str(k).startswith("_")})
-        spec = (self.oracle.formulation, self.oracle.solver, self.oracle.time_limit)
-        return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_worker_init,
-                                   initargs=(prob, spec, self.seed, self.lp_prefilter))
+        if threading.current_thread() is not threading.main_thread():
+            return {}
 
-    def _run_batch_parallel(self, X, todo, pool, window):
-        """Steps 2-4 of the samples ``todo`` (indices into X) in the pool, ``window`` ahead;
-        results are applied in sample order, so the map is the sequential one."""
-        futures = {}
-        order = list(todo)
-        nxt = 0
-        dirty_now: set = set()
+        def handler(signum, frame):
+            raise BuildInterrupted(signum)
 
-        def top_up(current):
-            nonlocal nxt
-            while nxt < len(order) and len(futures) < window + 1:
-                j = order[nxt]
-                nxt += 1
-                if j > current and self._dirty_contains(X[j], dirty_now):
-                    continue               # already covered: no need to ask the oracle
-                futures[j] = pool.submit(_worker_decide, X[j])
-        return futures, top_up, dirty_now
+        old = {}
+        for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
+            old[sig] = signal.signal(sig, handler)
+        return old
+
+    @staticmethod
+    def _restore_signals(old):
+        import signal
+
+        for sig, h in old.items():
+            signal.signal(sig, h)
+
+    def _write_checkpoint(self, path, total_samples):
+        """Write the map; signals wait until the file is complete (it is renamed into place)."""
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            mask = {signal.SIGTERM, signal.SIGHUP, signal.SIGINT}
+            signal.pthread_sigmask(signal.SIG_BLOCK, mask)
+            try:
+                write_map(self.to_map(total_samples), path)
+            finally:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, mask)
+        else:
+            write_map(self.to_map(total_samples), path)
 
     def run(self, total_samples: int, progress: bool = False, checkpoint: Optional[str] = None,
             checkpoint_every_s: float = 30.0, batch_size: int = BATCH_SIZE,
-            workers: int = 1) -> BuildStats:
+            workers: int = 1, scheduler: Optional[str] = None) -> BuildStats:
         """Process samples until ``total_samples`` have been drawn. With ``checkpoint`` a complete
-        map is written there (atomically) every ``checkpoint_every_s`` seconds and at the end; on
-        KeyboardInterrupt the map of the samples processed so far is written, then it re-raises.
-        ``workers`` > 1 (MIQP oracle only) runs steps 2-4 of the coming uncovered samples in that
-        many processes while the loop applies their results in order: the same map, sooner."""
+        map is written there (atomically) every ``checkpoint_every_s`` seconds (between two
+        samples) and at the end; on SIGINT, SIGTERM or SIGHUP the map of the samples processed so
+        far is written, then BuildInterrupted (a KeyboardInterrupt) is raised. ``workers`` > 1 or
+        a ``scheduler`` address (MIQP oracle only) runs steps 2-4 of the coming uncovered samples
+        on a Dask cluster while the loop applies their results in sample order: the same map."""
         total_samples = int(total_samples)
         if total_samples < 0:
             raise ValueError(f"--samples must be >= 0, got {total_samples}")
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=total_samples, initial=min(self.samples_done, total_samples),
-                       unit="sample", dynamic_ncols=True, mininterval=0.5)
+        workers = max(1, int(workers))
+        pool = None
+        if workers > 1 or scheduler:
+            if not isinstance(self.oracle, MiqpOracle):
+                raise ValueError("--workers > 1 and --scheduler need the MIQP oracle (--oracle "
+                                 "miqp; the enumeration oracle is faster than the traffic)")
+            with self.phases.phase("starting Dask workers" if scheduler is None
+                                   else f"connecting to {scheduler}"):
+                pool = DaskPool(self.problem, self.oracle, self.seed, self.lp_prefilter,
+                                self.sampler is None, workers=workers, address=scheduler)
+        old_signals = self._install_signals()
         t_start = time.perf_counter()
         wall0 = self.stats.wall_time_s
-        last_ckpt = last_bar = t_start
-        workers = max(1, int(workers))
-        pool = self._pool(workers) if workers > 1 else None
-        # filter LPs: those of earlier runs (and resumed builds) + this run's, here and in workers
-        base_lps, base_lp_time = self.stats.filter_lps, self.stats.filter_time_s
-        own_lps, own_lp_time = self.filter.lp_count, self.filter.lp_time_s
-        remote_lps, remote_lp_time = 0, 0.0
+        last_ckpt = [t_start]
+
+        def maybe_checkpoint():
+            if checkpoint and time.perf_counter() - last_ckpt[0] >= checkpoint_every_s:
+                self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
+                self._write_checkpoint(checkpoint, total_samples)
+                last_ckpt[0] = time.perf_counter()
+
         try:
-            while self.samples_done < total_samples:
-                count = min(batch_size, total_samples - self.samples_done)
-                X = self._samples(self.samples_done, count)
-                t_mem = time.perf_counter()
-                covered = self.covered_mask(X)
-                outer = self.filter.outer_rejects(X) & ~covered
-                self.stats.membership_time_s += time.perf_counter() - t_mem
-                if pool is not None:
-                    futures, top_up, dirty = self._run_batch_parallel(
-                        X, [j for j in range(count) if not covered[j] and not outer[j]], pool,
-                        2 * workers)
-                else:
-                    dirty = set()
-                for j in range(count):
-                    x = X[j]
-                    if covered[j]:
-                        self.stats.covered += 1
-                        label = "covered"
-                    elif outer[j]:
-                        self.stats.relaxation_infeasible += 1
-                        label = "relaxation_infeasible"
-                    elif pool is not None:
-                        top_up(j)
-                        fut = futures.pop(j, None)
-                        decided = None
-                        if fut is not None:
-                            decided, lps, t_lp = fut.result()
-                            remote_lps += lps
-                            remote_lp_time += t_lp
-                        label = self._process(x, dirty, decided)
-                    else:
-                        label = self._process(x, dirty)
-                    self._label(x, label)
-                    self.samples_done += 1
-                    self.stats.samples = self.samples_done
-                    if (label != "covered" and label != "relaxation_infeasible") or j == count - 1:
-                        # between two samples the map is complete: report and checkpoint here
-                        now = time.perf_counter()
-                        if bar is not None and (now - last_bar >= 0.5 or j == count - 1):
-                            self._update_bar(bar)
-                            last_bar = now
-                        if checkpoint and now - last_ckpt >= checkpoint_every_s:
-                            self._sync_times(base_lps, base_lp_time, own_lps, own_lp_time,
-                                             remote_lps, remote_lp_time, wall0, t_start)
-                            write_map(self.to_map(total_samples), checkpoint)
-                            last_ckpt = time.perf_counter()
-                self._sync_times(base_lps, base_lp_time, own_lps, own_lp_time, remote_lps,
-                                 remote_lp_time, wall0, t_start)
+            with self.phases.phase("sampling", total=total_samples, unit="samples") as ph:
+                ph.update(min(self.samples_done, total_samples))
+                while self.samples_done < total_samples:
+                    self._run_chunk(total_samples, batch_size, pool, ph, maybe_checkpoint)
+                    self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
         except KeyboardInterrupt:
             self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
             if checkpoint:
-                write_map(self.to_map(total_samples), checkpoint)
+                self._write_checkpoint(checkpoint, total_samples)
             raise
         finally:
-            if bar is not None:
-                bar.close()
+            self._restore_signals(old_signals)
             if pool is not None:
-                pool.shutdown(wait=True, cancel_futures=True)
+                self.remote_failures += pool.remote_failures
+                pool.close()
         self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
         if checkpoint:
-            write_map(self.to_map(total_samples), checkpoint)
+            with self.phases.phase("writing the map"):
+                self._write_checkpoint(checkpoint, total_samples)
         return self.stats
 
-    def _sync_times(self, base_lps, base_lp_time, own_lps, own_lp_time, remote_lps,
-                    remote_lp_time, wall0, t_start):
-        self.stats.filter_lps = base_lps + self.filter.lp_count - own_lps + remote_lps
-        self.stats.filter_time_s = base_lp_time + self.filter.lp_time_s - own_lp_time + remote_lp_time
-        self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
-
-    def _update_bar(self, bar):
+    def _run_chunk(self, total_samples, batch_size, pool, ph, maybe_checkpoint):
+        """Up to ``batch_size`` box draws, in order, until the target. ``box_done`` and
+        ``samples_done`` advance draw by draw, so the build can stop (and resume) between any two."""
         st = self.stats
-        bar.n = self.samples_done
-        bar.set_postfix(seq=len(self.entries), cov=st.covered,
-                        infeas=st.infeasible + st.relaxation_infeasible + st.outside_domains,
-                        grown=st.grown, oracle=st.oracle_calls, refresh=False)
-        bar.refresh()
+        start = self.box_done
+        X = self._box(start, batch_size)
+        t_mem = time.perf_counter()
+        covered = self.covered_mask(X)
+        outer = self.filter.outer_rejects(X) & ~covered
+        st.membership_time_s += time.perf_counter() - t_mem
+        if self.sampler is not None:
+            in_domains, lps, t_lp = self.sampler.admitted(X)
+        else:
+            in_domains, lps, t_lp = np.ones(len(X), dtype=bool), np.zeros(len(X), int), np.zeros(len(X))
+        dirty: set = set()
+        futures: dict = {}
+        rows = np.flatnonzero(in_domains)[:total_samples - self.samples_done]
+        todo = [int(j) for j in rows if not covered[j] and not outer[j]]
+        nxt = 0
+        window = 0 if pool is None else 2 * pool.threads
+
+        def top_up(current):
+            nonlocal nxt
+            while nxt < len(todo) and len(futures) < window + 1:
+                j = todo[nxt]
+                nxt += 1
+                if j > current and self._dirty_contains(X[j], dirty):
+                    continue               # already covered: no need to ask the oracle
+                futures[j] = pool.submit(X[j])
+
+        last_bar = time.perf_counter()
+        try:
+            for j in range(len(X)):
+                if self.samples_done >= total_samples:
+                    break
+                st.sampling_lps += int(lps[j])
+                st.sampling_time_s += float(t_lp[j])
+                if not in_domains[j]:
+                    self.box_done = st.box_samples = start + j + 1
+                    continue
+                x = X[j]
+                if covered[j]:
+                    st.covered += 1
+                    label = "covered"
+                elif outer[j]:
+                    st.relaxation_infeasible += 1
+                    label = "relaxation_infeasible"
+                else:
+                    decided = None
+                    if pool is not None:
+                        top_up(j)
+                        fut = futures.pop(j, None)
+                        if fut is not None:
+                            try:
+                                decided = fut.result()
+                            except Exception:          # a lost worker: decide here (same answer)
+                                pool.remote_failures += 1
+                                decided = None
+                    label = self._process(x, dirty, decided)
+                self._label(x, label)
+                self.samples_done = st.samples = self.samples_done + 1
+                self.box_done = st.box_samples = start + j + 1
+                if label not in ("covered", "relaxation_infeasible"):
+                    now = time.perf_counter()
+                    if now - last_bar >= 0.5:
+                        ph.update(self.samples_done, self._postfix())
+                        last_bar = now
+                    maybe_checkpoint()
+        finally:
+            for f in futures.values():
+                self.speculative_tasks += 1
+                f.cancel()
+        ph.update(self.samples_done, self._postfix())
+
+    def _postfix(self) -> str:
+        st = self.stats
+        return (f"polytopes {len(self.entries)}, sequences {len(self.index)}, covered "
+                f"{st.covered}, grown {st.grown}, MIQPs {st.oracle_calls}")
 
     # output -------------------------------------------------------------------------------
     def summary(self) -> dict:
         facets = [e.approx.n_facets for e in self.entries]
         verts = [len(e.approx.vertices) for e in self.entries]
         return {
-            "sequences": len(self.entries),
+            "sequences": len(self.index),
+            "polytopes": len(self.entries),
             "facets_total": int(sum(facets)),
             "facets_max": int(max(facets, default=0)),
+            "facets_mean": float(np.mean(facets)) if facets else 0.0,
             "vertices_total": int(sum(verts)),
+            "facet_budget": self.facet_budget or 0,
+            "sampling": self.sampling,
+            "unproven_polytopes": sum(1 for e in self.entries if not e.proven),
             **{k: v for k, v in self.stats.to_json().items()},
+            "setup_lps": self.setup_lps,
+            "speculative_tasks": self.speculative_tasks,
+            "remote_failures": self.remote_failures,
             "approximation": self.approx_stats.to_json(),
             "oracle": self.oracle.describe() if hasattr(self.oracle, "describe") else {},
         }
@@ -643,12 +925,18 @@ class MapBuilder:
             "stats": self.stats.to_json(),
             "approximation_stats": self.approx_stats.to_json(),
             "build": {"samples_done": self.samples_done,
+                      "box_samples_done": self.box_done,
                       "target_samples": target_samples if target_samples is not None
                       else self.samples_done,
                       "complete": target_samples is None or self.samples_done >= target_samples,
-                      "batch_size": BATCH_SIZE},
+                      "batch_size": BATCH_SIZE,
+                      "sampling": self.sampling,
+                      "facet_budget": self.facet_budget or 0,
+                      "unproven_polytopes": [k for k, e in enumerate(self.entries) if not e.proven]},
             **self.metadata_extra,
         }
+        if self.reproducible:
+            meta = _strip_times(meta)
         seqs = [StoredSequence(e.z, e.approx.polytope(), e.approx.vertices) for e in self.entries]
         return ModeSequenceMap(self.problem, seqs, meta)
 
@@ -679,11 +967,20 @@ def _check_same_problem(stored, problem):
 
 def build_map(problem, samples: int, seed: int = 0, oracle=None, progress: bool = False,
               checkpoint: Optional[str] = None, resume_from: Optional[ModeSequenceMap] = None,
-              record: bool = False, workers: int = 1) -> MapBuilder:
-    """Run Algorithm 2 and return the builder (``.to_map()``, ``.stats``, ``.summary()``)."""
+              record: bool = False, workers: int = 1, scheduler: Optional[str] = None,
+              phases=None, **kwargs) -> MapBuilder:
+    """Run Algorithm 2 and return the builder (``.to_map()``, ``.stats``, ``.summary()``).
+    ``kwargs``: MapBuilder options (sampling, facet_budget, reproducible, lp_prefilter)."""
+    if phases is None and progress:
+        from .progress import Phases
+
+        phases = Phases(prog="modemap build")
     if resume_from is not None:
-        b = MapBuilder.resume(resume_from, problem, oracle=oracle, record=record)
+        kwargs.pop("sampling", None)
+        kwargs.pop("facet_budget", None)
+        b = MapBuilder.resume(resume_from, problem, oracle=oracle, record=record, phases=phases,
+                              **kwargs)
     else:
-        b = MapBuilder(problem, seed=seed, oracle=oracle, record=record)
-    b.run(samples, progress=progress, checkpoint=checkpoint, workers=workers)
+        b = MapBuilder(problem, seed=seed, oracle=oracle, record=record, phases=phases, **kwargs)
+    b.run(samples, checkpoint=checkpoint, workers=workers, scheduler=scheduler)
     return b

@@ -9,19 +9,34 @@ The LPs run over C_z tightened by ``margin`` (each row, normalized, moved inward
 an LP solution that violates its constraints by the solver's tolerance (HiGHS: 1e-7) is then still
 a true point of C_z. The approximation is stored as the Qhull hull of its vertices, {x | D x <= d}.
 
+Qhull runs in a child process (``HullServer``): in 8-D it can call exit() (qh_matchdupridge
+during triangulation), which must not take the builder down. A failed hull is retried with
+joggled input (option QJ, offsets then recomputed from the true vertices) and, if that fails too,
+the vertex is refused and the previous hull kept; every failure and child crash is counted.
+The hull is always computed from scratch from the vertex list (interior points are dropped), so
+it is a function of the stored vertices: a build resumed from a map file continues bit for bit.
+
+An optional facet budget bounds the H-representation: ``grow`` refuses a vertex whose hull
+would exceed it (status "facet_budget"); the builder then starts another approximation of the
+same sequence (any subset of X_f^z is a valid inner approximation).
+
 Degenerate cases are values, not crashes: a lower-dimensional X_f^z (Algorithm 4 cannot span a
 simplex), an LP that HiGHS fails on, a sample that no LP can reach (it is outside X_f^z up to the
 tolerances), and a hull update that Qhull refuses are all counted in ``ApproximationStats``.
 """
 from __future__ import annotations
 
+import os
+import selectors
+import struct
+import subprocess
+import sys
 import time
 from dataclasses import dataclass, fields
 from typing import Optional
 
 import numpy as np
 from scipy.optimize import linprog
-from scipy.spatial import ConvexHull, QhullError
 
 from .polytope import Polytope
 
@@ -49,6 +64,10 @@ class ApproximationStats:
     hull_updates: int = 0
     hull_rebuilds: int = 0
     hull_failures: int = 0
+    hull_crashes: int = 0
+    hull_joggled: int = 0
+    vertices_refused: int = 0
+    facet_budget_hits: int = 0
     hull_time_s: float = 0.0
     degenerate: int = 0
     not_reached: int = 0
@@ -91,6 +110,141 @@ def _new_highs():
     return h
 
 
+# Qhull in a child process -------------------------------------------------------------------
+#: The child: reads (rows, cols, len(options)), the points (f64) and the options; answers
+#: (0, facets, vertices, 0) + equations (f64) + vertex indices (u32), or (1, 0, 0, len) + message.
+_HULL_CHILD = r"""
+import struct, sys
+import numpy as np
+from scipy.spatial import ConvexHull
+inp, out = sys.stdin.buffer, sys.stdout.buffer
+def read(k):
+    b = inp.read(k)
+    if len(b) < k:
+        sys.exit(0)
+    return b
+while True:
+    rows, cols, olen = struct.unpack("<III", read(12))
+    pts = np.frombuffer(read(8 * rows * cols), dtype="<f8").reshape(rows, cols)
+    opts = read(olen).decode() or None
+    try:
+        h = ConvexHull(pts, qhull_options=opts)
+        eq = np.ascontiguousarray(h.equations, dtype="<f8")
+        vx = np.ascontiguousarray(h.vertices, dtype="<u4")
+        out.write(struct.pack("<BIII", 0, eq.shape[0], vx.size, 0) + eq.tobytes() + vx.tobytes())
+    except Exception as e:
+        m = str(e).encode("utf-8", "replace")[:4000]
+        out.write(struct.pack("<BIII", 1, 0, 0, len(m)) + m)
+    out.flush()
+"""
+
+
+class HullFailure(RuntimeError):
+    """Qhull refused the points (``crashed`` False) or its process died or hung (True)."""
+
+    def __init__(self, message, crashed):
+        super().__init__(message)
+        self.crashed = crashed
+
+
+class HullServer:
+    """scipy.spatial.ConvexHull in a long-lived child process, restarted after a crash.
+
+    Qhull calls exit() on some topology errors in high dimension; in the child that only ends
+    the child. A request that takes longer than ``timeout_s`` kills the child (a hang is a crash).
+    """
+
+    timeout_s = 120.0
+
+    def __init__(self):
+        self._proc = None
+        self.starts = 0
+        self.crashes = 0
+
+    @property
+    def pid(self):
+        return None if self._proc is None else self._proc.pid
+
+    def _ensure(self):
+        if self._proc is None or self._proc.poll() is not None:
+            self._proc = subprocess.Popen([sys.executable, "-c", _HULL_CHILD], stdin=subprocess.PIPE,
+                                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                          close_fds=True)
+            self.starts += 1
+        return self._proc
+
+    def close(self):
+        p, self._proc = self._proc, None
+        if p is not None and p.poll() is None:
+            try:
+                p.stdin.close()
+                p.wait(timeout=2)
+            except Exception:
+                p.kill()
+                p.wait()
+
+    def _kill(self):
+        p, self._proc = self._proc, None
+        if p is not None:
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+        self.crashes += 1
+
+    def _read(self, p, nbytes, deadline):
+        fd = p.stdout.fileno()
+        chunks, got = [], 0
+        with selectors.DefaultSelector() as sel:
+            sel.register(fd, selectors.EVENT_READ)
+            while got < nbytes:
+                left = deadline - time.monotonic()
+                if left <= 0 or not sel.select(left):
+                    raise HullFailure(f"Qhull did not answer within {self.timeout_s:g} s", True)
+                b = os.read(fd, nbytes - got)
+                if not b:
+                    raise HullFailure(f"the Qhull process died (exit status {p.wait()})", True)
+                chunks.append(b)
+                got += len(b)
+        return b"".join(chunks)
+
+    def hull(self, points: np.ndarray, options: Optional[str] = None):
+        """(equations, vertex indices) of ConvexHull(points, qhull_options=options)."""
+        pts = np.ascontiguousarray(points, dtype="<f8")
+        opts = (options or "").encode()
+        p = self._ensure()
+        try:
+            p.stdin.write(struct.pack("<III", pts.shape[0], pts.shape[1], len(opts))
+                          + pts.tobytes() + opts)
+            p.stdin.flush()
+            deadline = time.monotonic() + self.timeout_s
+            status, rows, nv, mlen = struct.unpack("<BIII", self._read(p, 13, deadline))
+            if status != 0:
+                raise HullFailure(self._read(p, mlen, deadline).decode("utf-8", "replace"), False)
+            cols = pts.shape[1] + 1
+            eq = np.frombuffer(self._read(p, 8 * rows * cols, deadline), dtype="<f8")
+            vx = np.frombuffer(self._read(p, 4 * nv, deadline), dtype="<u4")
+        except (BrokenPipeError, HullFailure) as e:
+            crashed = not isinstance(e, HullFailure) or e.crashed
+            if crashed:
+                self._kill()
+            raise HullFailure(str(e) or "the Qhull process died", crashed) from None
+        return eq.reshape(rows, cols).copy(), vx.astype(np.int64)
+
+
+_SERVER: Optional[HullServer] = None
+
+
+def hull_server() -> HullServer:
+    """The process's HullServer (started on first use)."""
+    global _SERVER
+    if _SERVER is None:
+        import atexit
+
+        _SERVER = HullServer()
+        atexit.register(_SERVER.close)
+    return _SERVER
+
+
 class LiftedPolytope:
     """C_z in (u, x) with normalized, tightened rows; LPs max a'x over it (the u part is free)."""
 
@@ -131,6 +285,12 @@ class LiftedPolytope:
             h.passModel(lp)
             self._model = (h, highspy, np.arange(nv, dtype=np.int32))
         return self._model
+
+    def reset(self):
+        """Forget the warm start: the next LP starts cold, as in a freshly loaded model, so that
+        a sequence of LPs gives the same points in a resumed build as in an uninterrupted one."""
+        if self._model is not None:
+            self._model[0].clearSolver()
 
     def argmax(self, a) -> tuple:
         """(status, x*) with x* the x-part of argmax a'x over C_z; status "optimal", "infeasible",
@@ -178,27 +338,33 @@ class InnerApproximation:
     """conv(vertices), a subset of X_f^z, with its facets {x | D x <= d} (Algorithms 3 and 4).
 
     Create it with ``InnerApproximation.initialize`` (Algorithm 4) or ``from_vertices`` (resuming
-    from a stored map); grow it with ``grow`` (Algorithm 3).
+    from a stored map); grow it with ``grow`` (Algorithm 3). ``facet_budget`` (None: unbounded)
+    caps the number of facets: a vertex that would exceed it is refused.
     """
 
-    def __init__(self, lifted: LiftedPolytope, vertices: np.ndarray):
+    def __init__(self, lifted: LiftedPolytope, vertices: np.ndarray,
+                 facet_budget: Optional[int] = None):
         self.lifted = lifted
         self.stats = lifted.stats
         self.n = lifted.n
-        self._points = np.array(vertices, dtype=float).reshape(-1, self.n)
-        self._hull = None
+        self.facet_budget = facet_budget
+        t0 = time.perf_counter()
+        self.stats.hull_rebuilds += 1
         try:
-            self._rebuild()
-        except QhullError as e:
-            self.stats.hull_failures += 1
+            hull = self._hull_of(np.array(vertices, dtype=float).reshape(-1, self.n))
+        finally:
+            self.stats.hull_time_s += time.perf_counter() - t0
+        if hull is None:
             self.stats.degenerate += 1
             raise DegenerateSetError(f"Qhull cannot build the hull of the first vertices "
-                                     f"(nearly flat): {str(e).splitlines()[0]}") from None
+                                     f"(nearly flat): {self._last_hull_error}")
+        self._points, self.D, self.d = hull
 
     # construction -----------------------------------------------------------------------
     @classmethod
     def initialize(cls, lifted: LiftedPolytope, x_hint, rng: np.random.Generator,
-                   width_tol: float = WIDTH_TOL) -> "InnerApproximation":
+                   width_tol: float = WIDTH_TOL,
+                   facet_budget: Optional[int] = None) -> "InnerApproximation":
         """Algorithm 4: n + 1 LPs over C_z give the vertices of a full-dimensional simplex in X_f^z.
 
         The first two maximize and minimize a random direction a'x; each further one pushes away
@@ -207,6 +373,7 @@ class InnerApproximation:
         Raises DegenerateSetError when C_z is empty or X_f^z has no interior.
         """
         n = lifted.n
+        lifted.reset()
         x_hint = np.asarray(x_hint, dtype=float)
         a = rng.standard_normal(n)
         a /= np.linalg.norm(a)
@@ -240,73 +407,74 @@ class InnerApproximation:
                     f"X_f^z is lower-dimensional: no LP leaves the hyperplane through the first "
                     f"{len(pts)} points")
             pts.append(best)
-        return cls(lifted, np.array(pts))
+        return cls(lifted, np.array(pts), facet_budget=facet_budget)
 
     @classmethod
-    def from_vertices(cls, lifted: LiftedPolytope, vertices) -> "InnerApproximation":
+    def from_vertices(cls, lifted: LiftedPolytope, vertices,
+                      facet_budget: Optional[int] = None) -> "InnerApproximation":
         """Rebuild from stored vertices (true points of X_f^z; used to resume a build)."""
-        return cls(lifted, vertices)
+        return cls(lifted, vertices, facet_budget=facet_budget)
 
     # hull -------------------------------------------------------------------------------
-    def _rebuild(self):
-        t0 = time.perf_counter()
-        self.stats.hull_rebuilds += 1
-        try:
-            self._set_hull(self._points, incremental=True)
-        finally:
-            self.stats.hull_time_s += time.perf_counter() - t0
+    _last_hull_error = ""
 
-    def _set_hull(self, points, incremental):
+    def _hull_of(self, points):
+        """(extreme points in input order, D, d) of conv(points), or None (failure counted).
+
+        Qhull's default options first, then joggled input (QJ); with QJ the offsets are recomputed
+        from the true points, so every point satisfies D x <= d exactly."""
         if self.n == 1:
-            lo, hi = float(points.min()), float(points.max())
-            self._hull = None
-            self.D = np.array([[1.0], [-1.0]])
-            self.d = np.array([hi, -lo])
-            self._vertex_idx = np.array([int(points.argmax()), int(points.argmin())])
-            return
-        hull = ConvexHull(points, incremental=incremental)
-        self._hull = hull
-        self._facets_from(hull)
+            lo, hi = int(points.argmin()), int(points.argmax())
+            keep = np.unique([lo, hi])
+            return points[keep], np.array([[1.0], [-1.0]]), np.array([points[hi, 0], -points[lo, 0]])
+        server = hull_server()
+        for options in (None, "QJ"):
+            try:
+                eq, vx = server.hull(points, options)
+            except HullFailure as e:
+                self.stats.hull_failures += 1
+                self.stats.hull_crashes += int(e.crashed)
+                self._last_hull_error = str(e).strip().splitlines()[0] if str(e).strip() else "failed"
+                continue
+            if eq.shape[0] == 0 or not np.all(np.isfinite(eq)):
+                self.stats.hull_failures += 1
+                self._last_hull_error = "Qhull returned no finite facets"
+                continue
+            if options is not None:
+                self.stats.hull_joggled += 1
+            D, d = eq[:, :-1], -eq[:, -1]
+            # Qhull triangulates: coplanar simplices repeat a hyperplane; keep one row per hyperplane
+            _, first = np.unique(np.round(np.c_[D, d], 10), axis=0, return_index=True)
+            first = np.sort(first)
+            D, d = D[first], d[first]
+            if options is not None:
+                d = np.max(points @ D.T, axis=0)
+            keep = np.sort(vx)
+            return points[keep], D, d
+        return None
 
-    def _facets_from(self, hull):
-        eq = hull.equations
-        # Qhull triangulates: coplanar simplices repeat a hyperplane; keep one row per hyperplane
-        key = np.round(eq, 10)
-        _, first = np.unique(key, axis=0, return_index=True)
-        eq = eq[np.sort(first)]
-        self.D = eq[:, :-1]
-        self.d = -eq[:, -1]
-        self._vertex_idx = hull.vertices
-
-    def _add_vertex(self, y) -> bool:
+    def _add_vertex(self, y) -> str:
+        """"added", "facet_budget" (hull refused: too many facets) or "hull_failure"."""
         t0 = time.perf_counter()
         try:
-            points = np.vstack([self._points, y])
-            if self.n == 1 or self._hull is None:
-                self._set_hull(points, incremental=True)
-            else:
-                try:
-                    self._hull.add_points(y.reshape(1, -1))
-                    self._facets_from(self._hull)
-                except QhullError:
-                    self.stats.hull_rebuilds += 1
-                    self._set_hull(points, incremental=True)
-            self._points = points
+            hull = self._hull_of(np.vstack([self._points, y]))
             self.stats.hull_updates += 1
-            return True
-        except QhullError:
-            self.stats.hull_failures += 1
-            # restore the previous, valid hull
-            self._set_hull(self._points, incremental=True)
-            return False
+            if hull is None:
+                self.stats.vertices_refused += 1
+                return "hull_failure"
+            if self.facet_budget is not None and hull[1].shape[0] > self.facet_budget:
+                self.stats.facet_budget_hits += 1
+                return "facet_budget"
+            self._points, self.D, self.d = hull
+            return "added"
         finally:
             self.stats.hull_time_s += time.perf_counter() - t0
 
     # queries ----------------------------------------------------------------------------
     @property
     def vertices(self) -> np.ndarray:
-        """The extreme points of the approximation (interior points dropped)."""
-        return self._points[np.sort(self._vertex_idx)]
+        """The extreme points of the approximation, in the order they were found."""
+        return self._points
 
     @property
     def n_facets(self) -> int:
@@ -327,10 +495,12 @@ class InnerApproximation:
 
         Each step takes the facet i most violated by x and adds argmax D_i x over C_z. Returns
         "contained" (x is inside), "not_reached" (an LP made no progress: x is outside X_f^z up to
-        the tolerances), "lp_failure", "hull_failure" or "max_steps". The approximation stays a
-        valid inner approximation whatever the outcome.
+        the tolerances), "facet_budget" (the next vertex would exceed the facet budget),
+        "lp_failure", "hull_failure" or "max_steps". The approximation stays a valid inner
+        approximation whatever the outcome. The LPs start cold at each call (determinism).
         """
         x = np.asarray(x, dtype=float)
+        self.lifted.reset()
         for _ in range(max_steps):
             viol = self.D @ x - self.d
             i = int(np.argmax(viol))
@@ -344,8 +514,9 @@ class InnerApproximation:
             if self.D[i] @ y - self.d[i] <= PROGRESS_TOL:
                 self.stats.not_reached += 1
                 return "not_reached"
-            if not self._add_vertex(y):
-                return "hull_failure"
+            added = self._add_vertex(y)
+            if added != "added":
+                return added
         return "max_steps"
 
 
