@@ -102,54 +102,87 @@ def cmd_solve(args):
 
 # modemap build / inspect / query / plot coverage / simulate (issue 3) ------------------------
 def cmd_build(args):
-    from .coverage import build_map, make_oracle
-    from .map_file import read_map, write_map
+    import os
+    from pathlib import Path
+
+    from .coverage import BuildInterrupted, SchedulerError, build_map, make_oracle
+    from .map_file import read_map
+    from .progress import Phases
     from .systems import load_problem
 
-    prob = load_problem(args.system)
     if args.samples < 0:
         raise UsageError(f"--samples must be >= 0, got {args.samples}")
     if args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
-    import os
-    from pathlib import Path
-
-    parent = Path(args.output).resolve().parent
+    if args.facet_budget is not None and args.facet_budget < 0:
+        raise UsageError(f"--facet-budget must be >= 0 (0: unbounded), got {args.facet_budget}")
+    if args.checkpoint_every <= 0:
+        raise UsageError(f"--checkpoint-every must be > 0 seconds, got {args.checkpoint_every}")
+    phases = Phases(prog="modemap build", enabled=not args.no_progress)
+    with phases.phase("loading the system"):
+        prob = load_problem(args.system)
+    out = Path(args.output)
+    parent = out.resolve().parent
     try:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise UsageError(f"cannot create the folder of {args.output}: {e.strerror}") from None
-    if Path(args.output).is_dir() or not os.access(parent, os.W_OK):
-        raise UsageError(f"cannot write the map file {args.output}")
-    oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, args.time_limit)
+    if out.exists() and not out.is_file():
+        raise UsageError(f"{args.output} exists and is not a regular file; refusing to write a map there")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"cannot write the map file {args.output}: its folder is not writable")
     resume = None
     if args.resume:
-        from pathlib import Path
-
-        if Path(args.output).is_file():
+        if out.is_file():
             resume = read_map(args.output)
         else:
             print(f"modemap: {args.output} does not exist yet; starting a new build", file=sys.stderr)
+    with phases.phase("oracle set-up") as ph:
+        oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, args.time_limit,
+                             progress=lambda done, total: (setattr(ph, "total", total),
+                                                           ph.update(done, "sequences")))
     try:
-        b = build_map(prob, args.samples, seed=args.seed, oracle=oracle,
-                      progress=not args.no_progress and sys.stderr.isatty(),
-                      checkpoint=args.output, resume_from=resume, workers=args.workers)
+        b = build_map(prob, args.samples, seed=args.seed, oracle=oracle, checkpoint=args.output,
+                      resume_from=resume, workers=args.workers, scheduler=args.scheduler,
+                      phases=phases, sampling=args.sampling, facet_budget=args.facet_budget,
+                      reproducible=args.reproducible, checkpoint_every_s=args.checkpoint_every)
+    except BuildInterrupted as e:
+        import signal
+
+        print(f"modemap: stopped by {signal.Signals(e.signum).name}; {args.output} holds the map of "
+              f"the samples processed so far (continue with --resume)", file=sys.stderr)
+        return 128 + int(e.signum)
     except KeyboardInterrupt:
         print(f"modemap: interrupted; {args.output} holds the map of the samples processed so far "
               f"(continue with --resume)", file=sys.stderr)
         return 130
-    import os
-
+    except SchedulerError as e:
+        raise UsageError(str(e)) from None
     summary = b.summary()
     summary["output"] = args.output
     summary["file_size"] = os.path.getsize(args.output)
-    text = (f"{args.output}: {summary['sequences']} mode sequences from {summary['samples']} samples "
-            f"(covered {summary['covered']}, infeasible {summary['infeasible']} + "
-            f"{summary['relaxation_infeasible']} by relaxation + {summary['outside_domains']} outside "
-            f"the domains, grown {summary['grown']}, incomplete {summary['grow_incomplete']}, "
-            f"degenerate {summary['degenerate']}); {summary['oracle_calls']} oracle calls; "
-            f"{summary['wall_time_s']:.1f} s; {summary['file_size']} bytes")
-    emit(args, summary, text)
+    total = phases.total_s()
+    summary["phases_s"] = dict(phases.times)
+    summary["command_wall_time_s"] = total
+    st = summary
+    text = (f"{args.output}: {st['polytopes']} polytopes of {st['sequences']} mode sequences "
+            f"(facets mean {st['facets_mean']:.0f}, max {st['facets_max']}; budget "
+            f"{st['facet_budget'] or 'none'}), {st['file_size']} bytes\n"
+            f"samples: {st['samples']} {'in the domains, of ' + str(st['box_samples']) + ' box draws' if st['sampling'] == 'domains' else 'box draws'}: "
+            f"covered {st['covered']}, infeasible {st['infeasible']} + {st['relaxation_infeasible']} "
+            f"by relaxation + {st['outside_domains']} outside the domains, grown {st['grown']}, "
+            f"incomplete {st['grow_incomplete']} ({st['facet_budget_limited']} at the facet budget), "
+            f"degenerate {st['degenerate']}\n"
+            f"MIQPs/oracle calls: {st['oracle_calls']} ({st['oracle_time_s']:.1f} s), "
+            f"{st['oracle_time_limit']} stopped at the time limit (feasible, not proven optimal; "
+            f"{st['unproven_polytopes']} polytopes unproven), {st['oracle_errors']} errors; "
+            f"Qhull failures {st['approximation']['hull_failures']} "
+            f"(crashes {st['approximation']['hull_crashes']})\n"
+            f"time: {phases.summary_line(total)}")
+    if args.json:
+        emit(args, summary, text)
+    else:
+        print(text)
     return 0
 
 
@@ -363,9 +396,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MIQP solver (oracle miqp; default: that of modemap solve)")
     s.add_argument("--time-limit", type=float, default=None, metavar="S", help="per MIQP, seconds")
     s.add_argument("--workers", type=int, default=1,
-                   help="processes solving the MIQPs of the coming samples ahead of the loop "
-                        "(oracle miqp; same map as 1 worker)")
-    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+                   help="Dask worker processes on this machine solving the MIQPs of the coming "
+                        "samples ahead of the loop (oracle miqp; same map as 1 worker)")
+    s.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                   help="use the Dask cluster of this scheduler instead of local workers "
+                        "(docs/benchmarks.md: how to start one)")
+    s.add_argument("--sampling", choices=["domains", "box"], default="domains",
+                   help="domains: samples are the box draws some domain admits (default); "
+                        "box: every draw of the sample box is a sample")
+    s.add_argument("--facet-budget", type=int, default=None, metavar="F",
+                   help="most facets per polytope; a sequence that would exceed it gets another "
+                        "polytope (default 32 n; 0: unbounded)")
+    s.add_argument("--reproducible", action="store_true",
+                   help="no timings or timestamps in the map file: the same seed gives the same bytes")
+    s.add_argument("--checkpoint-every", type=float, default=30.0, metavar="S",
+                   help="seconds between checkpoints (default 30)")
+    s.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     s.add_argument("--json", action="store_true", help="print one JSON object (the build summary)")
     s.set_defaults(func=cmd_build)
 

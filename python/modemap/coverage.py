@@ -486,6 +486,10 @@ LABELS = ("covered", "outside_domains", "relaxation_infeasible", "infeasible", "
 FACETS_PER_DIMENSION = 32
 
 
+#: Polytopes of one sequence tried for growth before another one is started.
+GROW_TRIES = 2
+
+
 def default_facet_budget(n: int) -> int:
     return FACETS_PER_DIMENSION * max(int(n), 1)
 
@@ -495,6 +499,7 @@ class _Entry:
     z: tuple
     approx: InnerApproximation
     proven: bool = True      # some sample that grew it had a proven-optimal oracle answer
+    full: bool = False       # its growth hit the facet budget: not grown any more
 
 
 class BuildInterrupted(KeyboardInterrupt):
@@ -594,11 +599,13 @@ class MapBuilder:
         b.stats.box_samples = b.box_done
         saved = meta.get("approximation_stats", {})
         unproven = set(int(k) for k in build.get("unproven_polytopes", []))
+        full = set(int(k) for k in build.get("full_polytopes", []))
         with b.phases.phase("resume", total=len(mmap.sequences), unit="polytopes") as ph:
             for k, s in enumerate(mmap.sequences):
                 b._add_entry(tuple(s.z), InnerApproximation.from_vertices(
                     b._lifted(tuple(s.z)), s.vertices, facet_budget=b.facet_budget),
                     proven=k not in unproven)
+                b.entries[k].full = k in full
                 ph.update(k + 1)
         # the counts of the stored build, not those of re-reading its hulls
         b.approx_stats.__init__(**{f.name: saved.get(f.name, 0) for f in fields(ApproximationStats)})
@@ -685,18 +692,31 @@ class MapBuilder:
             st.oracle_time_limit += 1
         z = tuple(int(i) for i in res.z)
         pieces = self.index.get(z, [])
-        if pieces:
-            k = min(pieces, key=lambda j: self.entries[j].approx.violation(x))
+        outcome = None
+        # grow the nearest polytope of z that has room (at most GROW_TRIES of them); a polytope
+        # whose growth hit the facet budget is full and no longer grown
+        open_ = sorted((j for j in pieces if not self.entries[j].full),
+                       key=lambda j: (self.entries[j].approx.violation(x), j))
+        for k in open_[:GROW_TRIES]:
             outcome = self.entries[k].approx.grow(x)
             dirty.add(k)
             self._stack_dirty = True
-            if outcome == "facet_budget":
-                st.new_polytopes_for_budget += 1
-        if not pieces or outcome == "facet_budget":
-            rng = np.random.default_rng([self.seed, 2, *z] + ([len(pieces)] if pieces else []))
+            if outcome != "facet_budget":
+                break
+            self.entries[k].full = True
+        if pieces and outcome in (None, "facet_budget"):
+            st.new_polytopes_for_budget += 1
+        if outcome in (None, "facet_budget"):
             try:
-                approx = InnerApproximation.initialize(self._lifted(z), x, rng,
-                                                       facet_budget=self.facet_budget)
+                if not pieces:      # Algorithm 4
+                    approx = InnerApproximation.initialize(
+                        self._lifted(z), x, np.random.default_rng([self.seed, 2, *z]),
+                        facet_budget=self.facet_budget)
+                else:               # another polytope of z: a simplex around the sample
+                    lo, hi = self.problem.sample_box
+                    approx = InnerApproximation.around(
+                        self._lifted(z), x, np.random.default_rng([self.seed, 2, *z, len(pieces)]),
+                        scale=0.5 * (hi - lo), facet_budget=self.facet_budget)
             except DegenerateSetError:
                 st.degenerate += 1
                 return "degenerate"
@@ -932,7 +952,8 @@ class MapBuilder:
                       "batch_size": BATCH_SIZE,
                       "sampling": self.sampling,
                       "facet_budget": self.facet_budget or 0,
-                      "unproven_polytopes": [k for k, e in enumerate(self.entries) if not e.proven]},
+                      "unproven_polytopes": [k for k, e in enumerate(self.entries) if not e.proven],
+                      "full_polytopes": [k for k, e in enumerate(self.entries) if e.full]},
             **self.metadata_extra,
         }
         if self.reproducible:
@@ -968,7 +989,7 @@ def _check_same_problem(stored, problem):
 def build_map(problem, samples: int, seed: int = 0, oracle=None, progress: bool = False,
               checkpoint: Optional[str] = None, resume_from: Optional[ModeSequenceMap] = None,
               record: bool = False, workers: int = 1, scheduler: Optional[str] = None,
-              phases=None, **kwargs) -> MapBuilder:
+              phases=None, checkpoint_every_s: float = 30.0, **kwargs) -> MapBuilder:
     """Run Algorithm 2 and return the builder (``.to_map()``, ``.stats``, ``.summary()``).
     ``kwargs``: MapBuilder options (sampling, facet_budget, reproducible, lp_prefilter)."""
     if phases is None and progress:
@@ -982,5 +1003,6 @@ def build_map(problem, samples: int, seed: int = 0, oracle=None, progress: bool 
                               **kwargs)
     else:
         b = MapBuilder(problem, seed=seed, oracle=oracle, record=record, phases=phases, **kwargs)
-    b.run(samples, checkpoint=checkpoint, workers=workers, scheduler=scheduler)
+    b.run(samples, checkpoint=checkpoint, workers=workers, scheduler=scheduler,
+          checkpoint_every_s=checkpoint_every_s)
     return b

@@ -113,6 +113,7 @@ def _new_highs():
 # Qhull in a child process -------------------------------------------------------------------
 #: The child: reads (rows, cols, len(options)), the points (f64) and the options; answers
 #: (0, facets, vertices, 0) + equations (f64) + vertex indices (u32), or (1, 0, 0, len) + message.
+#: The options "exit" make it exit(7) as Qhull's qh_errexit does (the tests' forced failure).
 _HULL_CHILD = r"""
 import struct, sys
 import numpy as np
@@ -127,6 +128,10 @@ while True:
     rows, cols, olen = struct.unpack("<III", read(12))
     pts = np.frombuffer(read(8 * rows * cols), dtype="<f8").reshape(rows, cols)
     opts = read(olen).decode() or None
+    if opts == "exit":   # emulates Qhull's exit() (qh_errexit) for the tests
+        sys.stdout.flush()
+        import os
+        os._exit(7)
     try:
         h = ConvexHull(pts, qhull_options=opts)
         eq = np.ascontiguousarray(h.equations, dtype="<f8")
@@ -306,6 +311,25 @@ class LiftedPolytope:
             self.stats.lp_time_s += time.perf_counter() - t0
             self.stats.lps += 1
 
+    def ray(self, x0, d) -> tuple:
+        """(status, t*): the largest t with x0 + t d in the projection of C_z (an LP in (u, t))."""
+        Au, Ax = self.A[:, :self.n_u], self.A[:, self.n_u:]
+        c = np.zeros(self.n_u + 1)
+        c[-1] = -1.0
+        t0 = time.perf_counter()
+        try:
+            res = linprog(c, A_ub=np.hstack([Au, (Ax @ d)[:, None]]), b_ub=self.b - Ax @ x0,
+                          bounds=[(None, None)] * self.n_u + [(None, 1e6)], method="highs")
+        finally:
+            self.stats.lp_time_s += time.perf_counter() - t0
+            self.stats.lps += 1
+        if res.status == 0:
+            return "optimal", float(res.x[-1])
+        if res.status == 2:
+            return "infeasible", None
+        self.stats.lp_failures += 1
+        return "failed", None
+
     def _argmax_highs(self, c):
         try:
             h, highspy, idx = self._highs()
@@ -410,6 +434,31 @@ class InnerApproximation:
         return cls(lifted, np.array(pts), facet_budget=facet_budget)
 
     @classmethod
+    def around(cls, lifted: LiftedPolytope, x, rng: np.random.Generator, scale=None,
+               facet_budget: Optional[int] = None) -> "InnerApproximation":
+        """A simplex of X_f^z that contains x: from x, n + 1 LPs shoot rays in the directions of a
+        randomly rotated regular simplex (scaled by ``scale``, e.g. the sample box half-widths)
+        to the boundary of (the tightened) C_z; x is a convex combination of the n + 1 points.
+        Raises DegenerateSetError when x is not inside the tightened X_f^z."""
+        n = lifted.n
+        x = np.asarray(x, dtype=float)
+        E = np.eye(n + 1) - 1.0 / (n + 1)
+        basis = np.linalg.svd(E)[0][:, :n]             # orthonormal basis of the sum-zero plane
+        dirs = E @ basis                                 # n + 1 directions summing to zero
+        q, r = np.linalg.qr(rng.standard_normal((n, n)))
+        dirs = dirs @ (q * np.sign(np.diag(r))).T
+        if scale is not None:
+            dirs = dirs * np.asarray(scale, dtype=float)
+        pts = []
+        for d in dirs:
+            st, t = lifted.ray(x, d)
+            if st != "optimal" or t < WIDTH_TOL:
+                lifted.stats.degenerate += 1
+                raise DegenerateSetError(f"no ray from the sample leaves it inside C_z ({st})")
+            pts.append(x + t * d)
+        return cls(lifted, np.array(pts), facet_budget=facet_budget)
+
+    @classmethod
     def from_vertices(cls, lifted: LiftedPolytope, vertices,
                       facet_budget: Optional[int] = None) -> "InnerApproximation":
         """Rebuild from stored vertices (true points of X_f^z; used to resume a build)."""
@@ -421,20 +470,24 @@ class InnerApproximation:
     def _hull_of(self, points):
         """(extreme points in input order, D, d) of conv(points), or None (failure counted).
 
-        Qhull's default options first, then joggled input (QJ); with QJ the offsets are recomputed
-        from the true points, so every point satisfies D x <= d exactly."""
+        Qhull's default options first (again once after a crash of the child, which may be
+        transient), then joggled input (QJ); with QJ the offsets are recomputed from the true
+        points, so every point satisfies D x <= d exactly."""
         if self.n == 1:
             lo, hi = int(points.argmin()), int(points.argmax())
             keep = np.unique([lo, hi])
             return points[keep], np.array([[1.0], [-1.0]]), np.array([points[hi, 0], -points[lo, 0]])
         server = hull_server()
-        for options in (None, "QJ"):
+        attempts = [None, "QJ"]
+        for options in attempts:
             try:
                 eq, vx = server.hull(points, options)
             except HullFailure as e:
                 self.stats.hull_failures += 1
                 self.stats.hull_crashes += int(e.crashed)
                 self._last_hull_error = str(e).strip().splitlines()[0] if str(e).strip() else "failed"
+                if e.crashed and len(attempts) == 2:
+                    attempts.insert(1, options)   # a crash may be transient: once more, as it was
                 continue
             if eq.shape[0] == 0 or not np.all(np.isfinite(eq)):
                 self.stats.hull_failures += 1
