@@ -1,11 +1,18 @@
 #!/usr/bin/env python3
-"""Benchmark of the map build (issue 3): `modemap build SYSTEM --samples N` wall time, peak
+"""Benchmark of the map build (issues 3, 9): `modemap build SYSTEM --samples N` wall time, peak
 memory and where the time goes; optionally the per-state time of the MIQP oracle.
 
     .venv/bin/python tools/bench_build.py [--system pendulum] [--samples 50000] [--miqp-states 0]
+    .venv/bin/python tools/bench_build.py --system humanoid --samples 10000 --workers 1,2 \
+        [--facet-budgets 128,256,1024] [--time-limit S] [--oracle miqp]
 
 The build runs as a child process (`python -m modemap.cli build ... --json`); peak memory is the
-child's maximum resident set size (getrusage). Prints a markdown table.
+child's maximum resident set size (wait4; Dask workers are separate processes, reported by the
+build as their own). With several --workers or --facet-budgets, one build per value and one row
+each: wall time, MIQPs and their time, sequences, polytopes, facets (mean, max), file size, peak
+memory, and the coverage of a seeded set of 2000 domain states (states some domain admits: the
+fraction inside some polytope of the map). The Dask projection: the build's parallel share
+(steps 2-4: MIQPs and prefilter LPs) divided by W, plus its sequential share.
 """
 from __future__ import annotations
 
@@ -24,19 +31,62 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def bench_build(system, samples, seed, oracle):
+def bench_build(system, samples, seed, oracle, extra=(), coverage_states=0):
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / f"{system}.modemap"
         cmd = [sys.executable, "-m", "modemap.cli", "build", system, "-o", str(out), "--samples",
-               str(samples), "--seed", str(seed), "--oracle", oracle, "--json", "--no-progress"]
+               str(samples), "--seed", str(seed), "--oracle", oracle, "--json", "--no-progress",
+               *extra]
         env = dict(os.environ, PYTHONPATH=str(ROOT / "python"))
         t0 = time.perf_counter()
-        r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+        with tempfile.TemporaryFile() as so, tempfile.TemporaryFile() as se:
+            import threading
+
+            def pump(src, dst):
+                for chunk in iter(lambda: src.read(65536), b""):
+                    dst.write(chunk)
+
+            ts = [threading.Thread(target=pump, args=(p.stdout, so)),
+                  threading.Thread(target=pump, args=(p.stderr, se))]
+            for t in ts:
+                t.start()
+            _, status, ru = os.wait4(p.pid, 0)
+            for t in ts:
+                t.join()
+            p.returncode = os.waitstatus_to_exitcode(status)
+            so.seek(0)
+            se.seek(0)
+            stdout, stderr = so.read().decode(), se.read().decode()
         wall = time.perf_counter() - t0
-        if r.returncode != 0:
-            raise SystemExit(f"build failed ({r.returncode}):\n{r.stderr}")
-        peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-        return wall, peak_kb / 1024.0, json.loads(r.stdout), " ".join(cmd[3:]).replace(str(out), "FILE")
+        if p.returncode != 0:
+            raise SystemExit(f"build failed ({p.returncode}):\n{stderr}")
+        summary = json.loads(stdout)
+        if coverage_states:
+            summary["coverage"] = domain_coverage(system, out, coverage_states)
+        return wall, ru.ru_maxrss / 1024.0, summary, " ".join(cmd[3:]).replace(str(out), "FILE")
+
+
+def domain_coverage(system, path, count, seed=12345):
+    """(covered, count): seeded states some domain admits, and how many lie in some polytope."""
+    sys.path.insert(0, str(ROOT / "python"))
+    from modemap.coverage import DomainSampler
+    from modemap.map_file import read_map
+    from modemap.polytope import PolytopeStack
+
+    mmap = read_map(path)
+    prob = mmap.problem
+    lo, hi = np.array(mmap.metadata["sample_box"]["lower"]), np.array(mmap.metadata["sample_box"]["upper"])
+    ds = DomainSampler(prob, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed)
+    X = np.zeros((0, prob.n))
+    while len(X) < count:
+        B = rng.uniform(lo, hi, size=(20000, prob.n))
+        X = np.vstack([X, B[ds.admitted(B)[0]]])
+    X = X[:count]
+    stack = PolytopeStack([s.region for s in mmap.sequences], prob.n)
+    covered = int(np.sum(np.any(stack.membership(X, 1e-9), axis=1)))
+    return covered, count
 
 
 def bench_miqp(system, states, seed, time_limit):
@@ -71,35 +121,55 @@ def main(argv=None):
     ap.add_argument("--samples", type=int, default=50000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--oracle", default="auto", choices=["auto", "miqp", "enumeration"])
+    ap.add_argument("--workers", default="1", help="comma list: one build per worker count")
+    ap.add_argument("--facet-budgets", default="", help="comma list: one build per facet budget")
+    ap.add_argument("--time-limit", type=float, default=None, help="per MIQP, seconds")
+    ap.add_argument("--coverage-states", type=int, default=2000,
+                    help="seeded domain states for the coverage column (0: none)")
     ap.add_argument("--miqp-states", type=int, default=0,
                     help="also time the MIQP oracle (bnb and SCIP, both formulations) at this many states")
     ap.add_argument("--miqp-time-limit", type=float, default=10.0)
     args = ap.parse_args(argv)
+    workers = [int(w) for w in args.workers.split(",") if w]
+    budgets = [int(b) for b in args.facet_budgets.split(",") if b] or [None]
+    runs = [(w, bud) for bud in budgets for w in workers]
+    common = [] if args.time_limit is None else ["--time-limit", str(args.time_limit)]
+    if len(runs) > 1:
+        return compare(args, runs, common)
 
-    wall, peak_mb, s, cmd = bench_build(args.system, args.samples, args.seed, args.oracle)
+    wall, peak_mb, s, cmd = bench_build(args.system, args.samples, args.seed, args.oracle,
+                                        common + (["--workers", str(workers[0])] if workers[0] > 1 else [])
+                                        + ([] if budgets[0] is None else ["--facet-budget", str(budgets[0])]),
+                                        args.coverage_states)
     a = s["approximation"]
     o = s.get("oracle", {})
-    setup = o.get("setup_time_s", 0.0)
+    ph = s.get("phases_s", {})
     print(f"`modemap {cmd}` ({os.cpu_count()} cores)\n")
     print("| quantity | value |\n|---|---|")
     print(f"| wall time (process, incl. imports and set-up) | {wall:.1f} s |")
+    print(f"| phases | " + ", ".join(f"{k} {v:.1f} s" for k, v in ph.items()) + " |")
     print(f"| peak memory (max RSS) | {peak_mb:.0f} MB |")
     print(f"| oracle | {o.get('oracle', '?')} |")
-    if setup:
-        print(f"| oracle set-up: condense {o.get('sequences')} sequences + {o.get('setup_lps')} "
-              f"outer-bound LPs | {setup:.1f} s |")
-    print(f"| sampling loop (Algorithm 2) | {s['wall_time_s']:.2f} s |")
-    print(f"| oracle calls (exact hybrid MPC) | {s['oracle_calls']} calls, {s['oracle_time_s']:.2f} s |")
+    print(f"| samples in the domains / box draws | {s['samples']} / {s['box_samples']} |")
+    print(f"| oracle calls (exact hybrid MPC) | {s['oracle_calls']} calls, {s['oracle_time_s']:.2f} s; "
+          f"{s['oracle_time_limit']} at the time limit |")
     print(f"| LPs over C_z (Algorithms 3-4) | {a['lps']} LPs, {a['lp_time_s']:.2f} s |")
     print(f"| prefilter LPs (relaxation) | {s['filter_lps']} LPs, {s['filter_time_s']:.2f} s |")
-    print(f"| hull updates (Qhull) | {a['hull_updates']} updates + {a['hull_rebuilds']} builds, "
-          f"{a['hull_time_s']:.3f} s |")
+    print(f"| sampling LPs (domains) | {s['sampling_lps']} LPs, {s['sampling_time_s']:.2f} s |")
+    print(f"| hull computations (Qhull, child process) | {a['hull_updates']} updates + "
+          f"{a['hull_rebuilds']} builds, {a['hull_time_s']:.3f} s; failures {a['hull_failures']} "
+          f"(crashes {a['hull_crashes']}, joggled {a['hull_joggled']}) |")
     print(f"| vectorized membership + outer bound | {s['membership_time_s']:.2f} s |")
-    print(f"| samples: covered / infeasible (relaxation + exact) / grown / incomplete | "
+    print(f"| samples: covered / infeasible (relaxation + exact) / grown / incomplete (budget) | "
           f"{s['covered']} / {s['relaxation_infeasible']} + {s['infeasible']} / {s['grown']} / "
-          f"{s['grow_incomplete']} |")
-    print(f"| sequences, facets total (max) | {s['sequences']}, {s['facets_total']} "
-          f"({s['facets_max']}) |")
+          f"{s['grow_incomplete']} ({s['facet_budget_limited']}) |")
+    print(f"| sequences, polytopes, facets total (mean, max), budget | {s['sequences']}, "
+          f"{s['polytopes']}, {s['facets_total']} ({s['facets_mean']:.0f}, {s['facets_max']}), "
+          f"{s['facet_budget']} |")
+    print(f"| file size | {s['file_size'] / 1e6:.2f} MB |")
+    if "coverage" in s:
+        c, n = s["coverage"]
+        print(f"| coverage of {n} seeded domain states | {c} ({100.0 * c / n:.1f} %) |")
     if args.miqp_states:
         print(f"\nMIQP oracle (`solve_miqp`, time limit {args.miqp_time_limit:g} s)"
               f" at {args.miqp_states} random states of the sample box:\n")
@@ -108,6 +178,43 @@ def main(argv=None):
                                                    args.miqp_time_limit):
             print(f"| {form} | {med:.3f} | {mx:.3f} | {st} | "
                   f"{'-' if agree is None else f'{agree}/{args.miqp_states}'} |")
+    return 0
+
+
+def compare(args, runs, common):
+    rows, cmds = [], []
+    for w, bud in runs:
+        extra = list(common) + (["--workers", str(w)] if w > 1 else []) + \
+            ([] if bud is None else ["--facet-budget", str(bud)])
+        wall, peak, s, cmd = bench_build(args.system, args.samples, args.seed, args.oracle, extra,
+                                         args.coverage_states)
+        rows.append((w, bud, wall, peak, s))
+        cmds.append(cmd)
+    print(f"{os.cpu_count()} cores; commands:\n")
+    for c in cmds:
+        print(f"    modemap {c}")
+    print("\n| workers | facet budget | wall s | MIQPs (s) | at time limit | domain / box samples | "
+          "sequences | polytopes | facets mean / max | file MB | peak MB | coverage |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for w, bud, wall, peak, s in rows:
+        cov = s.get("coverage")
+        covs = f"{cov[0]}/{cov[1]} ({100.0 * cov[0] / cov[1]:.1f} %)" if cov else "-"
+        print(f"| {w} | {s['facet_budget'] or 'none'} | {wall:.0f} | {s['oracle_calls']} "
+              f"({s['oracle_time_s']:.0f}) | {s['oracle_time_limit']} | {s['samples']} / "
+              f"{s['box_samples']} | {s['sequences']} | {s['polytopes']} | "
+              f"{s['facets_mean']:.0f} / {s['facets_max']} | {s['file_size'] / 1e6:.2f} | "
+              f"{peak:.0f} | {covs} |")
+    # Dask projection from the first row: parallel share = steps 2-4 (MIQPs + prefilter LPs)
+    w0, _, wall0, _, s0 = rows[0]
+    par = s0["oracle_time_s"] + s0["filter_time_s"]
+    seq = max(0.0, wall0 - par / w0)
+    print(f"\nDask projection from the {w0}-worker run: sequential share {seq:.0f} s "
+          f"(set-up, sampling, growth LPs, hulls, membership), parallel share {par:.0f} s "
+          f"({s0['oracle_calls']} MIQPs, {par / max(s0['oracle_calls'], 1):.3f} s each with the "
+          f"prefilter LP):")
+    print("\n| workers | projected wall s |\n|---|---|")
+    for w in (1, 2, 4, 8, 16, 32, 64):
+        print(f"| {w} | {seq + par / w:.0f} |")
     return 0
 
 
