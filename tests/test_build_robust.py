@@ -255,3 +255,36 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path):
     assert r.returncode == 2
     assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9" in err
     assert "Traceback" not in err and not (tmp_path / "x.modemap").exists()
+
+
+# a small humanoid build ----------------------------------------------------------------------
+def test_small_seeded_humanoid_build_is_sound():
+    """8-D: a seeded build of 120 domain samples with the default exact oracle (time-limited
+    answers are feasible incumbents) stays within the facet budget, and every candidate the map
+    gives at a state, inside or on the boundary of its polytopes, has a feasible condensed QP."""
+    from modemap.coverage import make_oracle
+    from modemap.systems import humanoid
+
+    prob = humanoid.problem()
+    b = build_map(prob, 120, seed=0, oracle=make_oracle(prob, "miqp", time_limit=1.0),
+                  reproducible=True)
+    st = b.stats
+    assert st.samples == 120 and st.box_samples > 10 * st.samples   # ~4 % of the box is admitted
+    assert st.outside_domains == 0 and st.oracle_calls >= 60
+    assert len(b.entries) >= 10 and max(e.approx.n_facets for e in b.entries) <= 256
+    assert st.grown + st.covered > 30
+    mmap = b.to_map()
+    rng = np.random.default_rng(11)
+    qps, checked = {}, 0
+    for e in b.entries[:40]:
+        V = e.approx.vertices
+        for w in rng.dirichlet(np.full(len(V), 0.3), size=3):       # near faces, inside
+            x = w @ V
+            cands = mmap.candidates(x)
+            assert cands
+            for k in cands:
+                z = mmap.sequences[k].z
+                qp = qps.setdefault(z, condense(prob, z))
+                assert solve_condensed(qp, x).solved, (x, z)
+                checked += 1
+    assert checked >= 120

@@ -62,6 +62,9 @@ class MiqpOracle:
 
         self.problem, self.time_limit = problem, time_limit
         self.formulation, self.solver = resolve_choice(formulation, solver)
+        # the condensed DAQP branch and bound proves most infeasible states in milliseconds,
+        # faster than the relaxation LPs of MapBuilder's prefilter
+        self.cheap = self.formulation == "condensed"
 
     def __call__(self, x, incumbents=()) -> OracleResult:
         from .hybrid_mpc import solve_miqp
@@ -186,7 +189,8 @@ class FeasibilityFilter:
       set, from its support function in a fixed set of directions (computed once, 2n + 8n LPs).
     """
 
-    def __init__(self, problem, rng: np.random.Generator, n_random_directions: Optional[int] = None):
+    def __init__(self, problem, rng: np.random.Generator, n_random_directions: Optional[int] = None,
+                 outer_bound: bool = True):
         sys_ = problem.system
         n, m, N, s = sys_.n, sys_.m, problem.N, sys_.n_modes
         self.n, self.m = n, m
@@ -238,6 +242,8 @@ class FeasibilityFilter:
         k = 8 * n if n_random_directions is None else n_random_directions
         dirs = np.vstack([np.eye(n), -np.eye(n), rng.standard_normal((k, n))])
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        if not outer_bound:
+            dirs = dirs[:0]
         hs = []
         for a in dirs:
             c = np.zeros(nv)
@@ -558,8 +564,14 @@ class MapBuilder:
         self.lifted: dict[tuple, LiftedPolytope] = {}
         self.stats = BuildStats()
         self.approx_stats = ApproximationStats()
+        # the LP tests of steps 2-3 pay only when the oracle is expensive; the vectorized outer
+        # bound of the relaxation (10 n LPs at set-up) also serves the cheap enumeration oracle
+        self.lp_prefilter = (not getattr(self.oracle, "cheap", False)) if lp_prefilter is None \
+            else bool(lp_prefilter)
+        use_outer = self.lp_prefilter or not isinstance(self.oracle, MiqpOracle)
         with self.phases.phase("prefilter set-up"):
-            self.filter = FeasibilityFilter(problem, np.random.default_rng([self.seed, 1]))
+            self.filter = FeasibilityFilter(problem, np.random.default_rng([self.seed, 1]),
+                                            outer_bound=use_outer)
         self.sampler = None
         if sampling == "domains":
             with self.phases.phase("sampler set-up"):
@@ -574,9 +586,6 @@ class MapBuilder:
         self._stack_dirty = True
         self.speculative_tasks = 0
         self.remote_failures = 0
-        # the LP tests of steps 2-3 pay only when the oracle is expensive (an MIQP)
-        self.lp_prefilter = (not getattr(self.oracle, "cheap", False)) if lp_prefilter is None \
-            else bool(lp_prefilter)
 
     # resuming ----------------------------------------------------------------------------
     @classmethod
@@ -704,19 +713,28 @@ class MapBuilder:
             if outcome != "facet_budget":
                 break
             self.entries[k].full = True
-        if pieces and outcome in (None, "facet_budget"):
-            st.new_polytopes_for_budget += 1
-        if outcome in (None, "facet_budget"):
+        if not pieces:              # Algorithm 4
             try:
-                if not pieces:      # Algorithm 4
-                    approx = InnerApproximation.initialize(
-                        self._lifted(z), x, np.random.default_rng([self.seed, 2, *z]),
-                        facet_budget=self.facet_budget)
-                else:               # another polytope of z: a simplex around the sample
-                    lo, hi = self.problem.sample_box
-                    approx = InnerApproximation.around(
-                        self._lifted(z), x, np.random.default_rng([self.seed, 2, *z, len(pieces)]),
-                        scale=0.5 * (hi - lo), facet_budget=self.facet_budget)
+                approx = InnerApproximation.initialize(
+                    self._lifted(z), x, np.random.default_rng([self.seed, 2, *z]),
+                    facet_budget=self.facet_budget)
+            except DegenerateSetError:
+                st.degenerate += 1
+                return "degenerate"
+            k = self._add_entry(z, approx, proven)
+            outcome = approx.grow(x)
+            dirty.add(k)
+            if outcome == "facet_budget":
+                self.entries[k].full = True
+        if outcome in (None, "facet_budget"):
+            # another polytope of z: a simplex around the sample
+            st.new_polytopes_for_budget += 1
+            lo, hi = self.problem.sample_box
+            n_pieces = len(self.index.get(z, []))
+            try:
+                approx = InnerApproximation.around(
+                    self._lifted(z), x, np.random.default_rng([self.seed, 2, *z, n_pieces]),
+                    scale=0.5 * (hi - lo), facet_budget=self.facet_budget)
             except DegenerateSetError:
                 st.degenerate += 1
                 return "degenerate"
