@@ -509,7 +509,8 @@ class _Entry:
 
 
 class BuildInterrupted(KeyboardInterrupt):
-    """SIGTERM / SIGHUP / SIGINT during a build (after the checkpoint was written)."""
+    """SIGINT / SIGTERM / SIGHUP during a build (raised between two samples; the checkpoint is
+    written before it leaves ``run``)."""
 
     def __init__(self, signum):
         super().__init__(signum)
@@ -584,6 +585,7 @@ class MapBuilder:
         self.recorded_label: list = []
         self.metadata_extra = dict(metadata or {})
         self._stack_dirty = True
+        self._pending_signal = None
         self.speculative_tasks = 0
         self.remote_failures = 0
 
@@ -643,8 +645,17 @@ class MapBuilder:
         return self._regions
 
     def covered_mask(self, X, tol: float = CONTAINS_TOL) -> np.ndarray:
-        """For each row of X: is it inside some stored approximation?"""
-        return np.any(self._stack().membership(X, tol), axis=1)
+        """For each row of X: is it inside some stored approximation? (In blocks of rows, so
+        that the rows x facets products stay within ~16 MB.)"""
+        X = np.atleast_2d(X)
+        stack = self._stack()
+        out = np.zeros(X.shape[0], dtype=bool)
+        if stack.count == 0:
+            return out
+        block = max(1, int(2e6 // max(stack.A.shape[0], 1)))
+        for i in range(0, X.shape[0], block):
+            out[i:i + block] = np.any(stack.membership(X[i:i + block], tol), axis=1)
+        return out
 
     # Algorithm 2 ---------------------------------------------------------------------------
     def _box(self, start: int, count: int) -> np.ndarray:
@@ -751,16 +762,22 @@ class MapBuilder:
         return "grow_incomplete"
 
     def _install_signals(self):
-        """SIGTERM and SIGHUP raise BuildInterrupted (SIGINT raises KeyboardInterrupt) in the
-        loop, which then writes the checkpoint. Only in the main thread."""
+        """SIGINT, SIGTERM and SIGHUP stop the build at the end of the sample being processed
+        (BuildInterrupted is raised there, and the checkpoint then holds a map between two
+        samples, from which --resume continues bit for bit); a second signal stops it at once.
+        Only in the main thread."""
         import signal
         import threading
 
+        self._pending_signal = None
         if threading.current_thread() is not threading.main_thread():
             return {}
 
         def handler(signum, frame):
-            raise BuildInterrupted(signum)
+            if self._pending_signal is None:
+                self._pending_signal = signum
+            else:
+                raise BuildInterrupted(signum)
 
         old = {}
         for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
@@ -826,6 +843,8 @@ class MapBuilder:
             with self.phases.phase("sampling", total=total_samples, unit="samples") as ph:
                 ph.update(min(self.samples_done, total_samples))
                 while self.samples_done < total_samples:
+                    if self._pending_signal is not None:
+                        raise BuildInterrupted(self._pending_signal)
                     self._run_chunk(total_samples, batch_size, pool, ph, maybe_checkpoint)
                     self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
         except KeyboardInterrupt:
@@ -850,14 +869,15 @@ class MapBuilder:
         st = self.stats
         start = self.box_done
         X = self._box(start, batch_size)
-        t_mem = time.perf_counter()
-        covered = self.covered_mask(X)
-        outer = self.filter.outer_rejects(X) & ~covered
-        st.membership_time_s += time.perf_counter() - t_mem
         if self.sampler is not None:
             in_domains, lps, t_lp = self.sampler.admitted(X)
         else:
             in_domains, lps, t_lp = np.ones(len(X), dtype=bool), np.zeros(len(X), int), np.zeros(len(X))
+        t_mem = time.perf_counter()
+        covered = np.zeros(len(X), dtype=bool)
+        covered[in_domains] = self.covered_mask(X[in_domains])
+        outer = self.filter.outer_rejects(X) & ~covered
+        st.membership_time_s += time.perf_counter() - t_mem
         dirty: set = set()
         futures: dict = {}
         rows = np.flatnonzero(in_domains)[:total_samples - self.samples_done]
@@ -906,6 +926,8 @@ class MapBuilder:
                 self._label(x, label)
                 self.samples_done = st.samples = self.samples_done + 1
                 self.box_done = st.box_samples = start + j + 1
+                if self._pending_signal is not None:
+                    raise BuildInterrupted(self._pending_signal)
                 if label not in ("covered", "relaxation_infeasible"):
                     now = time.perf_counter()
                     if now - last_bar >= 0.5:

@@ -294,8 +294,7 @@ class LiftedPolytope:
     def reset(self):
         """Forget the warm start: the next LP starts cold, as in a freshly loaded model, so that
         a sequence of LPs gives the same points in a resumed build as in an uninterrupted one."""
-        if self._model is not None:
-            self._model[0].clearSolver()
+        self._model = None     # a new HiGHS instance: clearSolver() keeps some state
 
     def argmax(self, a) -> tuple:
         """(status, x*) with x* the x-part of argmax a'x over C_z; status "optimal", "infeasible",
