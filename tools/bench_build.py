@@ -115,6 +115,59 @@ def bench_miqp(system, states, seed, time_limit):
     return rows
 
 
+def facet_sweep(system, budgets, sequence, samples, seed, held_out=1500):
+    """The representation alone: Algorithm 2 with an oracle restricted to one mode sequence
+    (its condensed QP decides feasibility), one build per facet budget; coverage of that
+    sequence's feasible set on seeded domain states where its QP is feasible."""
+    sys.path.insert(0, str(ROOT / "python"))
+    from modemap.condensing import condense
+    from modemap.coverage import DomainSampler, MapBuilder, OracleResult
+    from modemap.map_file import to_bytes
+    from modemap.qp import solve_condensed
+    from modemap.systems import load_problem
+
+    prob = load_problem(system)
+    z = tuple(int(c) - 1 for c in (sequence.split("^")[0] * int(sequence.split("^")[1])
+                                  if "^" in sequence else sequence))
+    qp = condense(prob, z)
+
+    def oracle(x):
+        t0 = time.perf_counter()
+        sol = solve_condensed(qp, x)
+        if not sol.solved:
+            return OracleResult("infeasible", None, np.inf, time.perf_counter() - t0)
+        return OracleResult("optimal", z, sol.cost, time.perf_counter() - t0)
+
+    oracle.cheap = True
+    oracle.describe = lambda: {"oracle": f"restricted to {sequence}"}
+    rng = np.random.default_rng(99)
+    ds = DomainSampler(prob, np.random.default_rng(5))
+    X = np.zeros((0, prob.n))
+    while len(X) < held_out:
+        B = rng.uniform(*prob.sample_box, size=(20000, prob.n))
+        X = np.vstack([X, B[ds.admitted(B)[0]]])
+    H = np.array([x for x in X[:held_out] if solve_condensed(qp, x).solved])
+    print(f"`tools/bench_build.py --system {system} --facet-sweep {','.join(map(str, budgets))} "
+          f"--sequence {sequence} --samples {samples}`: {len(H)} of {held_out} seeded domain "
+          f"states are feasible for {sequence}\n")
+    print("| facet budget | wall s | polytopes | facets mean / max | vertices mean | hull s | "
+          "LPs | file MB | coverage of the feasible states |\n|---|---|---|---|---|---|---|---|---|")
+    for bud in budgets:
+        t0 = time.perf_counter()
+        b = MapBuilder(prob, seed=seed, oracle=oracle, facet_budget=bud)
+        b.run(samples)
+        wall = time.perf_counter() - t0
+        s = b.summary()
+        cov = b.covered_mask(H)
+        a = b.approx_stats
+        size = len(to_bytes(b.to_map()))
+        print(f"| {bud or 'none'} | {wall:.0f} | {s['polytopes']} | {s['facets_mean']:.0f} / "
+              f"{s['facets_max']} | {s['vertices_total'] / max(s['polytopes'], 1):.1f} | "
+              f"{a.hull_time_s:.1f} | {a.lps} | {size / 1e6:.2f} | {cov.sum()} "
+              f"({100.0 * cov.mean():.1f} %) |", flush=True)
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--system", default="pendulum")
@@ -126,10 +179,17 @@ def main(argv=None):
     ap.add_argument("--time-limit", type=float, default=None, help="per MIQP, seconds")
     ap.add_argument("--coverage-states", type=int, default=2000,
                     help="seeded domain states for the coverage column (0: none)")
+    ap.add_argument("--facet-sweep", default="",
+                    help="comma list of facet budgets: the representation alone, one sequence")
+    ap.add_argument("--sequence", default="1^10", help="with --facet-sweep: 1-based modes, "
+                    "e.g. 1^10 or 2211111111")
     ap.add_argument("--miqp-states", type=int, default=0,
                     help="also time the MIQP oracle (bnb and SCIP, both formulations) at this many states")
     ap.add_argument("--miqp-time-limit", type=float, default=10.0)
     args = ap.parse_args(argv)
+    if args.facet_sweep:
+        return facet_sweep(args.system, [int(b) for b in args.facet_sweep.split(",")],
+                           args.sequence, args.samples, args.seed)
     workers = [int(w) for w in args.workers.split(",") if w]
     budgets = [int(b) for b in args.facet_budgets.split(",") if b] or [None]
     runs = [(w, bud) for bud in budgets for w in workers]
