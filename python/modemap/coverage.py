@@ -129,6 +129,8 @@ class EnumerationOracle:
                 continue
             self.qps.append(qp)
             outer_b.append(h)
+        if progress is not None:
+            progress(s ** N, s ** N)
         self.setup_time_s = time.perf_counter() - t0
         self.n_sequences = s ** N
         self.outer_A = dirs
@@ -390,7 +392,9 @@ def _worker_decide(key, problem, spec, seed, lp_prefilter, check_domains, x):
     st = _WORKER.get(key)
     if st is None:
         _WORKER.clear()
-        st = _WORKER[key] = (FeasibilityFilter(problem, np.random.default_rng([seed, 1])),
+        # the workers use the filter's LPs only (the vectorized outer bound runs in the loop)
+        st = _WORKER[key] = (FeasibilityFilter(problem, np.random.default_rng([seed, 1]),
+                                               outer_bound=False),
                              MiqpOracle(problem, *spec))
     return _decide(st[0], st[1], lp_prefilter, x, check_domains)
 
