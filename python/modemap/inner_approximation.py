@@ -115,7 +115,9 @@ def _new_highs():
 #: (0, facets, vertices, 0) + equations (f64) + vertex indices (u32), or (1, 0, 0, len) + message.
 #: The options "exit" make it exit(7) as Qhull's qh_errexit does (the tests' forced failure).
 _HULL_CHILD = r"""
-import struct, sys
+import resource, struct, sys
+# a hull of crafted input must not eat the machine: 4 GiB of address space at most
+resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
 import numpy as np
 from scipy.spatial import ConvexHull
 inp, out = sys.stdin.buffer, sys.stdout.buffer
@@ -156,7 +158,8 @@ class HullServer:
     """scipy.spatial.ConvexHull in a long-lived child process, restarted after a crash.
 
     Qhull calls exit() on some topology errors in high dimension; in the child that only ends
-    the child. A request that takes longer than ``timeout_s`` kills the child (a hang is a crash).
+    the child. A request that takes longer than ``timeout_s`` kills the child (a hang is a crash);
+    the child's address space is limited to 4 GiB (a crafted map cannot make it eat the machine).
     """
 
     timeout_s = 120.0
@@ -172,9 +175,11 @@ class HullServer:
 
     def _ensure(self):
         if self._proc is None or self._proc.poll() is not None:
+            env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+                       MKL_NUM_THREADS="1")
             self._proc = subprocess.Popen([sys.executable, "-c", _HULL_CHILD], stdin=subprocess.PIPE,
                                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                          close_fds=True)
+                                          close_fds=True, env=env)
             self.starts += 1
         return self._proc
 
