@@ -28,12 +28,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tools"))
-
-from bench_miqp import domain_states  # noqa: E402
 
 from modemap import core  # noqa: E402
-from modemap.hybrid_mpc import solve_miqp  # noqa: E402
+from modemap.evaluation import PAPER_BUDGETS, feasible_states, loss_table  # noqa: E402
 from modemap.map_file import read_map  # noqa: E402
 from modemap.plotting import plot_frames  # noqa: E402
 from modemap.simulation import closed_loop, exact_mpc_policy  # noqa: E402
@@ -42,17 +39,6 @@ from modemap.systems import humanoid  # noqa: E402
 PAPER = {"sequences": 593, "not_covered": 11, "states": 611, "cand_mean": 6.71, "cand_max": 39,
          "loss": {1: 39.0, 2: 13.3, 5: 3.30, 10: 2.00, 0: 1.86},
          "motions": {"table_top": 1.11, "table_side": 0.0, "wall": 0.0}}
-BUDGETS = (1, 2, 5, 10, 0)   # 0: all QPs
-
-
-def controller(cmap, max_qps, order):
-    kwargs = {}
-    if order is not None:
-        kwargs["order"] = order
-    try:
-        return core.Controller(cmap, max_qps=max_qps, **kwargs)
-    except TypeError:        # a core without candidate ordering: map order
-        return core.Controller(cmap, max_qps=max_qps)
 
 
 def map_table(path, mmap):
@@ -66,42 +52,14 @@ def map_table(path, mmap):
             "domain_samples": stats.get("domain_samples"), "build_time_s": stats.get("wall_time_s")}
 
 
-def paper_table(cmap, prob, n_states, seed, time_limit, order):
-    rng = np.random.default_rng(seed)
-    states, exact = [], []
+def paper_table(map_path, prob, n_states, seed, time_limit, order):
     t0 = time.perf_counter()
-    while len(states) < n_states:
-        for x in domain_states(prob, 16, rng):
-            r = solve_miqp(prob, x, time_limit=time_limit)
-            if r.status == "infeasible" or r.z is None:
-                continue
-            states.append(x)
-            exact.append(r)
-            if len(states) == n_states:
-                break
-    exact_time = time.perf_counter() - t0
-    ctls = {k: controller(cmap, k, order) for k in BUDGETS}
-    seqs = [tuple(z) for z in cmap.sequences]
-    cand, covered = [], []
-    loss = {k: [] for k in BUDGETS}
-    for x, r in zip(states, exact):
-        zs = {seqs[j] for j in ctls[0].candidates(x)}     # distinct sequences (several polytopes)
-        cand.append(len(zs))
-        covered.append(len(zs) > 0)
-        if not zs:
-            continue
-        for k, c in ctls.items():
-            c.reset()
-            s = c.step(np.asarray(x, dtype=float))
-            loss[k].append(s["cost"] / r.cost - 1.0 if np.isfinite(s["cost"]) else np.inf)
-    cand = np.array(cand)
-    return {"states": len(states), "not_covered": int(np.sum(~np.array(covered))),
-            "cand_mean": float(cand.mean()), "cand_max": int(cand.max()),
-            "loss_mean_pct": {str(k): 100 * float(np.mean(v)) for k, v in loss.items()},
-            "loss_max_pct": {str(k): 100 * float(np.max(v)) for k, v in loss.items()},
-            "exact_optimal": sum(r.status == "optimal" for r in exact),
-            "exact_time_limit": sum(r.status == "time_limit" for r in exact),
-            "exact_time_s": exact_time}
+    X, exact, infeasible = feasible_states(prob, n_states, seed=seed, time_limit=time_limit)
+    t = loss_table(map_path, X, exact, order=order)
+    t.update(exact_optimal=sum(r.status == "optimal" for r in exact),
+             exact_time_limit=sum(r.status == "time_limit" for r in exact),
+             infeasible_draws=infeasible, exact_time_s=time.perf_counter() - t0)
+    return t
 
 
 def motions(map_path, prob, steps, out, time_limit):
@@ -141,9 +99,8 @@ def main(argv=None):
     Path(args.out).mkdir(parents=True, exist_ok=True)
     mmap = read_map(args.map)
     prob = mmap.problem
-    cmap = core.load_map(args.map)
     res = {"map": map_table(args.map, mmap)}
-    res["table"] = paper_table(cmap, prob, args.states, args.seed, args.time_limit, args.order)
+    res["table"] = paper_table(args.map, prob, args.states, args.seed, args.time_limit, args.order)
     if not args.no_motions:
         res["motions"], res["figure"] = motions(args.map, prob, args.steps, args.out, args.time_limit)
     m, t = res["map"], res["table"]
@@ -153,12 +110,13 @@ def main(argv=None):
     print(f"| map file | {m['file_bytes'] / 1e6:.2f} MB | - |")
     print(f"| feasible test states not covered | {t['not_covered']} of {t['states']} | "
           f"{PAPER['not_covered']} of {PAPER['states']} |")
-    print(f"| candidates per state, mean / max | {t['cand_mean']:.2f} / {t['cand_max']} | "
-          f"{PAPER['cand_mean']} / {PAPER['cand_max']} |")
-    for k in BUDGETS:
+    print(f"| candidates per state, mean / max | {t['candidates_mean']:.2f} / "
+          f"{t['candidates_max']} | {PAPER['cand_mean']} / {PAPER['cand_max']} |")
+    for k in PAPER_BUDGETS:
         label = "all" if k == 0 else str(k)
-        print(f"| loss of optimality, {label} QP(s) (mean / max) | {t['loss_mean_pct'][str(k)]:.2f} % / "
-              f"{t['loss_max_pct'][str(k)]:.1f} % | {PAPER['loss'][k]} % |")
+        mean, mx = t["loss_mean_pct"][label], t["loss_max_pct"][label]
+        ours = "-" if mean is None else f"{mean:.2f} % / {mx:.1f} %"
+        print(f"| loss of optimality, {label} QP(s) (mean / max) | {ours} | {PAPER['loss'][k]} % |")
     for r in res.get("motions", []):
         print(f"| Fig. 7 {r['motion']}: closed-loop loss vs exact MPC ({r['steps']} steps, "
               f"{r['fallback_steps']} fallback steps) | {r['loss_pct']:.2f} % | "

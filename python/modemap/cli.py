@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -125,6 +127,79 @@ def cmd_solve(args):
 
 
 # modemap build / inspect / query / plot coverage / simulate (issue 3) ------------------------
+def check_map_output(path) -> Path:
+    """A map file path we may write (atomically, by write_map): refused up front when it names
+    something that is not a regular file (a device, FIFO, socket or folder) or cannot be
+    written."""
+    out = Path(path)
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"cannot create the folder of {path}: {e.strerror}") from None
+    if out.exists() and not out.is_file():
+        raise UsageError(f"{path} exists and is not a regular file; refusing to write a map there")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"cannot write the map file {path}: its folder is not writable")
+    return out
+
+
+# modemap refine ---------------------------------------------------------------------------
+def cmd_refine(args):
+    from .evaluation import feasible_states, loss_table
+    from .map_file import read_map, write_map
+    from .refinement import refine
+
+    if args.samples < 1:
+        raise UsageError(f"--samples must be >= 1, got {args.samples}")
+    if args.test_states < 0:
+        raise UsageError(f"--test-states must be >= 0, got {args.test_states}")
+    if not (np.isfinite(args.threshold) and args.threshold >= 0):
+        raise UsageError(f"--threshold must be a non-negative number, got {args.threshold}")
+    out = check_map_output(args.output)
+    if out.exists() and out.resolve() == Path(args.map).resolve():
+        raise UsageError(f"-o {args.output} is the input map; write the refined map elsewhere")
+    mmap = read_map(args.map)
+    prob = mmap.problem
+    before = after = None
+    if args.test_states:
+        X, exact, _ = feasible_states(prob, args.test_states, seed=args.seed + 1000,
+                                      time_limit=args.time_limit)
+        before = loss_table(mmap, X, exact)
+    show = not args.json and sys.stderr.isatty()
+
+    def progress(k, total, st):
+        if show and (k % 25 == 0 or k == total):
+            print(f"\rmodemap refine: {k}/{total} samples, {st.refined} refined", end="",
+                  file=sys.stderr, flush=True)
+
+    refined, st = refine(mmap, args.samples, threshold=args.threshold, seed=args.seed,
+                         time_limit=args.time_limit, progress=progress)
+    if show:
+        print(file=sys.stderr)
+    write_map(refined, out)
+    if args.test_states:
+        after = loss_table(refined, X, exact)
+    n_seq = lambda m: len({s.z for s in m.sequences})  # noqa: E731
+    obj = {"input": args.map, "output": args.output, "stats": st.to_json(),
+           "sequences_before": n_seq(mmap), "sequences_after": n_seq(refined),
+           "polytopes_before": len(mmap.sequences), "polytopes_after": len(refined.sequences),
+           "test_before": before, "test_after": after}
+    lines = [f"{args.output}: {st.refined} of {st.feasible} feasible samples refined "
+             f"({st.above_threshold} above {100 * args.threshold:g} % loss, {st.uncovered} "
+             f"uncovered); sequences {obj['sequences_before']} -> {obj['sequences_after']}, "
+             f"polytopes {obj['polytopes_before']} -> {obj['polytopes_after']}"]
+    if before is not None:
+        lines.append(f"loss of optimality on {before['states']} seeded test states (mean / max %):")
+        for k in before["loss_mean_pct"]:
+            fmt = lambda t: ("-" if t["loss_mean_pct"][k] is None else  # noqa: E731
+                             f"{t['loss_mean_pct'][k]:.3g} / {t['loss_max_pct'][k]:.3g}")
+            lines.append(f"  {k:>3} QPs: before {fmt(before)}, after {fmt(after)}")
+        lines.append(f"  not covered: before {before['not_covered']}, after {after['not_covered']}")
+    emit(args, obj, "\n".join(lines))
+    return 0
+
+
 def cmd_build(args):
     import os
     from pathlib import Path
@@ -145,16 +220,7 @@ def cmd_build(args):
     phases = Phases(prog="modemap build", enabled=not args.no_progress)
     with phases.phase("loading the system"):
         prob = load_problem(args.system)
-    out = Path(args.output)
-    parent = out.resolve().parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UsageError(f"cannot create the folder of {args.output}: {e.strerror}") from None
-    if out.exists() and not out.is_file():
-        raise UsageError(f"{args.output} exists and is not a regular file; refusing to write a map there")
-    if not os.access(parent, os.W_OK):
-        raise UsageError(f"cannot write the map file {args.output}: its folder is not writable")
+    out = check_map_output(args.output)
     resume = None
     if args.resume:
         if out.is_file():
@@ -440,6 +506,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("map", help="map file")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_inspect)
+
+    s = sub.add_parser("refine", help="optimality-aware refinement: add the optimal sequence "
+                       "where the map's best candidate is far from exact MPC")
+    s.add_argument("map", help="map file written by modemap build")
+    s.add_argument("-o", "--output", required=True, help="refined map file to write")
+    s.add_argument("--samples", type=int, default=2000,
+                   help="seeded domain states to compare with the exact MIQP (default 2000)")
+    s.add_argument("--threshold", type=float, default=0.05,
+                   help="refine where the map's best candidate costs more than (1 + T) times the "
+                        "optimum (default 0.05)")
+    s.add_argument("--seed", type=int, default=1, help="sampling seed (default 1)")
+    s.add_argument("--test-states", type=int, default=200,
+                   help="seeded feasible states (other than the samples) on which the loss is "
+                        "measured before and after (default 200; 0: skip)")
+    s.add_argument("--time-limit", type=positive_seconds, default=None, metavar="S",
+                   help="per exact MIQP (an unproven answer is never acted on)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_refine)
 
     s = sub.add_parser("query", help="candidate mode sequences (1-based) of the map at states")
     s.add_argument("map", help="map file")
