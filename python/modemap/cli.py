@@ -150,8 +150,17 @@ def cmd_refine(args):
     from .map_file import read_map, write_map
     from .refinement import refine
 
-    if args.samples < 1:
-        raise UsageError(f"--samples must be >= 1, got {args.samples}")
+    states = None
+    if args.x0_file:
+        path = Path(args.x0_file)
+        if not path.is_file():
+            raise UsageError(f"--x0-file {args.x0_file} is not a regular file")
+        states = []
+        for k, line in enumerate(path.read_text().splitlines(), start=1):
+            if line.strip() and not line.lstrip().startswith("#"):
+                states.append(parse_vector(line, None, f"line {k} of {args.x0_file}"))
+    if args.samples < (0 if states else 1):
+        raise UsageError(f"--samples must be >= 1 (or >= 0 with --x0-file), got {args.samples}")
     if args.test_states < 0:
         raise UsageError(f"--test-states must be >= 0, got {args.test_states}")
     if not (np.isfinite(args.threshold) and args.threshold >= 0):
@@ -173,8 +182,13 @@ def cmd_refine(args):
             print(f"\rmodemap refine: {k}/{total} samples, {st.refined} refined", end="",
                   file=sys.stderr, flush=True)
 
+    if states is not None:
+        bad = [k for k, x in enumerate(states) if len(x) != prob.n]
+        if bad:
+            raise UsageError(f"--x0-file: state {bad[0] + 1} has {len(states[bad[0]])} entries, the "
+                             f"system has state dimension {prob.n}")
     refined, st = refine(mmap, args.samples, threshold=args.threshold, seed=args.seed,
-                         time_limit=args.time_limit, progress=progress)
+                         time_limit=args.time_limit, progress=progress, states=states)
     if show:
         print(file=sys.stderr)
     write_map(refined, out)
@@ -517,6 +531,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="refine where the map's best candidate costs more than (1 + T) times the "
                         "optimum (default 0.05)")
     s.add_argument("--seed", type=int, default=1, help="sampling seed (default 1)")
+    s.add_argument("--x0-file", help="states to treat first (one comma-separated state per line, "
+                   "# comments), e.g. states the map must cover")
     s.add_argument("--test-states", type=int, default=200,
                    help="seeded feasible states (other than the samples) on which the loss is "
                         "measured before and after (default 200; 0: skip)")

@@ -28,14 +28,20 @@ from .resources import data_path
 #: the controller must use to recover; 4 s in all. (A push from rest near the origin cannot reach
 #: the wall inside the map: at q = 0 the feasible set ends near 0.78 rad/s, and the controller
 #: brakes anything below that before contact.)
+#: Humanoid (paper Section V-B, Fig. 7): the initial state is the state right after the push (the
+#: "table top" motion: body pushed left and down, the right hand must use the table); 100 steps
+#: of 0.1 s. The committed maps/humanoid.modemap covers the three Fig. 7 states.
 SCENARIOS = {
     "pendulum": dict(x0=[0.095, 0.3], push_step=30, push=[0.0, 0.7], steps=400, period_s=0.01),
+    "humanoid": dict(x0=[0.0, 0.15, -0.1, 0.15, -0.05, 0.1, -1.0, -0.5], push_step=None,
+                     push=None, steps=100, period_s=0.1, build_samples=300, time_limit=5),
 }
 SUCCESS_NORM = 0.02   # final |x| below which a push-recovery run counts as recovered
 MAX_MISSING_FRACTION = 0.01  # real time: commands that may miss their step in a successful run
 
 
-def _map_for(system: str, map_path: str | None, out_dir: Path, samples: int) -> Path:
+def _map_for(system: str, map_path: str | None, out_dir: Path, samples: int,
+             time_limit: float | None = None) -> Path:
     if map_path:
         p = Path(map_path)
         if not p.is_file():
@@ -50,8 +56,9 @@ def _map_for(system: str, map_path: str | None, out_dir: Path, samples: int) -> 
     print(f"[demo] no shipped map {system}.modemap: building one ({samples} samples, seed 0) into {built}",
           file=sys.stderr)
     out_dir.mkdir(parents=True, exist_ok=True)
+    extra = [] if time_limit is None else ["--time-limit", str(time_limit)]
     r = subprocess.run([sys.executable, "-m", "modemap.cli", "build", system, "-o", str(built),
-                        "--samples", str(samples), "--seed", "0"], stdout=subprocess.DEVNULL)
+                        "--samples", str(samples), "--seed", "0"] + extra, stdout=subprocess.DEVNULL)
     if r.returncode != 0 or not built.is_file():
         raise RuntimeError(f"`modemap build {system}` failed (exit code {r.returncode})")
     return built
@@ -85,7 +92,9 @@ def cmd_demo(args) -> int:
                          f"(scenarios: {', '.join(SCENARIOS)})")
     out_dir = Path(args.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    map_path = _map_for(args.system, args.map, out_dir, args.build_samples)
+    map_path = _map_for(args.system, args.map, out_dir,
+                        scen.get("build_samples", 20000) if args.build_samples is None
+                        else args.build_samples, scen.get("time_limit"))
     x0 = [float(v) for v in args.x0.split(",")] if args.x0 else scen["x0"]
     steps = args.steps or scen.get("steps", 300)
     if args.push:
@@ -93,7 +102,7 @@ def cmd_demo(args) -> int:
         for p in args.push:
             st, _, dx = p.partition(":")
             pushes.append((int(st), [float(v) for v in dx.split(",")]))
-    elif args.no_push or not scen:
+    elif args.no_push or not scen or scen.get("push") is None:
         pushes = []
     else:
         pushes = [(scen["push_step"], scen["push"])]
@@ -236,8 +245,8 @@ def register(sub) -> None:
                         "the current directory)")
     s.add_argument("--log", help="LCM log file (default OUT_DIR/SYSTEM.lcmlog)")
     s.add_argument("--plot", help="PNG (default OUT_DIR/SYSTEM.png)")
-    s.add_argument("--build-samples", type=int, default=20000,
-                   help="samples if the map has to be built (default 20000)")
+    s.add_argument("--build-samples", type=int, default=None,
+                   help="samples if the map has to be built (default: the scenario's; 20000)")
     s.add_argument("--animate", action="store_true",
                    help="also write an animated GIF of the run (OUT_DIR/SYSTEM.gif)")
     s.add_argument("--json", action="store_true", help="print one JSON object")

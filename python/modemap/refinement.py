@@ -59,17 +59,22 @@ def best_candidate_cost(builder, x, qp_cache: dict) -> float:
 
 
 def refine(mmap, samples: int, threshold: float = DEFAULT_THRESHOLD, seed: int = 1,
-           time_limit: Optional[float] = None, progress=None):
+           time_limit: Optional[float] = None, progress=None, states=None):
     """Refine ``mmap`` (a ModeSequenceMap written by ``modemap build``) on ``samples`` seeded
-    domain states. Returns (refined map, RefineStats)."""
+    domain states, after the given ``states`` (rows; e.g. states a user needs covered: each is
+    treated like a sample). Returns (refined map, RefineStats)."""
     from .coverage import MapBuilder, MiqpOracle, OracleResult
     from .evaluation import domain_states
     from .hybrid_mpc import solve_miqp
 
     if not (np.isfinite(threshold) and threshold >= 0):
         raise ValueError(f"threshold must be a non-negative number, got {threshold}")
-    if int(samples) < 1:
-        raise ValueError(f"samples must be at least 1, got {samples}")
+    given = np.zeros((0, mmap.problem.n)) if states is None else np.atleast_2d(
+        np.asarray(states, dtype=float))
+    if given.shape[1] != mmap.problem.n or not np.all(np.isfinite(given)):
+        raise ValueError(f"states must be finite rows of {mmap.problem.n} numbers")
+    if int(samples) < 0 or int(samples) + len(given) < 1:
+        raise ValueError(f"nothing to refine on: samples = {samples} and no states given")
     t0 = time.perf_counter()
     problem = mmap.problem
     builder = MapBuilder.resume(mmap, problem, oracle=MiqpOracle(problem), lp_prefilter=False)
@@ -77,7 +82,7 @@ def refine(mmap, samples: int, threshold: float = DEFAULT_THRESHOLD, seed: int =
     stats = RefineStats()
     qp_cache = {}
     rng = np.random.default_rng([seed, 7])
-    X = domain_states(problem, int(samples), rng)
+    X = given if int(samples) == 0 else np.vstack([given, domain_states(problem, int(samples), rng)])
     for k, x in enumerate(X):
         stats.samples += 1
         t1 = time.perf_counter()
