@@ -457,9 +457,42 @@ class InnerApproximation:
         for d in dirs:
             st, t = lifted.ray(x, d)
             if st != "optimal" or t < WIDTH_TOL:
-                lifted.stats.degenerate += 1
-                raise DegenerateSetError(f"no ray from the sample leaves it inside C_z ({st})")
+                # x on the boundary of X_f^z (e.g. at an input or velocity bound): a simplex
+                # with x itself as a vertex still contains it
+                return cls.with_vertex(lifted, x, rng, facet_budget=facet_budget)
             pts.append(x + t * d)
+        return cls(lifted, np.array(pts), facet_budget=facet_budget)
+
+    @classmethod
+    def with_vertex(cls, lifted: LiftedPolytope, x, rng: np.random.Generator,
+                    width_tol: float = WIDTH_TOL, facet_budget: Optional[int] = None):
+        """A full-dimensional simplex of X_f^z with the feasible state x as a vertex (for an x on
+        the boundary of X_f^z, where no simplex around it fits): Algorithm 4's pushes away from
+        the hyperplane through the points so far, starting from x. Precondition: x is in X_f^z
+        (the exact oracle's sequence at x). Raises DegenerateSetError when X_f^z has no interior."""
+        n = lifted.n
+        x = np.asarray(x, dtype=float)
+        pts = [x]
+        for _ in range(n):
+            if len(pts) > 1:
+                q, _ = np.linalg.qr(np.array([p - pts[0] for p in pts[1:]]).T)
+            else:
+                q = np.zeros((n, 0))
+            r = rng.standard_normal(n)
+            a = r - q @ (q.T @ r)
+            a /= np.linalg.norm(a)
+            b = a @ x
+            best = None
+            for sgn in (1.0, -1.0):
+                st, p = lifted.argmax(sgn * a)
+                if st == "optimal" and sgn * (a @ p - b) >= width_tol:
+                    best = p
+                    break
+            if best is None:
+                lifted.stats.degenerate += 1
+                raise DegenerateSetError("X_f^z is flat at the state: no LP leaves the hyperplane "
+                                         f"through the first {len(pts)} points")
+            pts.append(best)
         return cls(lifted, np.array(pts), facet_budget=facet_budget)
 
     @classmethod

@@ -1,0 +1,79 @@
+"""The committed seeded humanoid map (maps/humanoid.modemap; command in docs/reproduction.md):
+it loads in C++, covers the three Fig. 7 states with their exact optimal sequences, is sound
+there, the C++ controller brings each Fig. 7 state to the equilibrium over LCM in lockstep with
+every command feasible for the PWA model, and C++ and the Python reference controller agree."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from modemap import core, lcm_loop
+from modemap.condensing import condense
+from modemap.controller import ReferenceController, run_closed_loop
+from modemap.hybrid_mpc import solve_miqp
+from modemap.map_file import read_map
+from modemap.qp import solve_condensed
+from modemap.systems import humanoid
+
+ROOT = Path(__file__).resolve().parents[1]
+MAP = ROOT / "maps" / "humanoid.modemap"
+
+
+@pytest.fixture(scope="module")
+def hmap():
+    return read_map(MAP)
+
+
+def test_loads_in_cpp_and_covers_the_fig7_states_soundly(hmap):
+    cmap = core.load_map(str(MAP))
+    assert cmap.n_sequences == len(hmap.sequences) >= 200 and cmap.n == 8
+    seqs = [tuple(z) for z in cmap.sequences]
+    ctl = core.Controller(cmap)
+    for name, x in humanoid.FIG7_STATES.items():
+        cand = ctl.candidates(np.asarray(x, dtype=float))
+        assert cand, f"{name} not covered"
+        exact = solve_miqp(hmap.problem, x)
+        assert exact.status == "optimal"
+        assert exact.z in {seqs[j] for j in cand}, name    # the optimal sequence is a candidate
+        for j in cand:                                      # every candidate is feasible there
+            assert solve_condensed(condense(hmap.problem, seqs[j]), x).solved, (name, seqs[j])
+
+
+def test_cpp_and_python_reference_controllers_agree(hmap):
+    from modemap.cli import _CppController
+
+    x0 = humanoid.FIG7_STATES["table_top"]
+    py = run_closed_loop(hmap.problem, ReferenceController(hmap), x0, 40)
+    cpp = run_closed_loop(hmap.problem, _CppController(core, str(MAP), None), x0, 40)
+    assert [s.z for s in py.steps] == [s.z for s in cpp.steps]
+    np.testing.assert_allclose(cpp.inputs, py.inputs, atol=1e-6)
+    assert cpp.cost == pytest.approx(py.cost, rel=1e-8)
+    assert np.linalg.norm(cpp.states[-1]) < 0.05 * np.linalg.norm(x0)
+
+
+@pytest.mark.parametrize("name", list(humanoid.FIG7_STATES))
+def test_fig7_push_recovery_over_lcm_in_lockstep(tmp_path, name):
+    try:
+        for p in ("modemap-sim", "modemap-controller"):
+            lcm_loop.find_program(p)
+    except FileNotFoundError as e:
+        pytest.skip(f"LCM programs not built: {e}")
+    if os.geteuid() != 0 and not lcm_loop._host_has_multicast_route() and \
+            not os.environ.get("MODEMAP_LCM_URL"):
+        pytest.skip(lcm_loop._NO_NETWORK_HELP)
+    x0 = ",".join(repr(float(v)) for v in humanoid.FIG7_STATES[name])
+    r = subprocess.run([sys.executable, "-m", "modemap.cli", "demo", "humanoid", "--map", str(MAP),
+                        f"--x0={x0}", "--lockstep", "--json", "--out-dir", str(tmp_path)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["success"] and s["steps"] == 100
+    assert s["outside_domain_steps"] == 0          # every applied (x, u) lies in some domain
+    assert s["commands_missing"] == 0 and s["final_state_norm"] < 0.02
+    assert s["contacts"] >= 1                      # each Fig. 7 motion uses a contact
