@@ -141,8 +141,9 @@ def cmd_demo(args) -> int:
                               and norm <= args.tol and sim.get("outside_steps") == 0
                               and (sim.get("commands_missing") or 0) <= MAX_MISSING_FRACTION * steps)
     plot_log(r["log"], png, title=f"modemap demo {args.system}: "
-                      f"{'lockstep' if args.lockstep else 'real time'}, push at step "
-                      f"{', '.join(str(s) for s, _ in pushes) or 'none'}", period_s=period_s,
+                      f"{'lockstep' if args.lockstep else 'real time'}, "
+                      + (f"push at step {', '.join(str(s) for s, _ in pushes)}" if pushes else
+                         "from the state after the push"), period_s=period_s,
                       mode_names=names, system=system, metadata=metadata)
     if args.animate:
         gif = out_dir / f"{stem}.gif"
