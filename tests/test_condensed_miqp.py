@@ -158,3 +158,13 @@ def test_solve_cli_reports_the_bound_and_refuses_a_bad_time_limit():
         out = subprocess.run(exe + ["solve", "pendulum", "--x0=0.1,0", "--time-limit", bad],
                              capture_output=True, text=True, timeout=120)
         assert out.returncode == 2 and "--time-limit" in out.stderr, out.stderr
+
+
+def test_a_problem_with_its_oracle_model_pickles_for_worker_processes(pendulum):
+    import pickle
+
+    x = [0.095, 0.3]
+    first = solve_miqp(pendulum, x)                 # builds and caches the C++ model
+    copy = pickle.loads(pickle.dumps(pendulum))     # what Dask and process pools send
+    again = solve_miqp(copy, x)
+    assert again.status == "optimal" and again.cost == pytest.approx(first.cost, rel=1e-12)

@@ -181,6 +181,12 @@ class CondensedMiqp:
         self.Xg_rows = (self.Xg_A @ Bz[N], self.Xg_b - self.Xg_A @ cx[N], self.Xg_A @ Ax[N])
 
     # reachability ---------------------------------------------------------------------------
+    def __getstate__(self):
+        # the C++ model (a pybind11 object) does not pickle: it is rebuilt where it is used
+        state = dict(self.__dict__)
+        state.pop("native", None)
+        return state
+
     def export(self) -> dict:
         """The model as the C++ oracle (modemap.core.CondensedMiqpModel) takes it."""
         f = lambda a: np.ascontiguousarray(a, dtype=float)  # noqa: E731
@@ -204,12 +210,13 @@ def get_model(problem) -> CondensedMiqp:
     """The problem's model and its C++ counterpart (built once, cached on the problem)."""
     cache = problem.info.setdefault("_condensed_miqp", [])
     if not cache:
+        cache.append(CondensedMiqp(problem))
+    model = cache[0]
+    if getattr(model, "native", None) is None:    # new, or unpickled in another process
         from . import core
 
-        model = CondensedMiqp(problem)
         model.native = core.CondensedMiqpModel(model.export())
-        cache.append(model)
-    return cache[0]
+    return model
 
 
 def solve(problem, x0, time_limit: Optional[float] = None,
