@@ -77,10 +77,11 @@ EOF
 log "a user's own lcm-gen -p bindings of the installed .lcm files, beside modemap"
 "$WORK/venv/bin/lcm-gen" -p --ppath "$WORK/run/user" "$SITE"/lcm_types/*.lcm > /dev/null || fail "lcm-gen -p"
 (cd "$WORK/run" && PYTHONPATH="$WORK/run/user" "$VPY" -c "
-import modemap.cli, modemap_lcm.state_t
+import modemap.cli
+from modemap_lcm import state_t
 from modemap import lcm_loop
-s = modemap_lcm.state_t.state_t(); s.n = 1; s.x = [0.5]
-assert lcm_loop.decode_strict(lcm_loop.lcm_types().state_t, s.encode()).x == [0.5]
+s = state_t(); s.n = 1; s.x = [0.5]
+assert list(lcm_loop.decode_strict(lcm_loop.lcm_types().state_t, s.encode()).x) == [0.5]
 ") || fail "user bindings beside modemap"
 after=$(find "$SITE" -type f ! -name '*.pyc' | sort | sha256sum)
 [ "$before" = "$after" ] || fail "the demo wrote into the installed package $SITE"
