@@ -35,7 +35,7 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   log "installing Python dependencies"
   "$VPY" -m pip install -q --upgrade pip >/dev/null
   "$VPY" -m pip install -q numpy scipy cvxpy clarabel highspy PySCIPOpt daqp matplotlib pillow tqdm pytest lcm \
-      "dask[distributed]>=2024.1" \
+      "dask>=2024.1" "distributed>=2024.1" \
       "scikit-build-core>=0.10" "pybind11>=2.10"
   echo "$want" > "$stamp"
 fi
