@@ -59,21 +59,64 @@ def test_one_qp_per_step_is_still_stabilizing(mmap):
         assert np.linalg.norm(run.states[-1]) < 1e-2
 
 
-def test_qp_order_shifted_first_then_map_order(mmap):
-    ctl = ReferenceController(mmap)
+def test_qp_order_shifted_first_then_candidate_order(mmap):
     x = np.array([0.095, 0.1])
+    cands = ReferenceController(mmap).candidates(x)
+    assert cands == [0, 14, 15, 16]
+    by_map = ReferenceController(mmap, order="map").step(x)
+    assert by_map.n_candidates == 4 and by_map.qp_indices == cands   # tau = 0: map order, no shift
+    ctl = ReferenceController(mmap)                                   # default: cost order
     first = ctl.step(x)
-    cands = ctl.candidates(x)
-    assert first.n_candidates == len(cands) == 4
-    assert first.qp_indices == cands                            # tau = 0: map order, no shift
-    assert first.cost == min(first.qp_costs)
+    assert first.qp_indices == [14, 16, 15, 0]
+    assert first.qp_bounds == sorted(first.qp_bounds)
+    # the bound is the unconstrained minimum: never above the QP's cost
+    assert all(b <= c + 1e-9 * abs(c) for b, c in zip(first.qp_bounds, first.qp_costs))
+    assert first.cost == min(first.qp_costs) and by_map.cost == first.cost
     x1, _ = mmap.problem.system.step(x, first.u)
     second = ctl.step(x1)
     assert second.qp_indices[0] == -1                           # the shifted sequence first
     shifted = first.z[1:] + (0,)
     assert all(mmap.sequences[k].z != shifted for k in second.qp_indices[1:])
     assert second.qps_solved == len(second.qp_indices)
+    assert second.qp_bounds[1:] == sorted(second.qp_bounds[1:])
     assert ReferenceController(mmap, max_qps=2).step(x).qps_solved == 2
+    with pytest.raises(ValueError, match="order"):
+        ReferenceController(mmap, order="random")
+
+
+def test_bound_is_the_unconstrained_minimum(mmap):
+    """J_z(x) equals min_u q_z(u, x) (the stationary point), and lies below the QP's optimum."""
+    from modemap.qp import solve_condensed
+
+    ctl = ReferenceController(mmap)
+    rng = np.random.default_rng(3)
+    for k in range(len(mmap.sequences)):
+        qp = ctl.stored_qps[k]
+        x = rng.uniform(*mmap.problem.sample_box)
+        u_star = -np.linalg.solve(qp.H, qp.F @ x + qp.f)
+        assert abs(ctl.bound(qp.z, x) - qp.cost(u_star, x)) <= 1e-8 * max(1.0, abs(qp.cost(u_star, x)))
+        sol = solve_condensed(qp, x)
+        if sol.solved:
+            assert ctl.bound(qp.z, x) <= sol.cost + 1e-9 * sol.cost
+
+
+def test_duplicate_sequences_are_one_candidate(mmap):
+    """A mode sequence stored with several regions is one candidate, named by its first region."""
+    from modemap.map_file import ModeSequenceMap, StoredSequence
+    from modemap.polytope import Polytope
+
+    s0 = mmap.sequences[0]
+    box = Polytope.from_box(*mmap.problem.sample_box)
+    lo, hi = mmap.problem.sample_box
+    V = np.array([[a, b] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])])
+    dup = ModeSequenceMap(mmap.problem, [s0, StoredSequence(s0.z, box, V), mmap.sequences[1],
+                                         StoredSequence(s0.z, box, V)], mmap.metadata)
+    x = s0.vertices.mean(axis=0)
+    ctl = ReferenceController(dup, order="map")
+    assert ctl.candidates(x)[:2] == [0, 1] and ctl.owner == [0, 0, 2, 0]
+    r = ctl.step(x)
+    assert 0 in r.qp_indices and 1 not in r.qp_indices and 3 not in r.qp_indices
+    assert r.n_candidates == len(set(r.qp_indices))
 
 
 def test_fallbacks_in_order(mmap):

@@ -50,6 +50,7 @@ py::dict ResultDict(const StepResult& r) {
   d["qp_statuses"] = statuses;
   d["qp_costs"] = r.qp_costs;
   d["qp_indices"] = r.qp_indices;
+  d["qp_bounds"] = r.qp_bounds;
   return d;
 }
 
@@ -201,7 +202,9 @@ PYBIND11_MODULE(core, mod) {
       .def(py::init([](const MapPtr& mp, int max_qps, int threads, const std::string& backend,
                        double time_budget, bool prepare_shifts, int shifted_cache_size,
                        py::object safe_input, double osqp_eps, bool osqp_polish,
-                       double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter) {
+                       double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter,
+                       const std::string& candidate_order, bool membership_prefilter,
+                       double worker_spin) {
              ControllerSettings s;
              s.max_qps = max_qps;
              s.threads = threads;
@@ -215,6 +218,9 @@ PYBIND11_MODULE(core, mod) {
              s.qp.feasibility_tol = feasibility_tol;
              s.qp.osqp_eps_infeasible = osqp_eps_infeasible;
              s.qp.osqp_max_iter = osqp_max_iter;
+             s.candidate_order = ParseCandidateOrder(candidate_order);
+             s.membership_prefilter = membership_prefilter;
+             s.worker_spin_s = worker_spin;
              py::gil_scoped_release release;
              return std::make_unique<Controller>(mp, s);
            }),
@@ -227,7 +233,11 @@ PYBIND11_MODULE(core, mod) {
            py::arg("osqp_polish") = QpSettings::kDefaultOsqpPolish,
            py::arg("feasibility_tol") = QpSettings::kDefaultFeasibilityTol,
            py::arg("osqp_eps_infeasible") = QpSettings::kDefaultOsqpEpsInfeasible,
-           py::arg("osqp_max_iter") = QpSettings::kDefaultOsqpMaxIter)
+           py::arg("osqp_max_iter") = QpSettings::kDefaultOsqpMaxIter,
+           py::arg("candidate_order") =
+               CandidateOrderName(ControllerSettings::kDefaultCandidateOrder),
+           py::arg("membership_prefilter") = ControllerSettings::kDefaultMembershipPrefilter,
+           py::arg("worker_spin") = ControllerSettings::kDefaultWorkerSpinS)
       .def(
           "step",
           [](Controller& c, py::array_t<double, py::array::c_style | py::array::forcecast> x,
@@ -246,6 +256,23 @@ PYBIND11_MODULE(core, mod) {
           "One step of Algorithm 1: dict with u, z, cost, n_candidates, qps_solved, fallback, "
           "status, times.")
       .def("reset", &Controller::Reset)
+      .def(
+          "prewarm",
+          [](Controller& c) {
+            py::gil_scoped_release release;
+            c.Prewarm();
+          },
+          "Before an expected state in a paced loop: wake the workers, warm the caches "
+          "(Controller::Prewarm).")
+      .def(
+          "ordered_candidates",
+          [](Controller& c, const Eigen::VectorXd& x) { return c.OrderedCandidates(x); },
+          py::arg("x"),
+          "[(stored index, bound J_z(x))] of a tau = 0 step at x, in the QP order.")
+      .def_property_readonly("candidate_order",
+                             [](const Controller& c) {
+                               return CandidateOrderName(c.settings().candidate_order);
+                             })
       .def("set_force_solver_failure", &Controller::SetForceSolverFailure, py::arg("on"))
       .def(
           "candidates",
@@ -268,6 +295,8 @@ PYBIND11_MODULE(core, mod) {
         d["fallback_safe_default"] = s.fallback_safe_default;
         d["shifted_condensed_online"] = s.shifted_condensed_online;
         d["prepared_qps"] = s.prepared_qps;
+        d["distinct_sequences"] = s.distinct_sequences;
+        d["prewarms"] = s.prewarms;
         d["latency_p50"] = s.latency_p50_s;
         d["latency_p99"] = s.latency_p99_s;
         d["latency_max"] = s.latency_max_s;

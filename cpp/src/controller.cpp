@@ -27,9 +27,9 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 constexpr double kInf = std::numeric_limits<double>::infinity();
-// A worker keeps polling this long after its last task before it sleeps on the condition
-// variable (back-to-back steps then never pay a wake-up).
-constexpr auto kWorkerSpin = std::chrono::microseconds(200);
+// Relative enlargement of a region's vertex box for the membership prefilter (the map format
+// lets the rows be up to 1e-6 off conv(vertices); see ControllerSettings::membership_prefilter).
+constexpr double kBoxMargin = 1e-5;
 
 double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
 
@@ -43,6 +43,22 @@ std::uint64_t HashSequence(const int* z, int n) {
 }
 
 }  // namespace
+
+const char* CandidateOrderName(CandidateOrder order) {
+  switch (order) {
+    case CandidateOrder::kMap:
+      return "map";
+    case CandidateOrder::kCost:
+      return "cost";
+  }
+  return "unknown";
+}
+
+CandidateOrder ParseCandidateOrder(const std::string& name) {
+  if (name == "map") return CandidateOrder::kMap;
+  if (name == "cost") return CandidateOrder::kCost;
+  throw std::invalid_argument("unknown candidate order '" + name + "' (expected 'map' or 'cost')");
+}
 
 const char* FallbackName(Fallback fallback) {
   switch (fallback) {
@@ -69,6 +85,10 @@ void ControllerSettings::Validate(int m) const {
     throw std::invalid_argument("ControllerSettings.membership_tol must be finite and >= 0");
   if (!(terminal_tol >= 0.0) || !std::isfinite(terminal_tol))
     throw std::invalid_argument("ControllerSettings.terminal_tol must be finite and >= 0");
+  if (!(worker_spin_s >= 0.0 && worker_spin_s <= 0.1))
+    throw std::invalid_argument("ControllerSettings.worker_spin_s must be in [0, 0.1] seconds");
+  if (candidate_order != CandidateOrder::kMap && candidate_order != CandidateOrder::kCost)
+    throw std::invalid_argument("ControllerSettings.candidate_order must be kMap or kCost");
   if (shifted_cache_size < 1)
     throw std::invalid_argument("ControllerSettings.shifted_cache_size must be >= 1");
   if (safe_input.size() != 0 && safe_input.size() != m)
@@ -84,22 +104,49 @@ struct Controller::Impl {
   const ControllerSettings& settings;
   int n, m, N;
 
-  // Prepared QPs: one per stored sequence (index k), permanent extras (shifts prepared at load)
-  // and a FIFO cache of shifted sequences condensed online.
-  std::vector<std::unique_ptr<QpWorkspace>> stored;
-  std::vector<std::unique_ptr<QpWorkspace>> extra;
-  std::vector<std::unique_ptr<QpWorkspace>> cache;
-  int cache_next = 0;
-  std::unordered_multimap<std::uint64_t, QpWorkspace*> index;
+  // A prepared QP: the solver workspace and the unconstrained minimum of its cost,
+  // J(x) = x'S x + 2 s'x + r (S = Y - F'H^-1 F, s = y - F'H^-1 f, r = y0 - f'H^-1 f).
+  struct Prepared {
+    std::unique_ptr<QpWorkspace> ws;
+    Eigen::MatrixXd S;
+    Eigen::VectorXd s;
+    double r = 0.0;
+    double Bound(const Eigen::VectorXd& x) const {
+      double v = r + 2.0 * s.dot(x);
+      for (Eigen::Index i = 0; i < x.size(); ++i) v += x[i] * S.row(i).dot(x);
+      return v;
+    }
+    const std::vector<int>& z() const { return ws->qp().z; }
+  };
 
-  // Stacked regions for vectorized membership: rows of all D_z, offsets per region.
+  // Prepared QPs: one per distinct stored sequence (stored_qp[k] is shared by every region k of
+  // that sequence; owner[k] = the first region of it in map order), permanent extras (shifts
+  // prepared at load) and a FIFO cache of shifted sequences condensed online.
+  std::vector<std::unique_ptr<Prepared>> owned;
+  std::vector<Prepared*> stored_qp;
+  std::vector<int> owner;
+  std::vector<std::unique_ptr<Prepared>> cache;
+  int cache_next = 0;
+  std::unordered_multimap<std::uint64_t, Prepared*> index;
+  int n_extra = 0;
+  int distinct = 0;  // distinct stored sequences
+
+  // Regions for membership: rows of all D_z (row-major), offsets per region, vertex boxes.
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> regions_A;
-  Eigen::VectorXd regions_b, regions_v;
+  Eigen::VectorXd regions_b;
   std::vector<int> region_start;
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> box_lo, box_hi;
 
   // Step state.
   StepResult result;
-  std::vector<int> candidates;
+  std::vector<int> candidates;          // distinct candidates (owner indices), then ordered
+  std::vector<int> regions_in;          // scratch of Membership()
+  std::vector<std::uint32_t> seen;      // per region: stamp of the last step that listed it
+  std::uint32_t stamp = 0;
+  std::vector<std::pair<double, int>> order_buf;
+  std::vector<double> cand_bound;       // per region index (valid for this step's candidates)
+  Eigen::VectorXd prewarm_x;
+  std::vector<int> prewarm_regions;
   std::vector<int> shift_buf;
   Eigen::VectorXd x_buf;
   bool have_plan = false;
@@ -110,10 +157,10 @@ struct Controller::Impl {
   bool force_failure = false;
 
   // Tasks of the current step.
-  std::vector<QpWorkspace*> task_ws;
+  std::vector<Prepared*> task_ws;
   std::vector<int> task_index;
   std::vector<QpStatus> task_status;
-  std::vector<double> task_cost, task_time;
+  std::vector<double> task_cost, task_time, task_bound;
   int n_tasks = 0;
   std::atomic<int> published_tasks{0};
   Clock::time_point step_start;
@@ -125,6 +172,7 @@ struct Controller::Impl {
   std::atomic<int> done{0};
   std::atomic<bool> stop{false};
   std::atomic<int> sleepers{0};
+  std::atomic<std::uint32_t> wake{0};  // bumped by Prewarm(): sleeping workers start spinning
   std::mutex mu;
   std::condition_variable cv;
   std::uint32_t generation = 0;
@@ -137,24 +185,35 @@ struct Controller::Impl {
   Impl(const ModeSequenceMap& mp, const ControllerSettings& s)
       : map(mp), settings(s), n(mp.n), m(mp.m), N(mp.horizon) {}
 
-  std::unique_ptr<QpWorkspace> Prepare(const std::vector<int>& z) {
+  std::unique_ptr<Prepared> Prepare(const std::vector<int>& z) {
     auto qp = std::make_shared<CondensedQp>(Condense(map, z));
-    QpSettings qs = settings.qp;
-    return MakeQpWorkspace(settings.backend, std::move(qp), qs);
+    auto p = std::make_unique<Prepared>();
+    // Unconstrained minimum of q_z(., x): H is positive definite (R > 0).
+    Eigen::LLT<Eigen::MatrixXd> llt(qp->H);
+    if (llt.info() != Eigen::Success)
+      throw std::runtime_error("Controller: condensed Hessian of a sequence is not positive definite");
+    Eigen::MatrixXd HiF = llt.solve(qp->F);
+    Eigen::VectorXd Hif = llt.solve(qp->f);
+    p->S = qp->Y - qp->F.transpose() * HiF;
+    p->S = (0.5 * (p->S + p->S.transpose())).eval();
+    p->s = qp->y - qp->F.transpose() * Hif;
+    p->r = qp->y0 - qp->f.dot(Hif);
+    p->ws = MakeQpWorkspace(settings.backend, std::move(qp), settings.qp);
+    return p;
   }
 
-  QpWorkspace* Find(const int* z) const {
+  Prepared* Find(const int* z) const {
     auto range = index.equal_range(HashSequence(z, N));
     for (auto it = range.first; it != range.second; ++it) {
-      if (std::equal(z, z + N, it->second->qp().z.begin())) return it->second;
+      if (std::equal(z, z + N, it->second->z().begin())) return it->second;
     }
     return nullptr;
   }
 
-  void AddIndex(QpWorkspace* ws) { index.emplace(HashSequence(ws->qp().z.data(), N), ws); }
+  void AddIndex(Prepared* p) { index.emplace(HashSequence(p->z().data(), N), p); }
 
-  void RemoveIndex(QpWorkspace* ws) {
-    auto range = index.equal_range(HashSequence(ws->qp().z.data(), N));
+  void RemoveIndex(Prepared* ws) {
+    auto range = index.equal_range(HashSequence(ws->z().data(), N));
     for (auto it = range.first; it != range.second; ++it) {
       if (it->second == ws) {
         index.erase(it);
@@ -164,8 +223,8 @@ struct Controller::Impl {
   }
 
   // The workspace of sequence z, condensing and caching it when unknown (allocates only then).
-  QpWorkspace* Lookup(const int* z) {
-    if (QpWorkspace* ws = Find(z)) return ws;
+  Prepared* Lookup(const int* z) {
+    if (Prepared* ws = Find(z)) return ws;
     ++stats.shifted_condensed_online;
     std::vector<int> zv(z, z + N);
     auto ws = Prepare(zv);
@@ -176,7 +235,7 @@ struct Controller::Impl {
     }
     RemoveIndex(cache[cache_next].get());
     cache[cache_next] = std::move(ws);
-    QpWorkspace* out = cache[cache_next].get();
+    Prepared* out = cache[cache_next].get();
     AddIndex(out);
     cache_next = (cache_next + 1) % settings.shifted_cache_size;
     return out;
@@ -184,21 +243,33 @@ struct Controller::Impl {
 
   void Build() {
     const int nseq = static_cast<int>(map.sequences.size());
-    stored.reserve(nseq);
+    stored_qp.assign(nseq, nullptr);
+    owner.assign(nseq, 0);
+    std::unordered_map<const Prepared*, int> first_region;
     for (int k = 0; k < nseq; ++k) {
-      stored.push_back(Prepare(map.sequences[k].modes));
-      if (!Find(map.sequences[k].modes.data())) AddIndex(stored.back().get());
+      Prepared* p = Find(map.sequences[k].modes.data());
+      if (!p) {
+        owned.push_back(Prepare(map.sequences[k].modes));
+        p = owned.back().get();
+        AddIndex(p);
+        first_region[p] = k;
+      }
+      stored_qp[k] = p;
+      owner[k] = first_region[p];
     }
+    distinct = static_cast<int>(owned.size());
     if (settings.prepare_shifts) {
       std::vector<int> z(N);
-      for (int k = 0; k < nseq; ++k) {
-        z = map.sequences[k].modes;
+      const std::size_t distinct = owned.size();
+      for (std::size_t k = 0; k < distinct; ++k) {
+        z = owned[k]->z();
         for (int step = 0; step < N; ++step) {
           std::rotate(z.begin(), z.begin() + 1, z.end());
           z[N - 1] = 0;
           if (Find(z.data())) continue;
-          extra.push_back(Prepare(z));
-          AddIndex(extra.back().get());
+          owned.push_back(Prepare(z));
+          AddIndex(owned.back().get());
+          ++n_extra;
         }
       }
     }
@@ -212,14 +283,27 @@ struct Controller::Impl {
     region_start.push_back(total_rows);
     regions_A.resize(total_rows, n);
     regions_b.resize(total_rows);
-    regions_v.resize(total_rows);
+    box_lo.resize(nseq, n);
+    box_hi.resize(nseq, n);
     for (int k = 0; k < nseq; ++k) {
-      regions_A.middleRows(region_start[k], map.sequences[k].region.rows()) =
-          map.sequences[k].region.A;
-      regions_b.segment(region_start[k], map.sequences[k].region.rows()) =
-          map.sequences[k].region.b;
+      const StoredSequence& sq = map.sequences[k];
+      regions_A.middleRows(region_start[k], sq.region.rows()) = sq.region.A;
+      regions_b.segment(region_start[k], sq.region.rows()) = sq.region.b;
+      for (int i = 0; i < n; ++i) {
+        double lo = sq.vertices.rows() ? sq.vertices.col(i).minCoeff() : -kInf;
+        double hi = sq.vertices.rows() ? sq.vertices.col(i).maxCoeff() : kInf;
+        double margin = kBoxMargin * (1.0 + (hi - lo) + std::max(std::abs(lo), std::abs(hi)));
+        box_lo(k, i) = lo - margin;
+        box_hi(k, i) = hi + margin;
+      }
     }
     candidates.reserve(nseq);
+    regions_in.reserve(nseq);
+    prewarm_regions.reserve(nseq);
+    seen.assign(nseq, 0);
+    order_buf.reserve(nseq);
+    cand_bound.assign(nseq, 0.0);
+    prewarm_x = Eigen::VectorXd::Zero(n);
     shift_buf.assign(N, 0);
     x_buf = Eigen::VectorXd::Zero(n);
     plan_z.assign(N, 0);
@@ -231,12 +315,14 @@ struct Controller::Impl {
     task_status.assign(cap, QpStatus::kNotSolved);
     task_cost.assign(cap, kInf);
     task_time.assign(cap, 0.0);
+    task_bound.assign(cap, 0.0);
     result.u = Eigen::VectorXd::Zero(m);
     result.sequence.reserve(N);
     result.qp_times_s.reserve(cap);
     result.qp_statuses.reserve(cap);
     result.qp_costs.reserve(cap);
     result.qp_indices.reserve(cap);
+    result.qp_bounds.reserve(cap);
     latencies.assign(ControllerSettings::kLatencyWindow, 0.0);
     for (int t = 1; t < settings.threads; ++t) workers.emplace_back([this] { WorkerLoop(); });
   }
@@ -248,7 +334,53 @@ struct Controller::Impl {
     for (auto& t : workers) t.join();
   }
 
-  int PrepareCount() const { return static_cast<int>(stored.size() + extra.size() + cache.size()); }
+  int PrepareCount() const { return static_cast<int>(owned.size() + cache.size()); }
+
+  // Regions (map order) whose rows hold at x, into `out` (no allocation: reserved).
+  void Membership(const Eigen::VectorXd& x, std::vector<int>* out) const {
+    out->clear();
+    const int nseq = static_cast<int>(map.sequences.size());
+    const double tol = settings.membership_tol;
+    for (int k = 0; k < nseq; ++k) {
+      if (settings.membership_prefilter) {
+        bool in_box = true;
+        for (int i = 0; i < n && in_box; ++i) in_box = x[i] >= box_lo(k, i) && x[i] <= box_hi(k, i);
+        if (!in_box) continue;
+      }
+      bool inside = true;
+      for (int row = region_start[k]; row < region_start[k + 1] && inside; ++row) {
+        const double* a = regions_A.data() + static_cast<std::size_t>(row) * n;
+        double v = 0.0;
+        for (int i = 0; i < n; ++i) v += a[i] * x[i];
+        inside = v <= regions_b[row] + tol;
+      }
+      if (inside) out->push_back(k);
+    }
+  }
+
+  // Distinct candidates at x (owner region of each sequence), ordered by the candidate order,
+  // into `candidates`, with their bounds in cand_bound[owner].
+  void OrderCandidates(const Eigen::VectorXd& x) {
+    Membership(x, &regions_in);
+    if (++stamp == 0) {  // wrapped: clear the stamps
+      std::fill(seen.begin(), seen.end(), 0u);
+      stamp = 1;
+    }
+    candidates.clear();
+    for (int k : regions_in) {
+      const int o = owner[k];
+      if (seen[o] == stamp) continue;
+      seen[o] = stamp;
+      candidates.push_back(o);
+      cand_bound[o] = stored_qp[o]->Bound(x);
+    }
+    if (settings.candidate_order == CandidateOrder::kCost && candidates.size() > 1) {
+      order_buf.clear();
+      for (int o : candidates) order_buf.emplace_back(cand_bound[o], o);
+      std::sort(order_buf.begin(), order_buf.end());  // by bound, ties by map index
+      for (std::size_t i = 0; i < order_buf.size(); ++i) candidates[i] = order_buf[i].second;
+    }
+  }
 
   // Runs task i (claimed by this thread).
   void RunTask(int i) {
@@ -259,7 +391,7 @@ struct Controller::Impl {
       task_time[i] = 0.0;
       return;
     }
-    QpWorkspace* ws = task_ws[i];
+    QpWorkspace* ws = task_ws[i]->ws.get();
     double limit = budget_s > 0.0 ? std::max(1e-6, budget_s - Seconds(t0 - step_start)) : 0.0;
     QpStatus st = force_failure ? QpStatus::kForcedFailure : ws->Solve(x_buf, limit);
     task_status[i] = st;
@@ -284,32 +416,72 @@ struct Controller::Impl {
   }
 
   void WorkerLoop() {
-    std::uint32_t seen = 0;
+    std::uint32_t seen_gen = 0;
+    const auto spin = std::chrono::duration_cast<Clock::duration>(
+        std::chrono::duration<double>(settings.worker_spin_s));
     while (!stop.load(std::memory_order_acquire)) {
       std::uint64_t v = claim.load(std::memory_order_acquire);
       std::uint32_t gen = static_cast<std::uint32_t>(v >> 32);
-      if (gen != seen) {
-        seen = gen;
+      if (gen != seen_gen) {
+        seen_gen = gen;
         Drain(gen);
         continue;
       }
       auto spin_start = Clock::now();
       bool changed = false;
-      while (Clock::now() - spin_start < kWorkerSpin) {
+      std::uint32_t seen_wake = wake.load(std::memory_order_acquire);
+      while (Clock::now() - spin_start < spin) {
         for (int k = 0; k < 64; ++k) MODEMAP_PAUSE();
-        if (static_cast<std::uint32_t>(claim.load(std::memory_order_acquire) >> 32) != seen ||
+        if (static_cast<std::uint32_t>(claim.load(std::memory_order_acquire) >> 32) != seen_gen ||
             stop.load(std::memory_order_acquire)) {
           changed = true;
           break;
+        }
+        // A Prewarm() while spinning restarts the spin.
+        std::uint32_t w = wake.load(std::memory_order_acquire);
+        if (w != seen_wake) {
+          seen_wake = w;
+          spin_start = Clock::now();
         }
       }
       if (changed) continue;
       std::unique_lock<std::mutex> lock(mu);
       sleepers.fetch_add(1);
       cv.wait(lock, [&] {
-        return stop.load() || static_cast<std::uint32_t>(claim.load() >> 32) != seen;
+        return stop.load() || static_cast<std::uint32_t>(claim.load() >> 32) != seen_gen ||
+               wake.load() != seen_wake;
       });
       sleepers.fetch_sub(1);
+    }
+  }
+
+  void Prewarm() {
+    ++stats.prewarms;
+    if (!workers.empty()) {
+      wake.fetch_add(1, std::memory_order_seq_cst);
+      if (sleepers.load() > 0) {
+        { std::lock_guard<std::mutex> lock(mu); }
+        cv.notify_all();
+      }
+    }
+    // The state the plan predicts (nominal model, mode z_0 of the plan); else the last state.
+    prewarm_x = x_buf;
+    Prepared* shifted = nullptr;
+    if (have_plan) {
+      const Mode& md = map.modes[plan_z[0]];
+      prewarm_x.noalias() = md.A * x_buf;
+      prewarm_x.noalias() += md.B * plan_u.head(m);
+      prewarm_x += md.c;
+      if (!prewarm_x.allFinite()) prewarm_x = x_buf;
+      for (int t = 0; t + 1 < N; ++t) shift_buf[t] = plan_z[t + 1];
+      shift_buf[N - 1] = 0;
+      shifted = Find(shift_buf.data());  // never condenses (Find does not allocate)
+    }
+    Membership(prewarm_x, &prewarm_regions);
+    if (shifted && !force_failure) {
+      volatile double sink = shifted->Bound(prewarm_x);
+      (void)sink;
+      shifted->ws->Solve(prewarm_x, 0.0);
     }
   }
 
@@ -382,6 +554,7 @@ struct Controller::Impl {
     r.qp_statuses.clear();
     r.qp_costs.clear();
     r.qp_indices.clear();
+    r.qp_bounds.clear();
     r.cost = kInf;
     r.candidates = 0;
     r.qps_solved = 0;
@@ -406,45 +579,33 @@ struct Controller::Impl {
     }
     for (int i = 0; i < n; ++i) x_buf[i] = x_raw[i];
 
-    // Membership in every stored region at once (one stacked product).
-    candidates.clear();
-    if (regions_A.rows() > 0) {
-      regions_v.noalias() = regions_A * x_buf;
-      const int nseq = static_cast<int>(map.sequences.size());
-      for (int k = 0; k < nseq; ++k) {
-        bool inside = true;
-        for (int row = region_start[k]; row < region_start[k + 1]; ++row) {
-          if (regions_v[row] > regions_b[row] + settings.membership_tol) {
-            inside = false;
-            break;
-          }
-        }
-        if (inside) candidates.push_back(k);
-      }
-    }
+    // Membership (prefiltered by the vertex boxes), distinct sequences, candidate order.
+    OrderCandidates(x_buf);
     r.candidates = static_cast<int>(candidates.size());
     r.uncovered = candidates.empty();
     if (r.uncovered) ++stats.uncovered_states;
     r.membership_time_s = Seconds(Clock::now() - step_start);
 
-    // Task list: the shifted previous sequence first, then the candidates in map order.
+    // Task list: the shifted previous sequence first, then the candidates in their order.
     n_tasks = 0;
     const int limit = settings.max_qps == 0 ? std::numeric_limits<int>::max() : settings.max_qps;
-    QpWorkspace* shifted = nullptr;
+    Prepared* shifted = nullptr;
     if (have_plan) {
       for (int t = 0; t + 1 < N; ++t) shift_buf[t] = plan_z[t + 1];
       shift_buf[N - 1] = 0;
       shifted = Lookup(shift_buf.data());
       task_ws[n_tasks] = shifted;
       task_index[n_tasks] = -1;
+      task_bound[n_tasks] = shifted->Bound(x_buf);
       ++n_tasks;
     }
     for (int k : candidates) {
       if (n_tasks >= limit) break;
-      QpWorkspace* ws = stored[k].get();
-      if (shifted && ws->qp().z == shifted->qp().z) continue;
-      task_ws[n_tasks] = ws;
+      Prepared* p = stored_qp[k];
+      if (p == shifted) continue;
+      task_ws[n_tasks] = p;
       task_index[n_tasks] = k;
+      task_bound[n_tasks] = cand_bound[k];
       ++n_tasks;
     }
     n_tasks = std::min(n_tasks, limit);
@@ -459,6 +620,7 @@ struct Controller::Impl {
       r.qp_statuses.push_back(task_status[i]);
       r.qp_costs.push_back(task_cost[i]);
       r.qp_indices.push_back(task_index[i]);
+      r.qp_bounds.push_back(task_bound[i]);
       if (task_status[i] == QpStatus::kSolved) {
         ++r.qps_feasible;
         if (best < 0 || task_cost[i] < task_cost[best]) best = i;
@@ -469,7 +631,7 @@ struct Controller::Impl {
     }
     stats.qps_solved += r.qps_solved;
     if (best >= 0) {
-      QpWorkspace* ws = task_ws[best];
+      QpWorkspace* ws = task_ws[best]->ws.get();
       r.u = ws->u().head(m);
       r.cost = task_cost[best];
       r.status = QpStatus::kSolved;
@@ -524,11 +686,24 @@ const StepResult& Controller::Step(const double* x, int size, std::int64_t utime
 
 void Controller::Reset() { impl_->Reset(); }
 
+void Controller::Prewarm() { impl_->Prewarm(); }
+
+std::vector<std::pair<int, double>> Controller::OrderedCandidates(
+    const Eigen::Ref<const Eigen::VectorXd>& x) {
+  std::vector<std::pair<int, double>> out;
+  if (x.size() != map_->n || !x.allFinite()) return out;
+  Eigen::VectorXd xv = x;
+  impl_->OrderCandidates(xv);
+  for (int k : impl_->candidates) out.emplace_back(k, impl_->cand_bound[k]);
+  return out;
+}
+
 void Controller::SetForceSolverFailure(bool on) { impl_->force_failure = on; }
 
 ControllerStatistics Controller::Statistics() const {
   ControllerStatistics s = impl_->stats;
   s.prepared_qps = impl_->PrepareCount();
+  s.distinct_sequences = impl_->distinct;
   const int count = impl_->latency_count;
   if (count > 0) {
     std::vector<double> v(impl_->latencies.begin(), impl_->latencies.begin() + count);

@@ -24,7 +24,6 @@ class DaqpWorkspace final : public QpWorkspace {
       : QpWorkspace(QpBackend::kDaqp, std::move(qp), s) {
     const int nu = static_cast<int>(qp_->H.rows()), rows = static_cast<int>(qp_->G.rows());
     H2_ = 2.0 * qp_->H;  // symmetric: row/column major alike
-    A_rm_ = qp_->G;      // row-major copy
     f_.assign(nu, 0.0);
     bu_.assign(rows, 0.0);
     bl_.assign(rows, -DAQP_INF);
@@ -36,7 +35,7 @@ class DaqpWorkspace final : public QpWorkspace {
     problem_.ms = 0;
     problem_.H = H2_.data();
     problem_.f = f_.data();
-    problem_.A = A_rm_.data();
+    problem_.A = const_cast<c_float*>(qp_->G.data());  // row-major, read only
     problem_.bupper = bu_.data();
     problem_.blower = bl_.data();
     problem_.sense = sense_.data();
@@ -108,7 +107,6 @@ class DaqpWorkspace final : public QpWorkspace {
 
  private:
   Eigen::MatrixXd H2_;
-  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> A_rm_;
   std::vector<c_float> f_, bu_, bl_, x_, lam_;
   std::vector<int> sense_;
   DAQPProblem problem_{};

@@ -24,7 +24,8 @@ struct Csc {
   std::vector<c_float> x;
   std::vector<c_int> i, p;
   csc mat{};
-  void Build(const Eigen::MatrixXd& M, bool upper) {
+  template <typename Matrix>
+  void Build(const Matrix& M, bool upper) {
     p.assign(1, 0);
     for (Eigen::Index c = 0; c < M.cols(); ++c) {
       Eigen::Index rmax = upper ? c + 1 : M.rows();
@@ -102,6 +103,9 @@ class OsqpWorkspace final : public QpWorkspace {
       work_ = nullptr;
       throw std::runtime_error("OSQP setup failed (error " + std::to_string(flag) + ")");
     }
+    // osqp_setup copied P and A (copy_csc_mat): our CSC buffers are no longer needed.
+    P_ = Csc();
+    A_ = Csc();
   }
 
   ~OsqpWorkspace() override {

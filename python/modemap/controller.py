@@ -5,11 +5,15 @@ the logic is spelled out step by step and mirrors it field for field.
 
 One step at state x:
   1. A state of the wrong size or with NaN/Inf is refused (``state_refused``); a fallback runs.
-  2. Candidates: the stored sequences whose region contains x (A x <= b + MEMBERSHIP_TOL), in map
-     order. None: ``uncovered`` (reliability.md item 6).
+  2. Candidates: the stored sequences whose region contains x (A x <= b + MEMBERSHIP_TOL); a
+     sequence stored with several regions counts once, named by its first region in map order.
+     None: ``uncovered`` (reliability.md item 6). They are ordered by ``order``:
+     "cost" (default): by the unconstrained minimum of the candidate's condensed QP,
+       J_z(x) = x'S_z x + 2 s_z'x + r_z, S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f
+       (a lower bound of the QP's cost; ties by map index); "map": map order.
   3. QPs, in this order, at most ``max_qps`` of them (None = all): the shifted previous sequence
      (z_1, ..., z_{N-1}, mode 1) when there is a previous plan (Theorem 1: feasible on the nominal
-     system), then the candidates in map order, skipping a candidate equal to the shifted sequence.
+     system), then the ordered candidates, skipping a candidate equal to the shifted sequence.
   4. The cheapest solved QP wins, ties going to the earlier one; its u_0 is applied and its
      (z, u) becomes the plan.
   5. No QP solved: the fallbacks of reliability.md item 5, in order: "shifted_plan" (the next
@@ -30,6 +34,28 @@ from .qp import solve_condensed
 MEMBERSHIP_TOL = 1e-9
 TERMINAL_TOL = 1e-9
 FALLBACKS = (None, "shifted_plan", "lqr", "safe_default")
+CANDIDATE_ORDERS = ("cost", "map")
+
+
+@dataclass(frozen=True)
+class UnconstrainedBound:
+    """J_z(x) = x'S x + 2 s'x + r: the minimum over all u of the condensed cost q_z(u, x), hence a
+    lower bound of the QP's optimal cost (what the "cost" candidate order sorts by)."""
+
+    S: np.ndarray
+    s: np.ndarray
+    r: float
+
+    @classmethod
+    def of(cls, qp) -> "UnconstrainedBound":
+        L = np.linalg.cholesky(qp.H)
+        HiF = np.linalg.solve(L.T, np.linalg.solve(L, qp.F))
+        Hif = np.linalg.solve(L.T, np.linalg.solve(L, qp.f))
+        S = qp.Y - qp.F.T @ HiF
+        return cls(0.5 * (S + S.T), qp.y - qp.F.T @ Hif, float(qp.y0 - qp.f @ Hif))
+
+    def __call__(self, x) -> float:
+        return float(self.r + 2.0 * self.s @ x + x @ self.S @ x)
 
 
 @dataclass
@@ -49,6 +75,7 @@ class ControlStep:
     state_refused: bool = False     # x had the wrong size or NaN/Inf
     qp_indices: list = field(default_factory=list)  # per QP attempted: stored index, -1 = shifted
     qp_costs: list = field(default_factory=list)    # per QP attempted: cost, inf unless solved
+    qp_bounds: list = field(default_factory=list)   # per QP attempted: its bound J_z(x)
 
     def to_json(self) -> dict:
         return {"u": self.u.tolist(), "mode_sequence": None if self.z is None else
@@ -62,17 +89,23 @@ class ControlStep:
 class ReferenceController:
     """Algorithm 1 on a ModeSequenceMap (see the module docstring for the exact rules)."""
 
-    def __init__(self, mmap, max_qps: Optional[int] = None, safe_input=None):
+    def __init__(self, mmap, max_qps: Optional[int] = None, safe_input=None, order: str = "cost"):
         if max_qps is not None and int(max_qps) < 1:
             raise ValueError(f"max_qps must be >= 1 (or None for all), got {max_qps}")
+        if order not in CANDIDATE_ORDERS:
+            raise ValueError(f"order must be one of {CANDIDATE_ORDERS}, got {order!r}")
+        self.order = order
         self.map = mmap
         self.problem = mmap.problem
         self.n, self.m, self.N = self.problem.n, self.problem.m, self.problem.N
         self.max_qps = None if max_qps is None else int(max_qps)
         self.safe_input = (np.zeros(self.m) if safe_input is None
                            else np.asarray(safe_input, dtype=float).reshape(self.m))
-        self._qps = {}
+        self._qps, self._bounds = {}, {}
         self.stored_qps = [self._qp(s.z) for s in mmap.sequences]
+        first = {}
+        #: owner[k]: the first stored index (map order) of sequence k's mode sequence
+        self.owner = [first.setdefault(tuple(s.z), k) for k, s in enumerate(mmap.sequences)]
         self._regions = PolytopeStack([s.region for s in mmap.sequences], self.n)
         self.reset()
 
@@ -80,7 +113,13 @@ class ReferenceController:
         z = tuple(int(i) for i in z)
         if z not in self._qps:
             self._qps[z] = condense(self.problem, z)
+            self._bounds[z] = UnconstrainedBound.of(self._qps[z])
         return self._qps[z]
+
+    def bound(self, z, x) -> float:
+        """J_z(x), the unconstrained minimum of sequence z's condensed QP at x."""
+        self._qp(z)
+        return self._bounds[tuple(int(i) for i in z)](np.asarray(x, dtype=float))
 
     def reset(self):
         """Forget the previous plan: the next step is a tau = 0 step."""
@@ -92,31 +131,45 @@ class ReferenceController:
         """Stored indices whose region contains x, in map order."""
         return self._regions.containing(x, MEMBERSHIP_TOL)
 
+    def ordered_candidates(self, x) -> list:
+        """[(stored index, J_z(x))] of the distinct candidates at x in the QP order."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        out, seen = [], set()
+        for k in self.candidates(x):
+            o = self.owner[k]
+            if o not in seen:
+                seen.add(o)
+                out.append((o, self.bound(self.map.sequences[o].z, x)))
+        if self.order == "cost":
+            out.sort(key=lambda kb: (kb[1], kb[0]))
+        return out
+
     def step(self, x) -> ControlStep:
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.size != self.n or not np.all(np.isfinite(x)):
             r = ControlStep(self.safe_input.copy(), None, np.inf, 0, 0, state_refused=True)
             return self._fallback(r, None)
-        cands = self.candidates(x)
+        cands = self.ordered_candidates(x)
         r = ControlStep(self.safe_input.copy(), None, np.inf, len(cands), 0, uncovered=not cands)
-        tasks = []                                          # (stored index or -1, qp)
+        tasks = []                                          # (stored index or -1, qp, bound)
         shifted = None
         if self.plan_z is not None:
             shifted = self.plan_z[1:] + (0,)
-            tasks.append((-1, self._qp(shifted)))
+            tasks.append((-1, self._qp(shifted), self.bound(shifted, x)))
         limit = self.max_qps if self.max_qps is not None else len(cands) + 1
-        for k in cands:
+        for k, bnd in cands:
             if len(tasks) >= limit:
                 break
-            if shifted is not None and self.map.sequences[k].z == shifted:
+            if shifted is not None and tuple(self.map.sequences[k].z) == shifted:
                 continue
-            tasks.append((k, self.stored_qps[k]))
+            tasks.append((k, self.stored_qps[k], bnd))
         tasks = tasks[:limit]
         best = None
-        for k, qp in tasks:
+        for k, qp, bnd in tasks:
             sol = solve_condensed(qp, x)
             r.qps_solved += 1
             r.qp_indices.append(k)
+            r.qp_bounds.append(bnd)
             r.qp_costs.append(sol.cost if sol.solved else np.inf)
             if sol.solved:
                 r.qps_feasible += 1

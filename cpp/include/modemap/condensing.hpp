@@ -14,6 +14,9 @@ namespace modemap {
 ///   subject to G u <= w + E x,
 /// rows of (G, w, E): the domain rows of D_{z_0}, ..., D_{z_{N-1}} in stored order, then X_g.
 struct CondensedQp {
+  /// Row-major, so that the DAQP backend uses G in place (no copy per workspace).
+  using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
   std::vector<int> z;
   Eigen::MatrixXd H;  // Nm x Nm, symmetric positive definite
   Eigen::MatrixXd F;  // Nm x n
@@ -21,7 +24,7 @@ struct CondensedQp {
   Eigen::MatrixXd Y;  // n x n
   Eigen::VectorXd y;  // n
   double y0 = 0.0;
-  Eigen::MatrixXd G;  // rows x Nm
+  RowMatrix G;        // rows x Nm
   Eigen::VectorXd w;  // rows
   Eigen::MatrixXd E;  // rows x n
 

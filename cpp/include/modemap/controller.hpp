@@ -1,22 +1,31 @@
 // Algorithm 1 of the paper: the real-time controller on a mode-sequence map.
 //
 // Per step at state x: (1) refuse a state of the wrong size or with NaN/Inf; (2) find the stored
-// polytopes that contain x (membership: one product with the stacked region matrices; no
-// bounding-box precheck, see StepResult::membership_time_s); (3) solve, on a persistent worker
+// polytopes that contain x (membership: a bounding-box prefilter from the stored vertices, then
+// the rows A x <= b + membership_tol of the regions whose box contains x); several polytopes of one
+// mode sequence count once (the first in map order names it); (3) solve, on a persistent worker
 // pool, first the QP of the shifted previous sequence (z_1, ..., z_{N-1}, mode 1) if there is
-// one, then the QPs of the candidates in map order (a candidate equal to the shifted sequence is
-// not solved twice), stopping after `max_qps` QPs or when the time budget runs out; (4) apply
-// u_0 of the cheapest solved QP, ties going to the earlier one in that order. If no QP was
-// solved, the fallbacks of shared/docs/reliability.md item 5 run in order: the shifted previous
-// plan (its next input), the terminal LQR law u = K x if x is in X_g, the safe default input.
+// one, then the QPs of the candidates in the candidate order (a candidate equal to the shifted
+// sequence is not solved twice), stopping after `max_qps` QPs or when the time budget runs out;
+// (4) apply u_0 of the cheapest solved QP, ties going to the earlier one in that order. If no QP
+// was solved, the fallbacks of reliability.md item 5 run in order: the shifted previous plan (its
+// next input), the terminal LQR law u = K x if x is in X_g, the safe default input.
+//
+// Candidate order (CandidateOrder): kCost (default) sorts the candidates by the unconstrained
+// minimum of their condensed QP, J_z(x) = x'S_z x + 2 s_z'x + r_z with S_z = Y - F'H^-1 F,
+// s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f (a lower bound of the QP's cost, O(n^2) per candidate,
+// precomputed at load), ties by map index; kMap keeps map order. python/modemap/controller.py
+// implements the same rule.
 //
 // Determinism: when only max_qps limits the work (time_budget_s = 0), the result depends only on
-// the input sequence, whatever the thread count.
+// the input sequence (Step and Prewarm calls), whatever the thread count.
 #pragma once
 
 #include <Eigen/Dense>
 #include <cstdint>
 #include <memory>
+#include <string>
+#include <utility>
 #include <vector>
 
 #include "modemap/map_file.hpp"
@@ -29,6 +38,13 @@ enum class Fallback { kNone = 0, kShiftedPlan, kLqr, kSafeDefault };
 /// nullptr-free names: "none", "shifted_plan", "lqr", "safe_default".
 const char* FallbackName(Fallback fallback);
 
+/// Order in which the candidates' QPs are solved (after the shifted previous sequence).
+enum class CandidateOrder { kMap = 0, kCost = 1 };
+/// "map" / "cost".
+const char* CandidateOrderName(CandidateOrder order);
+/// Inverse of CandidateOrderName. @throws std::invalid_argument for any other name.
+CandidateOrder ParseCandidateOrder(const std::string& name);
+
 /// Controller settings; defaults are named constants; validated by the Controller constructor.
 struct ControllerSettings {
   static constexpr int kAllQps = 0;
@@ -40,6 +56,9 @@ struct ControllerSettings {
   static constexpr int kDefaultShiftedCacheSize = 256;
   static constexpr bool kDefaultPrepareShifts = true;
   static constexpr int kLatencyWindow = 4096;
+  static constexpr CandidateOrder kDefaultCandidateOrder = CandidateOrder::kCost;
+  static constexpr bool kDefaultMembershipPrefilter = true;
+  static constexpr double kDefaultWorkerSpinS = 500e-6;
 
   /// QPs per step, the shifted sequence included; kAllQps = every candidate.
   int max_qps = kDefaultMaxQps;
@@ -58,6 +77,14 @@ struct ControllerSettings {
   /// Prepare at load the QPs of every shift^k(z), k = 1..N, of every stored z, so that steady
   /// operation never condenses online (and never allocates).
   bool prepare_shifts = kDefaultPrepareShifts;
+  /// Order of the candidates' QPs (see the file comment).
+  CandidateOrder candidate_order = kDefaultCandidateOrder;
+  /// Test a region's rows only when x is in its bounding box (the box of its stored vertices,
+  /// enlarged by 1e-5 relative: a region is conv(vertices), map-format.md). Same candidates.
+  bool membership_prefilter = kDefaultMembershipPrefilter;
+  /// A worker keeps polling for work this long after its last task or a Prewarm() before it
+  /// sleeps on a condition variable. [0, 0.1].
+  double worker_spin_s = kDefaultWorkerSpinS;
   /// Safe default input (size m); empty = zero.
   Eigen::VectorXd safe_input;
   QpSettings qp;
@@ -73,7 +100,7 @@ struct StepResult {
   Eigen::VectorXd u;          // applied input u_0 (size m); always finite
   std::vector<int> sequence;  // mode sequence of the applied plan (empty after lqr/default)
   double cost = 0.0;          // q_z(u, x) of the applied QP; +inf after a fallback
-  int candidates = 0;         // stored regions that contain x
+  int candidates = 0;         // distinct mode sequences whose stored regions contain x
   int qps_solved = 0;         // QPs attempted in this step
   int qps_feasible = 0;       // of those, status kSolved
   /// Index of the applied stored sequence in the map; -1 = the shifted previous sequence or a
@@ -92,6 +119,7 @@ struct StepResult {
   std::vector<QpStatus> qp_statuses;  // per QP attempted
   std::vector<double> qp_costs;       // per QP attempted (+inf unless solved)
   std::vector<int> qp_indices;        // per QP: stored index, -1 for the shifted sequence
+  std::vector<double> qp_bounds;      // per QP: its unconstrained minimum J_z(x) (<= its cost)
 };
 
 /// Counters since construction or Reset().
@@ -106,6 +134,8 @@ struct ControllerStatistics {
   std::int64_t fallback_safe_default = 0;
   std::int64_t shifted_condensed_online = 0;  // cache misses (allocating steps)
   int prepared_qps = 0;                       // workspaces set up (stored + shifts + cache)
+  int distinct_sequences = 0;                 // distinct mode sequences among the stored ones
+  std::int64_t prewarms = 0;                  // Prewarm() calls
   // Latency of the last min(steps, kLatencyWindow) steps, seconds.
   double latency_p50_s = 0.0;
   double latency_p99_s = 0.0;
@@ -132,6 +162,13 @@ class Controller {
   /// Same, for a raw array of `size` doubles (size != n is refused like a bad state).
   const StepResult& Step(const double* x, int size, std::int64_t utime = 0);
 
+  /// For a paced loop: call shortly before the next state is expected (less than worker_spin_s
+  /// ahead, e.g. 200-300 us). Wakes the workers (they spin until the step), and brings the data of
+  /// the coming step into cache: membership at the state the plan predicts and a solve of the
+  /// shifted sequence's QP there (its warm start then fits the coming step). Changes no plan and
+  /// no statistics but `prewarms`; allocation-free; never throws.
+  void Prewarm();
+
   /// Forgets the previous plan (the next step is a tau = 0 step) and the statistics.
   void Reset();
 
@@ -141,8 +178,12 @@ class Controller {
   /// Testing hook: make every QP solve fail (kForcedFailure) from now on, or stop doing so.
   void SetForceSolverFailure(bool on);
 
-  /// Indices of the stored regions containing x (the map Z_f(x)), in map order. Allocates.
+  /// Indices of the stored regions containing x (the map Z_f(x)), in map order, by the plain
+  /// row test of every region (no prefilter, no deduplication). Allocates.
   std::vector<int> Candidates(const Eigen::Ref<const Eigen::VectorXd>& x) const;
+  /// The QP order of a tau = 0 step at x: distinct candidates (first region of each sequence),
+  /// ordered by settings().candidate_order, with their bounds J_z(x). Allocates.
+  std::vector<std::pair<int, double>> OrderedCandidates(const Eigen::Ref<const Eigen::VectorXd>& x);
 
  private:
   struct Impl;
