@@ -116,6 +116,8 @@ def test_duplicate_sequences_are_one_candidate(mmap):
     assert ctl.candidates(x)[:2] == [0, 1] and ctl.owner == [0, 0, 2, 0]
     r = ctl.step(x)
     assert 0 in r.qp_indices and 1 not in r.qp_indices and 3 not in r.qp_indices
+    y = np.array([0.0, -0.9])                    # only the box copies of s0 contain y
+    assert ctl.candidates(y)[:2] == [1, 3] and ctl.ordered_candidates(y)[0][0] == 1
     assert r.n_candidates == len(set(r.qp_indices))
 
 

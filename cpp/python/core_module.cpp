@@ -297,6 +297,7 @@ PYBIND11_MODULE(core, mod) {
         d["prepared_qps"] = s.prepared_qps;
         d["distinct_sequences"] = s.distinct_sequences;
         d["prewarms"] = s.prewarms;
+        d["unboxed_regions"] = s.unboxed_regions;
         d["latency_p50"] = s.latency_p50_s;
         d["latency_p99"] = s.latency_p99_s;
         d["latency_max"] = s.latency_max_s;

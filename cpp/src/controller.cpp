@@ -42,6 +42,33 @@ std::uint64_t HashSequence(const int* z, int n) {
   return h;
 }
 
+// True when {x | A x <= b + tol, sign * x_j >= sign * bound} is empty, i.e. the region relaxed
+// by tol lies on the box's side of x_j = bound: the QP min |x|^2 over that set is proved
+// infeasible by DAQP (a false "feasible" only costs the prefilter of this region).
+bool BoxSideHolds(const Polytope& region, double tol, int j, double bound, double sign) {
+  const int n = region.dim(), rows = region.rows();
+  auto qp = std::make_shared<CondensedQp>();
+  qp->H = Eigen::MatrixXd::Identity(n, n);
+  qp->F = Eigen::MatrixXd::Zero(n, n);
+  qp->f = Eigen::VectorXd::Zero(n);
+  qp->Y = Eigen::MatrixXd::Zero(n, n);
+  qp->y = Eigen::VectorXd::Zero(n);
+  qp->G.resize(rows + 1, n);
+  qp->G.topRows(rows) = region.A;
+  qp->G.row(rows).setZero();
+  qp->G(rows, j) = -sign;
+  qp->w.resize(rows + 1);
+  qp->w.head(rows) = region.b.array() + tol;
+  qp->w[rows] = -sign * bound;
+  qp->E = Eigen::MatrixXd::Zero(rows + 1, n);
+  try {
+    auto ws = MakeQpWorkspace(QpBackend::kDaqp, qp);
+    return ws->Solve(Eigen::VectorXd::Zero(n)) == QpStatus::kInfeasible;
+  } catch (const std::exception&) {
+    return false;
+  }
+}
+
 }  // namespace
 
 const char* CandidateOrderName(CandidateOrder order) {
@@ -130,6 +157,7 @@ struct Controller::Impl {
   std::unordered_multimap<std::uint64_t, Prepared*> index;
   int n_extra = 0;
   int distinct = 0;  // distinct stored sequences
+  int unboxed = 0;   // regions whose vertex box was not proved to contain them (no prefilter)
 
   // Regions for membership: rows of all D_z (row-major), offsets per region, vertex boxes.
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> regions_A;
@@ -296,6 +324,18 @@ struct Controller::Impl {
         box_lo(k, i) = lo - margin;
         box_hi(k, i) = hi + margin;
       }
+      // The map format says a region is conv(vertices); trust the box only where it is proved
+      // to contain the relaxed region (else this region is always tested row by row).
+      bool holds = settings.membership_prefilter;
+      for (int i = 0; i < n && holds; ++i) {
+        holds = BoxSideHolds(sq.region, settings.membership_tol, i, box_hi(k, i), 1.0) &&
+                BoxSideHolds(sq.region, settings.membership_tol, i, box_lo(k, i), -1.0);
+      }
+      if (!holds) {
+        box_lo.row(k).setConstant(-kInf);
+        box_hi.row(k).setConstant(kInf);
+        ++unboxed;
+      }
     }
     candidates.reserve(nseq);
     regions_in.reserve(nseq);
@@ -358,8 +398,8 @@ struct Controller::Impl {
     }
   }
 
-  // Distinct candidates at x (owner region of each sequence), ordered by the candidate order,
-  // into `candidates`, with their bounds in cand_bound[owner].
+  // Distinct candidates at x (the first region of each sequence that contains x), ordered by
+  // the candidate order, into `candidates`, with their bounds in cand_bound[region].
   void OrderCandidates(const Eigen::VectorXd& x) {
     Membership(x, &regions_in);
     if (++stamp == 0) {  // wrapped: clear the stamps
@@ -369,10 +409,10 @@ struct Controller::Impl {
     candidates.clear();
     for (int k : regions_in) {
       const int o = owner[k];
-      if (seen[o] == stamp) continue;
+      if (seen[o] == stamp) continue;  // an earlier region of this sequence contains x
       seen[o] = stamp;
-      candidates.push_back(o);
-      cand_bound[o] = stored_qp[o]->Bound(x);
+      candidates.push_back(k);
+      cand_bound[k] = stored_qp[k]->Bound(x);
     }
     if (settings.candidate_order == CandidateOrder::kCost && candidates.size() > 1) {
       order_buf.clear();
@@ -704,6 +744,7 @@ ControllerStatistics Controller::Statistics() const {
   ControllerStatistics s = impl_->stats;
   s.prepared_qps = impl_->PrepareCount();
   s.distinct_sequences = impl_->distinct;
+  s.unboxed_regions = impl_->unboxed;
   const int count = impl_->latency_count;
   if (count > 0) {
     std::vector<double> v(impl_->latencies.begin(), impl_->latencies.begin() + count);

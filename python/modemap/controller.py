@@ -6,7 +6,8 @@ the logic is spelled out step by step and mirrors it field for field.
 One step at state x:
   1. A state of the wrong size or with NaN/Inf is refused (``state_refused``); a fallback runs.
   2. Candidates: the stored sequences whose region contains x (A x <= b + MEMBERSHIP_TOL); a
-     sequence stored with several regions counts once, named by its first region in map order.
+     sequence stored with several regions counts once, named by the first of them (map order)
+     that contains x.
      None: ``uncovered`` (reliability.md item 6). They are ordered by ``order``:
      "cost" (default): by the unconstrained minimum of the candidate's condensed QP,
        J_z(x) = x'S_z x + 2 s_z'x + r_z, S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f
@@ -136,10 +137,9 @@ class ReferenceController:
         x = np.asarray(x, dtype=float).reshape(-1)
         out, seen = [], set()
         for k in self.candidates(x):
-            o = self.owner[k]
-            if o not in seen:
-                seen.add(o)
-                out.append((o, self.bound(self.map.sequences[o].z, x)))
+            if self.owner[k] not in seen:       # the first region of its sequence containing x
+                seen.add(self.owner[k])
+                out.append((k, self.bound(self.map.sequences[k].z, x)))
         if self.order == "cost":
             out.sort(key=lambda kb: (kb[1], kb[0]))
         return out

@@ -112,8 +112,7 @@ TEST(ControllerTest, DeterministicAcrossThreadCounts) {
 
 // Many QPs per step: a map holding all 2^N sequences, each with the whole box as region (exact
 // hybrid MPC by enumeration); 1 and 2 threads must agree exactly and equal the cheapest QP.
-TEST(ControllerTest, PoolSolvesManyQpsDeterministically) {
-  MODEMAP_REQUIRE_MAP(path);
+std::shared_ptr<const ModeSequenceMap> AllSequencesMap(const std::string& path) {
   ModeSequenceMap all = LoadMap(path);
   const StoredSequence box_template = all.sequences.front();
   all.sequences.clear();
@@ -127,12 +126,20 @@ TEST(ControllerTest, PoolSolvesManyQpsDeterministically) {
     s.vertices = box_template.vertices;
     all.sequences.push_back(std::move(s));
   }
-  auto map = std::make_shared<const ModeSequenceMap>(std::move(all));
+  return std::make_shared<const ModeSequenceMap>(std::move(all));
+}
+
+TEST(ControllerTest, PoolSolvesManyQpsDeterministically) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto map = AllSequencesMap(path);
+  const int N = map->horizon;
   ControllerSettings s1;
   s1.prepare_shifts = false;
   ControllerSettings s2 = s1;
   s2.threads = 2;
   Controller c1(map, s1), c2(map, s2);
+  // The regions (boxes) are not the hulls of the vertices copied in: no prefilter for them.
+  EXPECT_EQ(c1.Statistics().unboxed_regions, 1 << N);
   for (const auto& x : Fig6States()) {
     c1.Reset();
     c2.Reset();
@@ -195,6 +202,7 @@ TEST(ControllerTest, PreparedStepsDoNotAllocate) {
       for (int t = 0; t < 30; ++t) {
         g_allocations = 0;
         g_counting = true;
+        if (t % 2 == 1) c.Prewarm();  // a paced loop's pre-warming allocates nothing either
         const StepResult& r = c.Step(x);
         g_counting = false;
         EXPECT_EQ(g_allocations.load(), 0)
@@ -207,6 +215,7 @@ TEST(ControllerTest, PreparedStepsDoNotAllocate) {
       }
     }
     EXPECT_EQ(c.Statistics().shifted_condensed_online, 0);
+    EXPECT_GT(c.Statistics().prewarms, 5);  // since the last Reset()
     EXPECT_GT(steps, 100);
   }
 }
@@ -331,6 +340,177 @@ TEST(ControllerTest, TimeBudgetStopsTheQps) {
   EXPECT_NE(r.fallback, Fallback::kNone);
 }
 
+// The prefilter (vertex boxes) finds exactly the regions of the plain row test, at random states
+// of the sample box, at every vertex and just outside them.
+TEST(ControllerTest, PrefilterGivesTheSameCandidates) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto map = Map();
+  ControllerSettings with, without;
+  with.candidate_order = without.candidate_order = CandidateOrder::kMap;
+  without.membership_prefilter = false;
+  Controller a(map, with), b(map, without);
+  EXPECT_EQ(a.Statistics().unboxed_regions, 0);  // every vertex box proved
+  EXPECT_EQ(b.Statistics().unboxed_regions, static_cast<int>(map->sequences.size()));
+  std::vector<Eigen::VectorXd> states;
+  std::srand(7);
+  Eigen::VectorXd lo = map->sequences[0].vertices.colwise().minCoeff().transpose();
+  Eigen::VectorXd hi = map->sequences[0].vertices.colwise().maxCoeff().transpose();
+  for (const auto& sq : map->sequences) {
+    lo = lo.cwiseMin(sq.vertices.colwise().minCoeff().transpose());
+    hi = hi.cwiseMax(sq.vertices.colwise().maxCoeff().transpose());
+    for (Eigen::Index v = 0; v < sq.vertices.rows(); ++v) {
+      Eigen::VectorXd x = sq.vertices.row(v).transpose();
+      states.push_back(x);
+      states.push_back(x + 1e-7 * (x - sq.vertices.colwise().mean().transpose()));
+    }
+  }
+  for (int i = 0; i < 3000; ++i) {
+    Eigen::VectorXd r = (Eigen::VectorXd::Random(map->n).array() + 1.0) / 2.0;
+    states.push_back(lo.array() + r.array() * (hi - lo).array() * 1.1 - 0.05 * (hi - lo).array());
+  }
+  int nonempty = 0;
+  for (const auto& x : states) {
+    a.Reset();
+    b.Reset();
+    const StepResult& ra = a.Step(x);
+    std::vector<int> ia = ra.qp_indices;
+    int ca = ra.candidates;
+    const StepResult& rb = b.Step(x);
+    ASSERT_EQ(ca, rb.candidates);
+    ASSERT_EQ(ia, rb.qp_indices);
+    // and the plain Polytope::Contains of every region, deduplicated by sequence
+    std::vector<int> plain;  // first region of each sequence that contains x
+    for (int k : a.Candidates(x)) {
+      bool dup = false;
+      for (int j : plain) dup = dup || map->sequences[j].modes == map->sequences[k].modes;
+      if (!dup) plain.push_back(k);
+    }
+    ASSERT_EQ(ia, plain);
+    nonempty += ca > 0;
+  }
+  EXPECT_GT(nonempty, 500);
+}
+
+// Cost order: a tau = 0 step solves the candidates by increasing bound J_z(x), each below its
+// cost; the cheapest QP is chosen whatever the order; map order keeps map order.
+TEST(ControllerTest, CostOrderSortsByTheUnconstrainedBound) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto map = Map();
+  ControllerSettings cost_s, map_s;
+  map_s.candidate_order = CandidateOrder::kMap;
+  Controller by_cost(map, cost_s), by_map(map, map_s);
+  EXPECT_EQ(by_cost.settings().candidate_order, CandidateOrder::kCost);
+  int reordered = 0, checked = 0;
+  std::vector<Eigen::VectorXd> states;
+  for (const auto& sq : map->sequences) {
+    states.push_back(sq.vertices.colwise().mean().transpose());
+    for (Eigen::Index v = 0; v < sq.vertices.rows(); ++v)
+      states.push_back(0.5 * (states.back() + sq.vertices.row(v).transpose()));
+  }
+  for (const auto& x : states) {
+    by_cost.Reset();
+    by_map.Reset();
+    const StepResult& rc = by_cost.Step(x);
+    std::vector<int> ic = rc.qp_indices;
+    std::vector<double> bc = rc.qp_bounds, cc = rc.qp_costs;
+    double cost_c = rc.cost;
+    const StepResult& rm = by_map.Step(x);
+    ASSERT_TRUE(std::is_sorted(bc.begin(), bc.end()));
+    ASSERT_TRUE(std::is_sorted(rm.qp_indices.begin(), rm.qp_indices.end()));
+    for (std::size_t i = 0; i < bc.size(); ++i) {
+      if (std::isfinite(cc[i])) EXPECT_LE(bc[i], cc[i] + 1e-9 * std::abs(cc[i]));
+    }
+    std::vector<int> sorted_ic = ic;
+    std::sort(sorted_ic.begin(), sorted_ic.end());
+    EXPECT_EQ(sorted_ic, rm.qp_indices);  // same set, other order
+    EXPECT_NEAR(cost_c, rm.cost, 1e-9 * std::abs(rm.cost));
+    EXPECT_EQ(cost_c, *std::min_element(cc.begin(), cc.end()));
+    reordered += ic != rm.qp_indices;
+    ++checked;
+    auto oc = by_cost.OrderedCandidates(x);
+    ASSERT_EQ(oc.size(), ic.size());
+    for (std::size_t i = 0; i < oc.size(); ++i) EXPECT_EQ(oc[i].first, ic[i]);
+  }
+  EXPECT_GE(checked, 78);
+  // Many candidates per state: the map of all 2^N sequences (regions = the whole box, so most
+  // candidates are infeasible there, unlike a real map's). The bound order differs from map order
+  // and the cheapest QP is found whatever the order.
+  auto all = AllSequencesMap(path);
+  ControllerSettings every;
+  every.prepare_shifts = false;
+  Controller exact(all, every);
+  for (const auto& x : Fig6States()) {
+    exact.Reset();
+    const StepResult& re = exact.Step(x);
+    ASSERT_EQ(re.fallback, Fallback::kNone);
+    ASSERT_TRUE(std::is_sorted(re.qp_bounds.begin(), re.qp_bounds.end()));
+    EXPECT_EQ(re.cost, *std::min_element(re.qp_costs.begin(), re.qp_costs.end()));
+    reordered += !std::is_sorted(re.qp_indices.begin(), re.qp_indices.end());
+  }
+  EXPECT_GT(reordered, 0);
+  EXPECT_THROW(ParseCandidateOrder("random"), std::invalid_argument);
+  EXPECT_EQ(ParseCandidateOrder(CandidateOrderName(CandidateOrder::kMap)), CandidateOrder::kMap);
+}
+
+// Prewarm() between steps (as a paced loop calls it) changes no applied input beyond the QP
+// tolerance, with 1 and 2 threads.
+TEST(ControllerTest, PrewarmDoesNotChangeTheClosedLoop) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto map = Map();
+  PwaModel model(map);
+  for (int threads : {1, 2}) {
+    ControllerSettings s;
+    s.threads = threads;
+    Controller plain(map, s), warmed(map, s);
+    for (const auto& x0 : Fig6States()) {
+      plain.Reset();
+      warmed.Reset();
+      Eigen::VectorXd x = x0;
+      for (int t = 0; t < 40; ++t) {
+        const StepResult& p = plain.Step(x);
+        Eigen::VectorXd u = p.u;
+        std::vector<int> z = p.sequence;
+        warmed.Prewarm();
+        warmed.Prewarm();  // twice: idempotent
+        const StepResult& r = warmed.Step(x);
+        ASSERT_EQ(r.sequence, z) << "threads " << threads << " t " << t;
+        EXPECT_NEAR(r.u[0], u[0], 1e-7) << "threads " << threads << " t " << t;
+        int mode = model.ActiveMode(x, u);
+        if (mode < 0) break;
+        x = model.StepMode(mode, x, u);
+      }
+    }
+    EXPECT_GT(warmed.Statistics().prewarms, 10);  // since the last Reset()
+  }
+}
+
+// Several polytopes of one sequence share one workspace and are one candidate.
+TEST(ControllerTest, DuplicateSequencesShareOneWorkspace) {
+  MODEMAP_REQUIRE_MAP(path);
+  ModeSequenceMap m = LoadMap(path);
+  const int stored = static_cast<int>(m.sequences.size());
+  std::vector<StoredSequence> copy = m.sequences;
+  for (auto& sq : copy) m.sequences.push_back(sq);  // every sequence twice
+  auto doubled = std::make_shared<const ModeSequenceMap>(std::move(m));
+  ControllerSettings s;
+  s.prepare_shifts = false;
+  Controller c(doubled, s), single(Map(), s);
+  EXPECT_EQ(c.Statistics().prepared_qps, single.Statistics().prepared_qps);
+  EXPECT_EQ(c.Statistics().distinct_sequences, single.Statistics().distinct_sequences);
+  for (int k = 0; k < stored; ++k) {
+    Eigen::VectorXd x = doubled->sequences[k].vertices.colwise().mean().transpose();
+    c.Reset();
+    single.Reset();
+    const StepResult& a = c.Step(x);
+    for (int i : a.qp_indices) EXPECT_LT(i, stored);
+    std::vector<int> ia = a.qp_indices;
+    double cost = a.cost;
+    const StepResult& b = single.Step(x);
+    EXPECT_EQ(ia, b.qp_indices);
+    EXPECT_EQ(cost, b.cost);
+  }
+}
+
 TEST(ControllerTest, SettingsAreValidated) {
   MODEMAP_REQUIRE_MAP(path);
   auto map = Map();
@@ -339,6 +519,9 @@ TEST(ControllerTest, SettingsAreValidated) {
   EXPECT_THROW(Controller(map, s), std::invalid_argument);
   s = ControllerSettings();
   s.safe_input = Eigen::VectorXd::Zero(3);
+  EXPECT_THROW(Controller(map, s), std::invalid_argument);
+  s = ControllerSettings();
+  s.worker_spin_s = -1.0;
   EXPECT_THROW(Controller(map, s), std::invalid_argument);
   s = ControllerSettings();
   s.max_qps = -1;

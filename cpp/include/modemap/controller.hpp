@@ -3,7 +3,7 @@
 // Per step at state x: (1) refuse a state of the wrong size or with NaN/Inf; (2) find the stored
 // polytopes that contain x (membership: a bounding-box prefilter from the stored vertices, then
 // the rows A x <= b + membership_tol of the regions whose box contains x); several polytopes of one
-// mode sequence count once (the first in map order names it); (3) solve, on a persistent worker
+// mode sequence count once (the first in map order that contains x names it); (3) solve, on a persistent worker
 // pool, first the QP of the shifted previous sequence (z_1, ..., z_{N-1}, mode 1) if there is
 // one, then the QPs of the candidates in the candidate order (a candidate equal to the shifted
 // sequence is not solved twice), stopping after `max_qps` QPs or when the time budget runs out;
@@ -136,6 +136,9 @@ struct ControllerStatistics {
   int prepared_qps = 0;                       // workspaces set up (stored + shifts + cache)
   int distinct_sequences = 0;                 // distinct mode sequences among the stored ones
   std::int64_t prewarms = 0;                  // Prewarm() calls
+  /// Regions tested row by row at every step: prefilter off, or a vertex box not proved (by a
+  /// DAQP infeasibility certificate at load) to contain the region.
+  int unboxed_regions = 0;
   // Latency of the last min(steps, kLatencyWindow) steps, seconds.
   double latency_p50_s = 0.0;
   double latency_p99_s = 0.0;
