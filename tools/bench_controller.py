@@ -1,12 +1,16 @@
 #!/usr/bin/env python3
 """Per-control-step latency of the C++ controller (modemap.core) on a map, by backend, threads and
-max_qps, and side by side in the same run the Python reference controller and exact hybrid MPC.
+max_qps, and side by side in the same run the Python reference controller and exact hybrid MPC;
+with --loss, the loss of optimality against exact hybrid MPC by candidate order and max_qps.
 
-Each configuration runs the same closed loops (nominal PWA system, from the 17 Fig. 6 states and
-seeded random covered states) and times every step with the controller's own clock
-(StepResult.total_time: membership + QPs + choice, no Python overhead). Prints a Markdown table.
+Each configuration runs the same closed loops (nominal PWA system, from the 17 Fig. 6 states when
+the map is the pendulum's, and seeded random covered states) and times every step with the
+controller's own clock (StepResult.total_time: membership + QPs + choice, no Python overhead).
+Prints a Markdown table. Works on any map file (pendulum, humanoid, a user system's).
 
     .venv/bin/python tools/bench_controller.py --map maps/pendulum.modemap [--json]
+    .venv/bin/python tools/bench_controller.py --loss [--loss-states 611]      # loss table
+    .venv/bin/python tools/bench_controller.py --paced --paced-only             # paced loop only
 """
 from __future__ import annotations
 
@@ -22,15 +26,30 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def closed_loop_states(mmap_py, n_random, steps, seed):
-    """Initial states: Fig. 6 plus random states that the map covers."""
+def is_pendulum(mmap_py):
+    return mmap_py.metadata.get("system") == "pendulum" and mmap_py.problem.n == 2
+
+
+def sample_box(mmap_py):
+    box = mmap_py.problem.sample_box
+    if box is not None:
+        return box
+    V = np.vstack([s.vertices for s in mmap_py.sequences])
+    return V.min(axis=0), V.max(axis=0)
+
+
+def closed_loop_states(mmap_py, n_random, steps, seed, fig6=True):
+    """Initial states: the 17 Fig. 6 states (pendulum maps, if ``fig6``), then up to ``n_random``
+    seeded random states that the map covers (sampled in the sample box; a map that covers little
+    of it yields fewer)."""
     from modemap.systems import pendulum
 
     rng = np.random.default_rng(seed)
-    x0s = [np.asarray(x, float) for x in pendulum.FIG6_STATES] if mmap_py.problem.n == 2 else []
-    lo, hi = mmap_py.problem.sample_box
+    x0s = [np.asarray(x, float) for x in pendulum.FIG6_STATES] if fig6 and is_pendulum(mmap_py) else []
+    first = len(x0s)
+    lo, hi = sample_box(mmap_py)
     tries = 0
-    while len(x0s) < 17 + n_random and tries < 100000:
+    while len(x0s) < first + n_random and tries < 200000:
         tries += 1
         x = rng.uniform(lo, hi)
         if mmap_py.candidates(x):
@@ -38,15 +57,27 @@ def closed_loop_states(mmap_py, n_random, steps, seed):
     return x0s
 
 
-def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0):
-    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend)
+def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0, prewarm_lead=0.0,
+            order="cost"):
+    """Closed loops; with ``period``, one step per period (sleeping in between), and with
+    ``prewarm_lead``, ``prewarm()`` that long before each step (then a spin-wait to the step)."""
+    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend,
+                           candidate_order=order)
     times, qps, fallbacks, cost = [], [], 0, 0.0
     for x0 in x0s:
         ctrl.reset()
         x = np.array(x0, float)
+        next_t = time.perf_counter()
         for _ in range(steps):
             if period:
-                time.sleep(period)
+                next_t += period
+                if prewarm_lead:
+                    time.sleep(max(0.0, next_t - prewarm_lead - time.perf_counter()))
+                    ctrl.prewarm()
+                    while time.perf_counter() < next_t:
+                        pass
+                else:
+                    time.sleep(max(0.0, next_t - time.perf_counter()))
             r = ctrl.step(x)
             times.append(r["total_time"])
             qps.append(r["qps_solved"])
@@ -106,6 +137,182 @@ def run_miqp(prob, x0s, n_states, time_limit):
     return np.array(times), statuses, label
 
 
+def exact_reference(mmap_py, folder):
+    """Exact hybrid MPC through the C++ core when s^N is small: a map of every mode sequence with
+    a box around the sample box as region (the controller with all QPs is then (2) by
+    enumeration); None otherwise."""
+    import itertools
+
+    import modemap.core as core
+    from modemap.map_file import ModeSequenceMap, StoredSequence, write_map
+    from modemap.polytope import Polytope
+
+    prob = mmap_py.problem
+    s, N = prob.system.n_modes, prob.N
+    if s ** N > 4096:
+        return None
+    lo, hi = sample_box(mmap_py)
+    pad = 0.5 * (hi - lo)
+    box = Polytope.from_box(lo - pad, hi + pad)
+    V = np.array(list(itertools.product(*zip(lo - pad, hi + pad))))
+    seqs = [StoredSequence(z, box, V) for z in itertools.product(range(s), repeat=N)]
+    path = Path(folder) / "enumeration.modemap"
+    write_map(ModeSequenceMap(prob, seqs, {"note": "every mode sequence"}), path)
+    return core.Controller(core.load_map(str(path)), max_qps=0, prepare_shifts=False)
+
+
+def feasible_states(mmap_py, count, seed, exact_cpp, oracle):
+    """Seeded random states of the sample box at which exact hybrid MPC is feasible, with the
+    optimal cost."""
+    rng = np.random.default_rng(seed)
+    lo, hi = sample_box(mmap_py)
+    out, tries = [], 0
+    while len(out) < count and tries < 200 * count:
+        tries += 1
+        x = rng.uniform(lo, hi)
+        if exact_cpp is not None:
+            exact_cpp.reset()
+            r = exact_cpp.step(x)
+            opt = r["cost"] if r["fallback"] is None else np.inf
+        else:
+            res = oracle(x)
+            opt = res.cost if res.z is not None else np.inf
+        if np.isfinite(opt):
+            out.append((x, opt))
+    return out, tries
+
+
+def loss_table(args, mmap_py, cmap):
+    """Loss of optimality of a tau = 0 step (the paper's table: every state is a first step) and
+    of closed loops, against exact hybrid MPC, for both candidate orders and 1, 2, 5, 10, all
+    QPs."""
+    import tempfile
+
+    import modemap.core as core
+
+    prob = mmap_py.problem
+    with tempfile.TemporaryDirectory() as tmp:
+        exact = exact_reference(mmap_py, tmp)
+        oracle = None
+        if exact is None:
+            from modemap.coverage import make_oracle
+
+            oracle = make_oracle(prob, time_limit=args.miqp_time_limit)
+        states, tries = feasible_states(mmap_py, args.loss_states, args.seed + 2, exact, oracle)
+        x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
+        exact_cl = None
+        if exact is not None:
+            costs = []
+            for x0 in x0s:
+                costs.append(closed_loop_cost(exact, prob, x0, args.steps))
+            exact_cl = np.array(costs)
+    rows = []
+    for order in ("map", "cost"):
+        for max_qps in (1, 2, 5, 10, 0):
+            ctrl = core.Controller(cmap, max_qps=max_qps, candidate_order=order)
+            losses, uncovered, cands, fallbacks = [], 0, [], 0
+            for x, opt in states:
+                ctrl.reset()
+                r = ctrl.step(x)
+                if r["uncovered"]:
+                    uncovered += 1
+                    continue
+                cands.append(r["n_candidates"])
+                if r["fallback"] is not None:
+                    fallbacks += 1
+                    continue
+                losses.append(max(0.0, r["cost"] / opt - 1.0))
+            row = dict(order=order, max_qps=max_qps or "all", states=len(states), uncovered=uncovered,
+                       fallbacks=fallbacks, mean_candidates=float(np.mean(cands)) if cands else 0.0,
+                       max_candidates=int(max(cands)) if cands else 0,
+                       loss_mean_pct=100 * float(np.mean(losses)) if losses else None,
+                       loss_max_pct=100 * float(np.max(losses)) if losses else None)
+            if exact_cl is not None:
+                cl = np.array([closed_loop_cost(ctrl, prob, x0, args.steps) for x0 in x0s])
+                ratio = cl / exact_cl
+                row.update(cl_loss_mean_pct=100 * float(np.mean(ratio - 1)),
+                           cl_ratio_max=float(np.max(ratio)))
+            rows.append(row)
+    meta = {"map": str(args.map), "sequences": cmap.n_sequences, "states": len(states),
+            "sampled": tries, "closed_loops": len(x0s), "steps": args.steps,
+            "exact": "C++ enumeration of all s^N sequences" if oracle is None else "MIQP oracle"}
+    if args.json:
+        print(json.dumps({"meta": meta, "rows": rows}))
+        return 0
+    print(f"map {meta['map']} ({meta['sequences']} sequences); {meta['states']} seeded feasible states "
+          f"(of {tries} sampled), tau = 0 steps; {len(x0s)} closed loops x {args.steps} steps; exact: "
+          f"{meta['exact']}")
+    print("| order | max_qps | uncovered | candidates mean / max | loss mean [%] | loss max [%] | "
+          "fallbacks | closed-loop loss mean [%] | closed-loop cost / exact, max |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    f = lambda v, d=2: "-" if v is None else f"{v:.{d}f}"
+    for r in rows:
+        print(f"| {r['order']} | {r['max_qps']} | {r['uncovered']} | {r['mean_candidates']:.2f} / "
+              f"{r['max_candidates']} | {f(r['loss_mean_pct'])} | {f(r['loss_max_pct'])} | {r['fallbacks']} | "
+              f"{f(r.get('cl_loss_mean_pct'))} | {f(r.get('cl_ratio_max'))} |")
+    return 0
+
+
+def closed_loop_cost(ctrl, prob, x0, steps):
+    """Sum of x'Qx + u'Ru along the nominal closed loop (stops where (x, u) leaves the domains)."""
+    ctrl.reset()
+    x = np.array(x0, float)
+    cost = 0.0
+    for _ in range(steps):
+        r = ctrl.step(x)
+        cost += float(x @ prob.Q @ x + r["u"] @ prob.R @ r["u"])
+        try:
+            x, _ = prob.system.step(x, r["u"])
+        except ValueError:
+            break
+    return cost
+
+
+_MEMORY_CHILD = r"""
+import json, sys
+import modemap.core as core
+def rss():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS"):
+            return int(line.split()[1]) * 1024
+path, backend, shifts, budget = sys.argv[1], sys.argv[2], sys.argv[3] == "1", float(sys.argv[4])
+m = core.load_map(path)
+before = rss()
+c = core.Controller(m, backend=backend, prepare_shifts=shifts, workspace_memory_mb=budget)
+after = rss()
+st = c.statistics()
+print(json.dumps(dict(rss_mb=(after - before) / 1e6, estimate_mb=st["workspace_bytes"] / 1e6,
+                      prepared=st["prepared_qps"], distinct=st["distinct_sequences"],
+                      shifts_left=st["shifts_not_prepared"], sets=m.n_sequences)))
+"""
+
+
+def memory_table(maps, budget_mb):
+    """Controller memory (RSS growth of a fresh process over Controller construction) by map,
+    backend and prepare_shifts."""
+    import os
+    import subprocess
+
+    print("| map | file [MB] | sets | distinct sequences | backend | prepare_shifts | QPs prepared | "
+          "shifts left to the cache | RSS [MB] | estimate [MB] | RSS / file |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for path in maps:
+        size = os.path.getsize(path) / 1e6
+        for backend in ("daqp", "osqp"):
+            for shifts in (False, True):
+                out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, path, backend,
+                                      "1" if shifts else "0", str(budget_mb)],
+                                     capture_output=True, text=True, timeout=3600)
+                if out.returncode != 0:
+                    print(f"| {Path(path).name} | {size:.2f} | failed: {out.stderr.strip()[-200:]} |")
+                    continue
+                r = json.loads(out.stdout)
+                print(f"| {Path(path).name} | {size:.2f} | {r['sets']} | {r['distinct']} | {backend} | "
+                      f"{'yes' if shifts else 'no'} | {r['prepared']} | {r['shifts_left']} | "
+                      f"{r['rss_mb']:.1f} | {r['estimate_mb']:.1f} | {r['rss_mb'] / size:.0f} |")
+    return 0
+
+
 def stats(t):
     return {"p50_us": 1e6 * float(np.percentile(t, 50)), "p99_us": 1e6 * float(np.percentile(t, 99)),
             "max_us": 1e6 * float(np.max(t)), "steps": int(t.size)}
@@ -123,12 +330,27 @@ def main(argv=None):
     ap.add_argument("--miqp-time-limit", type=float, default=60.0)
     ap.add_argument("--no-enumeration", dest="enumeration", action="store_false",
                     help="skip the rows on the map of all 2^N sequences")
-    ap.add_argument("--paced", action="store_true", help="also run with a 10 ms period (workers asleep)")
+    ap.add_argument("--paced", action="store_true",
+                    help="also run with a 10 ms period (workers asleep), without and with prewarm()")
+    ap.add_argument("--paced-only", action="store_true", help="only the paced rows (with --paced)")
+    ap.add_argument("--paced-steps", type=int, default=30, help="steps per closed loop when paced")
+    ap.add_argument("--prewarm-lead-us", type=float, default=300.0,
+                    help="prewarm() this long before each paced step (< the workers' spin, 500 us)")
+    ap.add_argument("--loss", action="store_true",
+                    help="only the loss-of-optimality table (both candidate orders)")
+    ap.add_argument("--loss-states", type=int, default=611,
+                    help="seeded feasible states for --loss (the paper: 611)")
     ap.add_argument("--rt", action="store_true",
                     help="run under SCHED_FIFO priority 10 (root; the workers inherit it), as a "
                          "real-time controller would on a shared machine")
+    ap.add_argument("--memory", nargs="*", metavar="MAP",
+                    help="only the memory table, for these maps (default --map)")
+    ap.add_argument("--workspace-memory-mb", type=float, default=1024.0,
+                    help="the controller's budget for shifts prepared at load (--memory)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.memory is not None:
+        return memory_table(args.memory or [args.map], args.workspace_memory_mb)
     if args.rt:
         import os
 
@@ -140,9 +362,14 @@ def main(argv=None):
     mmap_py = read_map(args.map)
     prob = mmap_py.problem
     cmap = core.load_map(args.map)
+    if args.loss:
+        return loss_table(args, mmap_py, cmap)
     x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
+    if not x0s:
+        print(f"bench_controller: the map {args.map} covers none of the sampled states", file=sys.stderr)
+        return 1
     rows = []
-    for backend in ("daqp", "osqp"):
+    for backend in (() if args.paced_only else ("daqp", "osqp")):
         for threads in (1, 2):
             for max_qps in (1, 2, 5, 0):
                 t, q, fb, cost = run_cpp(core, cmap, prob, x0s, args.steps, backend, threads, max_qps)
@@ -150,8 +377,8 @@ def main(argv=None):
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
                                  closed_loop_cost=cost, **stats(t)))
     # tau = 0 steps at random covered states: several candidate QPs per step
-    fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1)[17:]
-    for backend in ("daqp", "osqp"):
+    fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
+    for backend in (() if args.paced_only else ("daqp", "osqp")):
         for threads in (1, 2):
             for max_qps in (1, 2, 5, 0):
                 t, q, fb = run_fresh(core, cmap, fresh, backend, threads, max_qps)
@@ -159,7 +386,7 @@ def main(argv=None):
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
                                  closed_loop_cost=None, **stats(t)))
     # Many QPs per step: the map of all 2^N sequences (exact hybrid MPC by enumeration).
-    if args.enumeration and prob.n == 2:
+    if args.enumeration and is_pendulum(mmap_py) and not args.paced_only:
         import tempfile
 
         sys.path.insert(0, str(ROOT / "tests"))
@@ -174,16 +401,21 @@ def main(argv=None):
                                  threads=threads, max_qps=max_qps or "all", mean_qps=q,
                                  fallbacks=fb, closed_loop_cost=None, **stats(t)))
     if args.paced:
+        lead = args.prewarm_lead_us * 1e-6
         for threads in (1, 2):
-            t, q, fb, cost = run_cpp(core, cmap, prob, x0s[:17], 30, "daqp", threads, 0, period=0.01)
-            rows.append(dict(controller="C++ daqp, 10 ms period", threads=threads, max_qps="all",
-                             mean_qps=q, fallbacks=fb, closed_loop_cost=cost, **stats(t)))
-    for max_qps in (1, None):
+            for max_qps in (1, 0):
+                for pre in (0.0, lead):
+                    t, q, fb, cost = run_cpp(core, cmap, prob, x0s[:17], args.paced_steps, "daqp", threads,
+                                             max_qps, period=0.01, prewarm_lead=pre)
+                    label = "C++ daqp, 10 ms period" + (f", prewarm() {pre * 1e6:.0f} us ahead" if pre else "")
+                    rows.append(dict(controller=label, threads=threads, max_qps=max_qps or "all",
+                                     mean_qps=q, fallbacks=fb, closed_loop_cost=cost, **stats(t)))
+    for max_qps in (() if args.paced_only else (1, None)):
         t, q, cost = run_python(mmap_py, prob, x0s[:17], args.python_steps, max_qps)
         rows.append(dict(controller="Python reference (DAQP)", threads=1, max_qps=max_qps or "all",
                          mean_qps=q, fallbacks=None, closed_loop_cost=None, **stats(t)))
     miqp = None
-    if args.miqp_states > 0:
+    if args.miqp_states > 0 and not args.paced_only:
         t, st, label = run_miqp(prob, x0s, args.miqp_states, args.miqp_time_limit)
         miqp = dict(controller=f"exact MIQP ({label}; {args.miqp_states} states, limit {args.miqp_time_limit:g} s)",
                     threads=1, max_qps="-", mean_qps=None, fallbacks=None, closed_loop_cost=None,

@@ -204,7 +204,7 @@ PYBIND11_MODULE(core, mod) {
                        py::object safe_input, double osqp_eps, bool osqp_polish,
                        double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter,
                        const std::string& candidate_order, bool membership_prefilter,
-                       double worker_spin) {
+                       double worker_spin, double workspace_memory_mb) {
              ControllerSettings s;
              s.max_qps = max_qps;
              s.threads = threads;
@@ -221,6 +221,7 @@ PYBIND11_MODULE(core, mod) {
              s.candidate_order = ParseCandidateOrder(candidate_order);
              s.membership_prefilter = membership_prefilter;
              s.worker_spin_s = worker_spin;
+             s.workspace_memory_mb = workspace_memory_mb;
              py::gil_scoped_release release;
              return std::make_unique<Controller>(mp, s);
            }),
@@ -237,7 +238,8 @@ PYBIND11_MODULE(core, mod) {
            py::arg("candidate_order") =
                CandidateOrderName(ControllerSettings::kDefaultCandidateOrder),
            py::arg("membership_prefilter") = ControllerSettings::kDefaultMembershipPrefilter,
-           py::arg("worker_spin") = ControllerSettings::kDefaultWorkerSpinS)
+           py::arg("worker_spin") = ControllerSettings::kDefaultWorkerSpinS,
+           py::arg("workspace_memory_mb") = ControllerSettings::kDefaultWorkspaceMemoryMb)
       .def(
           "step",
           [](Controller& c, py::array_t<double, py::array::c_style | py::array::forcecast> x,
@@ -298,6 +300,8 @@ PYBIND11_MODULE(core, mod) {
         d["distinct_sequences"] = s.distinct_sequences;
         d["prewarms"] = s.prewarms;
         d["unboxed_regions"] = s.unboxed_regions;
+        d["workspace_bytes"] = s.workspace_bytes;
+        d["shifts_not_prepared"] = s.shifts_not_prepared;
         d["latency_p50"] = s.latency_p50_s;
         d["latency_p99"] = s.latency_p99_s;
         d["latency_max"] = s.latency_max_s;

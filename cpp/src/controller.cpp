@@ -116,6 +116,8 @@ void ControllerSettings::Validate(int m) const {
     throw std::invalid_argument("ControllerSettings.worker_spin_s must be in [0, 0.1] seconds");
   if (candidate_order != CandidateOrder::kMap && candidate_order != CandidateOrder::kCost)
     throw std::invalid_argument("ControllerSettings.candidate_order must be kMap or kCost");
+  if (!(workspace_memory_mb > 0.0) || !std::isfinite(workspace_memory_mb))
+    throw std::invalid_argument("ControllerSettings.workspace_memory_mb must be positive and finite");
   if (shifted_cache_size < 1)
     throw std::invalid_argument("ControllerSettings.shifted_cache_size must be >= 1");
   if (safe_input.size() != 0 && safe_input.size() != m)
@@ -132,16 +134,30 @@ struct Controller::Impl {
   int n, m, N;
 
   // A prepared QP: the solver workspace and the unconstrained minimum of its cost,
-  // J(x) = x'S x + 2 s'x + r (S = Y - F'H^-1 F, s = y - F'H^-1 f, r = y0 - f'H^-1 f).
+  // J(x) = x'S x + 2 s'x + r (S = Y - F'H^-1 F, s = y - F'H^-1 f, r = y0 - f'H^-1 f), attained at
+  // u(x) = -H^-1 (F x + f), which is feasible (J(x) is then the QP's cost) iff T x <= t with
+  // T = -(G H^-1 F + E), t = w + G H^-1 f.
   struct Prepared {
     std::unique_ptr<QpWorkspace> ws;
     Eigen::MatrixXd S;
     Eigen::VectorXd s;
     double r = 0.0;
+    Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> T;
+    Eigen::VectorXd t;
     double Bound(const Eigen::VectorXd& x) const {
       double v = r + 2.0 * s.dot(x);
       for (Eigen::Index i = 0; i < x.size(); ++i) v += x[i] * S.row(i).dot(x);
       return v;
+    }
+    bool Tight(const Eigen::VectorXd& x, double tol) const {
+      const Eigen::Index n = x.size();
+      for (Eigen::Index row = 0; row < T.rows(); ++row) {
+        const double* a = T.data() + row * n;
+        double v = 0.0;
+        for (Eigen::Index i = 0; i < n; ++i) v += a[i] * x[i];
+        if (!(v <= t[row] + tol)) return false;
+      }
+      return true;
     }
     const std::vector<int>& z() const { return ws->qp().z; }
   };
@@ -158,6 +174,8 @@ struct Controller::Impl {
   int n_extra = 0;
   int distinct = 0;  // distinct stored sequences
   int unboxed = 0;   // regions whose vertex box was not proved to contain them (no prefilter)
+  double workspace_bytes = 0.0;
+  int shifts_not_prepared = 0;
 
   // Regions for membership: rows of all D_z (row-major), offsets per region, vertex boxes.
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> regions_A;
@@ -171,7 +189,17 @@ struct Controller::Impl {
   std::vector<int> regions_in;          // scratch of Membership()
   std::vector<std::uint32_t> seen;      // per region: stamp of the last step that listed it
   std::uint32_t stamp = 0;
-  std::vector<std::pair<double, int>> order_buf;
+  struct OrderKey {
+    bool loose;  // the unconstrained minimizer is infeasible: the bound is below the cost
+    double bound;
+    int index;
+    bool operator<(const OrderKey& o) const {
+      if (loose != o.loose) return !loose;
+      if (bound != o.bound) return bound < o.bound;
+      return index < o.index;
+    }
+  };
+  std::vector<OrderKey> order_buf;
   std::vector<double> cand_bound;       // per region index (valid for this step's candidates)
   Eigen::VectorXd prewarm_x;
   std::vector<int> prewarm_regions;
@@ -213,6 +241,17 @@ struct Controller::Impl {
   Impl(const ModeSequenceMap& mp, const ControllerSettings& s)
       : map(mp), settings(s), n(mp.n), m(mp.m), N(mp.horizon) {}
 
+  // Estimated memory of the prepared QP of z: condensed matrices (G, E, T, H, F, ...), the
+  // solver's copies (DAQP: M = G R^-1, bounds, factors; OSQP: the KKT system, about twice).
+  double EstimateBytes(const int* z) const {
+    double rows = map.terminal_set.rows(), nu = static_cast<double>(N) * m;
+    for (int t = 0; t < N; ++t) rows += map.modes[z[t]].domain.rows();
+    double doubles = 2.0 * rows * nu + 2.0 * rows * n + 3.0 * nu * nu + 2.0 * nu * n + 8.0 * rows +
+                     n * n;
+    if (settings.backend == QpBackend::kOsqp) doubles *= 2.0;
+    return 8.0 * doubles + 1024.0;
+  }
+
   std::unique_ptr<Prepared> Prepare(const std::vector<int>& z) {
     auto qp = std::make_shared<CondensedQp>(Condense(map, z));
     auto p = std::make_unique<Prepared>();
@@ -226,6 +265,8 @@ struct Controller::Impl {
     p->S = (0.5 * (p->S + p->S.transpose())).eval();
     p->s = qp->y - qp->F.transpose() * Hif;
     p->r = qp->y0 - qp->f.dot(Hif);
+    p->T = -(qp->G * HiF + qp->E);
+    p->t = qp->w + qp->G * Hif;
     p->ws = MakeQpWorkspace(settings.backend, std::move(qp), settings.qp);
     return p;
   }
@@ -254,6 +295,7 @@ struct Controller::Impl {
   Prepared* Lookup(const int* z) {
     if (Prepared* ws = Find(z)) return ws;
     ++stats.shifted_condensed_online;
+    workspace_bytes += EstimateBytes(z);
     std::vector<int> zv(z, z + N);
     auto ws = Prepare(zv);
     if (static_cast<int>(cache.size()) < settings.shifted_cache_size) {
@@ -262,6 +304,7 @@ struct Controller::Impl {
       return cache.back().get();
     }
     RemoveIndex(cache[cache_next].get());
+    workspace_bytes -= EstimateBytes(cache[cache_next]->z().data());
     cache[cache_next] = std::move(ws);
     Prepared* out = cache[cache_next].get();
     AddIndex(out);
@@ -278,6 +321,7 @@ struct Controller::Impl {
       Prepared* p = Find(map.sequences[k].modes.data());
       if (!p) {
         owned.push_back(Prepare(map.sequences[k].modes));
+        workspace_bytes += EstimateBytes(map.sequences[k].modes.data());
         p = owned.back().get();
         AddIndex(p);
         first_region[p] = k;
@@ -287,16 +331,23 @@ struct Controller::Impl {
     }
     distinct = static_cast<int>(owned.size());
     if (settings.prepare_shifts) {
+      // Breadth first: shift^1 of every stored sequence, then shift^2, ... within the budget.
+      const double budget = settings.workspace_memory_mb * 1e6;
       std::vector<int> z(N);
       const std::size_t distinct = owned.size();
-      for (std::size_t k = 0; k < distinct; ++k) {
-        z = owned[k]->z();
-        for (int step = 0; step < N; ++step) {
-          std::rotate(z.begin(), z.begin() + 1, z.end());
-          z[N - 1] = 0;
+      for (int step = 1; step <= N; ++step) {
+        for (std::size_t k = 0; k < distinct; ++k) {
+          const std::vector<int>& zk = owned[k]->z();
+          for (int t = 0; t < N; ++t) z[t] = t + step < N ? zk[t + step] : 0;
           if (Find(z.data())) continue;
+          const double bytes = EstimateBytes(z.data());
+          if (workspace_bytes + bytes > budget) {
+            ++shifts_not_prepared;
+            continue;
+          }
           owned.push_back(Prepare(z));
           AddIndex(owned.back().get());
+          workspace_bytes += bytes;
           ++n_extra;
         }
       }
@@ -416,9 +467,12 @@ struct Controller::Impl {
     }
     if (settings.candidate_order == CandidateOrder::kCost && candidates.size() > 1) {
       order_buf.clear();
-      for (int o : candidates) order_buf.emplace_back(cand_bound[o], o);
-      std::sort(order_buf.begin(), order_buf.end());  // by bound, ties by map index
-      for (std::size_t i = 0; i < order_buf.size(); ++i) candidates[i] = order_buf[i].second;
+      for (int k : candidates) {
+        order_buf.push_back(
+            OrderKey{!stored_qp[k]->Tight(x, settings.membership_tol), cand_bound[k], k});
+      }
+      std::sort(order_buf.begin(), order_buf.end());
+      for (std::size_t i = 0; i < order_buf.size(); ++i) candidates[i] = order_buf[i].index;
     }
   }
 
@@ -745,6 +799,8 @@ ControllerStatistics Controller::Statistics() const {
   s.prepared_qps = impl_->PrepareCount();
   s.distinct_sequences = impl_->distinct;
   s.unboxed_regions = impl_->unboxed;
+  s.workspace_bytes = impl_->workspace_bytes;
+  s.shifts_not_prepared = impl_->shifts_not_prepared;
   const int count = impl_->latency_count;
   if (count > 0) {
     std::vector<double> v(impl_->latencies.begin(), impl_->latencies.begin() + count);

@@ -11,7 +11,9 @@ One step at state x:
      None: ``uncovered`` (reliability.md item 6). They are ordered by ``order``:
      "cost" (default): by the unconstrained minimum of the candidate's condensed QP,
        J_z(x) = x'S_z x + 2 s_z'x + r_z, S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f
-       (a lower bound of the QP's cost; ties by map index); "map": map order.
+       (a lower bound of the QP's cost), the candidates whose unconstrained minimizer
+       -H^-1 (F x + f) is feasible first (T_z x <= t_z + MEMBERSHIP_TOL, T_z = -(G H^-1 F + E),
+       t_z = w + G H^-1 f: their J_z(x) is their QP cost), ties by map index; "map": map order.
   3. QPs, in this order, at most ``max_qps`` of them (None = all): the shifted previous sequence
      (z_1, ..., z_{N-1}, mode 1) when there is a previous plan (Theorem 1: feasible on the nominal
      system), then the ordered candidates, skipping a candidate equal to the shifted sequence.
@@ -46,6 +48,8 @@ class UnconstrainedBound:
     S: np.ndarray
     s: np.ndarray
     r: float
+    T: np.ndarray    # the minimizer -H^-1 (F x + f) is feasible iff T x <= t
+    t: np.ndarray
 
     @classmethod
     def of(cls, qp) -> "UnconstrainedBound":
@@ -53,10 +57,15 @@ class UnconstrainedBound:
         HiF = np.linalg.solve(L.T, np.linalg.solve(L, qp.F))
         Hif = np.linalg.solve(L.T, np.linalg.solve(L, qp.f))
         S = qp.Y - qp.F.T @ HiF
-        return cls(0.5 * (S + S.T), qp.y - qp.F.T @ Hif, float(qp.y0 - qp.f @ Hif))
+        return cls(0.5 * (S + S.T), qp.y - qp.F.T @ Hif, float(qp.y0 - qp.f @ Hif),
+                   -(qp.G @ HiF + qp.E), qp.w + qp.G @ Hif)
 
     def __call__(self, x) -> float:
         return float(self.r + 2.0 * self.s @ x + x @ self.S @ x)
+
+    def tight(self, x, tol: float = MEMBERSHIP_TOL) -> bool:
+        """The unconstrained minimizer is feasible at x (then J_z(x) is the QP's cost)."""
+        return bool(np.all(self.T @ x <= self.t + tol))
 
 
 @dataclass
@@ -141,7 +150,8 @@ class ReferenceController:
                 seen.add(self.owner[k])
                 out.append((k, self.bound(self.map.sequences[k].z, x)))
         if self.order == "cost":
-            out.sort(key=lambda kb: (kb[1], kb[0]))
+            z = lambda k: tuple(self.map.sequences[k].z)
+            out.sort(key=lambda kb: (not self._bounds[z(kb[0])].tight(x), kb[1], kb[0]))
         return out
 
     def step(self, x) -> ControlStep:

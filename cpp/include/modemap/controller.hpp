@@ -13,9 +13,11 @@
 //
 // Candidate order (CandidateOrder): kCost (default) sorts the candidates by the unconstrained
 // minimum of their condensed QP, J_z(x) = x'S_z x + 2 s_z'x + r_z with S_z = Y - F'H^-1 F,
-// s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f (a lower bound of the QP's cost, O(n^2) per candidate,
-// precomputed at load), ties by map index; kMap keeps map order. python/modemap/controller.py
-// implements the same rule.
+// s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f (a lower bound of the QP's cost, O(n^2)), the
+// candidates whose unconstrained minimizer -H^-1 (F x + f) is feasible first (T_z x <= t_z +
+// membership_tol, T_z = -(G H^-1 F + E), t_z = w + G H^-1 f, O(rows n): their J_z(x) is their QP
+// cost), ties by map index; all of it precomputed at load. kMap keeps map order.
+// python/modemap/controller.py implements the same rule.
 //
 // Determinism: when only max_qps limits the work (time_budget_s = 0), the result depends only on
 // the input sequence (Step and Prewarm calls), whatever the thread count.
@@ -59,6 +61,7 @@ struct ControllerSettings {
   static constexpr CandidateOrder kDefaultCandidateOrder = CandidateOrder::kCost;
   static constexpr bool kDefaultMembershipPrefilter = true;
   static constexpr double kDefaultWorkerSpinS = 500e-6;
+  static constexpr double kDefaultWorkspaceMemoryMb = 1024.0;
 
   /// QPs per step, the shifted sequence included; kAllQps = every candidate.
   int max_qps = kDefaultMaxQps;
@@ -75,8 +78,13 @@ struct ControllerSettings {
   /// On-demand condensed shifted sequences kept (FIFO eviction) beyond those prepared at load.
   int shifted_cache_size = kDefaultShiftedCacheSize;
   /// Prepare at load the QPs of every shift^k(z), k = 1..N, of every stored z, so that steady
-  /// operation never condenses online (and never allocates).
+  /// operation never condenses online (and never allocates), within workspace_memory_mb.
   bool prepare_shifts = kDefaultPrepareShifts;
+  /// Budget of the shifts prepared at load: shifts are prepared (shift^1 of every stored
+  /// sequence first, then shift^2, ...) while the estimated memory of all workspaces stays under
+  /// it; the others are condensed on first use into the cache (counted). The stored sequences'
+  /// QPs are always prepared. > 0.
+  double workspace_memory_mb = kDefaultWorkspaceMemoryMb;
   /// Order of the candidates' QPs (see the file comment).
   CandidateOrder candidate_order = kDefaultCandidateOrder;
   /// Test a region's rows only when x is in its bounding box (the box of its stored vertices,
@@ -139,6 +147,10 @@ struct ControllerStatistics {
   /// Regions tested row by row at every step: prefilter off, or a vertex box not proved (by a
   /// DAQP infeasibility certificate at load) to contain the region.
   int unboxed_regions = 0;
+  /// Estimated bytes of the prepared workspaces (condensed matrices and solver data).
+  double workspace_bytes = 0.0;
+  /// Shifts of stored sequences left to on-demand condensing by workspace_memory_mb.
+  int shifts_not_prepared = 0;
   // Latency of the last min(steps, kLatencyWindow) steps, seconds.
   double latency_p50_s = 0.0;
   double latency_p99_s = 0.0;
