@@ -59,6 +59,15 @@ def test_one_qp_per_step_is_still_stabilizing(mmap):
         assert np.linalg.norm(run.states[-1]) < 1e-2
 
 
+def in_cost_order(bounds, costs):
+    """Candidates whose bound is their cost (unconstrained minimizer feasible) first, each group by
+    increasing bound."""
+    tight = [np.isfinite(c) and abs(c - b) <= 1e-7 * (1 + abs(c)) for b, c in zip(bounds, costs)]
+    split = tight.index(False) if False in tight else len(tight)
+    return (not any(tight[split:]) and bounds[:split] == sorted(bounds[:split])
+            and bounds[split:] == sorted(bounds[split:]))
+
+
 def test_qp_order_shifted_first_then_candidate_order(mmap):
     x = np.array([0.095, 0.1])
     cands = ReferenceController(mmap).candidates(x)
@@ -67,8 +76,8 @@ def test_qp_order_shifted_first_then_candidate_order(mmap):
     assert by_map.n_candidates == 4 and by_map.qp_indices == cands   # tau = 0: map order, no shift
     ctl = ReferenceController(mmap)                                   # default: cost order
     first = ctl.step(x)
-    assert first.qp_indices == [14, 16, 15, 0]
-    assert first.qp_bounds == sorted(first.qp_bounds)
+    assert first.qp_indices == [0, 14, 16, 15]       # 0 (1^10): its unconstrained minimizer is feasible
+    assert in_cost_order(first.qp_bounds, first.qp_costs)
     # the bound is the unconstrained minimum: never above the QP's cost
     assert all(b <= c + 1e-9 * abs(c) for b, c in zip(first.qp_bounds, first.qp_costs))
     assert first.cost == min(first.qp_costs) and by_map.cost == first.cost
@@ -78,7 +87,7 @@ def test_qp_order_shifted_first_then_candidate_order(mmap):
     shifted = first.z[1:] + (0,)
     assert all(mmap.sequences[k].z != shifted for k in second.qp_indices[1:])
     assert second.qps_solved == len(second.qp_indices)
-    assert second.qp_bounds[1:] == sorted(second.qp_bounds[1:])
+    assert in_cost_order(second.qp_bounds[1:], second.qp_costs[1:])
     assert ReferenceController(mmap, max_qps=2).step(x).qps_solved == 2
     with pytest.raises(ValueError, match="order"):
         ReferenceController(mmap, order="random")

@@ -39,9 +39,9 @@ def sample_box(mmap_py):
 
 
 def closed_loop_states(mmap_py, n_random, steps, seed, fig6=True):
-    """Initial states: the 17 Fig. 6 states (pendulum maps, if ``fig6``), then up to ``n_random``
-    seeded random states that the map covers (sampled in the sample box; a map that covers little
-    of it yields fewer)."""
+    """Initial states: the 17 Fig. 6 states (pendulum maps, if ``fig6``), then ``n_random`` seeded
+    random states that the map covers: uniform in the sample box, or, when the map covers too
+    little of it (an 8-D map), random convex combinations of a random region's vertices."""
     from modemap.systems import pendulum
 
     rng = np.random.default_rng(seed)
@@ -49,9 +49,14 @@ def closed_loop_states(mmap_py, n_random, steps, seed, fig6=True):
     first = len(x0s)
     lo, hi = sample_box(mmap_py)
     tries = 0
-    while len(x0s) < first + n_random and tries < 200000:
+    while len(x0s) < first + n_random and tries < 50 * n_random:
         tries += 1
         x = rng.uniform(lo, hi)
+        if mmap_py.candidates(x):
+            x0s.append(x)
+    while len(x0s) < first + n_random and mmap_py.sequences:
+        V = mmap_py.sequences[rng.integers(len(mmap_py.sequences))].vertices
+        x = rng.dirichlet(np.ones(len(V))) @ V
         if mmap_py.candidates(x):
             x0s.append(x)
     return x0s
@@ -102,6 +107,20 @@ def run_fresh(core, cmap, states, backend, threads, max_qps, repeats=5):
             qps.append(r["qps_solved"])
             fallbacks += r["fallback"] is not None
     return np.array(times), float(np.mean(qps)), fallbacks
+
+
+def run_membership(core, cmap, states, prefilter, repeats=3):
+    """Membership time of tau = 0 steps (StepResult.membership_time) with or without the
+    bounding-box prefilter; also checks that both find the same candidates."""
+    ctrl = core.Controller(cmap, max_qps=1, membership_prefilter=prefilter)
+    times, cands = [], []
+    for _ in range(repeats):
+        for x in states:
+            ctrl.reset()
+            r = ctrl.step(x)
+            times.append(r["membership_time"])
+            cands.append(r["n_candidates"])
+    return np.array(times), float(np.mean(cands)), ctrl.statistics()["unboxed_regions"]
 
 
 def run_python(mmap_py, prob, x0s, steps, max_qps):
@@ -371,7 +390,7 @@ def main(argv=None):
     rows = []
     for backend in (() if args.paced_only else ("daqp", "osqp")):
         for threads in (1, 2):
-            for max_qps in (1, 2, 5, 0):
+            for max_qps in (1, 2, 5, 10, 0):
                 t, q, fb, cost = run_cpp(core, cmap, prob, x0s, args.steps, backend, threads, max_qps)
                 rows.append(dict(controller=f"C++ {backend}", threads=threads,
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
@@ -380,11 +399,18 @@ def main(argv=None):
     fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
     for backend in (() if args.paced_only else ("daqp", "osqp")):
         for threads in (1, 2):
-            for max_qps in (1, 2, 5, 0):
+            for max_qps in (1, 2, 5, 10, 0):
                 t, q, fb = run_fresh(core, cmap, fresh, backend, threads, max_qps)
                 rows.append(dict(controller=f"C++ {backend}, tau = 0 steps", threads=threads,
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
                                  closed_loop_cost=None, **stats(t)))
+    if not args.paced_only:
+        for prefilter in (False, True):
+            t, q, unboxed = run_membership(core, cmap, fresh, prefilter)
+            rows.append(dict(controller=f"membership only, tau = 0 steps, prefilter {'on' if prefilter else 'off'}"
+                                        f" ({cmap.n_sequences - unboxed} boxes)",
+                             threads=1, max_qps="-", mean_qps=None, fallbacks=None, closed_loop_cost=None,
+                             candidates=q, **stats(t)))
     # Many QPs per step: the map of all 2^N sequences (exact hybrid MPC by enumeration).
     if args.enumeration and is_pendulum(mmap_py) and not args.paced_only:
         import tempfile

@@ -27,9 +27,12 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 constexpr double kInf = std::numeric_limits<double>::infinity();
-// Relative enlargement of a region's vertex box for the membership prefilter (the map format
-// lets the rows be up to 1e-6 off conv(vertices); see ControllerSettings::membership_prefilter).
-constexpr double kBoxMargin = 1e-5;
+// Enlargement of a region's vertex box for the membership prefilter: kBoxMargin of its extent
+// plus kBoxMarginAbs (relative to the coordinates' size). Large enough for DAQP to certify at
+// load that the relaxed region lies inside (an infeasibility gap well above its tolerances; the
+// map format lets the rows be up to 1e-6 off conv(vertices)), small enough to prune as well.
+constexpr double kBoxMargin = 1e-3;
+constexpr double kBoxMarginAbs = 1e-6;
 
 double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
 
@@ -371,7 +374,8 @@ struct Controller::Impl {
       for (int i = 0; i < n; ++i) {
         double lo = sq.vertices.rows() ? sq.vertices.col(i).minCoeff() : -kInf;
         double hi = sq.vertices.rows() ? sq.vertices.col(i).maxCoeff() : kInf;
-        double margin = kBoxMargin * (1.0 + (hi - lo) + std::max(std::abs(lo), std::abs(hi)));
+        double margin =
+            kBoxMargin * (hi - lo) + kBoxMarginAbs * (1.0 + std::max(std::abs(lo), std::abs(hi)));
         box_lo(k, i) = lo - margin;
         box_hi(k, i) = hi + margin;
       }

@@ -112,6 +112,25 @@ TEST(ControllerTest, DeterministicAcrossThreadCounts) {
 
 // Many QPs per step: a map holding all 2^N sequences, each with the whole box as region (exact
 // hybrid MPC by enumeration); 1 and 2 threads must agree exactly and equal the cheapest QP.
+// The cost order of QPs [first, end): candidates whose bound is their cost (unconstrained
+// minimizer feasible) first, each group by increasing bound.
+bool InCostOrder(const std::vector<double>& bounds, const std::vector<double>& costs,
+                 std::size_t first = 0) {
+  auto tight = [&](std::size_t i) {
+    return std::isfinite(costs[i]) && std::abs(costs[i] - bounds[i]) <= 1e-7 * (1.0 + std::abs(costs[i]));
+  };
+  std::size_t i = first;
+  while (i < bounds.size() && tight(i)) ++i;
+  const std::size_t split = i;
+  for (std::size_t j = first; j + 1 < split; ++j)
+    if (bounds[j] > bounds[j + 1]) return false;
+  for (std::size_t j = split; j < bounds.size(); ++j) {
+    if (tight(j)) return false;
+    if (j + 1 < bounds.size() && bounds[j] > bounds[j + 1]) return false;
+  }
+  return true;
+}
+
 std::shared_ptr<const ModeSequenceMap> AllSequencesMap(const std::string& path) {
   ModeSequenceMap all = LoadMap(path);
   const StoredSequence box_template = all.sequences.front();
@@ -391,8 +410,9 @@ TEST(ControllerTest, PrefilterGivesTheSameCandidates) {
   EXPECT_GT(nonempty, 500);
 }
 
-// Cost order: a tau = 0 step solves the candidates by increasing bound J_z(x), each below its
-// cost; the cheapest QP is chosen whatever the order; map order keeps map order.
+// Cost order: a tau = 0 step solves first the candidates whose bound J_z(x) is their cost, then
+// the others, each group by increasing bound; every bound is below its cost; the cheapest QP is
+// chosen whatever the order; map order keeps map order.
 TEST(ControllerTest, CostOrderSortsByTheUnconstrainedBound) {
   MODEMAP_REQUIRE_MAP(path);
   auto map = Map();
@@ -415,7 +435,7 @@ TEST(ControllerTest, CostOrderSortsByTheUnconstrainedBound) {
     std::vector<double> bc = rc.qp_bounds, cc = rc.qp_costs;
     double cost_c = rc.cost;
     const StepResult& rm = by_map.Step(x);
-    ASSERT_TRUE(std::is_sorted(bc.begin(), bc.end()));
+    ASSERT_TRUE(InCostOrder(bc, cc));
     ASSERT_TRUE(std::is_sorted(rm.qp_indices.begin(), rm.qp_indices.end()));
     for (std::size_t i = 0; i < bc.size(); ++i) {
       if (std::isfinite(cc[i])) EXPECT_LE(bc[i], cc[i] + 1e-9 * std::abs(cc[i]));
@@ -443,7 +463,7 @@ TEST(ControllerTest, CostOrderSortsByTheUnconstrainedBound) {
     exact.Reset();
     const StepResult& re = exact.Step(x);
     ASSERT_EQ(re.fallback, Fallback::kNone);
-    ASSERT_TRUE(std::is_sorted(re.qp_bounds.begin(), re.qp_bounds.end()));
+    ASSERT_TRUE(InCostOrder(re.qp_bounds, re.qp_costs));
     EXPECT_EQ(re.cost, *std::min_element(re.qp_costs.begin(), re.qp_costs.end()));
     reordered += !std::is_sorted(re.qp_indices.begin(), re.qp_indices.end());
   }

@@ -88,7 +88,9 @@ struct ControllerSettings {
   /// Order of the candidates' QPs (see the file comment).
   CandidateOrder candidate_order = kDefaultCandidateOrder;
   /// Test a region's rows only when x is in its bounding box (the box of its stored vertices,
-  /// enlarged by 1e-5 relative: a region is conv(vertices), map-format.md). Same candidates.
+  /// enlarged by 1e-3 of its extent: a region is conv(vertices), map-format.md), used only where
+  /// DAQP certifies at load that the box contains the region relaxed by membership_tol (the
+  /// others are tested row by row: unboxed_regions). Exactly the same candidates.
   bool membership_prefilter = kDefaultMembershipPrefilter;
   /// A worker keeps polling for work this long after its last task or a Prewarm() before it
   /// sleeps on a condition variable. [0, 0.1].
