@@ -168,3 +168,79 @@ def test_empty_map_and_statistics():
     assert r["fallback"] == "lqr" and r["uncovered"]
     s = cpp.statistics()
     assert s["steps"] == 1 and s["fallback_lqr"] == 1 and s["latency_max"] > 0
+
+
+def _seeded_states(mmap, count, seed):
+    rng = np.random.default_rng(seed)
+    lo, hi = pendulum.problem().sample_box        # the stand-in map's metadata has none
+    return [rng.uniform(lo, hi) for _ in range(count)]
+
+
+@pytest.mark.parametrize("map_path", core_maps.pendulum_maps(), ids=lambda p: p.name)
+def test_candidate_order_rule_identical_in_cpp_and_python(map_path):
+    """Same candidate order, same chosen sequence with 1 QP, bounds and costs to 1e-9, on seeded
+    states of the sample box (the stand-in map stores sequences several times)."""
+    from modemap.controller import ReferenceController
+
+    py_map = read_map(map_path)
+    cmap = core.load_map(str(map_path))
+    checked = multi = 0
+    states = _seeded_states(py_map, 1500, 5)
+    for order in ("cost", "map"):
+        cpp = core.Controller(cmap, max_qps=1, candidate_order=order)
+        ref = ReferenceController(py_map, max_qps=1, order=order)
+        assert cpp.candidate_order == order
+        for x in states:
+            a = ref.ordered_candidates(x)
+            b = cpp.ordered_candidates(x)
+            assert [k for k, _ in a] == [k for k, _ in b], x
+            for (_, ba), (_, bb) in zip(a, b):
+                assert abs(ba - bb) <= 1e-9 * max(1.0, abs(ba))
+            if not a:
+                continue
+            ref.reset()
+            cpp.reset()
+            ra, rb = ref.step(x), cpp.step(x)
+            assert rb["z"] == tuple(ra.z) and rb["qp_indices"] == ra.qp_indices
+            assert abs(rb["cost"] - ra.cost) <= 1e-9 * max(1.0, abs(ra.cost))
+            checked += 1
+            multi += len(a) > 1
+    assert checked > 200, checked
+    if map_path == core_maps.COMMITTED_PENDULUM_MAP:
+        assert multi > 20, multi      # the stand-in's few overlaps are one sequence's triangles
+
+
+def test_cost_order_lowers_the_one_qp_loss(tmp_path_factory):
+    """With 1 QP at tau = 0 (the paper's table's first column), the cost order loses less against
+    exact hybrid MPC than map order, on seeded feasible pendulum states (maps/pendulum.modemap).
+    Measured here (3000 states): 2.36 % vs 2.54 % mean, 34 vs 54 states above 1 %; all QPs 0.28 %."""
+    if not core_maps.COMMITTED_PENDULUM_MAP.is_file():
+        pytest.fail("maps/pendulum.modemap is missing")
+    exact = core.Controller(core.load_map(str(core_maps.enumeration_map(tmp_path_factory.mktemp("enum")))),
+                            max_qps=0, prepare_shifts=False)
+    py_map = read_map(core_maps.COMMITTED_PENDULUM_MAP)
+    cmap = core.load_map(str(core_maps.COMMITTED_PENDULUM_MAP))
+    ctrl = {o: core.Controller(cmap, max_qps=1, candidate_order=o) for o in ("map", "cost")}
+    every = core.Controller(cmap, max_qps=0)
+    loss = {"map": [], "cost": [], "all": []}
+    rng = np.random.default_rng(2)
+    lo, hi = py_map.problem.sample_box
+    while len(loss["all"]) < 3000:
+        x = rng.uniform(lo, hi)
+        exact.reset()
+        opt = exact.step(x)
+        if opt["fallback"] is not None:
+            continue
+        for key, c in list(ctrl.items()) + [("all", every)]:
+            c.reset()
+            r = c.step(x)
+            assert r["fallback"] is None or r["uncovered"]
+            loss[key].append(r["cost"] / opt["cost"] - 1.0 if r["fallback"] is None else np.nan)
+    L = {k: np.array(v)[~np.isnan(v)] for k, v in loss.items()}
+    mean = {k: 100 * float(np.mean(v)) for k, v in L.items()}
+    above = {k: int(np.sum(v > 0.01)) for k, v in L.items()}
+    print(f"1-QP loss: map order {mean['map']:.3f} % ({above['map']} states > 1 %), cost order "
+          f"{mean['cost']:.3f} % ({above['cost']}); all QPs {mean['all']:.3f} %")
+    assert min(L["map"]) >= -1e-9 and min(L["cost"]) >= -1e-9      # never below exact MPC
+    assert mean["all"] <= mean["cost"] < mean["map"]
+    assert above["cost"] < 0.8 * above["map"]
