@@ -33,6 +33,8 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 // map format lets the rows be up to 1e-6 off conv(vertices)), small enough to prune as well.
 constexpr double kBoxMargin = 1e-3;
 constexpr double kBoxMarginAbs = 1e-6;
+// QPs solved by Prewarm() at the predicted state: the shifted sequence and one candidate.
+constexpr int kPrewarmQps = 2;
 
 double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
 
@@ -576,10 +578,22 @@ struct Controller::Impl {
       shifted = Find(shift_buf.data());  // never condenses (Find does not allocate)
     }
     Membership(prewarm_x, &prewarm_regions);
-    if (shifted && !force_failure) {
-      volatile double sink = shifted->Bound(prewarm_x);
-      (void)sink;
+    if (force_failure) return;
+    // The shifted sequence's QP and that of the first other candidate there (kPrewarmQps in all:
+    // a bounded cost, paid before the state arrives).
+    int solved = 0;
+    if (shifted) {
       shifted->ws->Solve(prewarm_x, 0.0);
+      ++solved;
+    }
+    for (int k : prewarm_regions) {
+      if (solved >= kPrewarmQps) break;
+      Prepared* p = stored_qp[k];
+      if (p == shifted) continue;
+      volatile double sink = p->Bound(prewarm_x);
+      (void)sink;
+      p->ws->Solve(prewarm_x, 0.0);
+      ++solved;
     }
   }
 
