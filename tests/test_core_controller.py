@@ -244,3 +244,26 @@ def test_cost_order_lowers_the_one_qp_loss(tmp_path_factory):
     assert min(L["map"]) >= -1e-9 and min(L["cost"]) >= -1e-9      # never below exact MPC
     assert mean["all"] <= mean["cost"] < mean["map"]
     assert above["cost"] < 0.8 * above["map"]
+
+
+def test_bench_controller_runs_on_any_map(tmp_path, capsys):
+    """tools/bench_controller.py on an 8-D map (a tiny tools/synthetic_map.py humanoid map) and on
+    the stand-in pendulum map without a sample box: a table with every section, no IndexError."""
+    import json
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import bench_controller
+    import synthetic_map
+
+    hmap = tmp_path / "humanoid_tiny.modemap"
+    assert synthetic_map.main(["humanoid", "-o", str(hmap), "--sets", "3", "--seed", "1"]) == 0
+    capsys.readouterr()
+    for path in (hmap, core_maps.cached_test_maps()["pendulum"]):
+        assert bench_controller.main(["--map", str(path), "--steps", "3", "--random-states", "2",
+                                      "--fresh-states", "4", "--miqp-states", "0", "--no-enumeration",
+                                      "--python-steps", "1", "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        names = [r["controller"] for r in out["rows"]]
+        assert sum(n.startswith("membership only") for n in names) == 2
+        assert sum(n == "C++ daqp" for n in names) == 10
+        assert all(r["steps"] > 0 and r["p50_us"] > 0 for r in out["rows"])

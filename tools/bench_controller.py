@@ -454,9 +454,10 @@ def main(argv=None):
     if args.json:
         print(json.dumps({"meta": meta, "rows": rows}))
         return 0
-    print(f"map {meta['map']} ({meta['sequences']} sequences), {meta['initial_states']} closed loops "
-          f"x {args.steps} steps, {meta['cpus']} CPUs, load average {meta['load_average']:.1f}"
-          f"{', SCHED_FIFO' if args.rt else ''}")
+    loops = (f"{min(17, len(x0s))} paced closed loops x {args.paced_steps} steps" if args.paced_only
+             else f"{meta['initial_states']} closed loops x {args.steps} steps")
+    print(f"map {meta['map']} ({meta['sequences']} sequences), {loops}, {meta['cpus']} CPUs, "
+          f"load average {meta['load_average']:.1f}{', SCHED_FIFO' if args.rt else ''}")
     print("| controller | threads | max_qps | QPs/step | p50 [us] | p99 [us] | max [us] | fallbacks |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
