@@ -355,6 +355,8 @@ def main(argv=None):
     ap.add_argument("--paced-steps", type=int, default=30, help="steps per closed loop when paced")
     ap.add_argument("--prewarm-lead-us", type=float, default=300.0,
                     help="prewarm() this long before each paced step (< the workers' spin, 500 us)")
+    ap.add_argument("--backends", type=lambda s: s.split(","), default=["daqp", "osqp"],
+                    help="comma-separated QP backends of the latency rows (default daqp,osqp)")
     ap.add_argument("--loss", action="store_true",
                     help="only the loss-of-optimality table (both candidate orders)")
     ap.add_argument("--loss-states", type=int, default=611,
@@ -388,7 +390,7 @@ def main(argv=None):
         print(f"bench_controller: the map {args.map} covers none of the sampled states", file=sys.stderr)
         return 1
     rows = []
-    for backend in (() if args.paced_only else ("daqp", "osqp")):
+    for backend in (() if args.paced_only else args.backends):
         for threads in (1, 2):
             for max_qps in (1, 2, 5, 10, 0):
                 t, q, fb, cost = run_cpp(core, cmap, prob, x0s, args.steps, backend, threads, max_qps)
@@ -397,7 +399,7 @@ def main(argv=None):
                                  closed_loop_cost=cost, **stats(t)))
     # tau = 0 steps at random covered states: several candidate QPs per step
     fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
-    for backend in (() if args.paced_only else ("daqp", "osqp")):
+    for backend in (() if args.paced_only else args.backends):
         for threads in (1, 2):
             for max_qps in (1, 2, 5, 10, 0):
                 t, q, fb = run_fresh(core, cmap, fresh, backend, threads, max_qps)

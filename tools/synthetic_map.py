@@ -10,6 +10,8 @@ contact patterns 1^j c^k 1^(N-j-k) (c = each contact mode), whose condensed QP i
 for that sequence. The region is their convex hull (Qhull, run in a child process so that a Qhull
 exit() cannot take this tool down), a subset of X_f^z since X_f^z is convex. Sequences repeat when a
 pattern is feasible at several states, as they may in maps with several polytopes per sequence.
+With ``--per-state K`` up to K feasible sequences get a set around the same state: overlapping
+regions, i.e. K candidates per state (to time steps with many QPs).
 
     .venv/bin/python tools/synthetic_map.py humanoid -o /tmp/humanoid_synthetic.modemap --sets 600
 """
@@ -70,6 +72,7 @@ def main(argv=None) -> int:
     ap.add_argument("--vertices", type=int, default=16, help="points per set (facets grow with them)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--radius", type=float, default=0.15, help="initial radius, fraction of the box")
+    ap.add_argument("--per-state", type=int, default=1, help="sequences (overlapping sets) per state")
     args = ap.parse_args(argv)
     if args.sets < 1 or args.vertices < 2:
         ap.error("--sets must be >= 1 and --vertices >= 2")
@@ -90,20 +93,8 @@ def main(argv=None) -> int:
     pats = patterns(s, N)
     qps = {}
     stored, tries, t0 = [], 0, time.perf_counter()
-    while len(stored) < args.sets and tries < 200 * args.sets:
-        tries += 1
-        x = lo + (hi - lo) * rng.uniform(0.2, 0.8, n)  # the middle of the box: feasible more often
-        order = rng.permutation(len(pats))
-        z = None
-        for i in order[:40]:
-            zz = pats[i]
-            if zz not in qps:
-                qps[zz] = condense(prob, zz)
-            if solve_condensed(qps[zz], x).solved:
-                z = zz
-                break
-        if z is None:
-            continue
+
+    def add_set(stored, z, x):
         D = rng.normal(size=(args.vertices, n))
         D /= np.linalg.norm(D, axis=1, keepdims=True)
         r = args.radius
@@ -113,15 +104,33 @@ def main(argv=None) -> int:
                 break
             r *= 0.5
         else:
-            continue
+            return
         h = hull_in_child(V)
         if h is None:
-            continue
+            return
         eq, vidx = h
         stored.append(StoredSequence(z, Polytope(eq[:, :-1], -eq[:, -1]), V[np.sort(vidx)]))
         if len(stored) % 50 == 0:
             print(f"[synthetic_map] {len(stored)}/{args.sets} sets, {time.perf_counter() - t0:.0f} s",
                   file=sys.stderr)
+
+    while len(stored) < args.sets and tries < 200 * args.sets:
+        tries += 1
+        x = lo + (hi - lo) * rng.uniform(0.2, 0.8, n)  # the middle of the box: feasible more often
+        order = rng.permutation(len(pats))
+        found = []
+        for i in order[:40 * args.per_state]:
+            zz = pats[i]
+            if zz not in qps:
+                qps[zz] = condense(prob, zz)
+            if solve_condensed(qps[zz], x).solved:
+                found.append(zz)
+                if len(found) >= args.per_state:
+                    break
+        for z in found:
+            if len(stored) < args.sets:
+                add_set(stored, z, x)
+
     meta = {"system": args.system, "seed": args.seed, "note": "tools/synthetic_map.py benchmark map",
             "vertices_per_set": args.vertices}
     write_map(ModeSequenceMap(prob, stored, meta), out)
