@@ -42,6 +42,8 @@ endif()
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(Threads REQUIRED)
+# Header-only JSON parser for the map metadata (Debian nlohmann-json3-dev; tools/setup.sh).
+find_package(nlohmann_json 3.2 REQUIRED)
 
 # OSQP 0.6.3 and DAQP: static PIC libraries from tools/build_deps.sh.
 find_library(MODEMAP_OSQP_LIB NAMES libosqp.a osqp PATHS "${MODEMAP_DEPS_PREFIX}/lib" NO_DEFAULT_PATH)

@@ -12,3 +12,6 @@ target_include_directories(modemap_core PUBLIC
 target_link_libraries(modemap_core PUBLIC Eigen3::Eigen Threads::Threads
                       PRIVATE modemap_osqp modemap_daqp)
 target_compile_options(modemap_core PRIVATE -Wall -Wextra)
+# Header-only: its include directory only, so the exported static core needs no JSON target.
+target_include_directories(modemap_core PRIVATE
+  $<TARGET_PROPERTY:nlohmann_json::nlohmann_json,INTERFACE_INCLUDE_DIRECTORIES>)

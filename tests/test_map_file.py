@@ -99,8 +99,8 @@ def test_inconsistent_dimensions(data):
     a_dims, _ = _first_mode_offsets(data)
     _refused(_patch(data, a_dims, struct.pack("<II", 3, 2)), f"byte {a_dims}", "mode 1 A is 3x2",
              "expected 2x2")
-    # the header's n disagrees with every matrix
-    _refused(_patch(data, 24, struct.pack("<I", 3)), "expected 3x3")
+    # the header's n disagrees with the metadata's sample_box (checked first) and every matrix
+    _refused(_patch(data, 24, struct.pack("<I", 3)), "byte 52", '"sample_box" needs "lower": a list of 3')
 
 
 def test_nan(data):

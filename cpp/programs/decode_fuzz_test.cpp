@@ -35,8 +35,30 @@ void PutI32(std::vector<std::uint8_t>* b, int at, std::int32_t v) {
   for (int i = 0; i < 4; ++i) (*b)[at + i] = static_cast<std::uint8_t>(u >> (24 - 8 * i));
 }
 
-// Length field offsets used by the programs.
-constexpr int kStateLen = 32, kCommandLen = 40, kPushLen = 24;
+// Array layouts as the programs derive them from the generated code (lcm_util.hpp).
+const mp::ArrayLayout kStateLayout = mp::DeriveArrayLayout<modemap::state_t>(
+    [](modemap::state_t& m, int k) { m.n = k; m.x.resize(k); });
+const mp::ArrayLayout kCommandLayout = mp::DeriveArrayLayout<modemap::command_t>(
+    [](modemap::command_t& m, int k) { m.m = k; m.u.resize(k); });
+const mp::ArrayLayout kPushLayout = mp::DeriveArrayLayout<modemap::push_t>(
+    [](modemap::push_t& m, int k) { m.n = k; m.dx.resize(k); });
+const int kStateLen = kStateLayout.length_offset, kCommandLen = kCommandLayout.length_offset,
+          kPushLen = kPushLayout.length_offset;
+
+// The derived offset must be where the generated encoder writes the length: for several lengths
+// and distinctive values in every other field, the big-endian int32 there equals the length.
+template <typename Msg, typename Fill>
+void CheckLayout(const mp::ArrayLayout& l, Fill fill) {
+  EXPECT(l.length_offset >= 8 && l.elem_size == 8);
+  for (int k : {0, 1, 3, 77}) {
+    Msg m;
+    fill(m, k);
+    const auto b = Encode(m);
+    EXPECT(mp::ReadBigEndianI32(b.data() + l.length_offset) == k);
+    Msg out;
+    EXPECT(mp::DecodeStrict(b.data(), static_cast<int>(b.size()), l, &out) == mp::DecodeError::kOk);
+  }
+}
 
 template <typename Msg>
 void Fuzz(const std::vector<std::uint8_t>& good, int length_offset, std::mt19937* rng) {
@@ -111,6 +133,19 @@ int main() {
   push.seq = 0;
   push.n = 2;
   push.dx = {0.0, 0.3};
+  CheckLayout<modemap::state_t>(kStateLayout, [](modemap::state_t& m, int k) {
+    m.utime = 0x0102030405060708; m.seq = -1; m.step = 0x7f7f7f7f7f7f7f7f; m.n = k;
+    m.x.assign(k, -1.0); m.mode = -1; m.outside = true; m.pushed = true; });
+  CheckLayout<modemap::command_t>(kCommandLayout, [](modemap::command_t& m, int k) {
+    m.utime = 0x0102030405060708; m.seq = -1; m.state_seq = -2; m.state_utime = 0x7f7f7f7f7f7f7f7f;
+    m.m = k; m.u.assign(k, -1.0); m.source = -1; });
+  CheckLayout<modemap::push_t>(kPushLayout, [](modemap::push_t& m, int k) {
+    m.utime = 0x0102030405060708; m.seq = -1; m.n = k; m.dx.assign(k, -1.0); });
+  // Overflow-safe differences of sender-controlled times.
+  EXPECT(mp::SatSub(0, INT64_MIN) == INT64_MAX);
+  EXPECT(mp::SatSub(INT64_MIN, 1) == INT64_MIN);
+  EXPECT(mp::SatSub(1700000000000000, INT64_MIN) == INT64_MAX);
+  EXPECT(mp::SatSub(5, 7) == -2);
   std::mt19937 rng(0);
   Fuzz<modemap::state_t>(good, kStateLen, &rng);
   Fuzz<modemap::command_t>(Encode(cmd), kCommandLen, &rng);

@@ -156,6 +156,44 @@ DecodeError DecodeStrict(const void* data, int size, int length_offset, int elem
   return DecodeError::kOk;
 }
 
+// Layout of a message type's only array, derived from the generated code (not hand-written, so a
+// changed .lcm file cannot silently break decoding): `resize(msg, k)` sets the length field to k
+// and the array to k elements. Encoding k = 0 and k = 1 differ first in the low byte of the
+// big-endian int32 length field, and in size by one element.
+struct ArrayLayout {
+  int length_offset = -1;  // byte offset of the length field, fingerprint included
+  int elem_size = 0;       // bytes per array element
+};
+template <typename Msg, typename Resize>
+ArrayLayout DeriveArrayLayout(Resize resize) {
+  Msg a = Msg(), b = Msg();  // value-initialised: every other field zero in both
+  resize(a, 0);
+  resize(b, 1);
+  std::vector<std::uint8_t> ea(a.getEncodedSize()), eb(b.getEncodedSize());
+  a.encode(ea.data(), 0, static_cast<int>(ea.size()));
+  b.encode(eb.data(), 0, static_cast<int>(eb.size()));
+  ArrayLayout l;
+  l.elem_size = static_cast<int>(eb.size()) - static_cast<int>(ea.size());
+  for (std::size_t i = 0; i < ea.size() && i < eb.size(); ++i)
+    if (ea[i] != eb[i]) {
+      l.length_offset = static_cast<int>(i) - 3;
+      break;
+    }
+  return l;
+}
+template <typename Msg>
+DecodeError DecodeStrict(const void* data, int size, const ArrayLayout& l, Msg* out) {
+  return DecodeStrict(data, size, l.length_offset, l.elem_size, out);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Overflow-safe time arithmetic: a - b saturated to the int64 range (utime is sender-controlled).
+inline std::int64_t SatSub(std::int64_t a, std::int64_t b) {
+  std::int64_t r;
+  if (__builtin_sub_overflow(a, b, &r)) return b < 0 ? INT64_MAX : INT64_MIN;
+  return r;
+}
+
 // ---------------------------------------------------------------------------------------------
 // Latency statistics over a fixed window, storage allocated once.
 class LatencyWindow {
@@ -246,20 +284,5 @@ class Args {
   std::vector<std::string> args_;
   std::size_t pos_ = 0;
 };
-
-// Sampling period from the map's metadata JSON ("sampling_period_s": number), or 0 if absent.
-// A string search suffices: the key is written by the toolchain as a plain number.
-inline double MetadataSamplingPeriod(const std::string& json) {
-  for (const char* key : {"\"sampling_period_s\"", "\"sampling_period\"", "\"h\""}) {
-    auto p = json.find(key);
-    if (p == std::string::npos) continue;
-    p = json.find(':', p);
-    if (p == std::string::npos) continue;
-    char* end = nullptr;
-    double v = std::strtod(json.c_str() + p + 1, &end);
-    if (end != json.c_str() + p + 1 && std::isfinite(v) && v > 0) return v;
-  }
-  return 0.0;
-}
 
 }  // namespace modemap_programs

@@ -53,9 +53,15 @@ options:
                            (default: one period)
   --max-state-age-ms T     refuse states whose utime is older than T (wall clock); 0 = no check,
                            e.g. for replaying a recorded log (default 100)
+  --max-future-ms T        refuse states whose utime is ahead of this machine's wall clock by more
+                           than T ("from the future"; they do not advance the ordering) (default 100)
+  --max-seq-jump J         a seq more than J ahead of the last accepted one, or not ahead of it with a
+                           newer utime, is a stream restart: counted, accepted, Algorithm 1 restarts
+                           (default 1000)
   --state-timeout-ms T     with no valid state for T, run the fallback once per period
                            (default: 3 periods)
-  --safe-input V,V,...     the safe default input (default: zero)
+  --safe-input V,V,...     the safe default input; (x = 0, u) must lie in a mode's domain
+                           (default: zero)
   --max-steps N            exit after N control steps (default 0 = run until a signal)
   --inject-step-delay-ms T fault injection for tests: every step takes T longer (overruns)
   --rt-priority P          run with SCHED_FIFO priority P (1-99) and locked memory (root); 0 = off
@@ -76,6 +82,8 @@ struct Options {
   double budget_fraction = 0.5;
   double deadline_s = 0.0;
   double max_state_age_s = 0.1;
+  double max_future_s = 0.1;
+  long max_seq_jump = 1000;
   double state_timeout_s = 0.0;
   std::vector<double> safe_input;
   long max_steps = 0;
@@ -105,24 +113,35 @@ Options ParseOptions(int argc, char** argv) {
       o.backend = a.Value();
     } else if (name == "--period-ms") {
       o.period_s = mp::ParseDouble(a.Value(), "--period-ms") * 1e-3;
-      if (!(o.period_s > 0)) throw mp::UsageError("--period-ms must be > 0");
+      if (!(o.period_s >= 1e-6 && o.period_s <= 10))
+        throw mp::UsageError("--period-ms must be in [0.001, 10000] (1 us to 10 s)");
     } else if (name == "--budget-fraction") {
       o.budget_fraction = mp::ParseDouble(a.Value(), "--budget-fraction");
       if (o.budget_fraction < 0) throw mp::UsageError("--budget-fraction must be >= 0");
     } else if (name == "--deadline-ms") {
       o.deadline_s = mp::ParseDouble(a.Value(), "--deadline-ms") * 1e-3;
-      if (!(o.deadline_s > 0)) throw mp::UsageError("--deadline-ms must be > 0");
+      if (!(o.deadline_s > 0 && o.deadline_s <= 3600)) throw mp::UsageError("--deadline-ms must be in (0, 3600000]");
     } else if (name == "--max-state-age-ms") {
       o.max_state_age_s = mp::ParseDouble(a.Value(), "--max-state-age-ms") * 1e-3;
-      if (o.max_state_age_s < 0) throw mp::UsageError("--max-state-age-ms must be >= 0");
+      if (!(o.max_state_age_s >= 0 && o.max_state_age_s <= 3600))
+        throw mp::UsageError("--max-state-age-ms must be in [0, 3600000]");
+    } else if (name == "--max-future-ms") {
+      o.max_future_s = mp::ParseDouble(a.Value(), "--max-future-ms") * 1e-3;
+      if (!(o.max_future_s >= 0 && o.max_future_s <= 3600))
+        throw mp::UsageError("--max-future-ms must be in [0, 3600000]");
+    } else if (name == "--max-seq-jump") {
+      o.max_seq_jump = mp::ParseInt(a.Value(), "--max-seq-jump");
+      if (o.max_seq_jump < 1) throw mp::UsageError("--max-seq-jump must be >= 1");
     } else if (name == "--state-timeout-ms") {
       o.state_timeout_s = mp::ParseDouble(a.Value(), "--state-timeout-ms") * 1e-3;
-      if (!(o.state_timeout_s > 0)) throw mp::UsageError("--state-timeout-ms must be > 0");
+      if (!(o.state_timeout_s > 0 && o.state_timeout_s <= 3600))
+        throw mp::UsageError("--state-timeout-ms must be in (0, 3600000]");
     } else if (name == "--safe-input") {
       o.safe_input = mp::ParseVector(a.Value(), "--safe-input");
     } else if (name == "--inject-step-delay-ms") {
       o.inject_delay_s = mp::ParseDouble(a.Value(), "--inject-step-delay-ms") * 1e-3;
-      if (o.inject_delay_s < 0) throw mp::UsageError("--inject-step-delay-ms must be >= 0");
+      if (!(o.inject_delay_s >= 0 && o.inject_delay_s <= 60))
+        throw mp::UsageError("--inject-step-delay-ms must be in [0, 60000]");
     } else if (name == "--max-steps") {
       o.max_steps = mp::ParseInt(a.Value(), "--max-steps");
     } else if (name == "--rt-priority") {
@@ -207,11 +226,11 @@ class ControllerNode {
     auto s = controller_->Statistics();
     std::fprintf(stderr,
                  "modemap-controller: stopping after %ld steps: %ld deadline misses, %ld periods "
-                 "skipped, %ld fallbacks, %ld states outside the map, refused %ld stale / %ld out of "
-                 "order / %ld wrong size / %ld non-finite, %ld bad messages; step latency p50 %.1f "
-                 "us, p99 %.1f us, max %.1f us; QPs solved %ld\n",
-                 steps_, misses_, periods_skipped_, fallbacks_, outside_map_, stale_, out_of_order_,
-                 wrong_size_, nonfinite_, bad_messages_, latency_.Percentile(0.5), latency_.Percentile(0.99),
+                 "skipped, %ld fallbacks, %ld states outside the map, refused %ld stale / %ld from the "
+                 "future / %ld out of order / %ld wrong size / %ld non-finite, %ld bad messages, %ld "
+                 "stream restarts; step latency p50 %.1f us, p99 %.1f us, max %.1f us; QPs solved %ld\n",
+                 steps_, misses_, periods_skipped_, fallbacks_, outside_map_, stale_, future_, out_of_order_,
+                 wrong_size_, nonfinite_, bad_messages_, restarts_, latency_.Percentile(0.5), latency_.Percentile(0.99),
                  latency_.Max(), static_cast<long>(s.qps_solved));
     return mp::kExitOk;
   }
@@ -220,8 +239,7 @@ class ControllerNode {
   void OnState(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     std::int64_t recv = mp::SteadyNs();
     modemap::state_t st;
-    // state_t: fingerprint, utime, seq, step (8 bytes each), then n.
-    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 32, 8, &st);
+    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, state_layout_, &st);
     if (err != mp::DecodeError::kOk) {
       ++bad_messages_;
       if (o_.verbose)
@@ -255,22 +273,33 @@ class ControllerNode {
         ++nonfinite_;
         return "non-finite state";
       }
-    if (o_.max_state_age_s > 0 && mp::WallUs() - st.utime > o_.max_state_age_s * 1e6) {
+    // Times are sender-controlled: every difference saturates instead of overflowing.
+    const std::int64_t age_us = mp::SatSub(mp::WallUs(), st.utime);
+    if (o_.max_state_age_s > 0 && age_us > static_cast<std::int64_t>(o_.max_state_age_s * 1e6)) {
       ++stale_;
       return "state stale";
     }
-    if (have_state_ && (st.seq <= last_seq_ || st.utime < last_utime_)) {
-      // A sender that restarts begins again at seq 0 with a newer utime: a new stream, not a
-      // reordered message. Start over as at tau = 0 (Algorithm 1).
-      if (st.seq == 0 && st.utime > last_utime_) {
-        std::fprintf(stderr, "modemap-controller: state stream restarted (seq 0 after %ld)\n",
-                     static_cast<long>(last_seq_));
-        reset_pending_ = true;
-        restarts_++;
-      } else {
+    // From the future: refused, and it does not advance the ordering (one forged utime must not
+    // make every later genuine state "out of order").
+    if (-age_us > static_cast<std::int64_t>(o_.max_future_s * 1e6)) {
+      ++future_;
+      return "state from the future (utime ahead of this clock)";
+    }
+    if (have_state_) {
+      const std::int64_t dseq = mp::SatSub(st.seq, last_seq_);
+      const bool newer = st.utime > last_utime_;
+      if (dseq >= 1 && dseq <= o_.max_seq_jump && st.utime >= last_utime_) return nullptr;
+      if (!newer) {
         ++out_of_order_;
         return "state out of order";
       }
+      // A newer utime with seq not ahead (a sender restarting at 0) or far ahead (one forged seq,
+      // e.g. INT64_MAX): a new stream, counted. Start over as at tau = 0 (Algorithm 1).
+      if (restarts_ < 20 || o_.verbose)
+        std::fprintf(stderr, "modemap-controller: state stream restarted (seq %ld after %ld)\n",
+                     static_cast<long>(st.seq), static_cast<long>(last_seq_));
+      reset_pending_ = true;
+      restarts_++;
     }
     return nullptr;
   }
@@ -362,7 +391,7 @@ class ControllerNode {
     status_.periods_skipped = periods_skipped_;
     status_.fallbacks = fallbacks_;
     status_.outside_map = outside_map_;
-    status_.states_stale = stale_;
+    status_.states_stale = stale_ + future_;  // the message type has one counter for both
     status_.states_out_of_order = out_of_order_;
     status_.states_wrong_size = wrong_size_;
     status_.states_nonfinite = nonfinite_;
@@ -390,7 +419,9 @@ class ControllerNode {
   bool have_state_ = false;
   std::int64_t last_seq_ = -1, last_utime_ = 0, seq_ = 0;
   long steps_ = 0, misses_ = 0, periods_skipped_ = 0, fallbacks_ = 0, outside_map_ = 0;
-  long restarts_ = 0;
+  long restarts_ = 0, future_ = 0;
+  const mp::ArrayLayout state_layout_ = mp::DeriveArrayLayout<modemap::state_t>(
+      [](modemap::state_t& m, int k) { m.n = k; m.x.resize(k); });
   long stale_ = 0, out_of_order_ = 0, wrong_size_ = 0, nonfinite_ = 0, bad_messages_ = 0;
   modemap::command_t command_;
   modemap::controller_status_t status_;
@@ -412,13 +443,24 @@ int main(int argc, char** argv) {
   std::unique_ptr<modemap::Controller> controller;
   try {
     map = std::make_shared<const modemap::ModeSequenceMap>(modemap::LoadMap(o.map_path));
-    if (o.period_s <= 0) o.period_s = mp::MetadataSamplingPeriod(map->metadata_json);
+    if (o.period_s <= 0) o.period_s = map->sampling_period_s;  // validated by the loader
     if (o.period_s <= 0) o.period_s = 0.01;
     if (o.deadline_s <= 0) o.deadline_s = o.period_s;
     if (o.state_timeout_s <= 0) o.state_timeout_s = 3 * o.period_s;
     if (!o.safe_input.empty() && static_cast<int>(o.safe_input.size()) != map->m)
       throw mp::UsageError("--safe-input has " + std::to_string(o.safe_input.size()) +
                            " entries, the map's input dimension is " + std::to_string(map->m));
+    if (!o.safe_input.empty()) {
+      // The safe default is sent whenever nothing better is known: it must be an input the
+      // system admits at the equilibrium, i.e. (x = 0, u) in some mode's domain.
+      Eigen::VectorXd xu = Eigen::VectorXd::Zero(map->n + map->m);
+      xu.tail(map->m) = Eigen::Map<const Eigen::VectorXd>(o.safe_input.data(), map->m);
+      bool admitted = false;
+      for (const auto& md : map->modes) admitted = admitted || md.domain.Contains(xu, 1e-9);
+      if (!admitted)
+        throw mp::UsageError("--safe-input is outside the input bounds of the map: (x = 0, u) lies "
+                             "in no mode's domain");
+    }
     modemap::ControllerSettings s;
     s.threads = o.threads;
     s.max_qps = o.max_qps;

@@ -101,10 +101,11 @@ Options ParseOptions(int argc, char** argv) {
       a.Skip();
     } else if (name == "--speed") {
       o.speed = mp::ParseDouble(a.Value(), "--speed");
-      if (!(o.speed > 0)) throw mp::UsageError("--speed must be > 0");
+      if (!(o.speed > 0 && o.speed <= 1e6)) throw mp::UsageError("--speed must be in (0, 1e6]");
     } else if (name == "--period-ms") {
       o.period_s = mp::ParseDouble(a.Value(), "--period-ms") * 1e-3;
-      if (!(o.period_s > 0)) throw mp::UsageError("--period-ms must be > 0");
+      if (!(o.period_s >= 1e-6 && o.period_s <= 10))
+        throw mp::UsageError("--period-ms must be in [0.001, 10000] (1 us to 10 s)");
     } else if (name == "--push") {
       const std::string v = a.Value();
       auto colon = v.find(':');
@@ -366,8 +367,7 @@ class Sim {
   void OnCommand(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     heard_controller_ = true;
     modemap::command_t cmd;
-    // command_t: fingerprint, utime, seq, state_seq, state_utime (8 bytes each), then m.
-    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 40, 8, &cmd);
+    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, command_layout_, &cmd);
     if (err != mp::DecodeError::kOk || cmd.m != m_ || static_cast<int>(cmd.u.size()) != m_ ||
         !Eigen::Map<const Eigen::VectorXd>(cmd.u.data(), cmd.u.size()).allFinite()) {
       ++bad_messages_;
@@ -387,8 +387,7 @@ class Sim {
 
   void OnPush(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     modemap::push_t p;
-    // push_t: fingerprint, utime, seq, then n.
-    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 24, 8, &p);
+    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, push_layout_, &p);
     if (err != mp::DecodeError::kOk || static_cast<int>(p.dx.size()) != p.n ||
         !Eigen::Map<const Eigen::VectorXd>(p.dx.data(), p.dx.size()).allFinite()) {
       ++bad_messages_;
@@ -467,6 +466,10 @@ class Sim {
   bool heard_controller_ = false, was_outside_ = false;
   long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0, bad_pushes_ = 0;
   long bad_messages_ = 0, sim_overruns_ = 0;
+  const mp::ArrayLayout command_layout_ = mp::DeriveArrayLayout<modemap::command_t>(
+      [](modemap::command_t& m, int k) { m.m = k; m.u.resize(k); });
+  const mp::ArrayLayout push_layout_ = mp::DeriveArrayLayout<modemap::push_t>(
+      [](modemap::push_t& m, int k) { m.n = k; m.dx.resize(k); });
 };
 
 }  // namespace
@@ -487,7 +490,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "modemap-sim: error: %s\n", e.what());
     return mp::kExitUsage;
   }
-  if (o.period_s <= 0) o.period_s = mp::MetadataSamplingPeriod(map->metadata_json);
+  if (o.period_s <= 0) o.period_s = map->sampling_period_s;  // validated by the loader
   if (o.period_s <= 0) o.period_s = 0.01;
   Eigen::VectorXd x0 = Eigen::VectorXd::Zero(map->n);
   if (!o.x0.empty()) {

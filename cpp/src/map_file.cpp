@@ -6,10 +6,19 @@
 #include <cctype>
 #include <cmath>
 #include <cstdio>
+#include <cerrno>
 #include <cstring>
 #include <fstream>
 #include <iterator>
 #include <sstream>
+#include <sys/stat.h>
+
+#include <nlohmann/json.hpp>
+
+extern "C" {
+#include "api.h"
+#include "constants.h"
+}
 
 namespace modemap {
 namespace {
@@ -18,6 +27,16 @@ constexpr std::size_t kHeaderSize = 48;
 constexpr std::uint32_t kVersion = 1;
 constexpr char kMagic[8] = {'M', 'O', 'D', 'E', 'M', 'A', 'P', '\0'};
 constexpr double kVertexTol = 1e-6;
+// The bounds of docs/map-format.md, "Validation"; python/modemap/map_file.py has the same.
+constexpr double kMaxMagnitude = 1e12;          // |v| of every stored number
+constexpr std::uint64_t kMaxFileSize = 1ull << 30;
+constexpr int kMaxJsonDepth = 64;
+constexpr std::size_t kMaxJsonNumberLength = 64;
+constexpr double kMinSamplingPeriod = 1e-6, kMaxSamplingPeriod = 10.0;
+constexpr double kSymmetryTol = 1e-9;           // relative to max(1, max |M|)
+constexpr double kPsdTol = 1e-9;                // lambda_min >= -kPsdTol max(1, lambda_max)
+constexpr double kPdMinRatio = 1e-12;           // R: lambda_min > kPdMinRatio lambda_max > 0
+constexpr double kVertexWorkPerByte = 256;      // rows x vertices x n <= this x region bytes
 
 std::array<std::uint32_t, 256> MakeCrcTable() {
   std::array<std::uint32_t, 256> table{};
@@ -86,136 +105,134 @@ bool IsValidUtf8(const std::uint8_t* s, std::size_t n) {
   return true;
 }
 
-// Minimal JSON validator: is `s` exactly one JSON object (RFC 8259, as Python's json.loads
-// accepts it, including NaN/Infinity literals)?
-class JsonChecker {
- public:
-  JsonChecker(const char* s, std::size_t n) : s_(s), n_(n) {}
-  bool IsObject() {
-    Ws();
-    if (i_ >= n_ || s_[i_] != '{') return false;
-    if (!Value(0)) return false;
-    Ws();
-    return i_ == n_;
+// Metadata rules shared with the Python reader (docs/map-format.md, "Metadata rules"): a lexical
+// pre-scan bounds the nesting depth and the length of every number before the JSON parser runs.
+// Returns an empty string when the text passes, else the reason.
+std::string ScanMetadata(const std::string& s) {
+  int depth = 0;
+  bool in_string = false;
+  for (std::size_t i = 0; i < s.size(); ++i) {
+    const char c = s[i];
+    if (in_string) {
+      if (c == '\\') ++i;
+      else if (c == '"') in_string = false;
+      continue;
+    }
+    if (c == '"') {
+      in_string = true;
+    } else if (c == '{' || c == '[') {
+      if (++depth > kMaxJsonDepth)
+        return "metadata nested deeper than " + std::to_string(kMaxJsonDepth) + " levels";
+    } else if (c == '}' || c == ']') {
+      --depth;
+    } else if (c == '-' || (c >= '0' && c <= '9')) {
+      std::size_t j = i;
+      while (j < s.size() && (std::isdigit(static_cast<unsigned char>(s[j])) || s[j] == '-' ||
+                              s[j] == '+' || s[j] == '.' || s[j] == 'e' || s[j] == 'E'))
+        ++j;
+      if (j - i > kMaxJsonNumberLength)
+        return "metadata has a number of " + std::to_string(j - i) + " characters (at most " +
+               std::to_string(kMaxJsonNumberLength) + ")";
+      i = j - 1;
+    }
   }
+  return "";
+}
 
- private:
-  void Ws() {
-    while (i_ < n_ && (s_[i_] == ' ' || s_[i_] == '\t' || s_[i_] == '\n' || s_[i_] == '\r')) ++i_;
-  }
-  bool Lit(const char* w) {
-    std::size_t k = std::strlen(w);
-    if (n_ - i_ < k || std::strncmp(s_ + i_, w, k) != 0) return false;
-    i_ += k;
-    return true;
-  }
-  bool String() {
-    if (i_ >= n_ || s_[i_] != '"') return false;
-    ++i_;
-    while (i_ < n_) {
-      unsigned char c = static_cast<unsigned char>(s_[i_]);
-      if (c == '"') {
-        ++i_;
-        return true;
-      }
-      if (c < 0x20) return false;
-      if (c == '\\') {
-        if (++i_ >= n_) return false;
-        char e = s_[i_];
-        if (e == 'u') {
-          for (int k = 0; k < 4; ++k) {
-            if (++i_ >= n_ || !std::isxdigit(static_cast<unsigned char>(s_[i_]))) return false;
-          }
-        } else if (!std::strchr("\"\\/bfnrt", e) || e == '\0') {
-          return false;
-        }
-      }
-      ++i_;
+// True when j is a JSON number (not a bool).
+bool IsNumber(const nlohmann::json& j) { return j.is_number(); }
+
+std::string CheckFiniteNumbers(const nlohmann::json& j) {
+  if (j.is_number_float() && !std::isfinite(j.get<double>())) return "metadata has a number out of range";
+  if (j.is_structured())
+    for (const auto& v : j) {
+      std::string e = CheckFiniteNumbers(v);  // depth <= kMaxJsonDepth (pre-scan)
+      if (!e.empty()) return e;
     }
-    return false;
+  return "";
+}
+
+// Schema of the keys the readers use; "" when valid. Sets *period (0 when absent).
+std::string CheckMetadataSchema(const nlohmann::json& j, std::uint32_t n, double* period) {
+  *period = 0.0;
+  if (!j.is_object()) return "metadata is not a JSON object";
+  std::string e = CheckFiniteNumbers(j);
+  if (!e.empty()) return e;
+  auto it = j.find("system");
+  if (it != j.end() && !it->is_null() && !it->is_string()) return "metadata \"system\" is not a string";
+  it = j.find("sampling_period_s");
+  if (it != j.end() && !it->is_null()) {
+    if (!IsNumber(*it)) return "metadata \"sampling_period_s\" is not a number";
+    const double h = it->get<double>();
+    if (!(h >= kMinSamplingPeriod && h <= kMaxSamplingPeriod)) {
+      char buf[160];
+      std::snprintf(buf, sizeof buf,
+                    "metadata \"sampling_period_s\" = %.6g s is outside [%g, %g] s", h,
+                    kMinSamplingPeriod, kMaxSamplingPeriod);
+      return buf;
+    }
+    *period = h;
   }
-  bool Number() {
-    std::size_t start = i_;
-    if (i_ < n_ && s_[i_] == '-') ++i_;
-    if (Lit("Infinity")) return true;
-    if (i_ >= n_ || !std::isdigit(static_cast<unsigned char>(s_[i_]))) return false;
-    if (s_[i_] == '0')
-      ++i_;
-    else
-      while (i_ < n_ && std::isdigit(static_cast<unsigned char>(s_[i_]))) ++i_;
-    if (i_ < n_ && s_[i_] == '.') {
-      ++i_;
-      if (i_ >= n_ || !std::isdigit(static_cast<unsigned char>(s_[i_]))) return false;
-      while (i_ < n_ && std::isdigit(static_cast<unsigned char>(s_[i_]))) ++i_;
+  it = j.find("sample_box");
+  if (it != j.end() && !it->is_null()) {
+    const nlohmann::json& box = *it;
+    if (!box.is_object()) return "metadata \"sample_box\" is not an object {\"lower\": [...], \"upper\": [...]}";
+    for (const char* key : {"lower", "upper"}) {
+      auto k = box.find(key);
+      if (k == box.end() || !k->is_array() || k->size() != n)
+        return std::string("metadata \"sample_box\" needs \"") + key + "\": a list of " +
+               std::to_string(n) + " numbers";
+      for (const auto& v : *k)
+        if (!IsNumber(v))
+          return std::string("metadata \"sample_box\" \"") + key + "\" holds a non-number";
     }
-    if (i_ < n_ && (s_[i_] == 'e' || s_[i_] == 'E')) {
-      ++i_;
-      if (i_ < n_ && (s_[i_] == '+' || s_[i_] == '-')) ++i_;
-      if (i_ >= n_ || !std::isdigit(static_cast<unsigned char>(s_[i_]))) return false;
-      while (i_ < n_ && std::isdigit(static_cast<unsigned char>(s_[i_]))) ++i_;
-    }
-    return i_ > start;
+    for (std::uint32_t i = 0; i < n; ++i)
+      if (!(box["lower"][i].get<double>() <= box["upper"][i].get<double>()))
+        return "metadata \"sample_box\" has lower > upper in coordinate " + std::to_string(i + 1);
   }
-  bool Value(int depth) {
-    if (depth > 200) return false;
-    Ws();
-    if (i_ >= n_) return false;
-    char c = s_[i_];
-    if (c == '{') {
-      ++i_;
-      Ws();
-      if (i_ < n_ && s_[i_] == '}') {
-        ++i_;
-        return true;
-      }
-      while (true) {
-        Ws();
-        if (!String()) return false;
-        Ws();
-        if (i_ >= n_ || s_[i_] != ':') return false;
-        ++i_;
-        if (!Value(depth + 1)) return false;
-        Ws();
-        if (i_ < n_ && s_[i_] == ',') {
-          ++i_;
-          continue;
-        }
-        if (i_ < n_ && s_[i_] == '}') {
-          ++i_;
-          return true;
-        }
-        return false;
-      }
-    }
-    if (c == '[') {
-      ++i_;
-      Ws();
-      if (i_ < n_ && s_[i_] == ']') {
-        ++i_;
-        return true;
-      }
-      while (true) {
-        if (!Value(depth + 1)) return false;
-        Ws();
-        if (i_ < n_ && s_[i_] == ',') {
-          ++i_;
-          continue;
-        }
-        if (i_ < n_ && s_[i_] == ']') {
-          ++i_;
-          return true;
-        }
-        return false;
-      }
-    }
-    if (c == '"') return String();
-    if (Lit("true") || Lit("false") || Lit("null") || Lit("NaN")) return true;
-    return Number();
-  }
-  const char* s_;
-  std::size_t n_;
-  std::size_t i_ = 0;
-};
+  return "";
+}
+
+// max |M - M^T| <= tol (relative to max(1, max|M|)).
+bool IsSymmetric(const Eigen::MatrixXd& M) {
+  const double scale = std::max(1.0, M.cwiseAbs().maxCoeff());
+  return (M - M.transpose()).cwiseAbs().maxCoeff() <= kSymmetryTol * scale;
+}
+
+// Smallest and largest eigenvalue of a symmetric matrix.
+std::pair<double, double> EigenRange(const Eigen::MatrixXd& M) {
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(0.5 * (M + M.transpose()),
+                                                    Eigen::EigenvaluesOnly);
+  return {es.eigenvalues().minCoeff(), es.eigenvalues().maxCoeff()};
+}
+
+// {x | A x <= b} nonempty: min 0.5 |x|^2 s.t. A x <= b solved by DAQP (the controller's own QP
+// solver); refused only when DAQP proves infeasibility. The cost is one small dense QP.
+bool PolytopeFeasible(const Polytope& p) {
+  const int rows = p.rows(), dim = p.dim();
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> A = p.A;
+  Eigen::MatrixXd H = Eigen::MatrixXd::Identity(dim, dim);
+  Eigen::VectorXd f = Eigen::VectorXd::Zero(dim);
+  Eigen::VectorXd bu = p.b;
+  Eigen::VectorXd bl = Eigen::VectorXd::Constant(rows, -1e30);
+  std::vector<int> sense(rows, 0);
+  Eigen::VectorXd x(dim), lam(rows);
+  DAQPProblem qp{};
+  qp.n = dim;
+  qp.m = rows;
+  qp.ms = 0;
+  qp.H = H.data();
+  qp.f = f.data();
+  qp.A = A.data();
+  qp.bupper = bu.data();
+  qp.blower = bl.data();
+  qp.sense = sense.data();
+  DAQPResult res{};
+  res.x = x.data();
+  res.lam = lam.data();
+  daqp_quadprog(&res, &qp, nullptr);
+  return res.exitflag != DAQP_EXIT_INFEASIBLE;  // other failures: not proven empty
+}
 
 class Reader {
  public:
@@ -241,6 +258,12 @@ class Reader {
     for (std::uint64_t k = 0; k < count; ++k) {
       out[k] = ReadF64(p + 8 * k);
       if (!std::isfinite(out[k])) Fail(MapError::kNonFinite, at, "non-finite number in " + what);
+      if (std::abs(out[k]) > kMaxMagnitude) {
+        char buf[64];
+        std::snprintf(buf, sizeof buf, "%.3g", out[k]);
+        Fail(MapError::kMagnitude, at,
+             "number " + std::string(buf) + " in " + what + " exceeds the bound 1e12 in magnitude");
+      }
     }
   }
 
@@ -330,6 +353,14 @@ const char* MapErrorMessage(MapError error) {
       return "empty polytope";
     case MapError::kMetadata:
       return "invalid metadata";
+    case MapError::kMagnitude:
+      return "number out of range";
+    case MapError::kReserved:
+      return "reserved field not zero";
+    case MapError::kCost:
+      return "cost matrix not positive (semi)definite";
+    case MapError::kTooLarge:
+      return "exceeds a size limit";
   }
   return "unknown map error";
 }
@@ -344,7 +375,7 @@ std::uint32_t Crc32(const std::uint8_t* data, std::size_t size, std::uint32_t cr
 ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
   if (size < kHeaderSize + 4) {
     throw MapFileError(MapError::kTruncated, 0,
-                       "map file truncated: " + std::to_string(size) +
+                       "map file truncated at byte 0: " + std::to_string(size) +
                            " bytes, the header and checksum alone need " +
                            std::to_string(kHeaderSize + 4));
   }
@@ -374,6 +405,10 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
   }
   const std::uint32_t n = ReadU32(data + 24), m = ReadU32(data + 28), s = ReadU32(data + 32),
                       N = ReadU32(data + 36), nseq = ReadU32(data + 40);
+  if (ReadU32(data + 12) != 0)
+    Fail(MapError::kReserved, 12, "flags = " + std::to_string(ReadU32(data + 12)) + ", must be 0");
+  if (ReadU32(data + 44) != 0)
+    Fail(MapError::kReserved, 44, "reserved = " + std::to_string(ReadU32(data + 44)) + ", must be 0");
   const std::pair<std::size_t, const char*> fields[] = {
       {24, "n"}, {28, "m"}, {32, "n_modes"}, {36, "horizon"}};
   for (const auto& [off, name] : fields) {
@@ -390,8 +425,18 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
   map.horizon = static_cast<int>(N);
   Reader rd(data, size - 4);
   map.metadata_json = rd.String("metadata");
-  if (!JsonChecker(map.metadata_json.data(), map.metadata_json.size()).IsObject()) {
-    Fail(MapError::kMetadata, kHeaderSize + 4, "metadata is not a JSON object");
+  {
+    const std::size_t at = kHeaderSize + 4;
+    std::string why = ScanMetadata(map.metadata_json);
+    if (!why.empty()) Fail(MapError::kMetadata, at, why);
+    nlohmann::json meta;
+    try {
+      meta = nlohmann::json::parse(map.metadata_json);
+    } catch (const nlohmann::json::exception& e) {
+      Fail(MapError::kMetadata, at, std::string("metadata is not JSON (") + e.what() + ")");
+    }
+    why = CheckMetadataSchema(meta, n, &map.sampling_period_s);
+    if (!why.empty()) Fail(MapError::kMetadata, at, why);
   }
   const long long ln = n, lm = m;
   map.modes.reserve(std::min<std::size_t>(s, body / 8));
@@ -402,14 +447,36 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
     md.A = rd.Matrix(tag + " A", ln, ln);
     md.B = rd.Matrix(tag + " B", ln, lm);
     md.c = rd.Matrix(tag + " c", ln, 1);
+    const std::size_t dat = rd.pos();
     md.domain = rd.ReadPolytope(tag + " domain", static_cast<std::uint64_t>(n) + m);
+    if (!PolytopeFeasible(md.domain)) Fail(MapError::kEmptyPolytope, dat, tag + " domain is empty (infeasible inequalities)");
     map.modes.push_back(std::move(md));
   }
-  map.Q = rd.Matrix("Q", ln, ln);
-  map.R = rd.Matrix("R", lm, lm);
-  map.P = rd.Matrix("P", ln, ln);
+  // The guarantees rest on a convex cost: Q, P symmetric PSD, R symmetric PD.
+  auto cost_matrix = [&](const char* what, long long dim, bool definite) {
+    const std::size_t at = rd.pos();
+    Eigen::MatrixXd M = rd.Matrix(what, dim, dim);
+    if (!IsSymmetric(M)) Fail(MapError::kCost, at, std::string(what) + " is not symmetric");
+    auto [lo, hi] = EigenRange(M);
+    char buf[160];
+    if (definite && !(lo > 0 && lo > kPdMinRatio * hi)) {
+      std::snprintf(buf, sizeof buf, "%s is not positive definite (smallest eigenvalue %.3g)", what, lo);
+      Fail(MapError::kCost, at, buf);
+    }
+    if (!definite && lo < -kPsdTol * std::max(1.0, hi)) {
+      std::snprintf(buf, sizeof buf, "%s is not positive semidefinite (smallest eigenvalue %.3g)", what, lo);
+      Fail(MapError::kCost, at, buf);
+    }
+    return M;
+  };
+  map.Q = cost_matrix("Q", ln, false);
+  map.R = cost_matrix("R", lm, true);
+  map.P = cost_matrix("P", ln, false);
   map.K = rd.Matrix("K", lm, ln);
+  const std::size_t gat = rd.pos();
   map.terminal_set = rd.ReadPolytope("terminal set", n);
+  if (!PolytopeFeasible(map.terminal_set))
+    Fail(MapError::kEmptyPolytope, gat, "terminal set is empty (infeasible inequalities)");
   map.sequences.reserve(std::min<std::size_t>(nseq, body / (4 * static_cast<std::size_t>(N))));
   for (std::uint32_t k = 0; k < nseq; ++k) {
     const std::string tag = "sequence " + std::to_string(k);
@@ -428,13 +495,26 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
            tag + " uses mode index " + std::to_string(max_mode) + ", the system has " +
                std::to_string(s) + " modes");
     }
+    const std::size_t rat = rd.pos();
     seq.region = rd.ReadPolytope(tag + " region", n);
     std::size_t vat = rd.pos();
     seq.vertices = rd.Matrix(tag + " vertices", -1, ln);
     if (seq.vertices.rows() == 0)
       Fail(MapError::kEmptyPolytope, vat, tag + " region has no vertices");
-    double viol =
-        ((seq.vertices * seq.region.A.transpose()).rowwise() - seq.region.b.transpose()).maxCoeff();
+    // Bounded cost: the vertex check multiplies every vertex by every row.
+    const double work = double(seq.region.rows()) * double(seq.vertices.rows()) * n;
+    const double region_bytes = double(rd.pos() - rat);
+    if (work > kVertexWorkPerByte * region_bytes) {
+      Fail(MapError::kTooLarge, rat,
+           tag + " region: " + std::to_string(seq.region.rows()) + " rows x " +
+               std::to_string(seq.vertices.rows()) + " vertices x n = " + std::to_string(n) +
+               " exceeds the check budget of 256 multiply-adds per byte of the region");
+    }
+    double viol = -INFINITY;  // one vertex at a time: no rows x vertices temporary
+    for (Eigen::Index v = 0; v < seq.vertices.rows(); ++v) {
+      const Eigen::VectorXd x = seq.vertices.row(v).transpose();
+      viol = std::max(viol, (seq.region.A * x - seq.region.b).maxCoeff());
+    }
     if (viol > kVertexTol) {
       char buf[48];
       std::snprintf(buf, sizeof buf, "%.3g", viol);
@@ -452,11 +532,21 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
 }
 
 ModeSequenceMap LoadMap(const std::string& path) {
+  struct stat st;
+  if (::stat(path.c_str(), &st) != 0)
+    throw MapFileError(MapError::kIo, 0, "map file " + path + " cannot be opened (" + std::strerror(errno) + ")");
+  if (!S_ISREG(st.st_mode))
+    throw MapFileError(MapError::kIo, 0, "map file " + path + " is not a regular file");
+  if (static_cast<std::uint64_t>(st.st_size) > kMaxFileSize)
+    throw MapFileError(MapError::kTooLarge, 0,
+                       "map file " + path + " has " + std::to_string(st.st_size) +
+                           " bytes, more than the limit of 1 GiB");
   std::ifstream in(path, std::ios::binary);
   if (!in) throw MapFileError(MapError::kIo, 0, "map file " + path + " cannot be opened");
-  std::vector<std::uint8_t> bytes((std::istreambuf_iterator<char>(in)),
-                                  std::istreambuf_iterator<char>());
-  if (in.bad()) throw MapFileError(MapError::kIo, 0, "map file " + path + " cannot be read");
+  std::vector<std::uint8_t> bytes(static_cast<std::size_t>(st.st_size));
+  in.read(reinterpret_cast<char*>(bytes.data()), static_cast<std::streamsize>(bytes.size()));
+  if (in.gcount() != static_cast<std::streamsize>(bytes.size()) || in.peek() != EOF)
+    throw MapFileError(MapError::kIo, 0, "map file " + path + " changed while it was read");
   try {
     return ParseMap(bytes.data(), bytes.size());
   } catch (const MapFileError& e) {

@@ -4,6 +4,8 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
+import stat
 import struct
 import tempfile
 import zlib
@@ -20,6 +22,17 @@ MAGIC = b"MODEMAP\x00"
 VERSION = 1
 HEADER = struct.Struct("<8sIIQIIIIII")  # 48 bytes
 VERTEX_TOL = 1e-6
+# The bounds of docs/map-format.md, "Validation"; cpp/src/map_file.cpp has the same.
+MAX_MAGNITUDE = 1e12            # |v| of every stored number
+MAX_FILE_SIZE = 1 << 30
+MAX_JSON_DEPTH = 64
+MAX_JSON_NUMBER_LENGTH = 64
+MIN_SAMPLING_PERIOD, MAX_SAMPLING_PERIOD = 1e-6, 10.0
+SYMMETRY_TOL = 1e-9             # relative to max(1, max |M|)
+PSD_TOL = 1e-9                  # lambda_min >= -PSD_TOL max(1, lambda_max)
+PD_MIN_RATIO = 1e-12            # R: lambda_min > PD_MIN_RATIO lambda_max > 0
+VERTEX_WORK_PER_BYTE = 256      # rows x vertices x n <= this x region bytes
+_VERTEX_CHUNK = 1 << 20         # entries of the vertices x rows product held at once
 
 
 class MapFileError(ValueError):
@@ -148,6 +161,9 @@ class _Reader:
         arr = np.frombuffer(self.take(8 * count, what), dtype="<f8").astype(float)
         if not np.all(np.isfinite(arr)):
             self.fail(f"non-finite number in {what}", at)
+        if arr.size and float(np.max(np.abs(arr))) > MAX_MAGNITUDE:
+            self.fail(f"number {float(arr[np.argmax(np.abs(arr))]):.3g} in {what} exceeds the bound "
+                      f"1e12 in magnitude", at)
         return arr
 
     def matrix(self, what, rows=None, cols=None):
@@ -179,11 +195,119 @@ class _Reader:
             self.fail(f"{what} is not valid UTF-8", at)
 
 
+_STRING = re.compile(r'"(?:[^"\\]|\\.)*"?', re.S)
+_TOKEN = re.compile(r'[\[\]{}]|[-0-9][-+.eE0-9]*')
+
+
+def _scan_metadata(text: str):
+    """The lexical pre-scan of the metadata rules (same as the C++ reader): nesting depth and
+    number length, before the JSON parser runs. Returns the reason or None."""
+    depth = 0
+    for tok in _TOKEN.finditer(_STRING.sub('""', text)):
+        t = tok.group()
+        if t in "{[":
+            depth += 1
+            if depth > MAX_JSON_DEPTH:
+                return f"metadata nested deeper than {MAX_JSON_DEPTH} levels"
+        elif t in "}]":
+            depth -= 1
+        elif len(t) > MAX_JSON_NUMBER_LENGTH:
+            return (f"metadata has a number of {len(t)} characters (at most "
+                    f"{MAX_JSON_NUMBER_LENGTH})")
+    return None
+
+
+def _finite_float(text):
+    v = float(text)
+    if not np.isfinite(v):
+        raise ValueError("metadata has a number out of range")
+    return v
+
+
+def _no_constant(name):
+    raise ValueError(f"metadata is not JSON ({name} is not a JSON number)")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_metadata(meta, n: int):
+    """Schema of the keys the readers use; the reason or None."""
+    if not isinstance(meta, dict):
+        return "metadata is not a JSON object"
+    name = meta.get("system")
+    if name is not None and not isinstance(name, str):
+        return 'metadata "system" is not a string'
+    h = meta.get("sampling_period_s")
+    if h is not None:
+        if not _is_number(h):
+            return 'metadata "sampling_period_s" is not a number'
+        if not MIN_SAMPLING_PERIOD <= h <= MAX_SAMPLING_PERIOD:
+            return (f'metadata "sampling_period_s" = {float(h):.6g} s is outside '
+                    f"[{MIN_SAMPLING_PERIOD:g}, {MAX_SAMPLING_PERIOD:g}] s")
+    box = meta.get("sample_box")
+    if box is not None:
+        if not isinstance(box, dict):
+            return 'metadata "sample_box" is not an object {"lower": [...], "upper": [...]}'
+        for key in ("lower", "upper"):
+            v = box.get(key)
+            if not isinstance(v, list) or len(v) != n:
+                return f'metadata "sample_box" needs "{key}": a list of {n} numbers'
+            if not all(_is_number(e) for e in v):
+                return f'metadata "sample_box" "{key}" holds a non-number'
+        for i, (lo, hi) in enumerate(zip(box["lower"], box["upper"])):
+            if not lo <= hi:
+                return f'metadata "sample_box" has lower > upper in coordinate {i + 1}'
+    return None
+
+
+def _parse_metadata(text: str, n: int):
+    at = HEADER.size + 4
+    why = _scan_metadata(text)
+    if why is None:
+        try:
+            meta = json.loads(text, parse_float=_finite_float, parse_constant=_no_constant)
+            json.dumps(meta, ensure_ascii=False).encode("utf-8")  # lone surrogates (\ud800)
+        except json.JSONDecodeError as e:
+            why = f"metadata is not JSON ({e})"
+        except (ValueError, UnicodeEncodeError, RecursionError) as e:
+            why = str(e) if isinstance(e, ValueError) and str(e).startswith("metadata") else \
+                f"metadata is not JSON ({type(e).__name__}: {e})"
+        else:
+            why = _check_metadata(meta, n)
+    if why is not None:
+        raise MapFileError(f"map file invalid at byte {at}: {why}")
+    return meta
+
+
+def _check_cost(M, what, definite, at):
+    scale = max(1.0, float(np.max(np.abs(M))))
+    if float(np.max(np.abs(M - M.T))) > SYMMETRY_TOL * scale:
+        raise MapFileError(f"map file invalid at byte {at}: {what} is not symmetric")
+    ev = np.linalg.eigvalsh(0.5 * (M + M.T))
+    lo, hi = float(ev[0]), float(ev[-1])
+    if definite and not (lo > 0 and lo > PD_MIN_RATIO * hi):
+        raise MapFileError(f"map file invalid at byte {at}: {what} is not positive definite "
+                           f"(smallest eigenvalue {lo:.3g})")
+    if not definite and lo < -PSD_TOL * max(1.0, hi):
+        raise MapFileError(f"map file invalid at byte {at}: {what} is not positive semidefinite "
+                           f"(smallest eigenvalue {lo:.3g})")
+
+
+def _feasible(P: Polytope) -> bool:
+    """{x | A x <= b} nonempty (an LP; the C++ reader solves min |x|^2 on it with DAQP)."""
+    from .polytope import solve_lp
+
+    status, _, _ = solve_lp(np.zeros(P.dim), P.A, P.b)
+    return status != "infeasible"
+
+
 def from_bytes(data: bytes) -> ModeSequenceMap:
     if len(data) < HEADER.size + 4:
-        raise MapFileError(f"map file truncated: {len(data)} bytes, the header and checksum alone "
+        raise MapFileError(f"map file truncated at byte 0: {len(data)} bytes, the header and checksum alone "
                            f"need {HEADER.size + 4}")
-    magic, version, flags, size, n, m, s, N, nseq, _ = HEADER.unpack_from(data)
+    magic, version, flags, size, n, m, s, N, nseq, reserved = HEADER.unpack_from(data)
     if magic != MAGIC:
         raise MapFileError(f"map file invalid at byte 0: wrong magic {magic!r}, expected {MAGIC!r}")
     if version != VERSION:
@@ -197,35 +321,42 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
     if crc != actual:
         raise MapFileError(f"map file invalid at byte {size - 4}: checksum mismatch (stored "
                            f"{crc:08x}, computed {actual:08x})")
+    for off, val, what in ((12, flags, "flags"), (44, reserved, "reserved")):
+        if val != 0:
+            raise MapFileError(f"map file invalid at byte {off}: {what} = {val}, must be 0")
     for off, val, what in ((24, n, "n"), (28, m, "m"), (32, s, "n_modes"), (36, N, "horizon")):
         if val < 1:
             raise MapFileError(f"map file invalid at byte {off}: {what} = {val}, must be >= 1")
     rd = _Reader(data, size - 4)
-    try:
-        metadata = json.loads(rd.string("metadata"))
-    except json.JSONDecodeError as e:
-        raise MapFileError(f"map file invalid at byte {HEADER.size + 4}: metadata is not JSON ({e})")
-    if not isinstance(metadata, dict):
-        raise MapFileError(f"map file invalid at byte {HEADER.size + 4}: metadata is not a JSON object")
+    metadata = _parse_metadata(rd.string("metadata"), n)
     modes = []
     for i in range(s):
         name = rd.string(f"mode {i + 1} name")
         A = rd.matrix(f"mode {i + 1} A", n, n)
         B = rd.matrix(f"mode {i + 1} B", n, m)
         c = rd.matrix(f"mode {i + 1} c", n, 1).reshape(-1)
-        dom, _ = rd.polytope(f"mode {i + 1} domain", n + m)
+        dom, dat = rd.polytope(f"mode {i + 1} domain", n + m)
+        if not _feasible(dom):
+            rd.fail(f"mode {i + 1} domain is empty (infeasible inequalities)", dat)
         modes.append(Mode(A, B, c, dom, name))
-    Q = rd.matrix("Q", n, n)
-    R = rd.matrix("R", m, m)
-    P = rd.matrix("P", n, n)
+    # The guarantees rest on a convex cost: Q, P symmetric PSD, R symmetric PD.
+    costs = {}
+    for what, dim, definite in (("Q", n, False), ("R", m, True), ("P", n, False)):
+        at = rd.pos
+        costs[what] = rd.matrix(what, dim, dim)
+        _check_cost(costs[what], what, definite, at)
+    Q, R, P = costs["Q"], costs["R"], costs["P"]
     K = rd.matrix("K", m, n)
-    Xg, _ = rd.polytope("terminal set", n)
+    Xg, gat = rd.polytope("terminal set", n)
+    if not _feasible(Xg):
+        rd.fail("terminal set is empty (infeasible inequalities)", gat)
     period = metadata.get("sampling_period_s")
-    system = PwaSystem(modes, name=metadata.get("system", "pwa"), validate=False,
+    system = PwaSystem(modes, name=metadata.get("system") or "pwa", validate=False,
                        simplify_domains=False,
-                       sampling_period=float(period) if isinstance(period, (int, float)) else None)
+                       sampling_period=None if period is None else float(period))
     box = metadata.get("sample_box")
-    sample_box = (np.array(box["lower"]), np.array(box["upper"])) if box else None
+    sample_box = None if box is None else (np.array(box["lower"], dtype=float),
+                                           np.array(box["upper"], dtype=float))
     problem = MpcProblem(system, N, Q, R, P, K, Xg, sample_box, system.name)
     seqs = []
     for k in range(nseq):
@@ -233,12 +364,19 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
         z = rd.u32s(N, f"sequence {k} modes")
         if max(z) >= s:
             rd.fail(f"sequence {k} uses mode index {max(z)}, the system has {s} modes", at)
-        region, _ = rd.polytope(f"sequence {k} region", n)
+        region, rat = rd.polytope(f"sequence {k} region", n)
         vat = rd.pos
         V = rd.matrix(f"sequence {k} vertices", None, n)
         if V.shape[0] == 0:
             rd.fail(f"sequence {k} region has no vertices", vat)
-        viol = float(np.max(V @ region.A.T - region.b))
+        # Bounded cost: the vertex check multiplies every vertex by every row.
+        rows = region.A.shape[0]
+        if rows * V.shape[0] * n > VERTEX_WORK_PER_BYTE * (rd.pos - rat):
+            rd.fail(f"sequence {k} region: {rows} rows x {V.shape[0]} vertices x n = {n} exceeds the "
+                    f"check budget of {VERTEX_WORK_PER_BYTE} multiply-adds per byte of the region", rat)
+        step = max(1, _VERTEX_CHUNK // max(rows, 1))
+        viol = max(float(np.max(V[i:i + step] @ region.A.T - region.b))
+                   for i in range(0, V.shape[0], step))
         if viol > VERTEX_TOL:
             rd.fail(f"sequence {k} region is empty or inconsistent: a vertex violates it by {viol:.3g}",
                     vat)
@@ -250,9 +388,22 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
 
 def read_map(path) -> ModeSequenceMap:
     path = Path(path)
-    if not path.is_file():
-        raise MapFileError(f"map file {path} does not exist")
     try:
-        return from_bytes(path.read_bytes())
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise MapFileError(f"map file {path} does not exist") from None
+    except OSError as e:
+        raise MapFileError(f"map file {path} cannot be opened ({e.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise MapFileError(f"map file {path} is not a regular file")
+    if st.st_size > MAX_FILE_SIZE:
+        raise MapFileError(f"map file {path} has {st.st_size} bytes, more than the limit of 1 GiB")
+    try:
+        with open(path, "rb") as f:
+            data = f.read(MAX_FILE_SIZE + 1)
+    except OSError as e:
+        raise MapFileError(f"map file {path} cannot be read ({e.strerror})") from None
+    try:
+        return from_bytes(data)
     except MapFileError as e:
         raise MapFileError(f"{path}: {e}") from None

@@ -45,6 +45,7 @@ struct ModeSequenceMap {
   int m = 0;        // input dimension
   int horizon = 0;  // N
   std::string metadata_json;
+  double sampling_period_s = 0.0;  // metadata "sampling_period_s" in [1e-6, 10] s; 0 if absent
   std::vector<Mode> modes;
   Eigen::MatrixXd Q, R, P, K;  // cost (2a), DARE solution, LQR gain u = K x
   Polytope terminal_set;       // X_g
@@ -65,7 +66,11 @@ enum class MapError {
   kNonFinite,      // NaN or Inf
   kModeIndex,      // a sequence uses a mode index >= n_modes
   kEmptyPolytope,  // a polytope with no rows, a region without vertices or violated by one
-  kMetadata,       // invalid UTF-8 or not a JSON object
+  kMetadata,       // invalid UTF-8, not a JSON object, or breaks the metadata rules
+  kMagnitude,      // a number above 1e12 in magnitude
+  kReserved,       // flags or reserved not zero
+  kCost,           // Q or P not symmetric PSD, R not symmetric PD
+  kTooLarge,       // over a documented size or work limit
 };
 
 /// A short, fixed description of each MapError value ("wrong magic", ...).
