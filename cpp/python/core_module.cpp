@@ -80,6 +80,7 @@ PYBIND11_MODULE(core, mod) {
       .def_property_readonly("n_sequences",
                              [](const ModeSequenceMap& mp) { return mp.sequences.size(); })
       .def_readonly("metadata_json", &ModeSequenceMap::metadata_json)
+      .def_readonly("sampling_period_s", &ModeSequenceMap::sampling_period_s)
       .def_property_readonly("sequences",
                              [](const ModeSequenceMap& mp) {
                                py::list out;

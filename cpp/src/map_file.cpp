@@ -432,8 +432,13 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
     nlohmann::json meta;
     try {
       meta = nlohmann::json::parse(map.metadata_json);
+    } catch (const nlohmann::json::out_of_range&) {
+      Fail(MapError::kMetadata, at, "metadata has a number out of range");
     } catch (const nlohmann::json::exception& e) {
-      Fail(MapError::kMetadata, at, std::string("metadata is not JSON (") + e.what() + ")");
+      std::string detail = e.what();  // may quote a cut multi-byte character: keep it ASCII
+      for (char& ch : detail)
+        if (static_cast<unsigned char>(ch) >= 0x80 || static_cast<unsigned char>(ch) < 0x20) ch = '?';
+      Fail(MapError::kMetadata, at, "metadata is not JSON (" + detail + ")");
     }
     why = CheckMetadataSchema(meta, n, &map.sampling_period_s);
     if (!why.empty()) Fail(MapError::kMetadata, at, why);
