@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import re
+import stat
 import sys
 
 import numpy as np
@@ -16,7 +20,15 @@ class UsageError(Exception):
     """Bad input on the command line: printed as 'modemap: error: ...' with exit code 2."""
 
 
+# Bounds of what a command keeps in memory or works on (docs/reliability.md).
+MAX_SIMULATE_STEPS = 100_000     # simulate keeps every state, input and step record
+MAX_SAMPLES = 1_000_000_000      # build: far above any useful map, refuses typos like 1e20
+MAX_TIME_LIMIT = 1e7             # seconds
+
+
 def parse_vector(text: str, n: int | None = None, what: str = "--x0") -> np.ndarray:
+    if not isinstance(text, str):   # argparse gives a list for "--x0=--"
+        raise UsageError(f"{what} needs comma-separated numbers, e.g. {what}=0.1,-0.2")
     try:
         v = np.array([float(t) for t in text.replace(" ", "").split(",") if t != ""])
     except ValueError:
@@ -26,6 +38,37 @@ def parse_vector(text: str, n: int | None = None, what: str = "--x0") -> np.ndar
     if n is not None and v.size != n:
         raise UsageError(f"{what} has {v.size} entries, the system has state dimension {n}")
     return v
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type of --time-limit: a finite number of seconds > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not (math.isfinite(v) and 0 < v <= MAX_TIME_LIMIT):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds in (0, "
+                                         f"{MAX_TIME_LIMIT:g}], got {text!r}")
+    return v
+
+
+def check_output_path(path, what: str = "output") -> None:
+    """Refuse, before any work, an output path that exists and is not a regular file (a device,
+    FIFO, socket or directory): writing it (temporary file + rename) would replace it."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return
+    except OSError as e:
+        raise UsageError(f"cannot use {path} as the {what}: {e.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else
+                "a character device" if stat.S_ISCHR(st.st_mode) else
+                "a block device" if stat.S_ISBLK(st.st_mode) else
+                "a FIFO" if stat.S_ISFIFO(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise UsageError(f"{what} {path} exists and is {kind}; refusing to replace it "
+                         f"(give the path of a regular file)")
 
 
 def emit(args, obj, text: str):
@@ -106,12 +149,14 @@ def cmd_build(args):
     from .map_file import read_map, write_map
     from .systems import load_problem
 
+    check_output_path(args.output, "map file")
+    if not 0 <= args.samples <= MAX_SAMPLES:
+        raise UsageError(f"--samples must be in [0, {MAX_SAMPLES}], got {args.samples}")
+    if not 0 <= args.seed < 2**63:
+        raise UsageError(f"--seed must be an integer in [0, 2^63), got {args.seed}")
+    if not 1 <= args.workers <= 1024:
+        raise UsageError(f"--workers must be in [1, 1024], got {args.workers}")
     prob = load_problem(args.system)
-    if args.samples < 0:
-        raise UsageError(f"--samples must be >= 0, got {args.samples}")
-    if args.workers < 1:
-        raise UsageError(f"--workers must be >= 1, got {args.workers}")
-    import os
     from pathlib import Path
 
     parent = Path(args.output).resolve().parent
@@ -138,7 +183,6 @@ def cmd_build(args):
         print(f"modemap: interrupted; {args.output} holds the map of the samples processed so far "
               f"(continue with --resume)", file=sys.stderr)
         return 130
-    import os
 
     summary = b.summary()
     summary["output"] = args.output
@@ -161,7 +205,6 @@ def _stats(values):
 
 
 def cmd_inspect(args):
-    import os
     import struct
 
     from .map_file import read_map
@@ -237,8 +280,15 @@ def cmd_plot_coverage(args):
     from .map_file import read_map
     from .plotting import plot_coverage
 
+    check_output_path(args.output, "PNG")
     mmap = read_map(args.map)
-    dims = (0, 1) if args.dims is None else tuple(int(v) - 1 for v in parse_vector(args.dims, 2, "--dims"))
+    dims = (0, 1)
+    if args.dims is not None:
+        d = parse_vector(args.dims, 2, "--dims")
+        if not np.all(d == np.round(d)) or not np.all((d >= 1) & (d <= mmap.problem.n)) or d[0] == d[1]:
+            raise UsageError(f"--dims must be two different integers in 1..{mmap.problem.n}, got "
+                             f"{args.dims!r}")
+        dims = tuple(int(v) - 1 for v in d)
     at = None if args.at is None else parse_vector(args.at, mmap.problem.n, "--at")
     info = plot_coverage(mmap, args.output, dims=dims, at=at, label_sequences=args.labels)
     emit(args, info, f"wrote {args.output}: {info['drawn']} of {info['sequences']} regions drawn")
@@ -288,11 +338,12 @@ def cmd_simulate(args):
     from .controller import run_closed_loop
     from .map_file import read_map
 
+    if not 1 <= args.steps <= MAX_SIMULATE_STEPS:
+        raise UsageError(f"--steps must be in [1, {MAX_SIMULATE_STEPS}], got {args.steps} (simulate "
+                         f"keeps the whole trajectory; for longer runs use modemap-sim)")
     mmap = read_map(args.map)
     prob = mmap.problem
     x0 = parse_vector(args.x0, prob.n)
-    if args.steps < 1:
-        raise UsageError(f"--steps must be >= 1, got {args.steps}")
     if args.max_qps is not None and args.max_qps < 1:
         raise UsageError(f"--max-qps must be >= 1, got {args.max_qps}")
     run = run_closed_loop(prob, _controller(args, mmap), x0, args.steps)
@@ -342,7 +393,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "cone-relaxed stage costs, tighter bounds for bnb, slower nodes)")
     s.add_argument("--solver", choices=SOLVERS, default=DEFAULT_SOLVER,
                    help="bnb: modemap's branch and bound (default); scip, gurobi: through cvxpy")
-    s.add_argument("--time-limit", type=float, default=None, metavar="S", help="seconds")
+    s.add_argument("--time-limit", type=positive_seconds, default=None, metavar="S",
+                   help="seconds (> 0)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_solve)
 
@@ -361,7 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MIQP formulation (oracle miqp; default: that of modemap solve)")
     s.add_argument("--solver", choices=SOLVERS, default=None,
                    help="MIQP solver (oracle miqp; default: that of modemap solve)")
-    s.add_argument("--time-limit", type=float, default=None, metavar="S", help="per MIQP, seconds")
+    s.add_argument("--time-limit", type=positive_seconds, default=None, metavar="S",
+                   help="per MIQP, seconds (> 0)")
     s.add_argument("--workers", type=int, default=1,
                    help="processes solving the MIQPs of the coming samples ahead of the loop "
                         "(oracle miqp; same map as 1 worker)")
@@ -410,25 +463,46 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# Options whose value is a comma-separated vector that may start with '-': "--x0 -0.05,0.1" is
+# taken as "--x0=-0.05,0.1" (argparse would read "-0.05,0.1" as an option).
+_VECTOR_OPTIONS = ("--x0", "--at", "--dims")
+_NUMBERS = re.compile(r"^-[0-9.][0-9.,eE+\- ]*$")
+
+
+def _join_negative_vectors(argv):
+    out, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a in _VECTOR_OPTIONS and i + 1 < len(argv) and _NUMBERS.match(argv[i + 1]):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parser.parse_args(_join_negative_vectors(argv))
     try:
         return args.func(args)
     except UsageError as e:
         print(f"modemap: error: {e}", file=sys.stderr)
         return 2
-    except (ValueError, FileNotFoundError) as e:
-        print(f"modemap: error: {e}", file=sys.stderr)
+    except BrokenPipeError:  # stdout closed early (e.g. piped into head): not an error of ours
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except (ValueError, OSError, MemoryError) as e:
+        msg = str(e) or type(e).__name__
+        if isinstance(e, OSError) and e.filename:
+            msg = f"{e.filename}: {e.strerror}"
+        print(f"modemap: error: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("modemap: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:  # stdout closed early (e.g. piped into head): not an error of ours
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
 
 
 if __name__ == "__main__":

@@ -108,8 +108,15 @@ def to_bytes(mmap: ModeSequenceMap) -> bytes:
 
 def write_map(mmap: ModeSequenceMap, path) -> int:
     """Write atomically (temporary file in the same folder, then rename). Returns the size."""
-    data = to_bytes(mmap)
     path = Path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        pass
+    else:
+        if not stat.S_ISREG(st.st_mode):   # the rename would replace a device, FIFO, ...
+            raise MapFileError(f"{path} exists and is not a regular file; refusing to replace it")
+    data = to_bytes(mmap)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:

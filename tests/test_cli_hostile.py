@@ -1,0 +1,137 @@
+"""The command line under careless and hostile input (issue 11): one line 'modemap: error: ...'
+naming the file and the cause, exit code 2, and no file it does not own replaced."""
+import os
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MAP = str(ROOT / "maps" / "pendulum.modemap")
+
+
+def _run(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "modemap.cli", *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, cwd=ROOT)
+
+
+def _one_error(r, *fragments):
+    assert r.returncode == 2, (r.returncode, r.stdout[-500:], r.stderr[-2000:])
+    lines = r.stderr.strip().splitlines()
+    assert "Traceback" not in r.stderr, r.stderr
+    assert lines and lines[-1].startswith(("modemap: error: ", "modemap ")), r.stderr
+    for f in fragments:
+        assert f in r.stderr, r.stderr
+    return r.stderr
+
+
+SYSTEM_FILES = {
+    "raises.py": ('x = 1\nraise RuntimeError("boom")\n', ["raises.py line 2", "RuntimeError: boom"]),
+    "syntax.py": ("def problem(:\n    pass\n", ["syntax.py line 1", "SyntaxError"]),
+    "badimport.py": ("import no_such_module_xyz\n", ["badimport.py line 1", "No module named"]),
+    "keyerror.py": ('def problem():\n    d = {}\n    return d["mass"]\n',
+                    ["keyerror.py line 3", "problem() failed", "KeyError: 'mass'"]),
+    "noncallable.py": ("problem = 5\n", ["noncallable.py", "not a function"]),
+    "exit0.py": ("import sys\n\ndef problem():\n    sys.exit(0)\n", ["exit0.py", "sys.exit(0)"]),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SYSTEM_FILES))
+@pytest.mark.parametrize("command", ["system", "solve"])
+def test_broken_system_file_is_one_error_line(tmp_path, name, command):
+    text, fragments = SYSTEM_FILES[name]
+    f = tmp_path / name
+    f.write_text(text)
+    args = [command, f] + (["--x0=0,0"] if command == "solve" else [])
+    _one_error(_run(*args), *fragments)
+
+
+def test_a_system_that_is_not_python():
+    _one_error(_run("system", "/etc/passwd"), "/etc/passwd", "not a Python file")
+
+
+@pytest.mark.parametrize("args", [["query", MAP], ["solve", "pendulum"], ["simulate", MAP]])
+def test_x0_dashdash(args):
+    _one_error(_run(*args, "--x0=--"), "--x0 needs comma-separated numbers")
+
+
+def test_negative_x0_without_equals_is_accepted():
+    r = _run("query", MAP, "--x0", "-0.05,0.1", "--json")
+    assert r.returncode == 0, r.stderr
+    assert '"x0": [-0.05, 0.1]' in r.stdout
+
+
+@pytest.mark.parametrize("command", [["solve", "pendulum", "--x0=0,0"],
+                                     ["build", "pendulum", "-o", "/tmp/modemap-never-written.modemap"]])
+@pytest.mark.parametrize("value", ["-1", "nan", "inf", "0"])
+def test_time_limit_must_be_positive_and_finite(command, value):
+    _one_error(_run(*command, "--time-limit", value), "--time-limit", repr(value))
+    assert not Path("/tmp/modemap-never-written.modemap").exists()
+
+
+def _node(tmp_path, kind):
+    p = tmp_path / f"out-{kind}"
+    if kind == "fifo":
+        os.mkfifo(p)
+    elif kind == "device":
+        if os.geteuid() != 0:
+            pytest.skip("creating a device node needs root")
+        os.mknod(p, 0o666 | stat.S_IFCHR, os.makedev(1, 3))   # like /dev/null, in tmp_path
+    elif kind == "dir":
+        p.mkdir()
+    return p
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device", "dir"])
+def test_build_refuses_an_output_that_is_not_a_regular_file(tmp_path, kind):
+    p = _node(tmp_path, kind)
+    before = os.stat(p)
+    _one_error(_run("build", "pendulum", "-o", p, "--samples", "5"), str(p), "refusing to replace it")
+    after = os.stat(p)
+    assert stat.S_IFMT(after.st_mode) == stat.S_IFMT(before.st_mode) and after.st_ino == before.st_ino
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dir"])
+def test_plot_coverage_refuses_an_output_that_is_not_a_regular_file(tmp_path, kind):
+    p = _node(tmp_path, kind)
+    _one_error(_run("plot", "coverage", MAP, "-o", p), "refusing to replace it")
+    assert not (tmp_path / f"out-{kind}.png").exists()
+
+
+def test_write_map_refuses_a_fifo(tmp_path):
+    from modemap.map_file import MapFileError, read_map, write_map
+
+    p = tmp_path / "fifo"
+    os.mkfifo(p)
+    with pytest.raises(MapFileError, match="not a regular file"):
+        write_map(read_map(MAP), p)
+    assert stat.S_ISFIFO(os.stat(p).st_mode)
+
+
+def test_dims_must_be_integers(tmp_path):
+    _one_error(_run("plot", "coverage", MAP, "-o", tmp_path / "c.png", "--dims", "1.5,2"), "--dims")
+    assert not (tmp_path / "c.png").exists()
+
+
+def test_seed_and_samples_are_named():
+    _one_error(_run("build", "pendulum", "-o", "/tmp/modemap-never-written.modemap", "--seed", "-1"),
+               "--seed")
+    _one_error(_run("build", "pendulum", "-o", "/tmp/modemap-never-written.modemap", "--samples",
+                    "100000000000000000000"), "--samples must be in [0, 1000000000]")
+
+
+def test_simulate_steps_are_bounded():
+    _one_error(_run("simulate", MAP, "--x0=0,0", "--steps", "1000000000"), "--steps must be in [1, 100000]")
+
+
+@pytest.mark.parametrize("path", ["/dev/null", "/tmp"])
+def test_a_map_that_is_not_a_regular_file(path):
+    _one_error(_run("inspect", path), path, "is not a regular file")
+
+
+def test_a_map_under_52_bytes_gets_an_offset(tmp_path):
+    f = tmp_path / "tiny.modemap"
+    f.write_bytes(Path(MAP).read_bytes()[:20])
+    _one_error(_run("inspect", f), "byte 0", "20 bytes")
