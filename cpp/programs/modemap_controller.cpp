@@ -55,9 +55,9 @@ options:
                            e.g. for replaying a recorded log (default 100)
   --max-future-ms T        refuse states whose utime is ahead of this machine's wall clock by more
                            than T ("from the future"; they do not advance the ordering) (default 100)
-  --max-seq-jump J         a seq more than J ahead of the last accepted one, or not ahead of it with a
-                           newer utime, is a stream restart: counted, accepted, Algorithm 1 restarts
-                           (default 1000)
+  --max-seq-jump J         a state not older than the last accepted one whose seq drops below it or
+                           jumps more than J ahead is a stream restart: counted, accepted, and
+                           Algorithm 1 starts over (default 1000)
   --state-timeout-ms T     with no valid state for T, run the fallback once per period
                            (default: 3 periods)
   --safe-input V,V,...     the safe default input; (x = 0, u) must lie in a mode's domain
@@ -287,14 +287,13 @@ class ControllerNode {
     }
     if (have_state_) {
       const std::int64_t dseq = mp::SatSub(st.seq, last_seq_);
-      const bool newer = st.utime > last_utime_;
-      if (dseq >= 1 && dseq <= o_.max_seq_jump && st.utime >= last_utime_) return nullptr;
-      if (!newer) {
+      if (st.utime < last_utime_ || dseq == 0) {  // older (reordered, replayed) or a duplicate
         ++out_of_order_;
         return "state out of order";
       }
-      // A newer utime with seq not ahead (a sender restarting at 0) or far ahead (one forged seq,
-      // e.g. INT64_MAX): a new stream, counted. Start over as at tau = 0 (Algorithm 1).
+      if (dseq >= 1 && dseq <= o_.max_seq_jump) return nullptr;
+      // Not older, with seq dropping (a sender restarting at 0) or jumping far ahead (one forged
+      // seq, e.g. INT64_MAX): a new stream, counted. Start over as at tau = 0 (Algorithm 1).
       if (restarts_ < 20 || o_.verbose)
         std::fprintf(stderr, "modemap-controller: state stream restarted (seq %ld after %ld)\n",
                      static_cast<long>(st.seq), static_cast<long>(last_seq_));
