@@ -27,11 +27,15 @@ def test_cpp_tests_pass_under_ctest():
     build = subprocess.run(["cmake", "--build", str(BUILD), "-j", jobs], capture_output=True, text=True)
     assert build.returncode == 0, build.stdout[-5000:] + build.stderr[-3000:]
     env = dict(os.environ, MODEMAP_TEST_MAP_DIR=str(maps["pendulum"].parent))
-    run = subprocess.run(["ctest", "--output-on-failure", "-j", jobs], cwd=BUILD, env=env,
+    # -V: every test's own output, so that a gtest case that skipped (GTEST_SKIP, e.g. without
+    # MODEMAP_TEST_MAP_DIR) is seen: ctest itself counts it as passed.
+    run = subprocess.run(["ctest", "-V", "--output-on-failure", "-j", jobs], cwd=BUILD, env=env,
                          capture_output=True, text=True, timeout=600)
     print(run.stdout[-4000:])
     assert run.returncode == 0, run.stdout[-8000:] + run.stderr[-2000:]
     assert "100% tests passed" in run.stdout
+    skipped = [ln for ln in run.stdout.splitlines() if "[  SKIPPED ]" in ln or "***Skipped" in ln]
+    assert not skipped, "C++ tests skipped:\n" + "\n".join(skipped[:20])
 
 
 def test_installed_package_is_found_by_an_outside_project(tmp_path):
