@@ -187,3 +187,28 @@ def test_cli_query_states_and_csv(tmp_path, capsys):
     assert "line 1" in capsys.readouterr().err
     assert main(["query", str(PENDULUM_MAP)]) == 2
     assert "exactly one of --x0 and --x0-file" in capsys.readouterr().err
+
+
+def test_committed_map_vertices_are_feasible_for_their_sequences(data):
+    """Each stored region is conv(vertices) and must lie in X_f^z: at every vertex v the condensed
+    QP (4) of z has a feasible input sequence (an LP: the least uniform slack t with
+    G u <= w + E v + t is <= 1e-7), and at the vertices' mean the QP is solved."""
+    from modemap.condensing import condense
+    from modemap.polytope import solve_lp
+    from modemap.qp import solve_condensed
+
+    mmap = from_bytes(data)
+    prob = mmap.problem
+    checked = 0
+    for k, s in enumerate(mmap.sequences):
+        qp = condense(prob, s.z)
+        nu = qp.G.shape[1]
+        A = np.hstack([qp.G, -np.ones((qp.G.shape[0], 1))])
+        c = np.zeros(nu + 1)
+        c[-1] = 1.0
+        for v in s.vertices:
+            status, sol, t = solve_lp(c, A, qp.rhs(v), bounds=[(None, None)] * nu + [(-1.0, None)])
+            assert status == "optimal" and t <= 1e-7, (k, s.z, v, status, t)
+            checked += 1
+        assert solve_condensed(qp, s.vertices.mean(axis=0)).solved, (k, s.z)
+    assert checked >= len(mmap.sequences) * 3

@@ -44,9 +44,35 @@ def test_humanoid_modes_in_paper_order_with_contact_entries(humanoid):
 def test_humanoid_terminal_ingredients(humanoid):
     rho = humanoid.info["closed_loop_spectral_radius"]
     assert rho == pytest.approx(0.949, abs=2e-3)
-    assert 100 <= humanoid.terminal_set.n_facets <= 120
-    assert 15 <= humanoid.info["terminal_set_steps"] <= 21
+    # pinned (systems.md): a tolerance bug that gave 101 facets / 17 steps passed 100-120 / 15-21
+    assert humanoid.terminal_set.n_facets == 110
+    assert humanoid.info["terminal_set_steps"] == 19
     assert np.all(np.linalg.eigvalsh(humanoid.P) > 0)
+
+
+def _lp_max(c, P):
+    from modemap.polytope import solve_lp
+
+    status, _, val = solve_lp(-np.asarray(c), P.A, P.b)
+    assert status == "optimal", status
+    return -val
+
+
+def test_humanoid_terminal_set_is_invariant_and_admissible(humanoid):
+    """H2 as for the pendulum, by LPs (8-D vertex enumeration is not needed): for every facet
+    a'x <= b of X_g, max a' (A1 + B1 K) x over X_g <= b; for every row of D_1, the row at (x, Kx)
+    stays within its bound over X_g."""
+    Xg = humanoid.terminal_set
+    m1 = humanoid.system.modes[0]
+    Lam = m1.A + m1.B @ humanoid.K
+    for a, b in zip(Xg.A, Xg.b):
+        assert _lp_max(a @ Lam, Xg) <= b + 1e-7 * max(1.0, abs(b))
+    n = humanoid.n
+    for d, e in zip(m1.domain.A, m1.domain.b):
+        row = d[:n] + d[n:] @ humanoid.K
+        assert _lp_max(row, Xg) <= e + 1e-7 * max(1.0, abs(e))
+    # and X_g holds the equilibrium in its interior
+    assert np.all(Xg.b > 0)
 
 
 def test_humanoid_discontinuity_is_recorded_not_hidden(humanoid):

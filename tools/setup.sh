@@ -40,6 +40,11 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "$want" > "$stamp"
 fi
 
+# atheris (the Python fuzz target, tools/fuzz.py): optional, a wheel from PyPI.
+if ! "$VPY" -c "import atheris" 2>/dev/null; then
+  "$VPY" -m pip install -q atheris >/dev/null 2>&1 || log "atheris not installable: tools/fuzz.py python is unavailable"
+fi
+
 if [ -x tools/build_deps.sh ]; then
   tools/build_deps.sh
 fi

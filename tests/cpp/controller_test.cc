@@ -166,6 +166,9 @@ TEST(ControllerTest, MoreQpsNeverCostMore) {
     ASSERT_EQ(ra.fallback, Fallback::kNone);
     EXPECT_LE(ra.cost, cost1 + 1e-9);
     EXPECT_EQ(ra.qps_solved, ra.candidates);
+    // The chosen plan is the cheapest of the QPs solved, not merely the first feasible one.
+    ASSERT_FALSE(ra.qp_costs.empty());
+    EXPECT_EQ(ra.cost, *std::min_element(ra.qp_costs.begin(), ra.qp_costs.end()));
   }
 }
 
