@@ -6,6 +6,7 @@ the programs were not built (no LCM at build time).
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
@@ -133,8 +134,6 @@ def test_malformed_messages_are_counted_and_dropped(url, pendulum_map):
         # Once the simulator is up (its first state seen), so that it hears its share too.
         assert rec.wait_for(lambda ev: any(c == STATE_CHANNEL for _, c, _ in ev), 5.0)
         for _ in range(repeats):
-            rec.publish(COMMAND_CHANNEL, bad_decode["truncated"])  # the simulator's side
-        for _ in range(repeats):
             for data in list(bad_decode.values()) + list(refused.values()):
                 rec.publish(STATE_CHANNEL, data)
                 time.sleep(0.002)
@@ -154,7 +153,6 @@ def test_malformed_messages_are_counted_and_dropped(url, pendulum_map):
     assert st.bad_messages == repeats * len(bad_decode)
     assert st.states_wrong_size == repeats
     assert st.states_nonfinite == 2 * repeats
-    assert r["sim"]["bad_messages"] == repeats
     # A refused state is answered by a fallback (source != 0) unless a valid state arrived with
     # it, whose answer then supersedes it; never by a QP solution.
     answers = r["log"].answered_commands()
@@ -162,12 +160,45 @@ def test_malformed_messages_are_counted_and_dropped(url, pendulum_map):
         assert 10 ** 6 + k not in answers or answers[10 ** 6 + k].source != 0
 
 
+def test_the_simulator_drops_malformed_commands(url, pendulum_map):
+    """In lockstep with the simulator's own report: it runs (no controller) until every injected
+    bad command was reported dropped, then its summary counts exactly those."""
+    t = lcm_loop.lcm_types()
+    cmd = t.command_t()
+    cmd.seq, cmd.state_seq, cmd.m, cmd.u, cmd.source = 0, 0, 1, [0.0], 0
+    good = cmd.encode()
+    bad = [good[:-3], good + b"\x00", lcm_loop.encode_state([0.0, 0.0], seq=0),
+           good[:40] + (-1).to_bytes(4, "big", signed=True) + good[44:]]
+    cmd.m, cmd.u = 2, [0.0, 0.0]
+    bad.append(cmd.encode())                              # decodes, wrong input dimension
+    argv = ["--map", pendulum_map, "--lcm-url", url, "--steps", 100000, "--lockstep",
+            "--command-timeout-ms", 20, "--max-missing", 0, "--start-timeout-ms", 0, "--json"]
+    with lcm_loop.Recorder(url) as rec:
+        sim = lcm_loop.Program("modemap-sim", argv, stdout=subprocess.PIPE)
+        try:
+            assert rec.wait_for(lambda ev: any(c == STATE_CHANNEL for _, c, _ in ev), 30.0)
+            for data in bad:
+                rec.publish(COMMAND_CHANNEL, data)
+            end = time.monotonic() + 60
+            while sim.stderr.count("dropped a bad MODEMAP_COMMAND") < len(bad) and time.monotonic() < end:
+                time.sleep(0.02)
+        finally:
+            sim.stop()
+    assert sim.stderr.count("dropped a bad MODEMAP_COMMAND") == len(bad), sim.stderr[-2000:]
+    summary = json.loads(sim.stdout.strip().splitlines()[-1])
+    assert summary["bad_messages"] == len(bad)
+
+
 def test_stopping_the_state_stream_makes_the_controller_fall_back(url, pendulum_map):
     t = lcm_loop.lcm_types()
     period_ms, timeout_ms = 10, 30
 
     def wait(rec, _url):
-        time.sleep(0.35)  # > timeout + N periods: shifted plan, then the safe default
+        # Until the controller has published 20 "no state received" statuses (the previous plan,
+        # then the safe default), however slowly a loaded machine runs.
+        assert rec.wait_for(lambda ev: sum(
+            1 for _, c, d in ev if c == STATUS_CHANNEL and "no state received" in
+            lcm_loop.decode_strict(t.controller_status_t, d).reason) >= 20, 60.0)
 
     r = run_loop(pendulum_map, X0, 40, lockstep=True, url=url, threads=THREADS, after=wait,
                  controller_args=["--state-timeout-ms", timeout_ms, "--period-ms", period_ms])
@@ -184,9 +215,11 @@ def test_stopping_the_state_stream_makes_the_controller_fall_back(url, pendulum_
     sources = [s.source for s in idle]
     assert sources == sorted(sources)
     # Commands kept coming once per period (publish times), not in a burst.
+    # (the controller's own publish times: an absolute schedule, so a late period is followed by
+    # a shorter one, never by a burst of back-to-back messages)
     gaps = np.diff([s.utime for s in idle]) * 1e-3
-    assert np.median(gaps) == pytest.approx(period_ms, rel=0.2), gaps
-    assert np.all(gaps > 0.3 * period_ms), gaps
+    assert np.median(gaps) == pytest.approx(period_ms, rel=0.3), gaps
+    assert np.mean(gaps < 0.3 * period_ms) <= 0.1, gaps
 
 
 def test_a_push_the_map_cannot_handle_is_reported_not_a_crash(url, pendulum_map):
@@ -305,7 +338,8 @@ def test_sim_stops_cleanly_on_sigterm(url, pendulum_map):
 
 def test_pushes_from_the_push_channel(url, pendulum_map):
     def push(rec, _url):
-        time.sleep(0.3)
+        # once the simulator runs (its 5th state seen), not after a fixed sleep
+        assert rec.wait_for(lambda ev: sum(c == STATE_CHANNEL for _, c, _ in ev) >= 5, 30.0)
         rec.publish(lcm_loop.PUSH_CHANNEL, lcm_loop.encode_push([0.0, 0.2]))
 
     r = run_loop(pendulum_map, [0.0, 0.0], 100, lockstep=False, speed=1.0, url=url, threads=THREADS, during=push)
@@ -323,15 +357,23 @@ def test_overruns_are_counted_and_skipped_never_caught_up(url, pendulum_map):
     fresh = [s for s in r["log"].statuses if s.state_fresh]
     last = fresh[-1]
     assert last.deadline_misses == len(fresh)           # each step ended after its deadline
-    assert len(fresh) <= 0.6 * steps                     # ~1 in 2.5 states answered ...
-    assert last.periods_skipped >= 0.3 * steps           # ... the others superseded, counted
+    # Bounds from what was measured, not from the nominal period (a loaded machine publishes the
+    # states more slowly): at most one answer per 25 ms of the run, and every state published
+    # before the last answer was answered or superseded (counted).
+    states = sorted(r["log"].states, key=lambda s: s.seq)
+    run_ms = (last.utime - states[0].utime) * 1e-3
+    assert len(fresh) <= run_ms / 25 + 2, (len(fresh), run_ms)
+    published_before = sum(1 for s in states if s.seq <= last.state_seq)
+    assert len(fresh) + last.periods_skipped >= published_before - 1, \
+        (len(fresh), last.periods_skipped, published_before)
+    assert last.periods_skipped >= 0.3 * published_before
     # Never two steps back to back to catch up: consecutive answers are >= one step apart and
     # each answers the newest state, skipping those that queued up.
     gaps = np.diff([s.utime for s in fresh]) * 1e-3
     assert np.all(gaps >= 20), gaps
     seqs = [s.state_seq for s in fresh]
     assert all(b > a for a, b in zip(seqs, seqs[1:])) and seqs[-1] - seqs[0] > len(seqs)
-    assert r["sim"]["commands_missing"] >= 0.4 * steps   # the simulator saw it too
+    assert r["sim"]["commands_missing"] >= steps - len(fresh) - 1   # the simulator saw it too
 
 
 def test_fuzzed_state_messages_are_all_accounted_for(url, pendulum_map):

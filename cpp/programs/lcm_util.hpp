@@ -43,6 +43,9 @@ constexpr int kExitInterrupted = 4; // sim: stopped by a signal before --steps w
 // Largest array length accepted in a message: far above any robot's state, far below anything
 // whose allocation could hurt.
 constexpr int kMaxArrayLength = 4096;
+// Messages queued per subscription before LCM drops (its default is 30): every message of a burst
+// is seen and counted (bad, refused, or superseded), within a bounded memory.
+constexpr int kQueueCapacity = 1024;
 
 // ---------------------------------------------------------------------------------------------
 // Clocks.

@@ -186,7 +186,9 @@ class ControllerNode {
     command_.u.resize(m_);
     status_.sequence.reserve(map_->horizon);
     status_.reason.reserve(256);
-    lc_->subscribe(mp::kStateChannel, &ControllerNode::OnState, this);
+    // LCM drops silently beyond 30 queued messages by default: a burst of garbage (or a stall)
+    // must be counted message by message, not lost uncounted.
+    lc_->subscribe(mp::kStateChannel, &ControllerNode::OnState, this)->setQueueCapacity(mp::kQueueCapacity);
   }
 
   int Run() {

@@ -176,8 +176,8 @@ class Sim {
       : o_(o), map_(std::move(map)), model_(map_), lc_(lc) {
     n_ = map_->n;
     m_ = map_->m;
-    lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this);
-    lc_->subscribe(mp::kPushChannel, &Sim::OnPush, this);
+    lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this)->setQueueCapacity(mp::kQueueCapacity);
+    lc_->subscribe(mp::kPushChannel, &Sim::OnPush, this)->setQueueCapacity(mp::kQueueCapacity);
     u_hold_ = Eigen::VectorXd::Zero(m_);
   }
 
