@@ -39,7 +39,10 @@ def modemap(*args, timeout=300):
 
 @pytest.mark.parametrize("mode", ["--lockstep", "--speed=2"])
 def test_demo_pendulum_json_log_and_plot(demo_map, tmp_path, mode):
-    r = modemap("demo", "pendulum", "--map", demo_map, mode, "--json", "--out-dir", tmp_path)
+    # Real time as a robot runs it: SCHED_FIFO (as root), so that a loaded machine cannot starve
+    # the two programs into missing whole runs of periods; without root a warning, same run.
+    rt = ["--rt-priority", "20"] if mode != "--lockstep" and os.geteuid() == 0 else []
+    r = modemap("demo", "pendulum", "--map", demo_map, mode, "--json", "--out-dir", tmp_path, *rt)
     assert r.returncode in (0, 1), r.stderr
     lines = r.stdout.strip().splitlines()
     assert len(lines) == 1, r.stdout          # --json: one object, nothing else
