@@ -2,7 +2,7 @@
 // MODEMAP_COMMAND / MODEMAP_STATUS.
 //
 // Every valid state is answered at once with one command and one status message. The rules of
-// shared/docs/reliability.md items 1-3 and 5:
+// docs/reliability.md items 1-3, 5 and 12-16:
 //  - before the first valid state only the safe default is sent, once per period, and the status
 //    says so (have_state = false);
 //  - a state that does not decode is counted (bad_messages) and dropped; a state that is stale
