@@ -257,7 +257,7 @@ class Sim {
       if (answer_) {
         u = Eigen::Map<const Eigen::VectorXd>(answer_->u.data(), m_);
         latency_us = (answer_ns_ - published_ns) * 1e-3;
-        latencies_.push_back(latency_us);
+        latencies_.Add(latency_us);
         source = answer_->source;
         consecutive_missing = 0;
       } else {
@@ -418,16 +418,10 @@ class Sim {
     csv << '\n';
   }
 
-  double Percentile(std::vector<double> v, double q) const {
-    if (v.empty()) return NAN;
-    std::size_t k = std::clamp<std::size_t>(static_cast<std::size_t>(std::ceil(q * v.size())), 1, v.size()) - 1;
-    std::nth_element(v.begin(), v.begin() + k, v.end());
-    return v[k];
-  }
-
   void Summary(long steps, const Eigen::VectorXd& x, int exit_code) {
-    double p50 = Percentile(latencies_, 0.5), p99 = Percentile(latencies_, 0.99);
-    double mx = latencies_.empty() ? NAN : *std::max_element(latencies_.begin(), latencies_.end());
+    const bool any = latencies_.count() > 0;
+    double p50 = any ? latencies_.Percentile(0.5) : NAN, p99 = any ? latencies_.Percentile(0.99) : NAN;
+    double mx = any ? latencies_.Max() : NAN;
     std::fprintf(stderr,
                  "modemap-sim: %ld steps, final state %s (norm %.3g), %ld mode switches, %ld pushes, "
                  "%ld steps outside every domain, %ld commands missing, %ld late, %ld bad messages; "
@@ -462,7 +456,9 @@ class Sim {
   std::optional<modemap::command_t> answer_;
   std::int64_t answer_ns_ = 0;
   std::vector<std::vector<double>> received_pushes_;
-  std::vector<double> latencies_;
+  // Percentiles over the last 2^16 answered steps (bounded memory however long the run), the
+  // maximum over all of them.
+  mp::LatencyWindow latencies_{1 << 16};
   bool heard_controller_ = false, was_outside_ = false;
   long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0, bad_pushes_ = 0;
   long bad_messages_ = 0, sim_overruns_ = 0;
