@@ -135,3 +135,10 @@ def test_a_map_under_52_bytes_gets_an_offset(tmp_path):
     f = tmp_path / "tiny.modemap"
     f.write_bytes(Path(MAP).read_bytes()[:20])
     _one_error(_run("inspect", f), "byte 0", "20 bytes")
+
+
+def test_x0_file_that_is_not_a_regular_file(tmp_path):
+    p = tmp_path / "states.fifo"
+    os.mkfifo(p)
+    _one_error(_run("query", MAP, "--x0-file", p, timeout=30), "is not a regular file")
+    _one_error(_run("query", MAP, "--x0-file", "/dev/zero", timeout=30), "is not a regular file")

@@ -24,6 +24,7 @@ class UsageError(Exception):
 MAX_SIMULATE_STEPS = 100_000     # simulate keeps every state, input and step record
 MAX_SAMPLES = 1_000_000_000      # build: far above any useful map, refuses typos like 1e20
 MAX_TIME_LIMIT = 1e7             # seconds
+MAX_X0_FILE_BYTES = 64 << 20     # query --x0-file
 
 
 def parse_vector(text: str, n: int | None = None, what: str = "--x0") -> np.ndarray:
@@ -261,8 +262,13 @@ def _states(args, n):
     from pathlib import Path
 
     path = Path(args.x0_file)
-    if not path.is_file():
+    if not path.exists():
         raise UsageError(f"--x0-file {path} does not exist")
+    if not path.is_file():   # a FIFO would block, /dev/zero would never end
+        raise UsageError(f"--x0-file {path} is not a regular file")
+    if path.stat().st_size > MAX_X0_FILE_BYTES:
+        raise UsageError(f"--x0-file {path} has {path.stat().st_size} bytes, more than "
+                         f"{MAX_X0_FILE_BYTES}")
     states = []
     for lineno, line in enumerate(path.read_text().splitlines(), start=1):
         line = line.strip()
