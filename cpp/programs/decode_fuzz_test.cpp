@@ -6,9 +6,9 @@
 #include <vector>
 
 #include "lcm_util.hpp"
-#include "modemap/command_t.hpp"
-#include "modemap/push_t.hpp"
-#include "modemap/state_t.hpp"
+#include "modemap_lcm/command_t.hpp"
+#include "modemap_lcm/push_t.hpp"
+#include "modemap_lcm/state_t.hpp"
 
 namespace mp = modemap_programs;
 
@@ -36,12 +36,12 @@ void PutI32(std::vector<std::uint8_t>* b, int at, std::int32_t v) {
 }
 
 // Array layouts as the programs derive them from the generated code (lcm_util.hpp).
-const mp::ArrayLayout kStateLayout = mp::DeriveArrayLayout<modemap::state_t>(
-    [](modemap::state_t& m, int k) { m.n = k; m.x.resize(k); });
-const mp::ArrayLayout kCommandLayout = mp::DeriveArrayLayout<modemap::command_t>(
-    [](modemap::command_t& m, int k) { m.m = k; m.u.resize(k); });
-const mp::ArrayLayout kPushLayout = mp::DeriveArrayLayout<modemap::push_t>(
-    [](modemap::push_t& m, int k) { m.n = k; m.dx.resize(k); });
+const mp::ArrayLayout kStateLayout = mp::DeriveArrayLayout<modemap_lcm::state_t>(
+    [](modemap_lcm::state_t& m, int k) { m.n = k; m.x.resize(k); });
+const mp::ArrayLayout kCommandLayout = mp::DeriveArrayLayout<modemap_lcm::command_t>(
+    [](modemap_lcm::command_t& m, int k) { m.m = k; m.u.resize(k); });
+const mp::ArrayLayout kPushLayout = mp::DeriveArrayLayout<modemap_lcm::push_t>(
+    [](modemap_lcm::push_t& m, int k) { m.n = k; m.dx.resize(k); });
 const int kStateLen = kStateLayout.length_offset, kCommandLen = kCommandLayout.length_offset,
           kPushLen = kPushLayout.length_offset;
 
@@ -86,7 +86,7 @@ void Fuzz(const std::vector<std::uint8_t>& good, int length_offset, std::mt19937
 }  // namespace
 
 int main() {
-  modemap::state_t s;
+  modemap_lcm::state_t s;
   s.utime = 1;
   s.seq = 2;
   s.step = 2;
@@ -96,7 +96,7 @@ int main() {
   s.outside = false;
   s.pushed = false;
   const auto good = Encode(s);
-  modemap::state_t out;
+  modemap_lcm::state_t out;
   auto dec = [&](std::vector<std::uint8_t> b) {
     return mp::DecodeStrict(b.data(), static_cast<int>(b.size()), kStateLen, 8, &out);
   };
@@ -116,11 +116,11 @@ int main() {
   EXPECT(dec(b) == mp::DecodeError::kBadLength);
   PutI32(&b, kStateLen, 3);  // claims more doubles than the bytes hold
   EXPECT(dec(b) == mp::DecodeError::kTruncated);
-  modemap::command_t c;
+  modemap_lcm::command_t c;
   EXPECT(mp::DecodeStrict(good.data(), static_cast<int>(good.size()), kCommandLen, 8, &c) ==
          mp::DecodeError::kFingerprint);
 
-  modemap::command_t cmd;
+  modemap_lcm::command_t cmd;
   cmd.utime = 1;
   cmd.seq = 0;
   cmd.state_seq = 2;
@@ -128,18 +128,18 @@ int main() {
   cmd.m = 1;
   cmd.u = {0.5};
   cmd.source = 0;
-  modemap::push_t push;
+  modemap_lcm::push_t push;
   push.utime = 1;
   push.seq = 0;
   push.n = 2;
   push.dx = {0.0, 0.3};
-  CheckLayout<modemap::state_t>(kStateLayout, [](modemap::state_t& m, int k) {
+  CheckLayout<modemap_lcm::state_t>(kStateLayout, [](modemap_lcm::state_t& m, int k) {
     m.utime = 0x0102030405060708; m.seq = -1; m.step = 0x7f7f7f7f7f7f7f7f; m.n = k;
     m.x.assign(k, -1.0); m.mode = -1; m.outside = true; m.pushed = true; });
-  CheckLayout<modemap::command_t>(kCommandLayout, [](modemap::command_t& m, int k) {
+  CheckLayout<modemap_lcm::command_t>(kCommandLayout, [](modemap_lcm::command_t& m, int k) {
     m.utime = 0x0102030405060708; m.seq = -1; m.state_seq = -2; m.state_utime = 0x7f7f7f7f7f7f7f7f;
     m.m = k; m.u.assign(k, -1.0); m.source = -1; });
-  CheckLayout<modemap::push_t>(kPushLayout, [](modemap::push_t& m, int k) {
+  CheckLayout<modemap_lcm::push_t>(kPushLayout, [](modemap_lcm::push_t& m, int k) {
     m.utime = 0x0102030405060708; m.seq = -1; m.n = k; m.dx.assign(k, -1.0); });
   // Overflow-safe differences of sender-controlled times.
   EXPECT(mp::SatSub(0, INT64_MIN) == INT64_MAX);
@@ -147,9 +147,9 @@ int main() {
   EXPECT(mp::SatSub(1700000000000000, INT64_MIN) == INT64_MAX);
   EXPECT(mp::SatSub(5, 7) == -2);
   std::mt19937 rng(0);
-  Fuzz<modemap::state_t>(good, kStateLen, &rng);
-  Fuzz<modemap::command_t>(Encode(cmd), kCommandLen, &rng);
-  Fuzz<modemap::push_t>(Encode(push), kPushLen, &rng);
+  Fuzz<modemap_lcm::state_t>(good, kStateLen, &rng);
+  Fuzz<modemap_lcm::command_t>(Encode(cmd), kCommandLen, &rng);
+  Fuzz<modemap_lcm::push_t>(Encode(push), kPushLen, &rng);
   if (failures == 0) std::printf("lcm decode: all checks passed\n");
   return failures == 0 ? 0 : 1;
 }

@@ -23,9 +23,9 @@
 #include "lcm_util.hpp"
 #include "modemap/map_file.hpp"
 #include "modemap/pwa_model.hpp"
-#include "modemap/command_t.hpp"
-#include "modemap/push_t.hpp"
-#include "modemap/state_t.hpp"
+#include "modemap_lcm/command_t.hpp"
+#include "modemap_lcm/push_t.hpp"
+#include "modemap_lcm/state_t.hpp"
 
 namespace mp = modemap_programs;
 
@@ -222,7 +222,7 @@ class Sim {
       received_pushes_.clear();
 
       // Publish state k.
-      modemap::state_t st;
+      modemap_lcm::state_t st;
       st.utime = mp::WallUs();
       st.seq = k;
       st.step = k;
@@ -366,7 +366,7 @@ class Sim {
 
   void OnCommand(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     heard_controller_ = true;
-    modemap::command_t cmd;
+    modemap_lcm::command_t cmd;
     auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, command_layout_, &cmd);
     if (err != mp::DecodeError::kOk || cmd.m != m_ || static_cast<int>(cmd.u.size()) != m_ ||
         !Eigen::Map<const Eigen::VectorXd>(cmd.u.data(), cmd.u.size()).allFinite()) {
@@ -386,7 +386,7 @@ class Sim {
   }
 
   void OnPush(const lcm::ReceiveBuffer* rbuf, const std::string&) {
-    modemap::push_t p;
+    modemap_lcm::push_t p;
     auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, push_layout_, &p);
     if (err != mp::DecodeError::kOk || static_cast<int>(p.dx.size()) != p.n ||
         !Eigen::Map<const Eigen::VectorXd>(p.dx.data(), p.dx.size()).allFinite()) {
@@ -453,7 +453,7 @@ class Sim {
   int n_ = 0, m_ = 0;
   Eigen::VectorXd u_hold_;
   std::int64_t awaiting_seq_ = -1;
-  std::optional<modemap::command_t> answer_;
+  std::optional<modemap_lcm::command_t> answer_;
   std::int64_t answer_ns_ = 0;
   std::vector<std::vector<double>> received_pushes_;
   // Percentiles over the last 2^16 answered steps (bounded memory however long the run), the
@@ -462,10 +462,10 @@ class Sim {
   bool heard_controller_ = false, was_outside_ = false;
   long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0, bad_pushes_ = 0;
   long bad_messages_ = 0, sim_overruns_ = 0;
-  const mp::ArrayLayout command_layout_ = mp::DeriveArrayLayout<modemap::command_t>(
-      [](modemap::command_t& m, int k) { m.m = k; m.u.resize(k); });
-  const mp::ArrayLayout push_layout_ = mp::DeriveArrayLayout<modemap::push_t>(
-      [](modemap::push_t& m, int k) { m.n = k; m.dx.resize(k); });
+  const mp::ArrayLayout command_layout_ = mp::DeriveArrayLayout<modemap_lcm::command_t>(
+      [](modemap_lcm::command_t& m, int k) { m.m = k; m.u.resize(k); });
+  const mp::ArrayLayout push_layout_ = mp::DeriveArrayLayout<modemap_lcm::push_t>(
+      [](modemap_lcm::push_t& m, int k) { m.n = k; m.dx.resize(k); });
 };
 
 }  // namespace

@@ -7,9 +7,9 @@
 #include <vector>
 
 #include "lcm_util.hpp"
-#include "modemap/command_t.hpp"
-#include "modemap/push_t.hpp"
-#include "modemap/state_t.hpp"
+#include "modemap_lcm/command_t.hpp"
+#include "modemap_lcm/push_t.hpp"
+#include "modemap_lcm/state_t.hpp"
 
 namespace mp = modemap_programs;
 
@@ -39,13 +39,13 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   const bool fix = data[0] & 0x80;
   switch (data[0] % 3) {
     case 0:
-      Check<modemap::state_t>(data + 1, size - 1, fix, [](modemap::state_t& m, int k) { m.n = k; m.x.resize(k); });
+      Check<modemap_lcm::state_t>(data + 1, size - 1, fix, [](modemap_lcm::state_t& m, int k) { m.n = k; m.x.resize(k); });
       break;
     case 1:
-      Check<modemap::command_t>(data + 1, size - 1, fix, [](modemap::command_t& m, int k) { m.m = k; m.u.resize(k); });
+      Check<modemap_lcm::command_t>(data + 1, size - 1, fix, [](modemap_lcm::command_t& m, int k) { m.m = k; m.u.resize(k); });
       break;
     default:
-      Check<modemap::push_t>(data + 1, size - 1, fix, [](modemap::push_t& m, int k) { m.n = k; m.dx.resize(k); });
+      Check<modemap_lcm::push_t>(data + 1, size - 1, fix, [](modemap_lcm::push_t& m, int k) { m.n = k; m.dx.resize(k); });
   }
   return 0;
 }
