@@ -119,7 +119,7 @@ def test_seed_and_samples_are_named():
     _one_error(_run("build", "pendulum", "-o", "/tmp/modemap-never-written.modemap", "--seed", "-1"),
                "--seed")
     _one_error(_run("build", "pendulum", "-o", "/tmp/modemap-never-written.modemap", "--samples",
-                    "100000000000000000000"), "--samples must be in [0, 1000000000]")
+                    "100000000000000000000"), "--samples must be at most 1000000000")
 
 
 def test_simulate_steps_are_bounded():

@@ -165,8 +165,10 @@ def cmd_build(args):
     from .systems import load_problem
 
     check_output_path(args.output, "map file")
-    if not 0 <= args.samples <= MAX_SAMPLES:
-        raise UsageError(f"--samples must be in [0, {MAX_SAMPLES}], got {args.samples}")
+    if args.samples < 0:
+        raise UsageError(f"--samples must be >= 0, got {args.samples}")
+    if args.samples > MAX_SAMPLES:
+        raise UsageError(f"--samples must be at most {MAX_SAMPLES}, got {args.samples}")
     if not 0 <= args.seed < 2**63:
         raise UsageError(f"--seed must be an integer in [0, 2^63), got {args.seed}")
     if not 1 <= args.workers <= 1024:
