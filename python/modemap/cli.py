@@ -10,6 +10,7 @@ import os
 import re
 import stat
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -159,12 +160,88 @@ def cmd_solve(args):
 
 
 # modemap build / inspect / query / plot coverage / simulate (issue 3) ------------------------
-def cmd_build(args):
-    from .coverage import build_map, make_oracle
+def check_map_output(path) -> Path:
+    """A map file path we may write (atomically, by write_map): refused up front when it names
+    something that is not a regular file (a device, FIFO, socket or folder) or cannot be
+    written."""
+    out = Path(path)
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"cannot create the folder of {path}: {e.strerror}") from None
+    check_output_path(path, "map file")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"cannot write the map file {path}: its folder is not writable")
+    return out
+
+
+# modemap refine ---------------------------------------------------------------------------
+def cmd_refine(args):
+    from .evaluation import feasible_states, loss_table
     from .map_file import read_map, write_map
+    from .refinement import refine
+
+    if args.samples < 1:
+        raise UsageError(f"--samples must be >= 1, got {args.samples}")
+    if args.test_states < 0:
+        raise UsageError(f"--test-states must be >= 0, got {args.test_states}")
+    if not (np.isfinite(args.threshold) and args.threshold >= 0):
+        raise UsageError(f"--threshold must be a non-negative number, got {args.threshold}")
+    out = check_map_output(args.output)
+    if out.exists() and out.resolve() == Path(args.map).resolve():
+        raise UsageError(f"-o {args.output} is the input map; write the refined map elsewhere")
+    mmap = read_map(args.map)
+    prob = mmap.problem
+    before = after = None
+    if args.test_states:
+        X, exact, _ = feasible_states(prob, args.test_states, seed=args.seed + 1000,
+                                      time_limit=args.time_limit)
+        before = loss_table(mmap, X, exact)
+    show = not args.json and sys.stderr.isatty()
+
+    def progress(k, total, st):
+        if show and (k % 25 == 0 or k == total):
+            print(f"\rmodemap refine: {k}/{total} samples, {st.refined} refined", end="",
+                  file=sys.stderr, flush=True)
+
+    refined, st = refine(mmap, args.samples, threshold=args.threshold, seed=args.seed,
+                         time_limit=args.time_limit, progress=progress)
+    if show:
+        print(file=sys.stderr)
+    write_map(refined, out)
+    if args.test_states:
+        after = loss_table(refined, X, exact)
+    n_seq = lambda m: len({s.z for s in m.sequences})  # noqa: E731
+    obj = {"input": args.map, "output": args.output, "stats": st.to_json(),
+           "sequences_before": n_seq(mmap), "sequences_after": n_seq(refined),
+           "polytopes_before": len(mmap.sequences), "polytopes_after": len(refined.sequences),
+           "test_before": before, "test_after": after}
+    lines = [f"{args.output}: {st.refined} of {st.feasible} feasible samples refined "
+             f"({st.above_threshold} above {100 * args.threshold:g} % loss, {st.uncovered} "
+             f"uncovered); sequences {obj['sequences_before']} -> {obj['sequences_after']}, "
+             f"polytopes {obj['polytopes_before']} -> {obj['polytopes_after']}"]
+    if before is not None:
+        lines.append(f"loss of optimality on {before['states']} seeded test states (mean / max %):")
+        for k in before["loss_mean_pct"]:
+            fmt = lambda t: ("-" if t["loss_mean_pct"][k] is None else  # noqa: E731
+                             f"{t['loss_mean_pct'][k]:.3g} / {t['loss_max_pct'][k]:.3g}")
+            lines.append(f"  {k:>3} QPs: before {fmt(before)}, after {fmt(after)}")
+        lines.append(f"  not covered: before {before['not_covered']}, after {after['not_covered']}")
+    emit(args, obj, "\n".join(lines))
+    return 0
+
+
+def cmd_build(args):
+    import os
+    from pathlib import Path
+
+    from .coverage import BuildInterrupted, SchedulerError, build_map, make_oracle
+    from .map_file import read_map
+    from .progress import Phases
     from .systems import load_problem
 
-    check_output_path(args.output, "map file")
+    out = check_map_output(args.output)   # before any work
     if args.samples < 0:
         raise UsageError(f"--samples must be >= 0, got {args.samples}")
     if args.samples > MAX_SAMPLES:
@@ -173,44 +250,65 @@ def cmd_build(args):
         raise UsageError(f"--seed must be an integer in [0, 2^63), got {args.seed}")
     if not 1 <= args.workers <= 1024:
         raise UsageError(f"--workers must be in [1, 1024], got {args.workers}")
-    prob = load_problem(args.system)
-    from pathlib import Path
-
-    parent = Path(args.output).resolve().parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UsageError(f"cannot create the folder of {args.output}: {e.strerror}") from None
-    if Path(args.output).is_dir() or not os.access(parent, os.W_OK):
-        raise UsageError(f"cannot write the map file {args.output}")
-    oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, args.time_limit)
+    if args.facet_budget is not None and args.facet_budget < 0:
+        raise UsageError(f"--facet-budget must be >= 0 (0: unbounded), got {args.facet_budget}")
+    if args.checkpoint_every <= 0:
+        raise UsageError(f"--checkpoint-every must be > 0 seconds, got {args.checkpoint_every}")
+    phases = Phases(prog="modemap build", enabled=not args.no_progress)
+    with phases.phase("loading the system"):
+        prob = load_problem(args.system)
     resume = None
     if args.resume:
-        from pathlib import Path
-
-        if Path(args.output).is_file():
+        if out.is_file():
             resume = read_map(args.output)
         else:
             print(f"modemap: {args.output} does not exist yet; starting a new build", file=sys.stderr)
+    with phases.phase("oracle set-up") as ph:
+        oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, args.time_limit,
+                             progress=lambda done, total: (setattr(ph, "total", total),
+                                                           ph.update(done, "sequences")))
     try:
-        b = build_map(prob, args.samples, seed=args.seed, oracle=oracle,
-                      progress=not args.no_progress and sys.stderr.isatty(),
-                      checkpoint=args.output, resume_from=resume, workers=args.workers)
+        b = build_map(prob, args.samples, seed=args.seed, oracle=oracle, checkpoint=args.output,
+                      resume_from=resume, workers=args.workers, scheduler=args.scheduler,
+                      phases=phases, sampling=args.sampling, facet_budget=args.facet_budget,
+                      reproducible=args.reproducible, checkpoint_every_s=args.checkpoint_every)
+    except BuildInterrupted as e:
+        import signal
+
+        print(f"modemap: stopped by {signal.Signals(e.signum).name}; {args.output} holds the map of "
+              f"the samples processed so far (continue with --resume)", file=sys.stderr)
+        return 128 + int(e.signum)
     except KeyboardInterrupt:
         print(f"modemap: interrupted; {args.output} holds the map of the samples processed so far "
               f"(continue with --resume)", file=sys.stderr)
         return 130
-
+    except SchedulerError as e:
+        raise UsageError(str(e)) from None
     summary = b.summary()
     summary["output"] = args.output
     summary["file_size"] = os.path.getsize(args.output)
-    text = (f"{args.output}: {summary['sequences']} mode sequences from {summary['samples']} samples "
-            f"(covered {summary['covered']}, infeasible {summary['infeasible']} + "
-            f"{summary['relaxation_infeasible']} by relaxation + {summary['outside_domains']} outside "
-            f"the domains, grown {summary['grown']}, incomplete {summary['grow_incomplete']}, "
-            f"degenerate {summary['degenerate']}); {summary['oracle_calls']} oracle calls; "
-            f"{summary['wall_time_s']:.1f} s; {summary['file_size']} bytes")
-    emit(args, summary, text)
+    total = phases.total_s()
+    summary["phases_s"] = dict(phases.times)
+    summary["command_wall_time_s"] = total
+    st = summary
+    text = (f"{args.output}: {st['polytopes']} polytopes of {st['sequences']} mode sequences "
+            f"(facets mean {st['facets_mean']:.0f}, max {st['facets_max']}; budget "
+            f"{st['facet_budget'] or 'none'}), {st['file_size']} bytes\n"
+            f"samples: {st['samples']} {'in the domains, of ' + str(st['box_samples']) + ' box draws' if st['sampling'] == 'domains' else 'box draws'}: "
+            f"covered {st['covered']}, infeasible {st['infeasible']} + {st['relaxation_infeasible']} "
+            f"by relaxation + {st['outside_domains']} outside the domains, grown {st['grown']}, "
+            f"incomplete {st['grow_incomplete']} ({st['facet_budget_limited']} at the facet budget), "
+            f"degenerate {st['degenerate']}\n"
+            f"MIQPs/oracle calls: {st['oracle_calls']} ({st['oracle_time_s']:.1f} s), "
+            f"{st['oracle_time_limit']} stopped at the time limit (feasible, not proven optimal; "
+            f"{st['unproven_polytopes']} polytopes unproven), {st['oracle_errors']} errors; "
+            f"Qhull failures {st['approximation']['hull_failures']} "
+            f"(crashes {st['approximation']['hull_crashes']})\n"
+            f"time: {phases.summary_line(total)}")
+    if args.json:
+        emit(args, summary, text)
+    else:
+        print(text)
     return 0
 
 
@@ -434,9 +532,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--time-limit", type=positive_seconds, default=None, metavar="S",
                    help="per MIQP, seconds (> 0)")
     s.add_argument("--workers", type=int, default=1,
-                   help="processes solving the MIQPs of the coming samples ahead of the loop "
-                        "(oracle miqp; same map as 1 worker)")
-    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+                   help="Dask worker processes on this machine solving the MIQPs of the coming "
+                        "samples ahead of the loop (oracle miqp; same map as 1 worker)")
+    s.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
+                   help="use the Dask cluster of this scheduler instead of local workers "
+                        "(docs/benchmarks.md: how to start one)")
+    s.add_argument("--sampling", choices=["domains", "box"], default="domains",
+                   help="domains: samples are the box draws some domain admits (default); "
+                        "box: every draw of the sample box is a sample")
+    s.add_argument("--facet-budget", type=int, default=None, metavar="F",
+                   help="most facets per polytope; a sequence that would exceed it gets another "
+                        "polytope (default 32 n; 0: unbounded)")
+    s.add_argument("--reproducible", action="store_true",
+                   help="no timings or timestamps in the map file: the same seed gives the same bytes")
+    s.add_argument("--checkpoint-every", type=float, default=30.0, metavar="S",
+                   help="seconds between checkpoints (default 30)")
+    s.add_argument("--no-progress", action="store_true", help="no progress on stderr")
     s.add_argument("--json", action="store_true", help="print one JSON object (the build summary)")
     s.set_defaults(func=cmd_build)
 
@@ -444,6 +555,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("map", help="map file")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_inspect)
+
+    s = sub.add_parser("refine", help="optimality-aware refinement: add the optimal sequence "
+                       "where the map's best candidate is far from exact MPC")
+    s.add_argument("map", help="map file written by modemap build")
+    s.add_argument("-o", "--output", required=True, help="refined map file to write")
+    s.add_argument("--samples", type=int, default=2000,
+                   help="seeded domain states to compare with the exact MIQP (default 2000)")
+    s.add_argument("--threshold", type=float, default=0.05,
+                   help="refine where the map's best candidate costs more than (1 + T) times the "
+                        "optimum (default 0.05)")
+    s.add_argument("--seed", type=int, default=1, help="sampling seed (default 1)")
+    s.add_argument("--test-states", type=int, default=200,
+                   help="seeded feasible states (other than the samples) on which the loss is "
+                        "measured before and after (default 200; 0: skip)")
+    s.add_argument("--time-limit", type=positive_seconds, default=None, metavar="S",
+                   help="per exact MIQP (an unproven answer is never acted on)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_refine)
 
     s = sub.add_parser("query", help="candidate mode sequences (1-based) of the map at states")
     s.add_argument("map", help="map file")
