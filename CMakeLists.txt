@@ -38,6 +38,8 @@ endif()
 
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(Threads REQUIRED)
+# Header-only JSON parser for the map metadata (Debian nlohmann-json3-dev; tools/setup.sh).
+find_package(nlohmann_json 3.2 REQUIRED)
 
 # OSQP 0.6 and DAQP (static, PIC) from pinned, sha256-checked PyPI sdists (cmake/modemap_deps.cmake):
 # MODEMAP_DEPS_PREFIX if set (or $MODEMAP_DEPS_PREFIX), else the prefix tools/build_deps.sh made

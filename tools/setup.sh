@@ -8,7 +8,8 @@ ROOT=$PWD
 log() { echo "[setup] $*" >&2; }
 
 APT_PACKAGES=(build-essential cmake pkg-config libeigen3-dev liblcm-dev liblcm-bin libglib2.0-dev
-              libgtest-dev iproute2 python3-venv python3-dev curl)
+              libgtest-dev iproute2 python3-venv python3-dev curl nlohmann-json3-dev
+              clang libclang-rt-14-dev)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
@@ -38,6 +39,11 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
       "dask>=2024.1" "distributed>=2024.1" \
       "scikit-build-core>=0.10" "pybind11>=2.10"
   echo "$want" > "$stamp"
+fi
+
+# atheris (the Python fuzz target, tools/fuzz.py): optional, a wheel from PyPI.
+if ! "$VPY" -c "import atheris" 2>/dev/null; then
+  "$VPY" -m pip install -q atheris >/dev/null 2>&1 || log "atheris not installable: tools/fuzz.py python is unavailable"
 fi
 
 if [ -x tools/build_deps.sh ]; then

@@ -101,10 +101,11 @@ Options ParseOptions(int argc, char** argv) {
       a.Skip();
     } else if (name == "--speed") {
       o.speed = mp::ParseDouble(a.Value(), "--speed");
-      if (!(o.speed > 0)) throw mp::UsageError("--speed must be > 0");
+      if (!(o.speed > 0 && o.speed <= 1e6)) throw mp::UsageError("--speed must be in (0, 1e6]");
     } else if (name == "--period-ms") {
       o.period_s = mp::ParseDouble(a.Value(), "--period-ms") * 1e-3;
-      if (!(o.period_s > 0)) throw mp::UsageError("--period-ms must be > 0");
+      if (!(o.period_s >= 1e-6 && o.period_s <= 10))
+        throw mp::UsageError("--period-ms must be in [0.001, 10000] (1 us to 10 s)");
     } else if (name == "--push") {
       const std::string v = a.Value();
       auto colon = v.find(':');
@@ -175,8 +176,8 @@ class Sim {
       : o_(o), map_(std::move(map)), model_(map_), lc_(lc) {
     n_ = map_->n;
     m_ = map_->m;
-    lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this);
-    lc_->subscribe(mp::kPushChannel, &Sim::OnPush, this);
+    lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this)->setQueueCapacity(mp::kQueueCapacity);
+    lc_->subscribe(mp::kPushChannel, &Sim::OnPush, this)->setQueueCapacity(mp::kQueueCapacity);
     u_hold_ = Eigen::VectorXd::Zero(m_);
   }
 
@@ -256,7 +257,7 @@ class Sim {
       if (answer_) {
         u = Eigen::Map<const Eigen::VectorXd>(answer_->u.data(), m_);
         latency_us = (answer_ns_ - published_ns) * 1e-3;
-        latencies_.push_back(latency_us);
+        latencies_.Add(latency_us);
         source = answer_->source;
         consecutive_missing = 0;
       } else {
@@ -366,8 +367,7 @@ class Sim {
   void OnCommand(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     heard_controller_ = true;
     modemap_lcm::command_t cmd;
-    // command_t: fingerprint, utime, seq, state_seq, state_utime (8 bytes each), then m.
-    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 40, 8, &cmd);
+    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, command_layout_, &cmd);
     if (err != mp::DecodeError::kOk || cmd.m != m_ || static_cast<int>(cmd.u.size()) != m_ ||
         !Eigen::Map<const Eigen::VectorXd>(cmd.u.data(), cmd.u.size()).allFinite()) {
       ++bad_messages_;
@@ -387,8 +387,7 @@ class Sim {
 
   void OnPush(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     modemap_lcm::push_t p;
-    // push_t: fingerprint, utime, seq, then n.
-    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, 24, 8, &p);
+    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, push_layout_, &p);
     if (err != mp::DecodeError::kOk || static_cast<int>(p.dx.size()) != p.n ||
         !Eigen::Map<const Eigen::VectorXd>(p.dx.data(), p.dx.size()).allFinite()) {
       ++bad_messages_;
@@ -419,16 +418,10 @@ class Sim {
     csv << '\n';
   }
 
-  double Percentile(std::vector<double> v, double q) const {
-    if (v.empty()) return NAN;
-    std::size_t k = std::clamp<std::size_t>(static_cast<std::size_t>(std::ceil(q * v.size())), 1, v.size()) - 1;
-    std::nth_element(v.begin(), v.begin() + k, v.end());
-    return v[k];
-  }
-
   void Summary(long steps, const Eigen::VectorXd& x, int exit_code) {
-    double p50 = Percentile(latencies_, 0.5), p99 = Percentile(latencies_, 0.99);
-    double mx = latencies_.empty() ? NAN : *std::max_element(latencies_.begin(), latencies_.end());
+    const bool any = latencies_.count() > 0;
+    double p50 = any ? latencies_.Percentile(0.5) : NAN, p99 = any ? latencies_.Percentile(0.99) : NAN;
+    double mx = any ? latencies_.Max() : NAN;
     std::fprintf(stderr,
                  "modemap-sim: %ld steps, final state %s (norm %.3g), %ld mode switches, %ld pushes, "
                  "%ld steps outside every domain, %ld commands missing, %ld late, %ld bad messages; "
@@ -463,10 +456,16 @@ class Sim {
   std::optional<modemap_lcm::command_t> answer_;
   std::int64_t answer_ns_ = 0;
   std::vector<std::vector<double>> received_pushes_;
-  std::vector<double> latencies_;
+  // Percentiles over the last 2^16 answered steps (bounded memory however long the run), the
+  // maximum over all of them.
+  mp::LatencyWindow latencies_{1 << 16};
   bool heard_controller_ = false, was_outside_ = false;
   long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0, bad_pushes_ = 0;
   long bad_messages_ = 0, sim_overruns_ = 0;
+  const mp::ArrayLayout command_layout_ = mp::DeriveArrayLayout<modemap_lcm::command_t>(
+      [](modemap_lcm::command_t& m, int k) { m.m = k; m.u.resize(k); });
+  const mp::ArrayLayout push_layout_ = mp::DeriveArrayLayout<modemap_lcm::push_t>(
+      [](modemap_lcm::push_t& m, int k) { m.n = k; m.dx.resize(k); });
 };
 
 }  // namespace
@@ -487,7 +486,7 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "modemap-sim: error: %s\n", e.what());
     return mp::kExitUsage;
   }
-  if (o.period_s <= 0) o.period_s = mp::MetadataSamplingPeriod(map->metadata_json);
+  if (o.period_s <= 0) o.period_s = map->sampling_period_s;  // validated by the loader
   if (o.period_s <= 0) o.period_s = 0.01;
   Eigen::VectorXd x0 = Eigen::VectorXd::Zero(map->n);
   if (!o.x0.empty()) {
