@@ -15,6 +15,7 @@
 //    is used and the others are counted as skipped periods;
 //  - when the state stream stops (no valid state for --state-timeout-ms) the fallback runs once
 //    per period and the status says so (state_fresh = false).
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <memory>
@@ -60,6 +61,9 @@ options:
                            Algorithm 1 starts over (default 1000)
   --state-timeout-ms T     with no valid state for T, run the fallback once per period
                            (default: 3 periods)
+  --prewarm-us T           wake the workers and touch the hot data T us before the next state
+                           is due (last state + one period; Controller::Prewarm), so the step
+                           after a sleep is not a cold one (default 300; 0: off)
   --safe-input V,V,...     the safe default input; (x = 0, u) must lie in a mode's domain
                            (default: zero)
   --max-steps N            exit after N control steps (default 0 = run until a signal)
@@ -85,6 +89,7 @@ struct Options {
   double max_future_s = 0.1;
   long max_seq_jump = 1000;
   double state_timeout_s = 0.0;
+  double prewarm_s = 300e-6;
   std::vector<double> safe_input;
   long max_steps = 0;
   double inject_delay_s = 0.0;
@@ -136,6 +141,10 @@ Options ParseOptions(int argc, char** argv) {
       o.state_timeout_s = mp::ParseDouble(a.Value(), "--state-timeout-ms") * 1e-3;
       if (!(o.state_timeout_s > 0 && o.state_timeout_s <= 3600))
         throw mp::UsageError("--state-timeout-ms must be in (0, 3600000]");
+    } else if (name == "--prewarm-us") {
+      o.prewarm_s = mp::ParseDouble(a.Value(), "--prewarm-us") * 1e-6;
+      if (!(o.prewarm_s >= 0 && o.prewarm_s <= 1.0))
+        throw mp::UsageError("--prewarm-us must be in [0, 1000000]");
     } else if (name == "--safe-input") {
       o.safe_input = mp::ParseVector(a.Value(), "--safe-input");
     } else if (name == "--inject-step-delay-ms") {
@@ -195,12 +204,23 @@ class ControllerNode {
     const std::int64_t period_ns = static_cast<std::int64_t>(o_.period_s * 1e9);
     const std::int64_t timeout_ns = static_cast<std::int64_t>(o_.state_timeout_s * 1e9);
     std::int64_t next_idle_ns = mp::SteadyNs();  // first safe-default message at once
+    // Prewarm: a lead shorter than half a period (else the warm-up would come right after a step)
+    const std::int64_t prewarm_ns = static_cast<std::int64_t>(o_.prewarm_s * 1e9);
+    const bool prewarm = prewarm_ns > 0 && 2 * prewarm_ns < period_ns;
+    std::int64_t prewarm_at_ns = -1;  // armed after each processed valid state
     while (!mp::StopRequested()) {
       if (o_.max_steps > 0 && steps_ >= o_.max_steps) break;
       std::int64_t now = mp::SteadyNs();
-      if (mp::HandleFor(*lc_, next_idle_ns - now) < 0) {
+      std::int64_t wake_ns = next_idle_ns;
+      if (prewarm_at_ns > now) wake_ns = std::min(wake_ns, prewarm_at_ns);
+      if (mp::HandleFor(*lc_, wake_ns - now) < 0) {
         std::fprintf(stderr, "modemap-controller: LCM failed\n");
         return mp::kExitLcm;
+      }
+      if (prewarm_at_ns >= 0 && !pending_valid_ && !pending_refused_ &&
+          mp::SteadyNs() >= prewarm_at_ns) {
+        controller_->Prewarm();  // allocation-free; the workers then spin until the state
+        prewarm_at_ns = -1;
       }
       if (pending_valid_ || pending_refused_) {
         // HandleFor drained the queue: only the newest valid state of a burst is used; refused
@@ -208,6 +228,7 @@ class ControllerNode {
         // state came with them.
         if (pending_valid_) {
           Process(*pending_valid_, valid_recv_ns_, nullptr);
+          if (prewarm) prewarm_at_ns = valid_recv_ns_ + period_ns - prewarm_ns;
         } else {
           Process(*pending_refused_, refused_recv_ns_, refused_reason_);
         }
