@@ -40,15 +40,20 @@ def main(argv=None) -> int:
     ap.add_argument("--push", type=float, default=0.6, help="velocity push, rad/s")
     ap.add_argument("--rt-priority", type=int, default=0,
                     help="SCHED_FIFO priority for both programs (root; 0 = normal scheduling)")
+    ap.add_argument("--prewarm-us", type=float, default=None,
+                    help="modemap-controller --prewarm-us (default: the program's, 300; 0: off)")
+    ap.add_argument("--x0", default="0.095,0.3", help="initial state (default: the pendulum's)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
     steps = int(round(args.seconds / (args.period_ms * 1e-3)))
-    x0 = [0.095, 0.3]
+    x0 = [float(v) for v in args.x0.split(",")]
     pushes = []
     if args.push_every > 0:
         for i, k in enumerate(range(args.push_every, steps, args.push_every)):
-            pushes.append((k, [0.0, args.push if i % 2 == 0 else -args.push]))
+            push = np.zeros(len(x0))
+            push[-1] = args.push if i % 2 == 0 else -args.push   # on the last state component
+            pushes.append((k, push.tolist()))
     with lcm_loop.lcm_network() as url:
         rec = lcm_loop.Recorder(url, channels=lcm_loop.STATUS_CHANNEL)
         try:
@@ -57,7 +62,8 @@ def main(argv=None) -> int:
                                   sim_args=["--period-ms", args.period_ms, "--rt-priority", args.rt_priority,
                                             "--max-missing", 0],  # count misses, never stop early
                                   controller_args=["--period-ms", args.period_ms, "--backend", args.backend,
-                                                   "--rt-priority", args.rt_priority])
+                                                   "--rt-priority", args.rt_priority]
+                                  + ([] if args.prewarm_us is None else ["--prewarm-us", args.prewarm_us]))
         finally:
             rec.close()
     log = lcm_loop.decode_events(rec.events)
@@ -70,7 +76,7 @@ def main(argv=None) -> int:
     out = {
         "steps": sim.get("steps"), "simulated_s": args.seconds, "period_ms": args.period_ms,
         "speed": args.speed, "rt_priority": args.rt_priority, "threads": args.threads, "max_qps": args.max_qps, "backend": args.backend,
-        "pushes": len(pushes), "map": args.map,
+        "pushes": len(pushes), "map": args.map, "prewarm_us": args.prewarm_us,
         "step_latency_p50_us": pct(lat, 50), "step_latency_p99_us": pct(lat, 99),
         "step_latency_max_us": float(lat.max()) if lat.size else None,
         "solve_time_p50_us": pct(solve, 50), "solve_time_p99_us": pct(solve, 99),
