@@ -271,7 +271,7 @@ def test_small_seeded_humanoid_build_is_sound():
     st = b.stats
     assert st.samples == 120 and st.box_samples > 10 * st.samples   # ~4 % of the box is admitted
     assert st.outside_domains == 0 and st.oracle_calls >= 60
-    assert len(b.entries) >= 10 and max(e.approx.n_facets for e in b.entries) <= 256
+    assert len(b.entries) >= 10 and max(e.approx.n_facets for e in b.entries) <= 4096
     assert st.grown + st.covered > 30
     mmap = b.to_map()
     rng = np.random.default_rng(11)

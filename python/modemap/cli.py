@@ -425,7 +425,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "box: every draw of the sample box is a sample")
     s.add_argument("--facet-budget", type=int, default=None, metavar="F",
                    help="most facets per polytope; a sequence that would exceed it gets another "
-                        "polytope (default 32 n; 0: unbounded)")
+                        "polytope (default 4096; 0: unbounded)")
     s.add_argument("--reproducible", action="store_true",
                    help="no timings or timestamps in the map file: the same seed gives the same bytes")
     s.add_argument("--checkpoint-every", type=float, default=30.0, metavar="S",

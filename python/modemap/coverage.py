@@ -492,8 +492,11 @@ class BuildStats:
 LABELS = ("covered", "outside_domains", "relaxation_infeasible", "infeasible", "oracle_error",
           "grown", "grow_incomplete", "degenerate")
 
-#: Default facet budget per polytope: 32 facets per state dimension (256 in 8-D).
-FACETS_PER_DIMENSION = 32
+#: Default facet budget per polytope. Measured on the humanoid (docs/benchmarks.md): the map's
+#: total facets (its size, and the online membership cost) hardly depend on the budget from 1024
+#: on, while coverage rises with it; the budget caps the size of one polytope and the cost of
+#: one hull (~35 ms at 4096 facets in 8-D) against the O(k^4) explosion of the hull of k points.
+DEFAULT_FACET_BUDGET = 4096
 
 
 #: Polytopes of one sequence tried for growth before another one is started.
@@ -501,7 +504,9 @@ GROW_TRIES = 2
 
 
 def default_facet_budget(n: int) -> int:
-    return FACETS_PER_DIMENSION * max(int(n), 1)
+    """The facet budget when none is given (the same in every dimension; in 2-D or 3-D it is
+    never reached)."""
+    return DEFAULT_FACET_BUDGET
 
 
 @dataclass
@@ -536,7 +541,7 @@ class MapBuilder:
     ``sampling``: "domains" (default: only states that some domain admits are samples; the box
     draws that no domain admits are skipped and counted in ``box_samples``) or "box" (every draw
     of the sample box is a sample; step 2 rejects those outside the domains).
-    ``facet_budget``: most facets per polytope (None: ``default_facet_budget(n)``; 0: unbounded).
+    ``facet_budget``: most facets per polytope (None: DEFAULT_FACET_BUDGET; 0: unbounded).
     A sequence whose polytope cannot grow within the budget gets another polytope, seeded at the
     sample; the map then holds several entries with that mode sequence.
     """
