@@ -421,7 +421,8 @@ class DaskPool:
         self.cluster = None
         if address is None:
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, silence_logs=logging.ERROR)
+                                        dashboard_address="127.0.0.1:0",  # no fixed port
+                                        silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
         else:
             try:
