@@ -141,9 +141,6 @@ def cmd_build(args):
         raise UsageError(f"--facet-budget must be >= 0 (0: unbounded), got {args.facet_budget}")
     if args.checkpoint_every <= 0:
         raise UsageError(f"--checkpoint-every must be > 0 seconds, got {args.checkpoint_every}")
-    phases = Phases(prog="modemap build", enabled=not args.no_progress)
-    with phases.phase("loading the system"):
-        prob = load_problem(args.system)
     out = Path(args.output)
     parent = out.resolve().parent
     try:
@@ -154,6 +151,12 @@ def cmd_build(args):
         raise UsageError(f"{args.output} exists and is not a regular file; refusing to write a map there")
     if not os.access(parent, os.W_OK):
         raise UsageError(f"cannot write the map file {args.output}: its folder is not writable")
+    phases = Phases(prog="modemap build", enabled=not args.no_progress)
+    with phases.phase("loading the system"):
+        prob = load_problem(args.system)
+    if args.facet_budget and args.facet_budget < prob.n + 1:
+        raise UsageError(f"--facet-budget {args.facet_budget} is below n + 1 = {prob.n + 1}, the "
+                         f"facets of a simplex")
     resume = None
     if args.resume:
         if out.is_file():
