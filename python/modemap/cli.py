@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -58,6 +60,7 @@ def cmd_system(args):
     sys_ = prob.system
     obj = {
         "name": prob.name, "n": sys_.n, "m": sys_.m, "n_modes": sys_.n_modes, "horizon": prob.N,
+        "mode_numbering": "1-based",
         "modes": [{"index": i + 1, "name": md.name, "domain_facets": md.domain.n_facets}
                   for i, md in enumerate(sys_.modes)],
         "terminal_set_facets": prob.terminal_set.n_facets,
@@ -124,6 +127,99 @@ def cmd_solve(args):
 
 
 # modemap build / inspect / query / plot coverage / simulate (issue 3) ------------------------
+def check_map_output(path) -> Path:
+    """A map file path we may write (atomically, by write_map): refused up front when it names
+    something that is not a regular file (a device, FIFO, socket or folder) or cannot be
+    written."""
+    out = Path(path)
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"cannot create the folder of {path}: {e.strerror}") from None
+    if out.exists() and not out.is_file():
+        raise UsageError(f"{path} exists and is not a regular file; refusing to write a map there")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"cannot write the map file {path}: its folder is not writable")
+    return out
+
+
+# modemap refine ---------------------------------------------------------------------------
+def cmd_refine(args):
+    from .evaluation import feasible_states, loss_table
+    from .map_file import read_map, write_map
+    from .refinement import refine
+
+    states = None
+    if args.x0_file:
+        path = Path(args.x0_file)
+        if not path.is_file():
+            raise UsageError(f"--x0-file {args.x0_file} is not a regular file")
+        states = []
+        for k, line in enumerate(path.read_text().splitlines(), start=1):
+            if line.strip() and not line.lstrip().startswith("#"):
+                states.append(parse_vector(line, None, f"line {k} of {args.x0_file}"))
+    if args.samples < (0 if states else 1):
+        raise UsageError(f"--samples must be >= 1 (or >= 0 with --x0-file), got {args.samples}")
+    if args.test_states < 0:
+        raise UsageError(f"--test-states must be >= 0, got {args.test_states}")
+    if not (np.isfinite(args.threshold) and args.threshold >= 0):
+        raise UsageError(f"--threshold must be a non-negative number, got {args.threshold}")
+    out = check_map_output(args.output)
+    if out.exists() and out.resolve() == Path(args.map).resolve():
+        raise UsageError(f"-o {args.output} is the input map; write the refined map elsewhere")
+    mmap = read_map(args.map)
+    prob = mmap.problem
+    before = after = None
+    if args.test_states:
+        X, exact, _ = feasible_states(prob, args.test_states, seed=args.seed + 1000,
+                                      time_limit=args.time_limit)
+        before = loss_table(mmap, X, exact)
+    show = not args.json and sys.stderr.isatty()
+
+    def progress(k, total, st):
+        if show and (k % 25 == 0 or k == total):
+            print(f"\rmodemap refine: {k}/{total} samples, {st.refined} refined", end="",
+                  file=sys.stderr, flush=True)
+
+    if states is not None:
+        bad = [k for k, x in enumerate(states) if len(x) != prob.n]
+        if bad:
+            raise UsageError(f"--x0-file: state {bad[0] + 1} has {len(states[bad[0]])} entries, the "
+                             f"system has state dimension {prob.n}")
+    refined, st = refine(mmap, args.samples, threshold=args.threshold, seed=args.seed,
+                         time_limit=args.time_limit, progress=progress, states=states)
+    if show:
+        print(file=sys.stderr)
+    write_map(refined, out)
+    if args.test_states:
+        after = loss_table(refined, X, exact)
+    n_seq = lambda m: len({s.z for s in m.sequences})  # noqa: E731
+    obj = {"input": args.map, "output": args.output, "stats": st.to_json(),
+           "sequences_before": n_seq(mmap), "sequences_after": n_seq(refined),
+           "polytopes_before": len(mmap.sequences), "polytopes_after": len(refined.sequences),
+           "test_before": before, "test_after": after}
+    lines = [f"{args.output}: {st.refined} of {st.feasible} feasible samples refined "
+             f"({st.above_threshold} above {100 * args.threshold:g} % loss, {st.uncovered} "
+             f"uncovered); sequences {obj['sequences_before']} -> {obj['sequences_after']}, "
+             f"polytopes {obj['polytopes_before']} -> {obj['polytopes_after']}"]
+    if before is not None:
+        lines.append(f"loss of optimality on {before['states']} seeded test states (mean / max %):")
+        for k in before["loss_mean_pct"]:
+            fmt = lambda t: ("-" if t["loss_mean_pct"][k] is None else  # noqa: E731
+                             f"{t['loss_mean_pct'][k]:.3g} / {t['loss_max_pct'][k]:.3g}")
+            lines.append(f"  {k:>3} QPs: before {fmt(before)}, after {fmt(after)}")
+        lines.append(f"  not covered: before {before['not_covered']}, after {after['not_covered']}")
+    emit(args, obj, "\n".join(lines))
+    return 0
+
+
+#: Per-MIQP time limit of the build's MIQP oracle unless --time-limit says otherwise: a
+#: time-limited answer with an incumbent is a feasible (unproven) sequence, so one hard sample
+#: cannot stall a build.
+BUILD_TIME_LIMIT_S = 10.0
+
+
 def cmd_build(args):
     import os
     from pathlib import Path
@@ -141,16 +237,7 @@ def cmd_build(args):
         raise UsageError(f"--facet-budget must be >= 0 (0: unbounded), got {args.facet_budget}")
     if args.checkpoint_every <= 0:
         raise UsageError(f"--checkpoint-every must be > 0 seconds, got {args.checkpoint_every}")
-    out = Path(args.output)
-    parent = out.resolve().parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UsageError(f"cannot create the folder of {args.output}: {e.strerror}") from None
-    if out.exists() and not out.is_file():
-        raise UsageError(f"{args.output} exists and is not a regular file; refusing to write a map there")
-    if not os.access(parent, os.W_OK):
-        raise UsageError(f"cannot write the map file {args.output}: its folder is not writable")
+    out = check_map_output(args.output)
     phases = Phases(prog="modemap build", enabled=not args.no_progress)
     with phases.phase("loading the system"):
         prob = load_problem(args.system)
@@ -163,8 +250,11 @@ def cmd_build(args):
             resume = read_map(args.output)
         else:
             print(f"modemap: {args.output} does not exist yet; starting a new build", file=sys.stderr)
+    if args.time_limit is not None and args.time_limit < 0:
+        raise UsageError(f"--time-limit must be >= 0 (0: none), got {args.time_limit}")
+    time_limit = BUILD_TIME_LIMIT_S if args.time_limit is None else (args.time_limit or None)
     with phases.phase("oracle set-up") as ph:
-        oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, args.time_limit,
+        oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, time_limit,
                              progress=lambda done, total: (setattr(ph, "total", total),
                                                            ph.update(done, "sequences")))
     try:
@@ -238,7 +328,7 @@ def cmd_inspect(args):
            "terminal_set_facets": prob.terminal_set.n_facets,
            "sequences": len(mmap.sequences), "facets": facets, "vertices": verts,
            "mode_sequences": [[i + 1 for i in s.z] for s in mmap.sequences],
-           "metadata": mmap.metadata}
+           "mode_numbering": "1-based", "metadata": mmap.metadata}
     lines = [f"{args.map}: {obj['size']} bytes, crc32 {obj['checksum']}",
              f"  system {prob.name}: n = {prob.n}, m = {prob.m}, {prob.system.n_modes} modes, "
              f"N = {prob.N}, X_g with {obj['terminal_set_facets']} facets",
@@ -283,8 +373,9 @@ def cmd_query(args):
     out, lines = [], []
     for x in states:
         ks = mmap.candidates(x)
-        out.append({"x0": x, "candidates": [{"index": k, "mode_sequence": [i + 1 for i in mmap.sequences[k].z]}
-                                            for k in ks]})
+        out.append({"x0": x, "mode_numbering": "1-based",
+                    "candidates": [{"index": k, "mode_sequence": [i + 1 for i in mmap.sequences[k].z]}
+                                   for k in ks]})
         seqs = "; ".join(" ".join(str(i + 1) for i in mmap.sequences[k].z) for k in ks)
         lines.append(f"x0 = {np.round(x, 6).tolist()}: {len(ks)} candidate(s)" + (f": {seqs}" if ks else
                                                                                  " (not covered)"))
@@ -363,7 +454,7 @@ def cmd_simulate(args):
             fallbacks[s.fallback] = fallbacks.get(s.fallback, 0) + 1
     obj = {"controller": args.controller, "max_qps": args.max_qps, "steps": len(run.steps),
            "total_cost": run.cost, "states": run.states, "inputs": run.inputs,
-           "modes": [i + 1 for i in run.modes], "mode_sequences": seqs,
+           "modes": [i + 1 for i in run.modes], "mode_sequences": seqs, "mode_numbering": "1-based",
            "qps_solved": [s.qps_solved for s in run.steps],
            "candidates": [s.n_candidates for s in run.steps],
            "uncovered_steps": sum(1 for s in run.steps if s.uncovered), "fallbacks": fallbacks,
@@ -416,7 +507,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MIQP formulation (oracle miqp; default: that of modemap solve)")
     s.add_argument("--solver", choices=SOLVERS, default=None,
                    help="MIQP solver (oracle miqp; default: that of modemap solve)")
-    s.add_argument("--time-limit", type=float, default=None, metavar="S", help="per MIQP, seconds")
+    s.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="per MIQP, seconds (default 10; 0: none). An answer at the limit with an "
+                        "incumbent is used as a feasible sequence, counted and marked unproven")
     s.add_argument("--workers", type=int, default=1,
                    help="Dask worker processes on this machine solving the MIQPs of the coming "
                         "samples ahead of the loop (oracle miqp; same map as 1 worker)")
@@ -441,6 +534,26 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("map", help="map file")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_inspect)
+
+    s = sub.add_parser("refine", help="optimality-aware refinement: add the optimal sequence "
+                       "where the map's best candidate is far from exact MPC")
+    s.add_argument("map", help="map file written by modemap build")
+    s.add_argument("-o", "--output", required=True, help="refined map file to write")
+    s.add_argument("--samples", type=int, default=2000,
+                   help="seeded domain states to compare with the exact MIQP (default 2000)")
+    s.add_argument("--threshold", type=float, default=0.05,
+                   help="refine where the map's best candidate costs more than (1 + T) times the "
+                        "optimum (default 0.05)")
+    s.add_argument("--seed", type=int, default=1, help="sampling seed (default 1)")
+    s.add_argument("--x0-file", help="states to treat first (one comma-separated state per line, "
+                   "# comments), e.g. states the map must cover")
+    s.add_argument("--test-states", type=int, default=200,
+                   help="seeded feasible states (other than the samples) on which the loss is "
+                        "measured before and after (default 200; 0: skip)")
+    s.add_argument("--time-limit", type=positive_seconds, default=None, metavar="S",
+                   help="per exact MIQP (an unproven answer is never acted on)")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_refine)
 
     s = sub.add_parser("query", help="candidate mode sequences (1-based) of the map at states")
     s.add_argument("map", help="map file")
