@@ -130,8 +130,10 @@ def _cli(*args, **kw):
 
 
 def test_sigterm_mid_build_checkpoints_and_resume_gives_the_same_bytes(tmp_path):
-    args = ["pendulum", "--samples", "500", "--seed", "3", "--oracle", "miqp", "--reproducible",
-            "--checkpoint-every", "0.5", "--no-progress", "--json"]
+    # the project's own branch and bound (tens of ms per MIQP) keeps the build busy for seconds
+    args = ["pendulum", "--samples", "500", "--seed", "3", "--oracle", "miqp", "--formulation",
+            "convex-hull", "--solver", "bnb", "--reproducible", "--checkpoint-every", "0.5",
+            "--no-progress", "--json"]
     full = tmp_path / "full.modemap"
     r = _cli("build", "-o", str(full), *args)
     out, err = r.communicate(timeout=300)

@@ -859,18 +859,25 @@ class MapBuilder:
                     self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
         except KeyboardInterrupt:
             self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
-            if checkpoint:
-                self._write_checkpoint(checkpoint, total_samples)
+            try:
+                if checkpoint:
+                    self._write_checkpoint(checkpoint, total_samples)
+            finally:
+                self._restore_signals(old_signals)
             raise
         finally:
-            self._restore_signals(old_signals)
             if pool is not None:
                 self.remote_failures += pool.remote_failures
                 pool.close()
-        self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
-        if checkpoint:
-            with self.phases.phase("writing the map"):
-                self._write_checkpoint(checkpoint, total_samples)
+        try:
+            self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
+            if checkpoint:
+                with self.phases.phase("writing the map"):
+                    self._write_checkpoint(checkpoint, total_samples)
+        finally:
+            self._restore_signals(old_signals)
+        if self._pending_signal is not None:     # arrived at the end: the map is complete
+            raise BuildInterrupted(self._pending_signal)
         return self.stats
 
     def _run_chunk(self, total_samples, batch_size, pool, ph, maybe_checkpoint):
