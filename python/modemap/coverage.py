@@ -431,6 +431,8 @@ class DaskPool:
                 raise SchedulerError(f"cannot reach the Dask scheduler at {address}: "
                                      f"{type(e).__name__}: {e}") from None
         self.threads = max(1, sum(self.client.nthreads().values()))
+        # a task not back after this long (a lost or stuck worker) is decided in the main process
+        self.task_timeout_s = 60.0 + 3.0 * (oracle.time_limit or 60.0)
         prob = dataclasses.replace(problem, info={k: v for k, v in problem.info.items()
                                                   if not str(k).startswith("_")})
         self._problem = self.client.scatter(prob, broadcast=True, hash=False)
@@ -935,9 +937,10 @@ class MapBuilder:
                         fut = futures.pop(j, None)
                         if fut is not None:
                             try:
-                                decided = fut.result()
+                                decided = fut.result(timeout=pool.task_timeout_s)
                             except Exception:          # a lost worker: decide here (same answer)
                                 pool.remote_failures += 1
+                                fut.cancel()
                                 decided = None
                     label = self._process(x, dirty, decided)
                 self._label(x, label)
