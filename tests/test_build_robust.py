@@ -130,8 +130,10 @@ def _cli(*args, **kw):
 
 
 def test_sigterm_mid_build_checkpoints_and_resume_gives_the_same_bytes(tmp_path):
-    args = ["pendulum", "--samples", "500", "--seed", "3", "--oracle", "miqp", "--reproducible",
-            "--checkpoint-every", "0.5", "--no-progress", "--json"]
+    # the project's own branch and bound (tens of ms per MIQP) keeps the build busy for seconds
+    args = ["pendulum", "--samples", "500", "--seed", "3", "--oracle", "miqp", "--formulation",
+            "convex-hull", "--solver", "bnb", "--reproducible", "--checkpoint-every", "0.5",
+            "--no-progress", "--json"]
     full = tmp_path / "full.modemap"
     r = _cli("build", "-o", str(full), *args)
     out, err = r.communicate(timeout=300)
@@ -271,7 +273,7 @@ def test_small_seeded_humanoid_build_is_sound():
     st = b.stats
     assert st.samples == 120 and st.box_samples > 10 * st.samples   # ~4 % of the box is admitted
     assert st.outside_domains == 0 and st.oracle_calls >= 60
-    assert len(b.entries) >= 10 and max(e.approx.n_facets for e in b.entries) <= 256
+    assert len(b.entries) >= 10 and max(e.approx.n_facets for e in b.entries) <= 4096
     assert st.grown + st.covered > 30
     mmap = b.to_map()
     rng = np.random.default_rng(11)

@@ -54,6 +54,13 @@ def positive_seconds(text: str) -> float:
     return v
 
 
+def seconds_or_zero(text: str) -> float:
+    """argparse type of build --time-limit: 0 (none) or a positive finite number of seconds."""
+    if text.strip() in ("0", "0.0"):
+        return 0.0
+    return positive_seconds(text)
+
+
 def check_output_path(path, what: str = "output") -> None:
     """Refuse, before any work, an output path that exists and is not a regular file (a device,
     FIFO, socket or directory): writing it (temporary file + rename) would replace it."""
@@ -246,6 +253,12 @@ def cmd_refine(args):
     return 0
 
 
+#: Per-MIQP time limit of the build's MIQP oracle unless --time-limit says otherwise: a
+#: time-limited answer with an incumbent is a feasible (unproven) sequence, so one hard sample
+#: cannot stall a build.
+BUILD_TIME_LIMIT_S = 10.0
+
+
 def cmd_build(args):
     import os
     from pathlib import Path
@@ -268,17 +281,24 @@ def cmd_build(args):
         raise UsageError(f"--facet-budget must be >= 0 (0: unbounded), got {args.facet_budget}")
     if args.checkpoint_every <= 0:
         raise UsageError(f"--checkpoint-every must be > 0 seconds, got {args.checkpoint_every}")
+    out = check_map_output(args.output)
     phases = Phases(prog="modemap build", enabled=not args.no_progress)
     with phases.phase("loading the system"):
         prob = load_problem(args.system)
+    if args.facet_budget and args.facet_budget < prob.n + 1:
+        raise UsageError(f"--facet-budget {args.facet_budget} is below n + 1 = {prob.n + 1}, the "
+                         f"facets of a simplex")
     resume = None
     if args.resume:
         if out.is_file():
             resume = read_map(args.output)
         else:
             print(f"modemap: {args.output} does not exist yet; starting a new build", file=sys.stderr)
+    if args.time_limit is not None and args.time_limit < 0:
+        raise UsageError(f"--time-limit must be >= 0 (0: none), got {args.time_limit}")
+    time_limit = BUILD_TIME_LIMIT_S if args.time_limit is None else (args.time_limit or None)
     with phases.phase("oracle set-up") as ph:
-        oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, args.time_limit,
+        oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, time_limit,
                              progress=lambda done, total: (setattr(ph, "total", total),
                                                            ph.update(done, "sequences")))
     try:
@@ -543,8 +563,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MIQP formulation (oracle miqp; default: that of modemap solve)")
     s.add_argument("--solver", choices=SOLVERS, default=None,
                    help="MIQP solver (oracle miqp; default: that of modemap solve)")
-    s.add_argument("--time-limit", type=positive_seconds, default=None, metavar="S",
-                   help="per MIQP, seconds (> 0)")
+    s.add_argument("--time-limit", type=seconds_or_zero, default=None, metavar="S",
+                   help="per MIQP, seconds (default 10; 0: none). An answer at the limit with an "
+                        "incumbent is used as a feasible sequence, counted and marked unproven")
     s.add_argument("--workers", type=int, default=1,
                    help="Dask worker processes on this machine solving the MIQPs of the coming "
                         "samples ahead of the loop (oracle miqp; same map as 1 worker)")
@@ -556,7 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "box: every draw of the sample box is a sample")
     s.add_argument("--facet-budget", type=int, default=None, metavar="F",
                    help="most facets per polytope; a sequence that would exceed it gets another "
-                        "polytope (default 32 n; 0: unbounded)")
+                        "polytope (default 4096; 0: unbounded)")
     s.add_argument("--reproducible", action="store_true",
                    help="no timings or timestamps in the map file: the same seed gives the same bytes")
     s.add_argument("--checkpoint-every", type=float, default=30.0, metavar="S",

@@ -421,7 +421,8 @@ class DaskPool:
         self.cluster = None
         if address is None:
             self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, silence_logs=logging.ERROR)
+                                        dashboard_address="127.0.0.1:0",  # no fixed port
+                                        silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
         else:
             try:
@@ -430,6 +431,8 @@ class DaskPool:
                 raise SchedulerError(f"cannot reach the Dask scheduler at {address}: "
                                      f"{type(e).__name__}: {e}") from None
         self.threads = max(1, sum(self.client.nthreads().values()))
+        # a task not back after this long (a lost or stuck worker) is decided in the main process
+        self.task_timeout_s = 60.0 + 3.0 * (oracle.time_limit or 60.0)
         prob = dataclasses.replace(problem, info={k: v for k, v in problem.info.items()
                                                   if not str(k).startswith("_")})
         self._problem = self.client.scatter(prob, broadcast=True, hash=False)
@@ -492,8 +495,11 @@ class BuildStats:
 LABELS = ("covered", "outside_domains", "relaxation_infeasible", "infeasible", "oracle_error",
           "grown", "grow_incomplete", "degenerate")
 
-#: Default facet budget per polytope: 32 facets per state dimension (256 in 8-D).
-FACETS_PER_DIMENSION = 32
+#: Default facet budget per polytope. Measured on the humanoid (docs/benchmarks.md): the map's
+#: total facets (its size, and the online membership cost) hardly depend on the budget from 1024
+#: on, while coverage rises with it; the budget caps the size of one polytope and the cost of
+#: one hull (~35 ms at 4096 facets in 8-D) against the O(k^4) explosion of the hull of k points.
+DEFAULT_FACET_BUDGET = 4096
 
 
 #: Polytopes of one sequence tried for growth before another one is started.
@@ -501,7 +507,9 @@ GROW_TRIES = 2
 
 
 def default_facet_budget(n: int) -> int:
-    return FACETS_PER_DIMENSION * max(int(n), 1)
+    """The facet budget when none is given (the same in every dimension; in 2-D or 3-D it is
+    never reached)."""
+    return DEFAULT_FACET_BUDGET
 
 
 @dataclass
@@ -536,7 +544,7 @@ class MapBuilder:
     ``sampling``: "domains" (default: only states that some domain admits are samples; the box
     draws that no domain admits are skipped and counted in ``box_samples``) or "box" (every draw
     of the sample box is a sample; step 2 rejects those outside the domains).
-    ``facet_budget``: most facets per polytope (None: ``default_facet_budget(n)``; 0: unbounded).
+    ``facet_budget``: most facets per polytope (None: DEFAULT_FACET_BUDGET; 0: unbounded).
     A sequence whose polytope cannot grow within the budget gets another polytope, seeded at the
     sample; the map then holds several entries with that mode sequence.
     """
@@ -853,18 +861,25 @@ class MapBuilder:
                     self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
         except KeyboardInterrupt:
             self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
-            if checkpoint:
-                self._write_checkpoint(checkpoint, total_samples)
+            try:
+                if checkpoint:
+                    self._write_checkpoint(checkpoint, total_samples)
+            finally:
+                self._restore_signals(old_signals)
             raise
         finally:
-            self._restore_signals(old_signals)
             if pool is not None:
                 self.remote_failures += pool.remote_failures
                 pool.close()
-        self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
-        if checkpoint:
-            with self.phases.phase("writing the map"):
-                self._write_checkpoint(checkpoint, total_samples)
+        try:
+            self.stats.wall_time_s = wall0 + time.perf_counter() - t_start
+            if checkpoint:
+                with self.phases.phase("writing the map"):
+                    self._write_checkpoint(checkpoint, total_samples)
+        finally:
+            self._restore_signals(old_signals)
+        if self._pending_signal is not None:     # arrived at the end: the map is complete
+            raise BuildInterrupted(self._pending_signal)
         return self.stats
 
     def _run_chunk(self, total_samples, batch_size, pool, ph, maybe_checkpoint):
@@ -922,9 +937,10 @@ class MapBuilder:
                         fut = futures.pop(j, None)
                         if fut is not None:
                             try:
-                                decided = fut.result()
+                                decided = fut.result(timeout=pool.task_timeout_s)
                             except Exception:          # a lost worker: decide here (same answer)
                                 pool.remote_failures += 1
+                                fut.cancel()
                                 decided = None
                     label = self._process(x, dirty, decided)
                 self._label(x, label)

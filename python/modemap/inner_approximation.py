@@ -445,6 +445,7 @@ class InnerApproximation:
         to the boundary of (the tightened) C_z; x is a convex combination of the n + 1 points.
         Raises DegenerateSetError when x is not inside the tightened X_f^z."""
         n = lifted.n
+        lifted.reset()          # the LPs below must not depend on earlier ones (resumption)
         x = np.asarray(x, dtype=float)
         E = np.eye(n + 1) - 1.0 / (n + 1)
         basis = np.linalg.svd(E)[0][:, :n]             # orthonormal basis of the sum-zero plane
