@@ -54,9 +54,10 @@ def positive_seconds(text: str) -> float:
     return v
 
 
-def seconds_or_zero(text: str) -> float:
-    """argparse type of build --time-limit: 0 (none) or a positive finite number of seconds."""
-    if text.strip() in ("0", "0.0"):
+def seconds_or_none(text: str) -> float:
+    """argparse type of build --time-limit: "none" (no limit, returned as 0.0) or a positive
+    finite number of seconds."""
+    if text.strip().lower() == "none":
         return 0.0
     return positive_seconds(text)
 
@@ -295,7 +296,7 @@ def cmd_build(args):
         else:
             print(f"modemap: {args.output} does not exist yet; starting a new build", file=sys.stderr)
     if args.time_limit is not None and args.time_limit < 0:
-        raise UsageError(f"--time-limit must be >= 0 (0: none), got {args.time_limit}")
+        raise UsageError(f"--time-limit must be > 0 seconds or 'none', got {args.time_limit}")
     time_limit = BUILD_TIME_LIMIT_S if args.time_limit is None else (args.time_limit or None)
     with phases.phase("oracle set-up") as ph:
         oracle = make_oracle(prob, args.oracle, args.formulation, args.solver, time_limit,
@@ -563,8 +564,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MIQP formulation (oracle miqp; default: that of modemap solve)")
     s.add_argument("--solver", choices=SOLVERS, default=None,
                    help="MIQP solver (oracle miqp; default: that of modemap solve)")
-    s.add_argument("--time-limit", type=seconds_or_zero, default=None, metavar="S",
-                   help="per MIQP, seconds (default 10; 0: none). An answer at the limit with an "
+    s.add_argument("--time-limit", type=seconds_or_none, default=None, metavar="S",
+                   help="per MIQP, seconds (default 10; 'none': no limit). An answer at the limit with an "
                         "incumbent is used as a feasible sequence, counted and marked unproven")
     s.add_argument("--workers", type=int, default=1,
                    help="Dask worker processes on this machine solving the MIQPs of the coming "
