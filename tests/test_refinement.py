@@ -73,7 +73,7 @@ def test_refine_cli(tmp_path):
     obj = json.loads(r.stdout)
     assert obj["sequences_after"] >= obj["sequences_before"] == 17
     assert read_map(out).problem.n == 2
-    for bad, why in ((["-o", str(PENDULUM_MAP)], "input map"), (["-o", "/dev/null"], "not a regular"),
+    for bad, why in ((["-o", str(PENDULUM_MAP)], "input map"), (["-o", "/dev/null"], "refusing"),
                      (["-o", str(out), "--samples", "0"], "--samples"),
                      (["-o", str(out), "--threshold", "nan"], "--threshold")):
         r = subprocess.run(exe + bad, capture_output=True, text=True, timeout=120)
