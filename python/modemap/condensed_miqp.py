@@ -114,21 +114,9 @@ class CondensedMiqp:
         self.Vx = np.concatenate([Ax[:N], np.zeros((N, m, n))], axis=1)
         self.v0 = np.concatenate([cx[:N], np.zeros((N, m))], axis=1)
         # cost (2a): zeta' Hz zeta + 2 zeta'(Fz x0 + fz) + x0'Y x0 + 2 y'x0 + y0
-        Hz = np.zeros((nz, nz))
-        Fz = np.zeros((nz, n))
-        fz = np.zeros(nz)
-        Y = np.zeros((n, n))
-        y = np.zeros(n)
-        y0 = 0.0
-        for t in range(N + 1):
-            W = problem.Q if t < N else problem.P
-            BW = Bz[t].T @ W
-            Hz += BW @ Bz[t]
-            Fz += BW @ Ax[t]
-            fz += BW @ cx[t]
-            Y += Ax[t].T @ W @ Ax[t]
-            y += Ax[t].T @ W @ cx[t]
-            y0 += float(cx[t] @ W @ cx[t])
+        from .condensing import state_cost
+
+        Hz, Fz, fz, Y, y, y0 = state_cost(problem, Ax, Bz, cx)
         for t in range(N):
             Hz += self.Su[t].T @ problem.R @ self.Su[t]
         self.Hz = 0.5 * (Hz + Hz.T)

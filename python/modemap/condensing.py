@@ -73,6 +73,26 @@ class CondensedQp:
         return Polytope(np.hstack([self.G, -self.E]), self.w)
 
 
+def state_cost(problem, Abar, Bbar, cbar):
+    """The state part of the cost (2a), sum_{t<N} |x_t|_Q^2 + |x_N|_P^2, of an affine trajectory
+    x_t = Abar[t] x0 + Bbar[t] v + cbar[t] (t = 0..N) as (H, F, f, Y, y, y0):
+    v'H v + 2 v'(F x0 + f) + x0'Y x0 + 2 y'x0 + y0. The input cost is the caller's."""
+    N = len(Abar) - 1
+    n, nv = Bbar.shape[1], Bbar.shape[2]
+    H, F, f = np.zeros((nv, nv)), np.zeros((nv, n)), np.zeros(nv)
+    Y, y, y0 = np.zeros((n, n)), np.zeros(n), 0.0
+    for t in range(N + 1):
+        W = problem.Q if t < N else problem.P
+        BW = Bbar[t].T @ W
+        H += BW @ Bbar[t]
+        F += BW @ Abar[t]
+        f += BW @ cbar[t]
+        Y += Abar[t].T @ W @ Abar[t]
+        y += Abar[t].T @ W @ cbar[t]
+        y0 += float(cbar[t] @ W @ cbar[t])
+    return H, F, f, Y, y, y0
+
+
 def condense(problem, z: Sequence[int]) -> CondensedQp:
     """Condense problem (2) of ``problem`` (an MpcProblem) for the 0-based mode sequence ``z``."""
     sys = problem.system
@@ -94,21 +114,7 @@ def condense(problem, z: Sequence[int]) -> CondensedQp:
         Bbar[t + 1] = md.A @ Bbar[t]
         Bbar[t + 1][:, t * m:(t + 1) * m] += md.B
         cbar[t + 1] = md.A @ cbar[t] + md.c
-    H = np.zeros((nu, nu))
-    F = np.zeros((nu, n))
-    f = np.zeros(nu)
-    Y = np.zeros((n, n))
-    y = np.zeros(n)
-    y0 = 0.0
-    for t in range(N + 1):
-        W = problem.Q if t < N else problem.P
-        BW = Bbar[t].T @ W
-        H += BW @ Bbar[t]
-        F += BW @ Abar[t]
-        f += BW @ cbar[t]
-        Y += Abar[t].T @ W @ Abar[t]
-        y += Abar[t].T @ W @ cbar[t]
-        y0 += float(cbar[t] @ W @ cbar[t])
+    H, F, f, Y, y, y0 = state_cost(problem, Abar, Bbar, cbar)
     for t in range(N):
         H[t * m:(t + 1) * m, t * m:(t + 1) * m] += problem.R
     H = 0.5 * (H + H.T)

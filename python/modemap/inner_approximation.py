@@ -362,6 +362,36 @@ class LiftedPolytope:
         return "failed", None
 
 
+def _complete_simplex(lifted, pts, x_hint, rng, width_tol):
+    """Algorithm 4's pushes: extend the affinely independent points ``pts`` of X_f^z to n + 1,
+    each LP maximizing the normal of a hyperplane through the points so far (a random direction
+    orthogonal to their affine span) on the side of ``x_hint`` first, the other side if that one
+    is flat. Raises DegenerateSetError when X_f^z has no interior."""
+    n = lifted.n
+    pts = list(pts)
+    while len(pts) < n + 1:
+        span = np.array([p - pts[0] for p in pts[1:]]).reshape(-1, n)
+        q = np.linalg.qr(span.T)[0] if len(span) else np.zeros((n, 0))
+        r = rng.standard_normal(n)
+        a = r - q @ (q.T @ r)
+        a /= np.linalg.norm(a)
+        b = a @ pts[0]
+        side = 1.0 if a @ x_hint - b >= 0 else -1.0
+        best = None
+        for sgn in (side, -side):
+            st, p = lifted.argmax(sgn * a)
+            if st == "optimal" and sgn * (a @ p - b) >= width_tol:
+                best = p
+                break
+        if best is None:
+            lifted.stats.degenerate += 1
+            raise DegenerateSetError(
+                f"X_f^z is lower-dimensional: no LP leaves the hyperplane through the first "
+                f"{len(pts)} points")
+        pts.append(best)
+    return pts
+
+
 class InnerApproximation:
     """conv(vertices), a subset of X_f^z, with its facets {x | D x <= d} (Algorithms 3 and 4).
 
@@ -413,28 +443,7 @@ class InnerApproximation:
         if a @ (p1 - p2) < width_tol:
             lifted.stats.degenerate += 1
             raise DegenerateSetError(f"X_f^z is flat in a random direction (width {a @ (p1 - p2):.3g})")
-        pts = [p1, p2]
-        for _ in range(2, n + 1):
-            # a normal of a hyperplane through all points so far: orthogonal to their affine span
-            span = np.array([p - pts[0] for p in pts[1:]])
-            q, _ = np.linalg.qr(span.T)
-            r = rng.standard_normal(n)
-            a = r - q @ (q.T @ r)
-            a /= np.linalg.norm(a)
-            b = a @ pts[0]
-            side = 1.0 if a @ x_hint - b >= 0 else -1.0
-            best = None
-            for sgn in (side, -side):
-                st, p = lifted.argmax(sgn * a)
-                if st == "optimal" and sgn * (a @ p - b) >= width_tol:
-                    best = p
-                    break
-            if best is None:
-                lifted.stats.degenerate += 1
-                raise DegenerateSetError(
-                    f"X_f^z is lower-dimensional: no LP leaves the hyperplane through the first "
-                    f"{len(pts)} points")
-            pts.append(best)
+        pts = _complete_simplex(lifted, [p1, p2], x_hint, rng, width_tol)
         return cls(lifted, np.array(pts), facet_budget=facet_budget)
 
     @classmethod
@@ -471,29 +480,8 @@ class InnerApproximation:
         the boundary of X_f^z, where no simplex around it fits): Algorithm 4's pushes away from
         the hyperplane through the points so far, starting from x. Precondition: x is in X_f^z
         (the exact oracle's sequence at x). Raises DegenerateSetError when X_f^z has no interior."""
-        n = lifted.n
         x = np.asarray(x, dtype=float)
-        pts = [x]
-        for _ in range(n):
-            if len(pts) > 1:
-                q, _ = np.linalg.qr(np.array([p - pts[0] for p in pts[1:]]).T)
-            else:
-                q = np.zeros((n, 0))
-            r = rng.standard_normal(n)
-            a = r - q @ (q.T @ r)
-            a /= np.linalg.norm(a)
-            b = a @ x
-            best = None
-            for sgn in (1.0, -1.0):
-                st, p = lifted.argmax(sgn * a)
-                if st == "optimal" and sgn * (a @ p - b) >= width_tol:
-                    best = p
-                    break
-            if best is None:
-                lifted.stats.degenerate += 1
-                raise DegenerateSetError("X_f^z is flat at the state: no LP leaves the hyperplane "
-                                         f"through the first {len(pts)} points")
-            pts.append(best)
+        pts = _complete_simplex(lifted, [x], x, rng, width_tol)
         return cls(lifted, np.array(pts), facet_budget=facet_budget)
 
     @classmethod
