@@ -6,7 +6,8 @@ add_library(modemap_core STATIC
   src/qp_daqp.cpp
   src/qp_osqp.cpp
   src/controller.cpp
-  src/exact_miqp.cpp)
+  src/exact_miqp.cpp
+  src/hull_distance.cpp)
 add_library(modemap::core ALIAS modemap_core)
 target_include_directories(modemap_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:include>)

@@ -19,6 +19,7 @@ using namespace modemap;
 
 namespace modemap {
 void RegisterExactMiqp(py::module_& mod);  // cpp/python/exact_miqp_module.cpp
+void RegisterHull(py::module_& mod);       // cpp/python/hull_module.cpp
 }
 
 namespace {
@@ -78,6 +79,7 @@ PYBIND11_MODULE(core, mod) {
   });
 
   modemap::RegisterExactMiqp(mod);
+  modemap::RegisterHull(mod);
 
   py::class_<ModeSequenceMap, MapPtr>(mod, "Map", "A loaded, validated map file")
       .def_readonly("n", &ModeSequenceMap::n)

@@ -1,0 +1,60 @@
+// modemap.core.hull_nearest / in_hull: distance to conv(vertices) (cpp/src/hull_distance.cpp), for
+// the map builder's vertex-form approximations and the Python map model.
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+#include "modemap/hull_distance.hpp"
+
+namespace py = pybind11;
+
+namespace modemap {
+namespace {
+
+using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+
+void CheckArgs(const Eigen::MatrixXd& V, long n, double tol) {
+  if (V.rows() == 0) throw std::invalid_argument("hull: no vertices");
+  if (V.cols() != n)
+    throw std::invalid_argument("hull: vertices have " + std::to_string(V.cols()) +
+                                " columns but the point has " + std::to_string(n));
+  if (!std::isfinite(tol) || tol < 0) throw std::invalid_argument("hull: tol must be finite and >= 0");
+  if (!V.allFinite()) throw std::invalid_argument("hull: non-finite vertex");
+}
+
+}  // namespace
+
+void RegisterHull(py::module_& mod) {
+  mod.def(
+      "hull_nearest",
+      [](const Eigen::MatrixXd& V, const Eigen::VectorXd& x, double tol) {
+        CheckArgs(V, x.size(), tol);
+        if (!x.allFinite()) throw std::invalid_argument("hull: non-finite point");
+        HullWorkspace ws(static_cast<int>(x.size()), static_cast<int>(V.rows()));
+        const HullDistance h = NearestInHull(V, x, tol, /*nearest=*/true, ws);
+        return py::make_tuple(h.distance, Eigen::VectorXd(ws.y + x), h.converged);
+      },
+      py::arg("vertices"), py::arg("x"), py::arg("tol") = 0.0,
+      "(distance, nearest point, converged) of conv(rows of vertices) to x (Wolfe's algorithm)");
+  mod.def(
+      "in_hull",
+      [](const Eigen::MatrixXd& V, const RowMatrix& X, double tol) {
+        CheckArgs(V, X.cols(), tol);
+        HullWorkspace ws(static_cast<int>(X.cols()), static_cast<int>(V.rows()));
+        py::array_t<bool> out(X.rows());
+        auto o = out.mutable_unchecked<1>();
+        for (Eigen::Index i = 0; i < X.rows(); ++i) {
+          const Eigen::VectorXd x = X.row(i).transpose();
+          o(i) = x.allFinite() && NearestInHull(V, x, tol, /*nearest=*/false, ws).inside;
+        }
+        return out;
+      },
+      py::arg("vertices"), py::arg("X"), py::arg("tol") = 1e-9,
+      "for each row x of X: is dist(x, conv(rows of vertices)) <= tol?");
+}
+
+}  // namespace modemap
