@@ -282,6 +282,8 @@ def cmd_build(args):
         raise UsageError(f"--facet-budget must be >= 0 (0: unbounded), got {args.facet_budget}")
     if args.checkpoint_every <= 0:
         raise UsageError(f"--checkpoint-every must be > 0 seconds, got {args.checkpoint_every}")
+    if args.incumbents is not None and not 0 <= args.incumbents <= 1000:
+        raise UsageError(f"--incumbents must be in [0, 1000], got {args.incumbents}")
     out = check_map_output(args.output)
     phases = Phases(prog="modemap build", enabled=not args.no_progress)
     with phases.phase("loading the system"):
@@ -306,7 +308,9 @@ def cmd_build(args):
         b = build_map(prob, args.samples, seed=args.seed, oracle=oracle, checkpoint=args.output,
                       resume_from=resume, workers=args.workers, scheduler=args.scheduler,
                       phases=phases, sampling=args.sampling, facet_budget=args.facet_budget,
-                      reproducible=args.reproducible, checkpoint_every_s=args.checkpoint_every)
+                      form=args.region_form, reproducible=args.reproducible,
+                      checkpoint_every_s=args.checkpoint_every,
+                      **({} if args.incumbents is None else {"incumbents": args.incumbents}))
     except BuildInterrupted as e:
         import signal
 
@@ -327,8 +331,10 @@ def cmd_build(args):
     summary["command_wall_time_s"] = total
     st = summary
     text = (f"{args.output}: {st['polytopes']} polytopes of {st['sequences']} mode sequences "
-            f"(facets mean {st['facets_mean']:.0f}, max {st['facets_max']}; budget "
-            f"{st['facet_budget'] or 'none'}), {st['file_size']} bytes\n"
+            + (f"(vertex form: {st['vertices_total']} vertices)"
+               if st['form'] == 'vertices' else
+               f"(facets mean {st['facets_mean']:.0f}, max {st['facets_max']}; budget "
+               f"{st['facet_budget'] or 'none'})") + f", {st['file_size']} bytes\n"
             f"samples: {st['samples']} {'in the domains, of ' + str(st['box_samples']) + ' box draws' if st['sampling'] == 'domains' else 'box draws'}: "
             f"covered {st['covered']}, infeasible {st['infeasible']} + {st['relaxation_infeasible']} "
             f"by relaxation + {st['outside_domains']} outside the domains, grown {st['grown']}, "
@@ -576,9 +582,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sampling", choices=["domains", "box"], default="domains",
                    help="domains: samples are the box draws some domain admits (default); "
                         "box: every draw of the sample box is a sample")
+    s.add_argument("--region-form", choices=["auto", "halfspaces", "vertices"], default="auto",
+                   help="how regions are stored: halfspaces (Qhull hull; facets grow as "
+                        "k^floor(n/2) with k vertices) or vertices (conv of the vertices, no "
+                        "hull); auto: halfspaces up to 3 states, vertices above")
     s.add_argument("--facet-budget", type=int, default=None, metavar="F",
-                   help="most facets per polytope; a sequence that would exceed it gets another "
-                        "polytope (default 4096; 0: unbounded)")
+                   help="halfspace form: most facets per polytope; a sequence that would exceed "
+                        "it gets another polytope (default 4096; 0: unbounded)")
+    s.add_argument("--incumbents", type=int, default=None, metavar="K",
+                   help="hand the exact MIQP the sequences of the K stored entries nearest to "
+                        "the sample as incumbents (default 4; 0: none; the answer does not "
+                        "depend on them, only the time)")
     s.add_argument("--reproducible", action="store_true",
                    help="no timings or timestamps in the map file: the same seed gives the same bytes")
     s.add_argument("--checkpoint-every", type=float, default=30.0, metavar="S",

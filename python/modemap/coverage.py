@@ -33,7 +33,7 @@ from scipy.optimize import linprog
 from . import __version__
 from .condensing import condense
 from .inner_approximation import (ApproximationStats, DegenerateSetError, InnerApproximation,
-                                  LiftedPolytope, CONTAINS_TOL)
+                                  LiftedPolytope, CONTAINS_TOL, resolve_form)
 from .map_file import ModeSequenceMap, StoredSequence, write_map
 from .polytope import Polytope, PolytopeStack
 
@@ -371,7 +371,7 @@ class DomainSampler:
 
 
 # steps 2-4 of one sample, here or in a worker ------------------------------------------------
-def _decide(filt, oracle, lp_prefilter, x, check_domains=True):
+def _decide(filt, oracle, lp_prefilter, x, check_domains=True, incumbents=()):
     """(a rejection label or the oracle's OracleResult, filter LPs, their seconds)."""
     lps, t = filt.lp_count, filt.lp_time_s
     if lp_prefilter and check_domains and not filt.admitted(x):
@@ -379,14 +379,14 @@ def _decide(filt, oracle, lp_prefilter, x, check_domains=True):
     elif lp_prefilter and not filt.relaxation_feasible(x):
         out = "relaxation_infeasible"
     else:
-        out = oracle(x)
+        out = oracle(x, incumbents) if incumbents else oracle(x)
     return out, filt.lp_count - lps, filt.lp_time_s - t
 
 
 _WORKER: dict = {}
 
 
-def _worker_decide(key, problem, spec, seed, lp_prefilter, check_domains, x):
+def _worker_decide(key, problem, spec, seed, lp_prefilter, check_domains, x, incumbents=()):
     """A Dask task: steps 2-4 at x. The filter and the oracle are set up once per worker process
     (``key`` names the build) and kept for the following tasks."""
     st = _WORKER.get(key)
@@ -396,7 +396,7 @@ def _worker_decide(key, problem, spec, seed, lp_prefilter, check_domains, x):
         st = _WORKER[key] = (FeasibilityFilter(problem, np.random.default_rng([seed, 1]),
                                                outer_bound=False),
                              MiqpOracle(problem, *spec))
-    return _decide(st[0], st[1], lp_prefilter, x, check_domains)
+    return _decide(st[0], st[1], lp_prefilter, x, check_domains, incumbents)
 
 
 class SchedulerError(RuntimeError):
@@ -441,8 +441,8 @@ class DaskPool:
                       lp_prefilter, check_domains)
         self.remote_failures = 0
 
-    def submit(self, x):
-        return self.client.submit(_worker_decide, *self._args, x, pure=False)
+    def submit(self, x, incumbents=()):
+        return self.client.submit(_worker_decide, *self._args, x, list(incumbents), pure=False)
 
     def close(self):
         try:
@@ -502,6 +502,9 @@ LABELS = ("covered", "outside_domains", "relaxation_infeasible", "infeasible", "
 DEFAULT_FACET_BUDGET = 4096
 
 
+#: Stored sequences handed to the exact MIQP as incumbents (the nearest entries to the sample).
+DEFAULT_INCUMBENTS = 4
+
 #: Polytopes of one sequence tried for growth before another one is started.
 GROW_TRIES = 2
 
@@ -552,7 +555,8 @@ class MapBuilder:
     def __init__(self, problem, seed: int = 0, oracle: Optional[Callable] = None,
                  record: bool = False, metadata: Optional[dict] = None,
                  lp_prefilter: Optional[bool] = None, sampling: str = "domains",
-                 facet_budget: Optional[int] = None, reproducible: bool = False, phases=None):
+                 facet_budget: Optional[int] = None, reproducible: bool = False, phases=None,
+                 form: Optional[str] = None, incumbents: int = DEFAULT_INCUMBENTS):
         from .progress import Phases
 
         if problem.sample_box is None:
@@ -569,8 +573,17 @@ class MapBuilder:
         self.phases = phases if phases is not None else Phases(enabled=False)
         self.oracle = oracle if oracle is not None else make_oracle(problem)
         self.sampling = sampling
+        self.form = resolve_form(form, problem.n)
         self.facet_budget = (default_facet_budget(problem.n) if facet_budget is None
                              else (int(facet_budget) or None))
+        if self.form == "vertices":
+            self.facet_budget = None        # no facets are computed
+        if int(incumbents) < 0:
+            raise ValueError(f"incumbents must be >= 0, got {incumbents}")
+        self.n_incumbents = int(incumbents)
+        # incumbents of the samples of the current batch, by box-draw index: computed when the
+        # batch begins (serial and Dask builds alike) and saved in checkpoints
+        self._incumbents: dict = {}
         self.reproducible = bool(reproducible)
         self.entries: list[_Entry] = []
         self.index: dict[tuple, list] = {}
@@ -615,9 +628,13 @@ class MapBuilder:
         _check_same_problem(mmap.problem, problem)
         kwargs.setdefault("sampling", build.get("sampling", "box"))
         kwargs.setdefault("facet_budget", build.get("facet_budget", 0) or 0)
+        kwargs.setdefault("form", build.get("form", "halfspaces"))
+        kwargs.setdefault("incumbents", build.get("incumbents", 0))
         b = cls(problem, seed=meta.get("seed", 0), oracle=oracle, record=record, **kwargs)
         b.samples_done = int(build["samples_done"])
         b.box_done = int(build.get("box_samples_done", b.samples_done))
+        b._incumbents = {int(i): [tuple(int(m) for m in z) for z in zs]
+                         for i, zs in build.get("pending_incumbents", {}).items()}
         b.stats = BuildStats.from_json(meta.get("stats", {}))
         b.stats.box_samples = b.box_done
         saved = meta.get("approximation_stats", {})
@@ -626,7 +643,8 @@ class MapBuilder:
         with b.phases.phase("resume", total=len(mmap.sequences), unit="polytopes") as ph:
             for k, s in enumerate(mmap.sequences):
                 b._add_entry(tuple(s.z), InnerApproximation.from_vertices(
-                    b._lifted(tuple(s.z)), s.vertices, facet_budget=b.facet_budget),
+                    b._lifted(tuple(s.z)), s.vertices, facet_budget=b.facet_budget,
+                    form="vertices" if s.region is None else "halfspaces"),
                     proven=k not in unproven)
                 b.entries[k].full = k in full
                 ph.update(k + 1)
@@ -649,24 +667,76 @@ class MapBuilder:
 
     # membership ---------------------------------------------------------------------------
     def _stack(self) -> PolytopeStack:
-        """All facets of all approximations in one matrix, for vectorized membership."""
+        """All facets of all halfspace-form approximations in one matrix, for vectorized
+        membership; the vertex-form entries with their vertex bounding boxes."""
         if self._stack_dirty:
-            self._regions = PolytopeStack([Polytope(e.approx.D, e.approx.d) for e in self.entries],
+            h = [k for k, e in enumerate(self.entries) if e.approx.D is not None]
+            self._regions = PolytopeStack([Polytope(self.entries[k].approx.D,
+                                                    self.entries[k].approx.d) for k in h],
                                           self.problem.n)
+            self._vform = [k for k, e in enumerate(self.entries) if e.approx.D is None]
+            V = [self.entries[k].approx.vertices for k in self._vform]
+            self._vbox = (np.array([v.min(axis=0) for v in V]).reshape(-1, self.problem.n),
+                          np.array([v.max(axis=0) for v in V]).reshape(-1, self.problem.n))
             self._stack_dirty = False
         return self._regions
 
     def covered_mask(self, X, tol: float = CONTAINS_TOL) -> np.ndarray:
-        """For each row of X: is it inside some stored approximation? (In blocks of rows, so
-        that the rows x facets products stay within ~16 MB.)"""
+        """For each row of X: is it inside some stored approximation? (Halfspace entries in
+        blocks of rows, so that the rows x facets products stay within ~16 MB; vertex-form
+        entries by their vertex box, then the distance to their hull, on the rows still open.)"""
+        from . import core
+
         X = np.atleast_2d(X)
         stack = self._stack()
         out = np.zeros(X.shape[0], dtype=bool)
-        if stack.count == 0:
-            return out
-        block = max(1, int(2e6 // max(stack.A.shape[0], 1)))
-        for i in range(0, X.shape[0], block):
-            out[i:i + block] = np.any(stack.membership(X[i:i + block], tol), axis=1)
+        if stack.count:
+            block = max(1, int(2e6 // max(stack.A.shape[0], 1)))
+            for i in range(0, X.shape[0], block):
+                out[i:i + block] = np.any(stack.membership(X[i:i + block], tol), axis=1)
+        lo, hi = self._vbox
+        for j, k in enumerate(self._vform):
+            open_ = np.flatnonzero(~out)
+            if open_.size == 0:
+                break
+            inbox = open_[np.all((X[open_] >= lo[j] - tol) & (X[open_] <= hi[j] + tol), axis=1)]
+            if inbox.size:
+                out[inbox] = core.in_hull(self.entries[k].approx.vertices, X[inbox], tol)
+        return out
+
+    def containing(self, x, tol: float = CONTAINS_TOL) -> list:
+        """Indices of the stored entries whose approximation contains x (both forms)."""
+        from . import core
+
+        x = np.asarray(x, dtype=float)
+        stack = self._stack()
+        h = [k for k, e in enumerate(self.entries) if e.approx.D is not None]
+        out = [h[i] for i in np.flatnonzero(stack.membership(x[None, :], tol)[0])] \
+            if stack.count else []
+        lo, hi = self._vbox
+        for j, k in enumerate(self._vform):
+            if np.all(x >= lo[j] - tol) and np.all(x <= hi[j] + tol) and \
+                    core.in_hull(self.entries[k].approx.vertices, x[None], tol)[0]:
+                out.append(k)
+        return sorted(out)
+
+    def incumbents_at(self, x) -> list:
+        """The mode sequences of the ``incumbents`` stored entries nearest to x (distance to
+        their region). They only seed the exact MIQP's bound: its answer does not depend on
+        them. Called for every oracle-bound sample of a batch when the batch begins, so that a
+        Dask build (which decides samples ahead of the loop), a serial one and a resumed one
+        hand the oracle the same incumbents."""
+        if self.n_incumbents == 0 or not self.entries or not isinstance(self.oracle, MiqpOracle):
+            return []
+        x = np.asarray(x, dtype=float)
+        dist = np.array([e.approx.violation(x) for e in self.entries])
+        out = []
+        for k in np.argsort(dist, kind="stable"):
+            z = self.entries[int(k)].z
+            if z not in out:
+                out.append(z)
+            if len(out) == self.n_incumbents:
+                break
         return out
 
     # Algorithm 2 ---------------------------------------------------------------------------
@@ -693,17 +763,17 @@ class MapBuilder:
     def _dirty_contains(self, x, dirty: set) -> bool:
         return any(self.entries[k].approx.contains(x) for k in dirty)
 
-    def _decide(self, x):
+    def _decide(self, x, incumbents=()):
         """Steps 2-4 at an uncovered sample: (label or OracleResult, LPs, seconds)."""
         return _decide(self.filter, self.oracle, self.lp_prefilter, x,
-                       check_domains=self.sampler is None)
+                       check_domains=self.sampler is None, incumbents=incumbents)
 
-    def _process(self, x, dirty: set, decided=None) -> str:
+    def _process(self, x, dirty: set, decided=None, incumbents=()) -> str:
         st = self.stats
         if self._dirty_contains(x, dirty):
             st.covered += 1
             return "covered"
-        res, lps, t_lp = self._decide(x) if decided is None else decided
+        res, lps, t_lp = self._decide(x, incumbents) if decided is None else decided
         st.filter_lps += lps
         st.filter_time_s += t_lp
         if isinstance(res, str):
@@ -730,7 +800,7 @@ class MapBuilder:
         open_ = sorted((j for j in pieces if not self.entries[j].full),
                        key=lambda j: (self.entries[j].approx.violation(x), j))
         for k in open_[:GROW_TRIES]:
-            outcome = self.entries[k].approx.grow(x)
+            outcome = self.entries[k].approx.grow(x, x_feasible=True)
             dirty.add(k)
             self._stack_dirty = True
             if outcome != "facet_budget":
@@ -740,12 +810,12 @@ class MapBuilder:
             try:
                 approx = InnerApproximation.initialize(
                     self._lifted(z), x, np.random.default_rng([self.seed, 2, *z]),
-                    facet_budget=self.facet_budget)
+                    facet_budget=self.facet_budget, form=self.form)
             except DegenerateSetError:
                 st.degenerate += 1
                 return "degenerate"
             k = self._add_entry(z, approx, proven)
-            outcome = approx.grow(x)
+            outcome = approx.grow(x, x_feasible=True)
             dirty.add(k)
             if outcome == "facet_budget":
                 self.entries[k].full = True
@@ -757,12 +827,12 @@ class MapBuilder:
             try:
                 approx = InnerApproximation.around(
                     self._lifted(z), x, np.random.default_rng([self.seed, 2, *z, n_pieces]),
-                    scale=0.5 * (hi - lo), facet_budget=self.facet_budget)
+                    scale=0.5 * (hi - lo), facet_budget=self.facet_budget, form=self.form)
             except DegenerateSetError:
                 st.degenerate += 1
                 return "degenerate"
             k = self._add_entry(z, approx, proven)
-            outcome = approx.grow(x)
+            outcome = approx.grow(x, x_feasible=True)
             dirty.add(k)
         self.entries[k].proven |= proven
         if outcome == "contained":
@@ -887,7 +957,8 @@ class MapBuilder:
         ``samples_done`` advance draw by draw, so the build can stop (and resume) between any two."""
         st = self.stats
         start = self.box_done
-        X = self._box(start, batch_size)
+        # a chunk ends where its batch of batch_size draws ends (also after a resume mid-batch)
+        X = self._box(start, batch_size - start % batch_size)
         if self.sampler is not None:
             in_domains, lps, t_lp = self.sampler.admitted(X)
         else:
@@ -901,6 +972,9 @@ class MapBuilder:
         futures: dict = {}
         rows = np.flatnonzero(in_domains)[:total_samples - self.samples_done]
         todo = [int(j) for j in rows if not covered[j] and not outer[j]]
+        if start % batch_size == 0:
+            self._incumbents = {start + j: self.incumbents_at(X[j]) for j in todo}
+        incumbents = {j: self._incumbents.get(start + j, []) for j in todo}
         nxt = 0
         window = 0 if pool is None else 2 * pool.threads
 
@@ -911,7 +985,7 @@ class MapBuilder:
                 nxt += 1
                 if j > current and self._dirty_contains(X[j], dirty):
                     continue               # already covered: no need to ask the oracle
-                futures[j] = pool.submit(X[j])
+                futures[j] = pool.submit(X[j], incumbents[j])
 
         last_bar = time.perf_counter()
         try:
@@ -942,7 +1016,7 @@ class MapBuilder:
                                 pool.remote_failures += 1
                                 fut.cancel()
                                 decided = None
-                    label = self._process(x, dirty, decided)
+                    label = self._process(x, dirty, decided, incumbents.get(j, ()))
                 self._label(x, label)
                 self.samples_done = st.samples = self.samples_done + 1
                 self.box_done = st.box_samples = start + j + 1
@@ -977,6 +1051,7 @@ class MapBuilder:
             "facets_mean": float(np.mean(facets)) if facets else 0.0,
             "vertices_total": int(sum(verts)),
             "facet_budget": self.facet_budget or 0,
+            "form": self.form,
             "sampling": self.sampling,
             "unproven_polytopes": sum(1 for e in self.entries if not e.proven),
             **{k: v for k, v in self.stats.to_json().items()},
@@ -1012,6 +1087,11 @@ class MapBuilder:
                       "batch_size": BATCH_SIZE,
                       "sampling": self.sampling,
                       "facet_budget": self.facet_budget or 0,
+                      "form": self.form,
+                      "incumbents": self.n_incumbents,
+                      "pending_incumbents": {str(i): [list(z) for z in zs]
+                                             for i, zs in self._incumbents.items()
+                                             if i >= self.box_done},
                       "unproven_polytopes": [k for k, e in enumerate(self.entries) if not e.proven],
                       "full_polytopes": [k for k, e in enumerate(self.entries) if e.full]},
             **self.metadata_extra,
@@ -1059,6 +1139,8 @@ def build_map(problem, samples: int, seed: int = 0, oracle=None, progress: bool 
     if resume_from is not None:
         kwargs.pop("sampling", None)
         kwargs.pop("facet_budget", None)
+        kwargs.pop("form", None)
+        kwargs.pop("incumbents", None)
         b = MapBuilder.resume(resume_from, problem, oracle=oracle, record=record, phases=phases,
                               **kwargs)
     else:

@@ -16,6 +16,16 @@ the vertex is refused and the previous hull kept; every failure and child crash 
 The hull is always computed from scratch from the vertex list (interior points are dropped), so
 it is a function of the stored vertices: a build resumed from a map file continues bit for bit.
 
+Two forms (``form``): "halfspaces" keeps the Qhull hull {x | D x <= d} of the vertices (fast
+membership, cheap in low dimension); "vertices" keeps only the vertex list, the region being
+conv(vertices), with membership and growth directions from the Euclidean distance to the hull
+(Wolfe's algorithm in the C++ core, ``modemap.core.hull_nearest``). By the upper bound theorem
+the hull of k vertices in n dimensions has up to O(k^floor(n/2)) facets: in 8-D, 68 vertices gave
+43 713 facets, so above 3 dimensions the vertex form is the default (``default_form``) and no
+Qhull runs at all. Growth in vertex form (Algorithm 3 with the nearest point instead of a facet):
+take the point p of the approximation nearest to x and add argmax (x - p)'y over C_z; since x is
+in X_f^z that LP's optimum is at least (x - p)'x, so every step moves the hull toward x.
+
 An optional facet budget bounds the H-representation: ``grow`` refuses a vertex whose hull
 would exceed it (status "facet_budget"); the builder then starts another approximation of the
 same sequence (any subset of X_f^z is a valid inner approximation).
@@ -48,6 +58,26 @@ WIDTH_TOL = 1e-7
 PROGRESS_TOL = 1e-9
 #: Membership tolerance for "x is in the approximation".
 CONTAINS_TOL = 1e-9
+#: The two stored forms of an approximation (see the module docstring).
+FORMS = ("halfspaces", "vertices")
+#: Above this state dimension the vertex form is the default.
+MAX_HALFSPACE_DIM = 3
+#: Vertex-form growth: nearest-point steps per growth call before the sample itself (a true point
+#: of X_f^z when the oracle's sequence is feasible there) is added as a vertex, times n.
+NEAREST_STEPS_PER_DIM = 4
+
+
+def default_form(n: int) -> str:
+    """"halfspaces" up to MAX_HALFSPACE_DIM dimensions (hulls stay small), "vertices" above."""
+    return "halfspaces" if n <= MAX_HALFSPACE_DIM else "vertices"
+
+
+def resolve_form(form: Optional[str], n: int) -> str:
+    if form in (None, "auto"):
+        return default_form(n)
+    if form not in FORMS:
+        raise ValueError(f"region form must be one of {', '.join(FORMS)} or auto, got {form!r}")
+    return form
 
 
 class DegenerateSetError(ValueError):
@@ -71,6 +101,7 @@ class ApproximationStats:
     hull_time_s: float = 0.0
     degenerate: int = 0
     not_reached: int = 0
+    sample_vertices: int = 0
 
     def add(self, other: "ApproximationStats"):
         for f in fields(self):
@@ -334,6 +365,18 @@ class LiftedPolytope:
         self.stats.lp_failures += 1
         return "failed", None
 
+    def holds(self, x) -> bool:
+        """Is x in the projection of the tightened C_z (a true point of X_f^z with the margin)?"""
+        Au, Ax = self.A[:, :self.n_u], self.A[:, self.n_u:]
+        t0 = time.perf_counter()
+        try:
+            res = linprog(np.zeros(self.n_u), A_ub=Au, b_ub=self.b - Ax @ np.asarray(x, dtype=float),
+                          bounds=[(None, None)] * self.n_u, method="highs")
+        finally:
+            self.stats.lp_time_s += time.perf_counter() - t0
+            self.stats.lps += 1
+        return res.status == 0
+
     def _argmax_highs(self, c):
         try:
             h, highspy, idx = self._highs()
@@ -401,15 +444,22 @@ class InnerApproximation:
     """
 
     def __init__(self, lifted: LiftedPolytope, vertices: np.ndarray,
-                 facet_budget: Optional[int] = None):
+                 facet_budget: Optional[int] = None, form: str = "halfspaces"):
         self.lifted = lifted
         self.stats = lifted.stats
         self.n = lifted.n
-        self.facet_budget = facet_budget
+        if form not in FORMS:
+            raise ValueError(f"region form must be one of {FORMS}, got {form!r}")
+        self.form = form
+        self.facet_budget = facet_budget if form == "halfspaces" else None
+        points = np.array(vertices, dtype=float).reshape(-1, self.n)
+        if form == "vertices":
+            self._points, self.D, self.d = points, None, None
+            return
         t0 = time.perf_counter()
         self.stats.hull_rebuilds += 1
         try:
-            hull = self._hull_of(np.array(vertices, dtype=float).reshape(-1, self.n))
+            hull = self._hull_of(points)
         finally:
             self.stats.hull_time_s += time.perf_counter() - t0
         if hull is None:
@@ -422,7 +472,7 @@ class InnerApproximation:
     @classmethod
     def initialize(cls, lifted: LiftedPolytope, x_hint, rng: np.random.Generator,
                    width_tol: float = WIDTH_TOL,
-                   facet_budget: Optional[int] = None) -> "InnerApproximation":
+                   facet_budget: Optional[int] = None, form: str = "halfspaces") -> "InnerApproximation":
         """Algorithm 4: n + 1 LPs over C_z give the vertices of a full-dimensional simplex in X_f^z.
 
         The first two maximize and minimize a random direction a'x; each further one pushes away
@@ -444,11 +494,11 @@ class InnerApproximation:
             lifted.stats.degenerate += 1
             raise DegenerateSetError(f"X_f^z is flat in a random direction (width {a @ (p1 - p2):.3g})")
         pts = _complete_simplex(lifted, [p1, p2], x_hint, rng, width_tol)
-        return cls(lifted, np.array(pts), facet_budget=facet_budget)
+        return cls(lifted, np.array(pts), facet_budget=facet_budget, form=form)
 
     @classmethod
     def around(cls, lifted: LiftedPolytope, x, rng: np.random.Generator, scale=None,
-               facet_budget: Optional[int] = None) -> "InnerApproximation":
+               facet_budget: Optional[int] = None, form: str = "halfspaces") -> "InnerApproximation":
         """A simplex of X_f^z that contains x: from x, n + 1 LPs shoot rays in the directions of a
         randomly rotated regular simplex (scaled by ``scale``, e.g. the sample box half-widths)
         to the boundary of (the tightened) C_z; x is a convex combination of the n + 1 points.
@@ -469,26 +519,28 @@ class InnerApproximation:
             if st != "optimal" or t < WIDTH_TOL:
                 # x on the boundary of X_f^z (e.g. at an input or velocity bound): a simplex
                 # with x itself as a vertex still contains it
-                return cls.with_vertex(lifted, x, rng, facet_budget=facet_budget)
+                return cls.with_vertex(lifted, x, rng, facet_budget=facet_budget, form=form)
             pts.append(x + t * d)
-        return cls(lifted, np.array(pts), facet_budget=facet_budget)
+        return cls(lifted, np.array(pts), facet_budget=facet_budget, form=form)
 
     @classmethod
     def with_vertex(cls, lifted: LiftedPolytope, x, rng: np.random.Generator,
-                    width_tol: float = WIDTH_TOL, facet_budget: Optional[int] = None):
+                    width_tol: float = WIDTH_TOL, facet_budget: Optional[int] = None,
+                    form: str = "halfspaces"):
         """A full-dimensional simplex of X_f^z with the feasible state x as a vertex (for an x on
         the boundary of X_f^z, where no simplex around it fits): Algorithm 4's pushes away from
         the hyperplane through the points so far, starting from x. Precondition: x is in X_f^z
         (the exact oracle's sequence at x). Raises DegenerateSetError when X_f^z has no interior."""
         x = np.asarray(x, dtype=float)
         pts = _complete_simplex(lifted, [x], x, rng, width_tol)
-        return cls(lifted, np.array(pts), facet_budget=facet_budget)
+        return cls(lifted, np.array(pts), facet_budget=facet_budget, form=form)
 
     @classmethod
     def from_vertices(cls, lifted: LiftedPolytope, vertices,
-                      facet_budget: Optional[int] = None) -> "InnerApproximation":
+                      facet_budget: Optional[int] = None,
+                      form: str = "halfspaces") -> "InnerApproximation":
         """Rebuild from stored vertices (true points of X_f^z; used to resume a build)."""
-        return cls(lifted, vertices, facet_budget=facet_budget)
+        return cls(lifted, vertices, facet_budget=facet_budget, form=form)
 
     # hull -------------------------------------------------------------------------------
     _last_hull_error = ""
@@ -534,6 +586,9 @@ class InnerApproximation:
 
     def _add_vertex(self, y) -> str:
         """"added", "facet_budget" (hull refused: too many facets) or "hull_failure"."""
+        if self.form == "vertices":
+            self._points = np.vstack([self._points, y])
+            return "added"
         t0 = time.perf_counter()
         try:
             hull = self._hull_of(np.vstack([self._points, y]))
@@ -557,29 +612,55 @@ class InnerApproximation:
 
     @property
     def n_facets(self) -> int:
-        return self.D.shape[0]
+        """Facets of the stored halfspace form (0 in vertex form: none are computed)."""
+        return 0 if self.D is None else self.D.shape[0]
+
+    def nearest(self, x) -> tuple:
+        """(distance, nearest point) of conv(vertices) to x (vertex form and halfspace form)."""
+        from . import core
+
+        d, p, _ = core.hull_nearest(self._points, np.asarray(x, dtype=float), 0.0)
+        return float(d), np.asarray(p)
 
     def violation(self, x) -> float:
+        """How far x is outside: max(D x - d) (halfspaces; facet rows have unit normals) or the
+        distance to conv(vertices) (vertex form); <= 0 or 0 inside."""
+        if self.D is None:
+            return self.nearest(x)[0]
         return float(np.max(self.D @ np.asarray(x, dtype=float) - self.d))
 
     def contains(self, x, tol: float = CONTAINS_TOL) -> bool:
+        if self.D is None:
+            from . import core
+
+            return bool(core.in_hull(self._points, np.asarray(x, dtype=float)[None], tol)[0])
         return self.violation(x) <= tol
 
-    def polytope(self) -> Polytope:
+    def polytope(self) -> Optional[Polytope]:
+        """{x | D x <= d}, or None in vertex form (the region is conv(vertices))."""
+        if self.D is None:
+            return None
         return Polytope(self.D.copy(), self.d.copy())
 
     # Algorithm 3 --------------------------------------------------------------------------
-    def grow(self, x, tol: float = CONTAINS_TOL, max_steps: int = 1000) -> str:
+    def grow(self, x, tol: float = CONTAINS_TOL, max_steps: int = 1000,
+             x_feasible: bool = False) -> str:
         """Algorithm 3: add vertices of X_f^z until x is inside.
 
-        Each step takes the facet i most violated by x and adds argmax D_i x over C_z. Returns
-        "contained" (x is inside), "not_reached" (an LP made no progress: x is outside X_f^z up to
-        the tolerances), "facet_budget" (the next vertex would exceed the facet budget),
-        "lp_failure", "hull_failure" or "max_steps". The approximation stays a valid inner
-        approximation whatever the outcome. The LPs start cold at each call (determinism).
+        Halfspace form: each step takes the facet i most violated by x and adds argmax D_i x over
+        C_z. Vertex form: each step adds argmax (x - p)'y over C_z for the point p of the
+        approximation nearest to x; after NEAREST_STEPS_PER_DIM n steps without reaching x, and
+        when ``x_feasible`` (x is a true point of X_f^z: the oracle's sequence is feasible at x),
+        x itself is added as a vertex. Returns "contained" (x is inside), "not_reached" (an LP
+        made no progress: x is outside X_f^z up to the tolerances), "facet_budget" (the next
+        vertex would exceed the facet budget), "lp_failure", "hull_failure" or "max_steps". The
+        approximation stays a valid inner approximation whatever the outcome. The LPs start cold
+        at each call (determinism).
         """
         x = np.asarray(x, dtype=float)
         self.lifted.reset()
+        if self.form == "vertices":
+            return self._grow_nearest(x, tol, max_steps, x_feasible)
         for _ in range(max_steps):
             viol = self.D @ x - self.d
             i = int(np.argmax(viol))
@@ -596,6 +677,31 @@ class InnerApproximation:
             added = self._add_vertex(y)
             if added != "added":
                 return added
+        return "max_steps"
+
+    def _grow_nearest(self, x, tol, max_steps, x_feasible) -> str:
+        steps = min(max_steps, NEAREST_STEPS_PER_DIM * self.n)
+        for _ in range(steps):
+            dist, p = self.nearest(x)
+            if dist <= tol:
+                return "contained"
+            a = (x - p) / dist
+            st, y = self.lifted.argmax(a)
+            if st != "optimal":
+                if st != "failed":
+                    self.stats.lp_failures += 1
+                return "lp_failure"
+            # a'y >= a'x when x is in X_f^z: the hull's support in direction a must grow
+            if a @ y - a @ p <= PROGRESS_TOL:
+                self.stats.not_reached += 1
+                return "not_reached"
+            self._add_vertex(y)
+        if self.contains(x, tol):
+            return "contained"
+        if x_feasible and self.lifted.holds(x):
+            self.stats.sample_vertices += 1
+            self._add_vertex(x)
+            return "contained"
         return "max_steps"
 
 

@@ -11,6 +11,7 @@ import tempfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -19,7 +20,7 @@ from .problem import MpcProblem
 from .pwa import Mode, PwaSystem
 
 MAGIC = b"MODEMAP\x00"
-VERSION = 1
+VERSION = 2         # the newest; version 1 (no vertex-form regions) is still read and written
 HEADER = struct.Struct("<8sIIQIIIIII")  # 48 bytes
 VERTEX_TOL = 1e-6
 # The bounds of docs/map-format.md, "Validation"; cpp/src/map_file.cpp has the same.
@@ -44,7 +45,7 @@ class StoredSequence:
     """One entry of the map: mode sequence z (0-based) with its inner approximation of X_f^z."""
 
     z: tuple
-    region: Polytope
+    region: Optional[Polytope]      # None: vertex form, the region is conv(vertices)
     vertices: np.ndarray
 
 
@@ -97,11 +98,15 @@ def to_bytes(mmap: ModeSequenceMap) -> bytes:
         if len(s.z) != prob.N:
             raise ValueError(f"sequence {s.z} has length {len(s.z)}, horizon is {prob.N}")
         body.write(struct.pack(f"<{prob.N}I", *s.z))
-        _polytope(body, s.region)
+        if s.region is None:
+            body.write(struct.pack("<II", 0, n))      # vertex form (version 2)
+        else:
+            _polytope(body, s.region)
         _matrix(body, np.asarray(s.vertices).reshape(-1, n))
     payload = body.getvalue()
     size = HEADER.size + len(payload) + 4
-    head = HEADER.pack(MAGIC, VERSION, 0, size, n, m, sys.n_modes, prob.N, len(mmap.sequences), 0)
+    version = 2 if any(q.region is None for q in mmap.sequences) else 1
+    head = HEADER.pack(MAGIC, version, 0, size, n, m, sys.n_modes, prob.N, len(mmap.sequences), 0)
     data = head + payload
     return data + struct.pack("<I", zlib.crc32(data) & 0xFFFFFFFF)
 
@@ -181,11 +186,13 @@ class _Reader:
                       f"{cols if cols is not None else '*'}", at)
         return self.f64s(r * c, what).reshape(r, c)
 
-    def polytope(self, what, dim):
+    def polytope(self, what, dim, allow_empty=False):
         at = self.pos
         r, c = self.u32s(2, f"{what} dimensions")
         if c != dim:
             self.fail(f"{what} is a polytope in R^{c}, expected R^{dim}", at)
+        if r == 0 and allow_empty:
+            return None, at
         if r == 0:
             self.fail(f"{what} is empty (no inequalities)", at)
         A = self.f64s(r * c, what).reshape(r, c)
@@ -317,9 +324,9 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
     magic, version, flags, size, n, m, s, N, nseq, reserved = HEADER.unpack_from(data)
     if magic != MAGIC:
         raise MapFileError(f"map file invalid at byte 0: wrong magic {magic!r}, expected {MAGIC!r}")
-    if version != VERSION:
+    if version not in (1, VERSION):
         raise MapFileError(f"map file invalid at byte 8: format version {version}, this reader "
-                           f"supports {VERSION}")
+                           f"supports 1 and {VERSION}")
     if size != len(data):
         kind = "truncated" if len(data) < size else "has trailing bytes"
         raise MapFileError(f"map file {kind}: header at byte 16 says {size} bytes, file has {len(data)}")
@@ -371,11 +378,14 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
         z = rd.u32s(N, f"sequence {k} modes")
         if max(z) >= s:
             rd.fail(f"sequence {k} uses mode index {max(z)}, the system has {s} modes", at)
-        region, rat = rd.polytope(f"sequence {k} region", n)
+        region, rat = rd.polytope(f"sequence {k} region", n, allow_empty=version >= 2)
         vat = rd.pos
         V = rd.matrix(f"sequence {k} vertices", None, n)
         if V.shape[0] == 0:
             rd.fail(f"sequence {k} region has no vertices", vat)
+        if region is None:          # vertex form: the region is conv(vertices)
+            seqs.append(StoredSequence(tuple(int(i) for i in z), None, V))
+            continue
         # Bounded cost: the vertex check multiplies every vertex by every row.
         rows = region.A.shape[0]
         if rows * V.shape[0] * n > VERTEX_WORK_PER_BYTE * (rd.pos - rat):

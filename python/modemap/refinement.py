@@ -43,10 +43,7 @@ def best_candidate_cost(builder, x, qp_cache: dict) -> float:
     from .condensing import condense
     from .qp import solve_condensed
 
-    stack = builder._stack()
-    if stack.count == 0:
-        return np.inf
-    idx = np.flatnonzero(stack.membership(np.asarray(x)[None, :])[0])
+    idx = builder.containing(x)
     best = np.inf
     for z in {builder.entries[k].z for k in idx}:
         qp = qp_cache.get(z)
