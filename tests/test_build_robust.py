@@ -290,3 +290,62 @@ def test_small_seeded_humanoid_build_is_sound():
                 assert solve_condensed(qp, x).solved, (x, z)
                 checked += 1
     assert checked >= 120
+
+
+# vertex form, incumbents and support points ---------------------------------------------------
+def test_vertex_form_build_with_support_points_is_sound_and_resumes_bit_for_bit(prob, oracle,
+                                                                                tmp_path):
+    """The pendulum in vertex form (no hull at all), with 4 support points per growth and the MIQP
+    oracle's incumbents: every vertex is a true point of its X_f^z; the map file is format 2 and
+    reads back the same; stopping mid-batch and resuming gives the same map as one run; the
+    vertex-form map covers about what the halfspace map covers."""
+    b = build_map(prob, 3000, seed=0, oracle=oracle, form="vertices", support_points=4,
+                  reproducible=True)
+    assert b.form == "vertices" and all(e.approx.D is None for e in b.entries)
+    assert b.approx_stats.hull_updates == 0 and b.approx_stats.support_points > 20
+    for e in b.entries:
+        qp = condense(prob, e.z)
+        assert max(max_lifted_violation(qp, v) for v in e.approx.vertices) <= 0, e.z
+    data = to_bytes(b.to_map())
+    assert int.from_bytes(data[8:12], "little") == 2
+    path = tmp_path / "v.modemap"
+    path.write_bytes(data)
+    back = read_map(path)
+    assert all(s.region is None for s in back.sequences)
+    assert all(np.array_equal(s.vertices, e.approx.vertices) for s, e in zip(back.sequences, b.entries))
+    first = MapBuilder(prob, seed=0, oracle=oracle, form="vertices", support_points=4)
+    first.run(1111)                                    # mid-batch (1024 draws per batch)
+    resumed = MapBuilder.resume(first.to_map(3000), prob, oracle=oracle)
+    assert resumed.form == "vertices" and resumed.support_points == 4
+    resumed.run(3000)
+    assert [e.z for e in resumed.entries] == [e.z for e in b.entries]
+    assert all(np.array_equal(x.approx.vertices, y.approx.vertices)
+               for x, y in zip(resumed.entries, b.entries))
+    X = np.random.default_rng(3).uniform(*prob.sample_box, size=(3000, 2))
+    reference = build_map(prob, 3000, seed=0, oracle=oracle)
+    cov_v, cov_h = b.covered_mask(X).mean(), reference.covered_mask(X).mean()
+    assert cov_h > 0.2 and cov_v >= 0.9 * cov_h, (cov_v, cov_h)
+
+
+def test_incumbents_come_from_the_nearest_entries_and_are_fixed_per_batch(prob):
+    """With the MIQP oracle, each oracle call of a batch gets the sequences of the nearest stored
+    entries as they were when the batch began (seen by a recording oracle)."""
+    seen = []
+
+    class Recording(MiqpOracle):
+        def __call__(self, x, incumbents=()):
+            seen.append((np.array(x), list(incumbents)))
+            return super().__call__(x, incumbents)
+
+    b = MapBuilder(prob, seed=0, oracle=Recording(prob), incumbents=3)
+    b.run(2500)
+    with_inc = [(x, inc) for x, inc in seen if inc]
+    assert len(with_inc) > 5 and all(1 <= len(inc) <= 3 for _, inc in with_inc)
+    assert all(len(set(map(tuple, inc))) == len(inc) for _, inc in with_inc)   # distinct
+    # the first incumbent is a sequence stored at the time; none given in the first batch
+    assert not any(inc for x, inc in seen[:3])
+    stored = {e.z for e in b.entries}
+    assert all(tuple(inc[0]) in stored for _, inc in with_inc)
+    zero = MapBuilder(prob, seed=0, oracle=MiqpOracle(prob), incumbents=0)
+    zero.run(2500)
+    assert [e.z for e in zero.entries] == [e.z for e in b.entries]   # the answers do not change

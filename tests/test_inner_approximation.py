@@ -123,3 +123,60 @@ def test_three_dimensional_hull_merges_coplanar_facets():
     assert len(ia.vertices) == 8 and ia.n_facets == 6
     assert np.allclose(np.sort(np.abs(ia.vertices), axis=None), 1.0)
     assert stats.hull_failures == 0 and stats.lp_failures == 0
+
+
+# vertex form ---------------------------------------------------------------------------------
+def test_vertex_form_growth_contains_every_feasible_sample_with_true_vertices(prob):
+    """The same samples as the halfspace test: nearest-point growth reaches all of them, no hull
+    is computed, every vertex is a true point of X_f^z, and conv(vertices) equals the halfspace
+    form's region where both are checked (2-D: the two agree on containment)."""
+    z = (1, 1, 0, 0, 0, 0, 0, 0, 0, 0)
+    qp = condense(prob, z)
+    lifted = LiftedPolytope(qp)
+    rng = np.random.default_rng(1)
+    X = rng.uniform([0.1, -1.0], [0.12, 0.0], size=(300, 2))
+    feasible = [x for x in X if max_lifted_violation(qp, x) <= -1e-6]
+    ia = InnerApproximation.initialize(lifted, feasible[0], rng, form="vertices")
+    assert ia.form == "vertices" and ia.n_facets == 0 and ia.polytope() is None
+    outcomes = [ia.grow(x) for x in feasible]
+    assert outcomes.count("contained") == len(feasible) == 78
+    assert all(ia.contains(x) for x in feasible)
+    assert lifted.stats.hull_updates == 0 and lifted.stats.hull_rebuilds == 0
+    for v in ia.vertices:
+        assert max_lifted_violation(qp, v) <= -0.9e-6
+    # containment by distance agrees with the hull of the same vertices
+    h = InnerApproximation.from_vertices(LiftedPolytope(qp), ia.vertices)
+    for x in rng.uniform([0.09, -1.2], [0.13, 0.2], size=(400, 2)):
+        if abs(h.violation(x)) > 1e-7:
+            assert ia.contains(x) == h.contains(x), x
+
+
+def test_vertex_form_in_8d_reaches_interior_points_and_refuses_outside_ones():
+    """A box C = [-1, 1]^(2+8) (u free of x): X_f is the cube [-1, 1]^8 tightened by the margin.
+    Growth reaches random interior points within 4 n steps or by adding the sample itself, a
+    point outside is not reached and the region stays inside the cube."""
+    qp = _box(2, 8)
+    lifted = LiftedPolytope(qp)
+    rng = np.random.default_rng(5)
+    ia = InnerApproximation.initialize(lifted, np.zeros(8), rng, form="vertices")
+    pts = rng.uniform(-0.95, 0.95, size=(40, 8))
+    outcomes = [ia.grow(x, x_feasible=True) for x in pts]
+    assert outcomes == ["contained"] * 40
+    assert all(ia.contains(x) for x in pts)
+    assert np.all(np.abs(ia.vertices) <= 1.0 - 0.9e-6)
+    assert lifted.stats.sample_vertices <= 40
+    outside = np.full(8, 1.5)
+    assert ia.grow(outside, x_feasible=True) == "not_reached"
+    assert not ia.contains(outside)
+    # distance: exact for a point straight out of a face of the (grown) cube approximation
+    d, p = ia.nearest(np.r_[3.0, np.zeros(7)])
+    assert 2.0 <= d <= 3.0 and np.all(np.abs(p) <= 1.0)
+
+
+def test_region_form_choice():
+    from modemap.inner_approximation import resolve_form
+
+    assert resolve_form(None, 2) == "halfspaces" and resolve_form("auto", 3) == "halfspaces"
+    assert resolve_form("auto", 4) == "vertices" and resolve_form("halfspaces", 8) == "halfspaces"
+    with pytest.raises(ValueError, match="region form"):
+        resolve_form("boxes", 2)

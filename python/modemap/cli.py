@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .coverage import DEFAULT_SUPPORT_POINTS
 from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER, FORMULATIONS, SOLVERS
 
 
@@ -284,6 +285,8 @@ def cmd_build(args):
         raise UsageError(f"--checkpoint-every must be > 0 seconds, got {args.checkpoint_every}")
     if args.incumbents is not None and not 0 <= args.incumbents <= 1000:
         raise UsageError(f"--incumbents must be in [0, 1000], got {args.incumbents}")
+    if args.support_points is not None and not 0 <= args.support_points <= 10000:
+        raise UsageError(f"--support-points must be in [0, 10000], got {args.support_points}")
     out = check_map_output(args.output)
     phases = Phases(prog="modemap build", enabled=not args.no_progress)
     with phases.phase("loading the system"):
@@ -310,7 +313,9 @@ def cmd_build(args):
                       phases=phases, sampling=args.sampling, facet_budget=args.facet_budget,
                       form=args.region_form, reproducible=args.reproducible,
                       checkpoint_every_s=args.checkpoint_every,
-                      **({} if args.incumbents is None else {"incumbents": args.incumbents}))
+                      **({} if args.incumbents is None else {"incumbents": args.incumbents}),
+                      **({} if args.support_points is None
+                         else {"support_points": args.support_points}))
     except BuildInterrupted as e:
         import signal
 
@@ -593,6 +598,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hand the exact MIQP the sequences of the K stored entries nearest to "
                         "the sample as incumbents (default 4; 0: none; the answer does not "
                         "depend on them, only the time)")
+    s.add_argument("--support-points", type=int, default=None, metavar="K",
+                   help="vertex form: after each growth, K more vertices in random directions "
+                        "(LPs over the lifted set): regions approach X_f^z with fewer MIQPs "
+                        "(default %d; 0: none)" % DEFAULT_SUPPORT_POINTS)
     s.add_argument("--reproducible", action="store_true",
                    help="no timings or timestamps in the map file: the same seed gives the same bytes")
     s.add_argument("--checkpoint-every", type=float, default=30.0, metavar="S",

@@ -505,6 +505,9 @@ DEFAULT_FACET_BUDGET = 4096
 #: Stored sequences handed to the exact MIQP as incumbents (the nearest entries to the sample).
 DEFAULT_INCUMBENTS = 4
 
+#: Vertex form: support points in random directions added after each growth (MapBuilder).
+DEFAULT_SUPPORT_POINTS = 0
+
 #: Polytopes of one sequence tried for growth before another one is started.
 GROW_TRIES = 2
 
@@ -556,7 +559,8 @@ class MapBuilder:
                  record: bool = False, metadata: Optional[dict] = None,
                  lp_prefilter: Optional[bool] = None, sampling: str = "domains",
                  facet_budget: Optional[int] = None, reproducible: bool = False, phases=None,
-                 form: Optional[str] = None, incumbents: int = DEFAULT_INCUMBENTS):
+                 form: Optional[str] = None, incumbents: int = DEFAULT_INCUMBENTS,
+                 support_points: int = DEFAULT_SUPPORT_POINTS):
         from .progress import Phases
 
         if problem.sample_box is None:
@@ -581,6 +585,9 @@ class MapBuilder:
         if int(incumbents) < 0:
             raise ValueError(f"incumbents must be >= 0, got {incumbents}")
         self.n_incumbents = int(incumbents)
+        if int(support_points) < 0:
+            raise ValueError(f"support_points must be >= 0, got {support_points}")
+        self.support_points = int(support_points)
         # incumbents of the samples of the current batch, by box-draw index: computed when the
         # batch begins (serial and Dask builds alike) and saved in checkpoints
         self._incumbents: dict = {}
@@ -630,6 +637,7 @@ class MapBuilder:
         kwargs.setdefault("facet_budget", build.get("facet_budget", 0) or 0)
         kwargs.setdefault("form", build.get("form", "halfspaces"))
         kwargs.setdefault("incumbents", build.get("incumbents", 0))
+        kwargs.setdefault("support_points", build.get("support_points", 0))
         b = cls(problem, seed=meta.get("seed", 0), oracle=oracle, record=record, **kwargs)
         b.samples_done = int(build["samples_done"])
         b.box_done = int(build.get("box_samples_done", b.samples_done))
@@ -836,12 +844,34 @@ class MapBuilder:
             dirty.add(k)
         self.entries[k].proven |= proven
         if outcome == "contained":
+            self._expand(k)
             st.grown += 1
             return "grown"
         if outcome == "facet_budget":
             st.facet_budget_limited += 1
         st.grow_incomplete += 1
         return "grow_incomplete"
+
+    def _expand(self, k):
+        """``support_points`` more vertices for entry k after a growth: argmax a'y over C_z for
+        random directions a, uniform on the sphere of the sample box scaled to a cube (seeded by
+        the sample count: a resumed build draws the same). Each is a true point of X_f^z, so the
+        region stays sound and approaches X_f^z with fewer oracle calls (vertex form only: in
+        halfspace form every vertex costs a hull)."""
+        e = self.entries[k]
+        if self.support_points == 0 or e.approx.form != "vertices":
+            return
+        lo, hi = self.problem.sample_box
+        rng = np.random.default_rng([self.seed, 4, self.samples_done])
+        lifted = e.approx.lifted
+        lifted.reset()
+        for _ in range(self.support_points):
+            a = rng.standard_normal(self.problem.n) / (0.5 * (hi - lo))
+            st, y = lifted.argmax(a / np.linalg.norm(a))
+            if st == "optimal" and not e.approx.contains(y):
+                e.approx._add_vertex(y)
+                self.approx_stats.support_points += 1
+        self._stack_dirty = True
 
     def _install_signals(self):
         """SIGINT, SIGTERM and SIGHUP stop the build at the end of the sample being processed
@@ -1089,6 +1119,7 @@ class MapBuilder:
                       "facet_budget": self.facet_budget or 0,
                       "form": self.form,
                       "incumbents": self.n_incumbents,
+                      "support_points": self.support_points,
                       "pending_incumbents": {str(i): [list(z) for z in zs]
                                              for i, zs in self._incumbents.items()
                                              if i >= self.box_done},
@@ -1141,6 +1172,7 @@ def build_map(problem, samples: int, seed: int = 0, oracle=None, progress: bool 
         kwargs.pop("facet_budget", None)
         kwargs.pop("form", None)
         kwargs.pop("incumbents", None)
+        kwargs.pop("support_points", None)
         b = MapBuilder.resume(resume_from, problem, oracle=oracle, record=record, phases=phases,
                               **kwargs)
     else:

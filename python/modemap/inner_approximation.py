@@ -102,6 +102,7 @@ class ApproximationStats:
     degenerate: int = 0
     not_reached: int = 0
     sample_vertices: int = 0
+    support_points: int = 0
 
     def add(self, other: "ApproximationStats"):
         for f in fields(self):
