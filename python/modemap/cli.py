@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .coverage import DEFAULT_SUPPORT_POINTS
+from .coverage import SUPPORT_POINTS_PER_DIM
 from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER, FORMULATIONS, SOLVERS
 
 
@@ -601,7 +601,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--support-points", type=int, default=None, metavar="K",
                    help="vertex form: after each growth, K more vertices in random directions "
                         "(LPs over the lifted set): regions approach X_f^z with fewer MIQPs "
-                        "(default %d; 0: none)" % DEFAULT_SUPPORT_POINTS)
+                        "(default %d n for n states; 0: none)" % SUPPORT_POINTS_PER_DIM)
     s.add_argument("--reproducible", action="store_true",
                    help="no timings or timestamps in the map file: the same seed gives the same bytes")
     s.add_argument("--checkpoint-every", type=float, default=30.0, metavar="S",

@@ -505,8 +505,9 @@ DEFAULT_FACET_BUDGET = 4096
 #: Stored sequences handed to the exact MIQP as incumbents (the nearest entries to the sample).
 DEFAULT_INCUMBENTS = 4
 
-#: Vertex form: support points in random directions added after each growth (MapBuilder).
-DEFAULT_SUPPORT_POINTS = 0
+#: Vertex form: support points in random directions added after each growth, per state
+#: dimension (MapBuilder's default support_points = this x n).
+SUPPORT_POINTS_PER_DIM = 2
 
 #: Polytopes of one sequence tried for growth before another one is started.
 GROW_TRIES = 2
@@ -560,7 +561,7 @@ class MapBuilder:
                  lp_prefilter: Optional[bool] = None, sampling: str = "domains",
                  facet_budget: Optional[int] = None, reproducible: bool = False, phases=None,
                  form: Optional[str] = None, incumbents: int = DEFAULT_INCUMBENTS,
-                 support_points: int = DEFAULT_SUPPORT_POINTS):
+                 support_points: Optional[int] = None):
         from .progress import Phases
 
         if problem.sample_box is None:
@@ -585,6 +586,8 @@ class MapBuilder:
         if int(incumbents) < 0:
             raise ValueError(f"incumbents must be >= 0, got {incumbents}")
         self.n_incumbents = int(incumbents)
+        if support_points is None:
+            support_points = SUPPORT_POINTS_PER_DIM * problem.n
         if int(support_points) < 0:
             raise ValueError(f"support_points must be >= 0, got {support_points}")
         self.support_points = int(support_points)
@@ -728,23 +731,31 @@ class MapBuilder:
                 out.append(k)
         return sorted(out)
 
-    def incumbents_at(self, x) -> list:
-        """The mode sequences of the ``incumbents`` stored entries nearest to x (distance to
-        their region). They only seed the exact MIQP's bound: its answer does not depend on
-        them. Called for every oracle-bound sample of a batch when the batch begins, so that a
-        Dask build (which decides samples ahead of the loop), a serial one and a resumed one
-        hand the oracle the same incumbents."""
+    def incumbents_at(self, X) -> list:
+        """For each row x of X: the mode sequences of the ``incumbents`` stored entries with the
+        vertex nearest to x (in the sample box scaled to a cube; one vectorized pass over all
+        vertices). They only seed the exact MIQP's bound: its answer does not depend on them.
+        Called for the oracle-bound samples of a batch when the batch begins, so that a Dask
+        build (which decides samples ahead of the loop), a serial one and a resumed one hand the
+        oracle the same incumbents."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
         if self.n_incumbents == 0 or not self.entries or not isinstance(self.oracle, MiqpOracle):
-            return []
-        x = np.asarray(x, dtype=float)
-        dist = np.array([e.approx.violation(x) for e in self.entries])
+            return [[] for _ in X]
+        lo, hi = self.problem.sample_box
+        scale = 1.0 / np.maximum(hi - lo, 1e-12)
+        V = np.vstack([e.approx.vertices for e in self.entries]) * scale
+        starts = np.cumsum([0] + [len(e.approx.vertices) for e in self.entries[:-1]])
         out = []
-        for k in np.argsort(dist, kind="stable"):
-            z = self.entries[int(k)].z
-            if z not in out:
-                out.append(z)
-            if len(out) == self.n_incumbents:
-                break
+        for x in X * scale:
+            d2 = np.minimum.reduceat(np.sum((V - x) ** 2, axis=1), starts)
+            zs = []
+            for k in np.argsort(d2, kind="stable"):
+                z = self.entries[int(k)].z
+                if z not in zs:
+                    zs.append(z)
+                if len(zs) == self.n_incumbents:
+                    break
+            out.append(zs)
         return out
 
     # Algorithm 2 ---------------------------------------------------------------------------
@@ -1003,7 +1014,8 @@ class MapBuilder:
         rows = np.flatnonzero(in_domains)[:total_samples - self.samples_done]
         todo = [int(j) for j in rows if not covered[j] and not outer[j]]
         if start % batch_size == 0:
-            self._incumbents = {start + j: self.incumbents_at(X[j]) for j in todo}
+            self._incumbents = dict(zip((start + j for j in todo),
+                                        self.incumbents_at(X[todo]) if todo else []))
         incumbents = {j: self._incumbents.get(start + j, []) for j in todo}
         nxt = 0
         window = 0 if pool is None else 2 * pool.threads
