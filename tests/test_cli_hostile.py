@@ -142,3 +142,19 @@ def test_x0_file_that_is_not_a_regular_file(tmp_path):
     os.mkfifo(p)
     _one_error(_run("query", MAP, "--x0-file", p, timeout=30), "is not a regular file")
     _one_error(_run("query", MAP, "--x0-file", "/dev/zero", timeout=30), "is not a regular file")
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--incumbents", "-1"], "--incumbents must be in [0, 1000], got -1"),
+    (["--support-points", "-3"], "--support-points must be in [0, 10000], got -3"),
+    (["--support-points", "99999"], "--support-points must be in [0, 10000], got 99999"),
+])
+def test_build_vertex_form_options_are_checked(tmp_path, args, fragment):
+    out = tmp_path / "m.modemap"
+    _one_error(_run("build", "pendulum", "-o", out, "--samples", "10", *args), fragment)
+    assert not out.exists()
+
+
+def test_build_region_form_choice_is_checked(tmp_path):
+    r = _run("build", "pendulum", "-o", tmp_path / "m.modemap", "--region-form", "boxes")
+    assert r.returncode == 2 and "invalid choice: 'boxes'" in r.stderr
