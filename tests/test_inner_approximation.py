@@ -49,13 +49,18 @@ def test_algorithm4_uses_n_plus_1_lps_and_spans_a_simplex(prob):
         assert max_lifted_violation(qp, v) <= -0.9e-6             # strictly inside, by the margin
 
 
-def test_growth_reaches_samples_and_every_vertex_is_feasible(prob):
-    z = (1, 1, 0, 0, 0, 0, 0, 0, 0, 0)
-    qp = condense(prob, z)
-    lifted = LiftedPolytope(qp)
+def _wall_case(prob):
+    """Sequence wall-wall-free^8 of the pendulum, its lifted set and the 78 of 300 seeded states
+    near the wall that are strictly inside X_f^z."""
+    qp = condense(prob, (1, 1, 0, 0, 0, 0, 0, 0, 0, 0))
     rng = np.random.default_rng(1)
     X = rng.uniform([0.1, -1.0], [0.12, 0.0], size=(300, 2))
     feasible = [x for x in X if max_lifted_violation(qp, x) <= -1e-6]
+    return qp, LiftedPolytope(qp), rng, feasible
+
+
+def test_growth_reaches_samples_and_every_vertex_is_feasible(prob):
+    qp, lifted, rng, feasible = _wall_case(prob)
     assert len(feasible) == 78
     ia = InnerApproximation.initialize(lifted, feasible[0], rng)
     outcomes = [ia.grow(x) for x in feasible]
@@ -130,12 +135,7 @@ def test_vertex_form_growth_contains_every_feasible_sample_with_true_vertices(pr
     """The same samples as the halfspace test: nearest-point growth reaches all of them, no hull
     is computed, every vertex is a true point of X_f^z, and conv(vertices) equals the halfspace
     form's region where both are checked (2-D: the two agree on containment)."""
-    z = (1, 1, 0, 0, 0, 0, 0, 0, 0, 0)
-    qp = condense(prob, z)
-    lifted = LiftedPolytope(qp)
-    rng = np.random.default_rng(1)
-    X = rng.uniform([0.1, -1.0], [0.12, 0.0], size=(300, 2))
-    feasible = [x for x in X if max_lifted_violation(qp, x) <= -1e-6]
+    qp, lifted, rng, feasible = _wall_case(prob)
     ia = InnerApproximation.initialize(lifted, feasible[0], rng, form="vertices")
     assert ia.form == "vertices" and ia.n_facets == 0 and ia.polytope() is None
     outcomes = [ia.grow(x) for x in feasible]
