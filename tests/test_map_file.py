@@ -86,7 +86,7 @@ def test_wrong_magic(data):
 
 
 def test_wrong_version(data):
-    _refused(data[:8] + struct.pack("<I", 2) + data[12:], "byte 8", "format version 2")
+    _refused(data[:8] + struct.pack("<I", 3) + data[12:], "byte 8", "format version 3")
 
 
 def test_checksum(data):

@@ -72,7 +72,7 @@ def domain_coverage(system, path, count, seed=12345):
     sys.path.insert(0, str(ROOT / "python"))
     from modemap.coverage import DomainSampler
     from modemap.map_file import read_map
-    from modemap.polytope import PolytopeStack
+    from modemap.map_file import RegionStack
 
     mmap = read_map(path)
     prob = mmap.problem
@@ -84,7 +84,7 @@ def domain_coverage(system, path, count, seed=12345):
         B = rng.uniform(lo, hi, size=(20000, prob.n))
         X = np.vstack([X, B[ds.admitted(B)[0]]])
     X = X[:count]
-    stack = PolytopeStack([s.region for s in mmap.sequences], prob.n)
+    stack = RegionStack(mmap.sequences, prob.n)
     covered = int(np.sum(np.any(stack.membership(X, 1e-9), axis=1)))
     return covered, count
 

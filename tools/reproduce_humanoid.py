@@ -43,7 +43,7 @@ PAPER = {"sequences": 593, "not_covered": 11, "states": 611, "cand_mean": 6.71, 
 
 def map_table(path, mmap):
     seqs = {s.z for s in mmap.sequences}
-    facets = np.array([s.region.A.shape[0] for s in mmap.sequences]) if mmap.sequences else np.zeros(1)
+    facets = np.array([s.n_facets for s in mmap.sequences]) if mmap.sequences else np.zeros(1)
     build = mmap.metadata.get("build", {})
     stats = mmap.metadata.get("stats", {})
     return {"sequences": len(seqs), "polytopes": len(mmap.sequences),

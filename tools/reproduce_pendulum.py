@@ -31,8 +31,8 @@ sys.path.insert(0, str(ROOT / "python"))
 from modemap.controller import ExactController, ReferenceController, run_closed_loop  # noqa: E402
 from modemap.coverage import EnumerationOracle  # noqa: E402
 from modemap.inner_approximation import LiftedPolytope  # noqa: E402
-from modemap.map_file import read_map  # noqa: E402
-from modemap.plotting import _pyplot, plot_phase_trajectories, plot_regions  # noqa: E402
+from modemap.map_file import RegionStack, read_map  # noqa: E402
+from modemap.plotting import _pyplot, map_regions, plot_phase_trajectories, plot_regions  # noqa: E402
 from modemap.systems import pendulum  # noqa: E402
 
 
@@ -62,9 +62,7 @@ def map_overlap_fine(mmap, shape=(1200, 1000)):
     g1 = lo[0] + (np.arange(shape[0]) + 0.5) * (hi[0] - lo[0]) / shape[0]
     g2 = lo[1] + (np.arange(shape[1]) + 0.5) * (hi[1] - lo[1]) / shape[1]
     X = np.array(np.meshgrid(g1, g2, indexing="ij")).reshape(2, -1).T
-    count = np.zeros(len(X), dtype=int)
-    for s in mmap.sequences:
-        count += np.all(X @ s.region.A.T <= s.region.b + 1e-9, axis=1)
+    count = RegionStack(mmap.sequences, mmap.problem.n).membership(X, 1e-9).sum(axis=1)
     k = int(np.argmax(count))
     return int(count[k]), X[k]
 
@@ -168,12 +166,12 @@ def main(argv=None):
                              ("Algorithm 1, all QPs", "tab:blue", approx_runs, 1.0)],
                             title=f"17 Fig. 6 states: max distance {dist:.2g}",
                             xlabel="q (rad)", ylabel="qdot (rad/s)",
-                            regions=[(s.region.A, s.region.b) for s in mmap.sequences])
+                            regions=map_regions(mmap))
 
     # Fig. 5: top the map, bottom every feasible set
     plt = _pyplot()
     fig, axes = plt.subplots(2, 1, figsize=(6, 8), sharex=True)
-    plot_regions(axes[0], [(s.region.A, s.region.b) for s in mmap.sequences])
+    plot_regions(axes[0], map_regions(mmap))
     axes[0].set_title(f"map: {len(mmap.sequences)} mode sequences (inner approximations)")
     polys = support_polygons(prob, oracle.qps)
     cmap = plt.get_cmap("tab20")

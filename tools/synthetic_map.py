@@ -134,7 +134,7 @@ def main(argv=None) -> int:
     meta = {"system": args.system, "seed": args.seed, "note": "tools/synthetic_map.py benchmark map",
             "vertices_per_set": args.vertices}
     write_map(ModeSequenceMap(prob, stored, meta), out)
-    facets = [sq.region.A.shape[0] for sq in stored]
+    facets = [sq.n_facets for sq in stored]
     print(f"wrote {out}: {len(stored)} sets, {len({sq.z for sq in stored})} distinct sequences, "
           f"facets mean {np.mean(facets):.0f} max {max(facets)}, {out.stat().st_size / 1e6:.2f} MB")
     return 0

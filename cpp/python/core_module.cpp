@@ -101,7 +101,24 @@ PYBIND11_MODULE(core, mod) {
            [](const ModeSequenceMap& mp, int k) {
              const auto& s = mp.sequences.at(k);
              return py::make_tuple(s.region.A, s.region.b, s.vertices);
-           })
+           },
+           py::arg("k"),
+           "(A, b, vertices) of stored entry k; in vertex form A is 0 x n and b empty (the region "
+           "is conv(vertices)).")
+      .def("vertex_form",
+           [](const ModeSequenceMap& mp, int k) { return mp.sequences.at(k).vertex_form(); },
+           py::arg("k"), "True when entry k is stored by its vertices alone (format version 2).")
+      .def("contains",
+           [](const ModeSequenceMap& mp, int k, const Eigen::VectorXd& x, double tol) {
+             const auto& s = mp.sequences.at(k);
+             if (x.size() != mp.n) throw std::invalid_argument("x must have size n");
+             if (!std::isfinite(tol) || tol < 0)
+               throw std::invalid_argument("tol must be finite and >= 0");
+             return x.allFinite() && s.Contains(x, tol);
+           },
+           py::arg("k"), py::arg("x"), py::arg("tol") = 1e-9,
+           "StoredSequence::Contains: A x <= b + tol, or dist(x, conv(vertices)) <= tol in "
+           "vertex form.")
       .def("mode",
            [](const ModeSequenceMap& mp, int i) {
              const auto& md = mp.modes.at(i);
@@ -309,6 +326,8 @@ PYBIND11_MODULE(core, mod) {
         d["distinct_sequences"] = s.distinct_sequences;
         d["prewarms"] = s.prewarms;
         d["unboxed_regions"] = s.unboxed_regions;
+        d["vertex_form_regions"] = s.vertex_form_regions;
+        d["hull_queries"] = s.hull_queries;
         d["workspace_bytes"] = s.workspace_bytes;
         d["shifts_not_prepared"] = s.shifts_not_prepared;
         d["latency_p50"] = s.latency_p50_s;

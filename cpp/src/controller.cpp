@@ -183,10 +183,16 @@ struct Controller::Impl {
   int shifts_not_prepared = 0;
 
   // Regions for membership: rows of all D_z (row-major), offsets per region, vertex boxes.
+  // A vertex-form region (no rows, conv(vertices)) is tested by NearestInHull in hull_ws,
+  // reserved at load for the largest vertex count (Membership does not allocate).
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> regions_A;
   Eigen::VectorXd regions_b;
   std::vector<int> region_start;
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> box_lo, box_hi;
+  std::vector<char> vertex_form;  // per region
+  int n_vertex_form = 0;
+  mutable HullWorkspace hull_ws;
+  mutable std::int64_t hull_queries = 0;
 
   // Step state.
   StepResult result;
@@ -369,8 +375,22 @@ struct Controller::Impl {
     regions_b.resize(total_rows);
     box_lo.resize(nseq, n);
     box_hi.resize(nseq, n);
+    vertex_form.assign(nseq, 0);
+    int max_vertices = 1;
     for (int k = 0; k < nseq; ++k) {
       const StoredSequence& sq = map.sequences[k];
+      if (sq.vertex_form()) {
+        // conv(vertices) lies in the vertex box exactly; its tol-neighbourhood (Euclidean) in
+        // the box relaxed by tol. No certificate needed.
+        vertex_form[k] = 1;
+        ++n_vertex_form;
+        max_vertices = std::max(max_vertices, static_cast<int>(sq.vertices.rows()));
+        for (int i = 0; i < n; ++i) {
+          box_lo(k, i) = sq.vertices.col(i).minCoeff() - settings.membership_tol;
+          box_hi(k, i) = sq.vertices.col(i).maxCoeff() + settings.membership_tol;
+        }
+        continue;
+      }
       regions_A.middleRows(region_start[k], sq.region.rows()) = sq.region.A;
       regions_b.segment(region_start[k], sq.region.rows()) = sq.region.b;
       for (int i = 0; i < n; ++i) {
@@ -394,6 +414,7 @@ struct Controller::Impl {
         ++unboxed;
       }
     }
+    hull_ws.Reserve(n, max_vertices);
     candidates.reserve(nseq);
     regions_in.reserve(nseq);
     prewarm_regions.reserve(nseq);
@@ -433,7 +454,8 @@ struct Controller::Impl {
 
   int PrepareCount() const { return static_cast<int>(owned.size() + cache.size()); }
 
-  // Regions (map order) whose rows hold at x, into `out` (no allocation: reserved).
+  // Regions (map order) that contain x, into `out` (no allocation: reserved): the rows
+  // A x <= b + tol of a halfspace region, dist(x, conv(vertices)) <= tol of a vertex-form one.
   void Membership(const Eigen::VectorXd& x, std::vector<int>* out) const {
     out->clear();
     const int nseq = static_cast<int>(map.sequences.size());
@@ -443,6 +465,12 @@ struct Controller::Impl {
         bool in_box = true;
         for (int i = 0; i < n && in_box; ++i) in_box = x[i] >= box_lo(k, i) && x[i] <= box_hi(k, i);
         if (!in_box) continue;
+      }
+      if (vertex_form[k]) {
+        ++hull_queries;
+        if (NearestInHull(map.sequences[k].vertices, x, tol, /*nearest=*/false, hull_ws).inside)
+          out->push_back(k);
+        continue;
       }
       bool inside = true;
       for (int row = region_start[k]; row < region_start[k + 1] && inside; ++row) {
@@ -577,7 +605,9 @@ struct Controller::Impl {
       shift_buf[N - 1] = 0;
       shifted = Find(shift_buf.data());  // never condenses (Find does not allocate)
     }
+    const std::int64_t queries = hull_queries;  // a Prewarm changes no statistics
     Membership(prewarm_x, &prewarm_regions);
+    hull_queries = queries;
     if (force_failure) return;
     // The shifted sequence's QP and that of the first other candidate there (kPrewarmQps in all:
     // a bounded cost, paid before the state arrives).
@@ -772,6 +802,7 @@ struct Controller::Impl {
     have_plan = false;
     plan_remaining = 0;
     stats = ControllerStatistics();
+    hull_queries = 0;
     latency_next = 0;
     latency_count = 0;
   }
@@ -817,6 +848,8 @@ ControllerStatistics Controller::Statistics() const {
   s.prepared_qps = impl_->PrepareCount();
   s.distinct_sequences = impl_->distinct;
   s.unboxed_regions = impl_->unboxed;
+  s.vertex_form_regions = impl_->n_vertex_form;
+  s.hull_queries = impl_->hull_queries;
   s.workspace_bytes = impl_->workspace_bytes;
   s.shifts_not_prepared = impl_->shifts_not_prepared;
   const int count = impl_->latency_count;
@@ -837,8 +870,9 @@ ControllerStatistics Controller::Statistics() const {
 std::vector<int> Controller::Candidates(const Eigen::Ref<const Eigen::VectorXd>& x) const {
   std::vector<int> out;
   if (x.size() != map_->n) return out;
+  HullWorkspace ws;
   for (int k = 0; k < static_cast<int>(map_->sequences.size()); ++k) {
-    if (map_->sequences[k].region.Contains(x, settings_.membership_tol)) out.push_back(k);
+    if (map_->sequences[k].Contains(x, settings_.membership_tol, ws)) out.push_back(k);
   }
   return out;
 }

@@ -24,7 +24,8 @@ namespace modemap {
 namespace {
 
 constexpr std::size_t kHeaderSize = 48;
-constexpr std::uint32_t kVersion = 1;
+constexpr std::uint32_t kVersion = 1;            // every region by halfspaces (and vertices)
+constexpr std::uint32_t kVersionVertexForm = 2;  // a region may be conv(vertices) alone (0 rows)
 constexpr char kMagic[8] = {'M', 'O', 'D', 'E', 'M', 'A', 'P', '\0'};
 constexpr double kVertexTol = 1e-6;
 // The bounds of docs/map-format.md, "Validation"; python/modemap/map_file.py has the same.
@@ -281,7 +282,8 @@ class Reader {
     return ReadRowMajor(r, c, what);
   }
 
-  Polytope ReadPolytope(const std::string& what, std::uint64_t dim) {
+  // vertex_form (a version-2 region): 0 rows are allowed and give a 0 x dim polytope.
+  Polytope ReadPolytope(const std::string& what, std::uint64_t dim, bool vertex_form = false) {
     std::size_t at = pos_;
     std::uint32_t r = U32(what + " dimensions");
     std::uint32_t c = U32(what + " dimensions");
@@ -290,7 +292,7 @@ class Reader {
            what + " is a polytope in R^" + std::to_string(c) + ", expected R^" +
                std::to_string(dim));
     }
-    if (r == 0) Fail(MapError::kEmptyPolytope, at, what + " is empty (no inequalities)");
+    if (r == 0 && !vertex_form) Fail(MapError::kEmptyPolytope, at, what + " is empty (no inequalities)");
     Polytope p;
     p.A = ReadRowMajor(r, c, what);
     p.b.resize(r);
@@ -327,6 +329,18 @@ bool Polytope::Contains(const Eigen::Ref<const Eigen::VectorXd>& x, double tol) 
     if (A.row(i).dot(x) > b[i] + tol) return false;
   }
   return true;
+}
+
+bool StoredSequence::Contains(const Eigen::Ref<const Eigen::VectorXd>& x, double tol,
+                              HullWorkspace& ws) const {
+  if (!vertex_form()) return region.Contains(x, tol);
+  return NearestInHull(vertices, x, tol, /*nearest=*/false, ws).inside;
+}
+
+bool StoredSequence::Contains(const Eigen::Ref<const Eigen::VectorXd>& x, double tol) const {
+  if (!vertex_form()) return region.Contains(x, tol);
+  HullWorkspace ws(static_cast<int>(vertices.cols()), static_cast<int>(vertices.rows()));
+  return Contains(x, tol, ws);
 }
 
 const char* MapErrorMessage(MapError error) {
@@ -382,10 +396,10 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
   if (std::memcmp(data, kMagic, 8) != 0)
     Fail(MapError::kMagic, 0, "wrong magic, expected \"MODEMAP\\0\"");
   std::uint32_t version = ReadU32(data + 8);
-  if (version != kVersion) {
+  if (version != kVersion && version != kVersionVertexForm) {
     Fail(MapError::kVersion, 8,
          "format version " + std::to_string(version) + ", this reader supports " +
-             std::to_string(kVersion));
+             std::to_string(kVersion) + " and " + std::to_string(kVersionVertexForm));
   }
   std::uint64_t file_size = ReadU64(data + 16);
   if (file_size != size) {
@@ -501,11 +515,15 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
                std::to_string(s) + " modes");
     }
     const std::size_t rat = rd.pos();
-    seq.region = rd.ReadPolytope(tag + " region", n);
+    seq.region = rd.ReadPolytope(tag + " region", n, version == kVersionVertexForm);
     std::size_t vat = rd.pos();
     seq.vertices = rd.Matrix(tag + " vertices", -1, ln);
     if (seq.vertices.rows() == 0)
       Fail(MapError::kEmptyPolytope, vat, tag + " region has no vertices");
+    if (seq.vertex_form()) {  // conv(vertices), nonempty by its >= 1 vertex
+      map.sequences.push_back(std::move(seq));
+      continue;
+    }
     // Bounded cost: the vertex check multiplies every vertex by every row.
     const double work = double(seq.region.rows()) * double(seq.vertices.rows()) * n;
     const double region_bytes = double(rd.pos() - rat);

@@ -364,13 +364,14 @@ def cmd_inspect(args):
     with open(args.map, "rb") as f:
         data = f.read()
     (crc,) = struct.unpack_from("<I", data, len(data) - 4)
-    facets = _stats(s.region.n_facets for s in mmap.sequences)
+    facets = _stats(s.n_facets for s in mmap.sequences)
     verts = _stats(len(s.vertices) for s in mmap.sequences)
     obj = {"path": args.map, "size": os.path.getsize(args.map), "checksum": f"{crc:08x}",
            "n": prob.n, "m": prob.m, "n_modes": prob.system.n_modes, "horizon": prob.N,
            "mode_names": [md.name for md in prob.system.modes],
            "terminal_set_facets": prob.terminal_set.n_facets,
            "sequences": len(mmap.sequences), "facets": facets, "vertices": verts,
+           "vertex_form_regions": sum(s.region is None for s in mmap.sequences),
            "mode_sequences": [[i + 1 for i in s.z] for s in mmap.sequences],
            "mode_numbering": "1-based", "metadata": mmap.metadata}
     lines = [f"{args.map}: {obj['size']} bytes, crc32 {obj['checksum']}",
@@ -378,13 +379,16 @@ def cmd_inspect(args):
              f"N = {prob.N}, X_g with {obj['terminal_set_facets']} facets",
              f"  {len(mmap.sequences)} mode sequences; facets min/mean/max {facets['min']}/"
              f"{facets['mean']:.1f}/{facets['max']}; vertices {verts['min']}/{verts['mean']:.1f}/"
-             f"{verts['max']}"]
+             f"{verts['max']}"
+             + (f"; {obj['vertex_form_regions']} in vertex form (conv(vertices), 0 facets)"
+                if obj["vertex_form_regions"] else "")]
     md = mmap.metadata
     lines.append(f"  built {md.get('created', '?')} by modemap {md.get('tool_version', '?')}: seed "
                  f"{md.get('seed', '?')}, {md.get('samples', '?')} samples, oracle "
                  f"{(md.get('oracle') or {}).get('oracle', '?')}")
     for k, s in enumerate(mmap.sequences):
-        lines.append(f"  [{k}] {' '.join(str(i + 1) for i in s.z)}: {s.region.n_facets} facets, "
+        form = "vertex form" if s.region is None else f"{s.n_facets} facets"
+        lines.append(f"  [{k}] {' '.join(str(i + 1) for i in s.z)}: {form}, "
                      f"{len(s.vertices)} vertices")
     emit(args, obj, "\n".join(lines))
     return 0

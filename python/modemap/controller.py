@@ -5,7 +5,8 @@ the logic is spelled out step by step and mirrors it field for field.
 
 One step at state x:
   1. A state of the wrong size or with NaN/Inf is refused (``state_refused``); a fallback runs.
-  2. Candidates: the stored sequences whose region contains x (A x <= b + MEMBERSHIP_TOL); a
+  2. Candidates: the stored sequences whose region contains x (A x <= b + MEMBERSHIP_TOL; for a
+     vertex-form region, conv(vertices), dist(x, conv(vertices)) <= MEMBERSHIP_TOL); a
      sequence stored with several regions counts once, named by the first of them (map order)
      that contains x.
      None: ``uncovered`` (reliability.md item 6). They are ordered by ``order``:
@@ -31,7 +32,7 @@ from typing import Optional
 import numpy as np
 
 from .condensing import condense
-from .polytope import PolytopeStack
+from .map_file import RegionStack
 from .qp import solve_condensed
 
 MEMBERSHIP_TOL = 1e-9
@@ -116,7 +117,7 @@ class ReferenceController:
         first = {}
         #: owner[k]: the first stored index (map order) of sequence k's mode sequence
         self.owner = [first.setdefault(tuple(s.z), k) for k, s in enumerate(mmap.sequences)]
-        self._regions = PolytopeStack([s.region for s in mmap.sequences], self.n)
+        self._regions = RegionStack(mmap.sequences, self.n)
         self.reset()
 
     def _qp(self, z):

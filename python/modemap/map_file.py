@@ -11,6 +11,7 @@ import tempfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -19,7 +20,9 @@ from .problem import MpcProblem
 from .pwa import Mode, PwaSystem
 
 MAGIC = b"MODEMAP\x00"
-VERSION = 1
+VERSION = 1                     # every region stored by halfspaces (and vertices)
+VERSION_VERTEX_FORM = 2         # a region may be stored by its vertices alone (0 rows)
+VERSIONS = (VERSION, VERSION_VERTEX_FORM)
 HEADER = struct.Struct("<8sIIQIIIIII")  # 48 bytes
 VERTEX_TOL = 1e-6
 # The bounds of docs/map-format.md, "Validation"; cpp/src/map_file.cpp has the same.
@@ -41,11 +44,40 @@ class MapFileError(ValueError):
 
 @dataclass
 class StoredSequence:
-    """One entry of the map: mode sequence z (0-based) with its inner approximation of X_f^z."""
+    """One entry of the map: mode sequence z (0-based) with its inner approximation of X_f^z.
+
+    ``region`` is the halfspace form {x | A x <= b}; None means the vertex form: the region is
+    conv(vertices) (format version 2, docs/map-format.md).
+    """
 
     z: tuple
-    region: Polytope
+    region: Optional[Polytope]
     vertices: np.ndarray
+
+    @property
+    def vertex_form(self) -> bool:
+        return self.region is None
+
+    @property
+    def n_facets(self) -> int:
+        """Stored inequalities (0 in vertex form)."""
+        return 0 if self.region is None else self.region.n_facets
+
+    def contains(self, x, tol: float = 1e-9) -> bool:
+        """Halfspace form: A x <= b + tol; vertex form: dist(x, conv(vertices)) <= tol."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if self.region is not None:
+            return self.region.contains(x, tol)
+        return bool(_in_hull(self.vertices, x[None, :], tol)[0])
+
+
+def _in_hull(V, X, tol):
+    """Rows of X within Euclidean distance tol of conv(rows of V): modemap.core.in_hull (Wolfe's
+    algorithm, cpp/src/hull_distance.cpp), the one implementation of vertex-form membership."""
+    from . import core
+
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    return np.asarray(core.in_hull(np.asarray(V, dtype=float), X, tol), dtype=bool)
 
 
 @dataclass
@@ -55,8 +87,54 @@ class ModeSequenceMap:
     metadata: dict = field(default_factory=dict)
 
     def candidates(self, x, tol: float = 1e-9) -> list:
-        """Indices of the stored sequences whose region contains x (the map Z_f(x))."""
-        return PolytopeStack([s.region for s in self.sequences], self.problem.n).containing(x, tol)
+        """Indices of the stored sequences whose region contains x (the map Z_f(x)): halfspace
+        entries by A x <= b + tol (vectorized), vertex-form entries by dist(x, conv(V)) <= tol."""
+        return RegionStack(self.sequences, self.problem.n).containing(x, tol)
+
+    @property
+    def vertex_form(self) -> bool:
+        """Some entry is stored by its vertices alone (the file is then format version 2)."""
+        return any(s.region is None for s in self.sequences)
+
+
+class RegionStack:
+    """Membership of many stored regions of either form: the halfspace entries stacked in one
+    PolytopeStack (one matrix product), the vertex-form entries through modemap.core.in_hull
+    after their vertex box (exact for conv(vertices), relaxed by tol)."""
+
+    def __init__(self, sequences, dim: int):
+        sequences = list(sequences)
+        self.count = len(sequences)
+        self.halfspace = [k for k, s in enumerate(sequences) if s.region is not None]
+        self.vertex = [k for k, s in enumerate(sequences) if s.region is None]
+        self._stack = PolytopeStack([sequences[k].region for k in self.halfspace], dim)
+        self._V = [np.asarray(sequences[k].vertices, dtype=float) for k in self.vertex]
+        self._lo = [V.min(axis=0) for V in self._V]
+        self._hi = [V.max(axis=0) for V in self._V]
+
+    def membership(self, X, tol: float = 1e-9) -> np.ndarray:
+        """Boolean (len(X), count): row i of X inside region k."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        out = np.zeros((X.shape[0], self.count), dtype=bool)
+        if self.halfspace:
+            out[:, self.halfspace] = self._stack.membership(X, tol)
+        for j, k in enumerate(self.vertex):
+            near = np.flatnonzero(np.all((X >= self._lo[j] - tol) & (X <= self._hi[j] + tol), axis=1))
+            if near.size:
+                out[near, k] = _in_hull(self._V[j], X[near], tol)
+        return out
+
+    def containing(self, x, tol: float = 1e-9) -> list:
+        """Indices of the regions that contain the single point x, in order."""
+        return [int(k) for k in np.flatnonzero(self.membership(x, tol)[0])]
+
+
+def with_vertex_form(mmap: ModeSequenceMap) -> ModeSequenceMap:
+    """The same map with every entry in vertex form (region None, the same vertices): the region
+    becomes conv(vertices), which the format requires the halfspace region to contain (up to
+    1e-6) and which the builder's regions equal. Written as format version 2."""
+    seqs = [StoredSequence(s.z, None, np.array(s.vertices, dtype=float)) for s in mmap.sequences]
+    return ModeSequenceMap(mmap.problem, seqs, dict(mmap.metadata))
 
 
 # writing ----------------------------------------------------------------------------------
@@ -66,7 +144,10 @@ def _matrix(buf, M):
     buf.write(np.ascontiguousarray(M).tobytes())
 
 
-def _polytope(buf, P: Polytope):
+def _polytope(buf, P: Optional[Polytope], dim: int = 0):
+    if P is None:  # vertex form (version 2): 0 rows
+        buf.write(struct.pack("<II", 0, dim))
+        return
     buf.write(struct.pack("<II", *P.A.shape))
     buf.write(np.ascontiguousarray(P.A, dtype="<f8").tobytes())
     buf.write(np.ascontiguousarray(P.b, dtype="<f8").tobytes())
@@ -79,6 +160,8 @@ def _string(buf, s: str):
 
 
 def to_bytes(mmap: ModeSequenceMap) -> bytes:
+    """The file's bytes: format version 1 when every entry has halfspaces (the bytes of a
+    version-1 map are unchanged), version 2 when some entry is in vertex form."""
     prob = mmap.problem
     sys = prob.system
     n, m = sys.n, sys.m
@@ -97,11 +180,15 @@ def to_bytes(mmap: ModeSequenceMap) -> bytes:
         if len(s.z) != prob.N:
             raise ValueError(f"sequence {s.z} has length {len(s.z)}, horizon is {prob.N}")
         body.write(struct.pack(f"<{prob.N}I", *s.z))
-        _polytope(body, s.region)
-        _matrix(body, np.asarray(s.vertices).reshape(-1, n))
+        V = np.asarray(s.vertices, dtype=float).reshape(-1, n)
+        if s.region is None and V.shape[0] == 0:
+            raise ValueError(f"sequence {s.z} is in vertex form without vertices")
+        _polytope(body, s.region, n)
+        _matrix(body, V)
     payload = body.getvalue()
     size = HEADER.size + len(payload) + 4
-    head = HEADER.pack(MAGIC, VERSION, 0, size, n, m, sys.n_modes, prob.N, len(mmap.sequences), 0)
+    version = VERSION_VERTEX_FORM if mmap.vertex_form else VERSION
+    head = HEADER.pack(MAGIC, version, 0, size, n, m, sys.n_modes, prob.N, len(mmap.sequences), 0)
     data = head + payload
     return data + struct.pack("<I", zlib.crc32(data) & 0xFFFFFFFF)
 
@@ -181,12 +268,16 @@ class _Reader:
                       f"{cols if cols is not None else '*'}", at)
         return self.f64s(r * c, what).reshape(r, c)
 
-    def polytope(self, what, dim):
+    def polytope(self, what, dim, vertex_form=False):
+        """The polytope at the current position; with vertex_form (a version-2 region) 0 rows
+        are allowed and give (None, offset)."""
         at = self.pos
         r, c = self.u32s(2, f"{what} dimensions")
         if c != dim:
             self.fail(f"{what} is a polytope in R^{c}, expected R^{dim}", at)
         if r == 0:
+            if vertex_form:
+                return None, at
             self.fail(f"{what} is empty (no inequalities)", at)
         A = self.f64s(r * c, what).reshape(r, c)
         b = self.f64s(r, what)
@@ -317,9 +408,9 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
     magic, version, flags, size, n, m, s, N, nseq, reserved = HEADER.unpack_from(data)
     if magic != MAGIC:
         raise MapFileError(f"map file invalid at byte 0: wrong magic {magic!r}, expected {MAGIC!r}")
-    if version != VERSION:
+    if version not in VERSIONS:
         raise MapFileError(f"map file invalid at byte 8: format version {version}, this reader "
-                           f"supports {VERSION}")
+                           f"supports {VERSION} and {VERSION_VERTEX_FORM}")
     if size != len(data):
         kind = "truncated" if len(data) < size else "has trailing bytes"
         raise MapFileError(f"map file {kind}: header at byte 16 says {size} bytes, file has {len(data)}")
@@ -371,11 +462,15 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
         z = rd.u32s(N, f"sequence {k} modes")
         if max(z) >= s:
             rd.fail(f"sequence {k} uses mode index {max(z)}, the system has {s} modes", at)
-        region, rat = rd.polytope(f"sequence {k} region", n)
+        region, rat = rd.polytope(f"sequence {k} region", n,
+                                  vertex_form=version == VERSION_VERTEX_FORM)
         vat = rd.pos
         V = rd.matrix(f"sequence {k} vertices", None, n)
         if V.shape[0] == 0:
             rd.fail(f"sequence {k} region has no vertices", vat)
+        if region is None:  # vertex form: conv(V), nonempty by its >= 1 vertex
+            seqs.append(StoredSequence(tuple(int(i) for i in z), None, V))
+            continue
         # Bounded cost: the vertex check multiplies every vertex by every row.
         rows = region.A.shape[0]
         if rows * V.shape[0] * n > VERTEX_WORK_PER_BYTE * (rd.pos - rat):

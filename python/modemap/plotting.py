@@ -43,13 +43,16 @@ def polygon_2d(D, d, dims=(0, 1), at=None):
 
 def plot_regions(ax, regions, dims=(0, 1), at=None, colors=None, alpha=0.35, edge=True,
                  labels=None):
-    """Draw each (D, d) region's slice; returns how many were drawn."""
+    """Draw each (D, d) region's slice (None entries are skipped; map_regions gives the list of
+    a map of either region form); returns how many were drawn."""
     import matplotlib.pyplot as plt
 
     cmap = plt.get_cmap("tab20")
     drawn = 0
-    for k, (D, d) in enumerate(regions):
-        V = polygon_2d(D, d, dims, at)
+    for k, reg in enumerate(regions):
+        if reg is None:  # a vertex-form region without a slice here
+            continue
+        V = polygon_2d(*reg, dims, at)
         if V is None:
             continue
         c = cmap(k % 20) if colors is None else colors[k]
@@ -139,7 +142,10 @@ def _coverage_count(regions, lo, hi, dims, at, n, res=200):
     P = np.tile(np.zeros(n) if at is None else np.asarray(at, float), (XX.size, 1))
     P[:, dims[0]], P[:, dims[1]] = XX.ravel(), YY.ravel()
     count = np.zeros(XX.size, dtype=int)
-    for D, d in regions:
+    for reg in regions:
+        if reg is None:
+            continue
+        D, d = reg
         count += np.all(P @ np.asarray(D).T <= np.asarray(d) + 1e-12, axis=1)
     return gx, gy, count.reshape(XX.shape)
 
@@ -155,6 +161,60 @@ def _overlap_box(gx, gy, count):
     x0, x1, y0, y1 = gx[ix.min()], gx[ix.max()], gy[iy.min()], gy[iy.max()]
     px, py = 0.15 * (x1 - x0) + 0.02 * (gx[-1] - gx[0]), 0.15 * (y1 - y0) + 0.02 * (gy[-1] - gy[0])
     return (max(gx[0], x0 - px), min(gx[-1], x1 + px), max(gy[0], y0 - py), min(gy[-1], y1 + py))
+
+
+# Directions of the support LPs that trace a vertex-form region's slice for n > 2.
+_SLICE_DIRECTIONS = 72
+
+
+def region_halfspaces(seq, dims=(0, 1), at=None):
+    """(D, d) of a stored entry for the plots: its halfspaces, or for a vertex-form entry
+    (region None, the region is conv(vertices)) the polygon of its slice through ``at`` in the
+    plane ``dims`` as inequalities on those two coordinates (the other columns 0). n = 2: the hull
+    of the vertices (exact). n > 2: the hull of the slice's support points in 72 directions (one
+    LP each; the slice itself when it has at most 72 vertices, else inside it). None when the
+    slice is empty or flat."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    from .polytope import solve_lp
+
+    if seq.region is not None:
+        return seq.region.A, seq.region.b
+    V = np.asarray(seq.vertices, float)
+    k, n = V.shape
+    dims = list(dims)
+    rest = [i for i in range(n) if i not in dims]
+    if rest:
+        x_rest = np.zeros(len(rest)) if at is None else np.asarray(at, float)[rest]
+        tol = 1e-9 * (1.0 + np.abs(V).max())
+        if np.any(x_rest < V[:, rest].min(axis=0) - tol) or np.any(x_rest > V[:, rest].max(axis=0) + tol):
+            return None
+        # max c'y over y = V_dims' lam, lam >= 0, sum lam = 1, V_rest' lam = x_rest
+        A_eq = np.vstack([np.ones((1, k)), V[:, rest].T])
+        b_eq = np.concatenate([[1.0], x_rest])
+        pts = []
+        for t in np.linspace(0.0, 2 * np.pi, _SLICE_DIRECTIONS, endpoint=False):
+            c = np.array([np.cos(t), np.sin(t)])
+            status, lam, _ = solve_lp(-(V[:, dims] @ c), A_eq=A_eq, b_eq=b_eq,
+                                      bounds=[(0, None)] * k)
+            if status != "optimal":
+                return None
+            pts.append(V[:, dims].T @ lam)
+        P2 = np.array(pts)
+    else:
+        P2 = V[:, dims]
+    try:
+        hull = ConvexHull(P2)
+    except (QhullError, ValueError):
+        return None  # fewer than 3 points or all on a line: a flat slice
+    D = np.zeros((len(hull.equations), n))
+    D[:, dims] = hull.equations[:, :2]
+    return D, -hull.equations[:, 2]
+
+
+def map_regions(mmap, dims=(0, 1), at=None):
+    """region_halfspaces of every stored entry, in map order (None where nothing is drawn)."""
+    return [region_halfspaces(s, dims, at) for s in mmap.sequences]
 
 
 def _draw_domains(ax, system, dims, at, names):
@@ -189,7 +249,7 @@ def plot_coverage(mmap, path, dims=(0, 1), at=None, title=None, label_sequences=
         raise ValueError(f"--dims must be two different coordinates in 1..{prob.n}")
     xnames, _ = coordinate_names(system, mmap.metadata)
     mode_names = [md.name or f"mode {i + 1}" for i, md in enumerate(system.modes)]
-    regions = [(s.region.A, s.region.b) for s in mmap.sequences]
+    regions = map_regions(mmap, dims, at)
     strings = [mode_string(s.z) for s in mmap.sequences]
     cmap = plt.get_cmap("tab20")
     colors = [cmap(k % 20) for k in range(len(regions))]
@@ -197,7 +257,8 @@ def plot_coverage(mmap, path, dims=(0, 1), at=None, title=None, label_sequences=
         lo = np.asarray(prob.sample_box[0], float)[list(dims)]
         hi = np.asarray(prob.sample_box[1], float)[list(dims)]
     else:  # the regions' own extent
-        Vs = [v for v in (polygon_2d(D, d, dims, at) for D, d in regions) if v is not None]
+        Vs = [v for v in (polygon_2d(*r, dims, at) for r in regions if r is not None)
+              if v is not None]
         allv = np.vstack(Vs) if Vs else np.array([[-1.0, -1.0], [1.0, 1.0]])
         lo, hi = allv.min(axis=0), allv.max(axis=0)
 
@@ -242,8 +303,8 @@ def plot_coverage(mmap, path, dims=(0, 1), at=None, title=None, label_sequences=
     shown = list(range(len(regions)))
     if len(shown) > 24:
         sizes = []
-        for D, d in regions:
-            V = polygon_2d(D, d, dims, at)
+        for r in regions:
+            V = None if r is None else polygon_2d(*r, dims, at)
             sizes.append(0.0 if V is None else abs(np.cross(V[:, 0], np.roll(V[:, 1], -1)).sum()) / 2)
         shown = list(np.argsort(sizes)[::-1][:24])
     handles = [Patch(fc=colors[k], alpha=0.5, ec=colors[k], label=strings[k]) for k in shown]
@@ -400,7 +461,7 @@ def animate_log(log, path, period_s: float = 0.01, mmap=None, dims=(0, 1), fps: 
     fig, (ap, ar) = plt.subplots(1, 2, figsize=(10, 4.6), gridspec_kw=dict(width_ratios=[1.3, 1]))
     if mmap is not None and system is not None:
         at = np.zeros(n)
-        plot_regions(ap, [(s.region.A, s.region.b) for s in mmap.sequences], dims, at, alpha=0.12,
+        plot_regions(ap, map_regions(mmap, dims, at), dims, at, alpha=0.12,
                      edge=False, colors=["0.55"] * len(mmap.sequences))
         _draw_domains(ap, system, dims, at, mode_names)
     ap.plot(X[:, dims[0]], X[:, dims[1]], color="0.75", lw=0.8)

@@ -77,9 +77,9 @@ TEST(MapFileTest, RefusesEachMalformation) {
     EXPECT_EQ(ErrorOf(b, &off), MapError::kMagic);
     EXPECT_EQ(off, 0u);
   }
-  {  // version
+  {  // version (1 and 2 are read)
     std::vector<std::uint8_t> b = good;
-    PutU32(&b, 8, 2);
+    PutU32(&b, 8, 3);
     EXPECT_EQ(ErrorOf(b, &off), MapError::kVersion);
     EXPECT_EQ(off, 8u);
   }

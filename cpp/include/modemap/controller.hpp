@@ -2,7 +2,11 @@
 //
 // Per step at state x: (1) refuse a state of the wrong size or with NaN/Inf; (2) find the stored
 // polytopes that contain x (membership: a bounding-box prefilter from the stored vertices, then
-// the rows A x <= b + membership_tol of the regions whose box contains x); several polytopes of one
+// the rows A x <= b + membership_tol of the halfspace-form regions whose box contains x, and for a
+// vertex-form region -- conv(vertices), map-format.md version 2 -- the Euclidean distance from x
+// to conv(vertices) <= membership_tol, by NearestInHull as a membership query with a workspace
+// reserved at load; its box, the vertex box relaxed by membership_tol, is exact and needs no
+// certificate); several polytopes of one
 // mode sequence count once (the first in map order that contains x names it); (3) solve, on a persistent worker
 // pool, first the QP of the shifted previous sequence (z_1, ..., z_{N-1}, mode 1) if there is
 // one, then the QPs of the candidates in the candidate order (a candidate equal to the shifted
@@ -71,7 +75,8 @@ struct ControllerSettings {
   QpBackend backend = QpBackend::kDaqp;
   /// Wall-clock budget of the QP phase of a step; no new QP starts after it. 0 = none.
   double time_budget_s = kDefaultTimeBudgetS;
-  /// x is in a stored region when A x <= b + membership_tol.
+  /// x is in a stored region when A x <= b + membership_tol (halfspace form) or when its
+  /// Euclidean distance to conv(vertices) is <= membership_tol (vertex form).
   double membership_tol = kDefaultMembershipTol;
   /// x is in X_g (LQR fallback) when A x <= b + terminal_tol.
   double terminal_tol = kDefaultTerminalTol;
@@ -149,6 +154,10 @@ struct ControllerStatistics {
   /// Regions tested row by row at every step: prefilter off, or a vertex box not proved (by a
   /// DAQP infeasibility certificate at load) to contain the region.
   int unboxed_regions = 0;
+  /// Regions stored in vertex form (tested by NearestInHull).
+  int vertex_form_regions = 0;
+  /// NearestInHull membership queries run (vertex-form regions whose box contained x).
+  std::int64_t hull_queries = 0;
   /// Estimated bytes of the prepared workspaces (condensed matrices and solver data).
   double workspace_bytes = 0.0;
   /// Shifts of stored sequences left to on-demand condensing by workspace_memory_mb.
@@ -197,7 +206,8 @@ class Controller {
   void SetForceSolverFailure(bool on);
 
   /// Indices of the stored regions containing x (the map Z_f(x)), in map order, by the plain
-  /// row test of every region (no prefilter, no deduplication). Allocates.
+  /// test of every region (StoredSequence::Contains: the rows, or the distance to
+  /// conv(vertices) in vertex form; no prefilter, no deduplication). Allocates.
   std::vector<int> Candidates(const Eigen::Ref<const Eigen::VectorXd>& x) const;
   /// The QP order of a tau = 0 step at x: distinct candidates (first region of each sequence),
   /// ordered by settings().candidate_order, with their bounds J_z(x). Allocates.

@@ -1,4 +1,4 @@
-// The binary map file (docs/map-format.md, format version 1): loader and in-memory map.
+// The binary map file (docs/map-format.md, format versions 1 and 2): loader and in-memory map.
 #pragma once
 
 #include <Eigen/Dense>
@@ -8,6 +8,8 @@
 #include <stdexcept>
 #include <string>
 #include <vector>
+
+#include "modemap/hull_distance.hpp"
 
 namespace modemap {
 
@@ -32,11 +34,22 @@ struct Mode {
 };
 
 /// One entry of the mode-sequence map: a mode sequence z (0-based mode indices, length N) with
-/// the inner approximation `region` of its feasible set X_f^z, and the region's vertices.
+/// the inner approximation of its feasible set X_f^z and the region's vertices. Halfspace form:
+/// the region is {x | region.A x <= region.b}. Vertex form (format version 2, region with 0
+/// rows): the region is conv(vertices).
 struct StoredSequence {
   std::vector<int> modes;
-  Polytope region;
-  Eigen::MatrixXd vertices;  // count x n
+  Polytope region;           // 0 x n in vertex form
+  Eigen::MatrixXd vertices;  // count x n, count >= 1
+
+  bool vertex_form() const { return region.rows() == 0; }
+  /// Halfspace form: region.A x <= region.b + tol row by row; vertex form: the Euclidean
+  /// distance from x to conv(vertices) <= tol (NearestInHull as a membership query; `ws` is
+  /// resized if it is smaller than the vertex count, else no allocation).
+  /// Precondition: x.size() == vertices.cols().
+  bool Contains(const Eigen::Ref<const Eigen::VectorXd>& x, double tol, HullWorkspace& ws) const;
+  /// Same with a workspace of its own (allocates in vertex form).
+  bool Contains(const Eigen::Ref<const Eigen::VectorXd>& x, double tol = 1e-9) const;
 };
 
 /// Everything a map file holds. Mode 1 of the paper is modes[0].
@@ -65,7 +78,8 @@ enum class MapError {
   kDimensions,     // a matrix/polytope whose size differs from the one implied by n, m, N
   kNonFinite,      // NaN or Inf
   kModeIndex,      // a sequence uses a mode index >= n_modes
-  kEmptyPolytope,  // a polytope with no rows, a region without vertices or violated by one
+  kEmptyPolytope,  // a polytope with no rows (a region: in version 1), a region without
+                   // vertices or violated by one
   kMetadata,       // invalid UTF-8, not a JSON object, or breaks the metadata rules
   kMagnitude,      // a number above 1e12 in magnitude
   kReserved,       // flags or reserved not zero
