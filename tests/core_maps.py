@@ -13,7 +13,7 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from modemap.condensing import condense
-from modemap.map_file import ModeSequenceMap, StoredSequence, write_map
+from modemap.map_file import ModeSequenceMap, StoredSequence, with_vertex_form, write_map
 from modemap.polytope import Polytope
 from modemap.qp import solve_condensed
 from modemap.systems import pendulum
@@ -69,12 +69,16 @@ def pendulum_test_map(n_grid=(9, 9), seed=0, extra_states=()):
 
 
 def write_test_maps(folder) -> dict:
-    """Writes pendulum_test.modemap (+ an empty-map file); returns {name: path}."""
+    """Writes pendulum_test.modemap, its vertex-form copy pendulum_vertex_test.modemap (format
+    version 2; the regions are triangles, so conv(vertices) is the same set) and an empty-map file;
+    returns {name: path}."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     mmap = pendulum_test_map(extra_states=pendulum.FIG6_STATES)
-    paths = {"pendulum": folder / "pendulum_test.modemap", "empty": folder / "empty.modemap"}
+    paths = {"pendulum": folder / "pendulum_test.modemap", "empty": folder / "empty.modemap",
+             "pendulum_vertex": folder / "pendulum_vertex_test.modemap"}
     write_map(mmap, paths["pendulum"])
+    write_map(with_vertex_form(mmap), paths["pendulum_vertex"])
     write_map(ModeSequenceMap(mmap.problem, [], {"system": "pendulum"}), paths["empty"])
     return paths
 
@@ -94,7 +98,8 @@ def cached_test_maps() -> dict:
 
     digest = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:12]
     folder = ROOT / "build" / "test_maps" / digest
-    names = {"pendulum": folder / "pendulum_test.modemap", "empty": folder / "empty.modemap"}
+    names = {"pendulum": folder / "pendulum_test.modemap", "empty": folder / "empty.modemap",
+             "pendulum_vertex": folder / "pendulum_vertex_test.modemap"}
     if not all(p.is_file() for p in names.values()):
         write_test_maps(folder)
     return names

@@ -100,12 +100,52 @@ def _nested(depth: int, inner: str = "1") -> str:
     return '{"system": "pendulum", "deep": ' + "[" * depth + inner + "]" * depth + "}"
 
 
+def _vertex_form(m, keep_halfspaces=0):
+    """Every entry after the first ``keep_halfspaces`` in vertex form (format version 2)."""
+    m.sequences = [sq if k < keep_halfspaces else StoredSequence(sq.z, None, sq.vertices)
+                   for k, sq in enumerate(m.sequences)]
+
+
+def _set_last_vertex(value):
+    def fn(m):
+        _vertex_form(m)
+        V = m.sequences[-1].vertices.copy()
+        V[-1, -1] = value
+        m.sequences[-1] = StoredSequence(m.sequences[-1].z, None, V)
+    return fn
+
+
+def _last_region_offset(data: bytes, base: ModeSequenceMap) -> int:
+    """Byte offset of the last sequence's region (a vertex-form region: 8 header bytes, then the
+    vertex matrix up to the checksum)."""
+    V = base.sequences[-1].vertices
+    return len(data) - 4 - (8 + 8 * V.size) - 8
+
+
+def _v2_edit(v2: bytes, base_v: ModeSequenceMap, region_cols=None, vertex_cols=None,
+             no_vertices=False) -> bytes:
+    """The version-2 file ``v2`` with its last region's header or vertex matrix changed."""
+    at = _last_region_offset(v2, base_v)
+    body = bytearray(v2[:-4])
+    if region_cols is not None:
+        struct.pack_into("<I", body, at + 4, region_cols)
+    if vertex_cols is not None:
+        struct.pack_into("<I", body, at + 12, vertex_cols)
+    if no_vertices:  # 0 x n vertex matrix, the vertex data removed
+        body = body[:at + 8] + struct.pack("<II", 0, base_v.problem.n)
+    return fix_size_and_crc(bytes(body) + b"\0\0\0\0")
+
+
 def cases(base_data: bytes | None = None):
     data = PENDULUM_MAP.read_bytes() if base_data is None else base_data
     base = from_bytes(data)
     md = base.metadata
     n = base.problem.n
     Q, R, P = base.problem.Q, base.problem.R, base.problem.P
+    base_v = copy.deepcopy(base)
+    _vertex_form(base_v)
+    v2 = to_bytes(base_v)
+    last = len(base.sequences) - 1
     out = [
         ("pendulum", data, None),
         # memory and time bomb
@@ -160,5 +200,20 @@ def cases(base_data: bytes | None = None):
         ("reserved_7", patch_u32(data, 44, 7), "byte 44: reserved = 7"),
         ("under_52_bytes", data[:40], "byte 0"),
         ("header_only", with_crc(data[:48]), "byte 16"),
+        # format version 2: vertex-form regions (0 rows: the region is conv(vertices))
+        ("v2_vertex_form", v2, None),
+        ("v2_mixed_forms", _edit(base, lambda m: _vertex_form(m, keep_halfspaces=len(m.sequences) // 2)), None),
+        ("v2_halfspaces_only", patch_u32(data, 8, 2), None),
+        ("v2_no_vertices", _v2_edit(v2, base_v, no_vertices=True), "region has no vertices"),
+        ("v1_zero_rows", patch_u32(v2, 8, 1), "sequence 0 region is empty (no inequalities)"),
+        ("v2_nan_vertex", _edit(base, _set_last_vertex(np.nan)), f"non-finite number in sequence {last} vertices"),
+        ("v2_huge_vertex", _edit(base, _set_last_vertex(1e300)), "exceeds the bound 1e12"),
+        ("v2_region_columns", _v2_edit(v2, base_v, region_cols=n + 1),
+         f"sequence {last} region is a polytope in R^{n + 1}, expected R^{n}"),
+        ("v2_region_columns_zero", _v2_edit(v2, base_v, region_cols=0),
+         f"sequence {last} region is a polytope in R^0, expected R^{n}"),
+        ("v2_vertex_columns", _v2_edit(v2, base_v, vertex_cols=n - 1 if n > 1 else 2),
+         f"sequence {last} vertices is"),
+        ("v3", patch_u32(v2, 8, 3), "format version 3"),
     ]
     return out

@@ -413,6 +413,85 @@ TEST(ControllerTest, PrefilterGivesTheSameCandidates) {
   EXPECT_GT(nonempty, 500);
 }
 
+// The vertex-form copy of the test map (format version 2, regions = conv(vertices), the same
+// triangles) gives the same candidates as the halfspace form at random states away from the
+// boundary, with the prefilter and without, and the same closed loops; its steps do not
+// allocate (the hull workspace is reserved at load).
+TEST(ControllerTest, VertexFormGivesTheSameCandidatesAndControls) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto hmap = Map();
+  auto vmap = std::make_shared<const ModeSequenceMap>(
+      LoadMap(test::TestMapPath("pendulum_vertex_test.modemap")));
+  ControllerSettings s, plain;
+  plain.membership_prefilter = false;
+  Controller ch(hmap, s), cv(vmap, s), cv_plain(vmap, plain);
+  EXPECT_EQ(cv.Statistics().vertex_form_regions, static_cast<int>(vmap->sequences.size()));
+  EXPECT_EQ(ch.Statistics().vertex_form_regions, 0);
+  EXPECT_EQ(cv.Statistics().unboxed_regions, 0);
+  Eigen::VectorXd lo = hmap->sequences[0].vertices.colwise().minCoeff().transpose(), hi = lo;
+  for (const auto& sq : hmap->sequences) {
+    lo = lo.cwiseMin(sq.vertices.colwise().minCoeff().transpose());
+    hi = hi.cwiseMax(sq.vertices.colwise().maxCoeff().transpose());
+  }
+  std::srand(11);
+  int compared = 0, nonempty = 0;
+  for (int i = 0; i < 3000; ++i) {
+    Eigen::VectorXd r = (Eigen::VectorXd::Random(2).array() + 1.0) / 2.0;
+    Eigen::VectorXd x = lo.array() + r.array() * (hi - lo).array();
+    bool near_boundary = false;
+    for (const auto& sq : hmap->sequences) {
+      const double m = ((sq.region.A * x - sq.region.b).array() /
+                        sq.region.A.rowwise().norm().array()).maxCoeff();
+      near_boundary = near_boundary || std::abs(m) < 1e-7;
+    }
+    if (near_boundary) continue;
+    ++compared;
+    const std::vector<int> expect = ch.Candidates(x);
+    ASSERT_EQ(cv.Candidates(x), expect);
+    ch.Reset();
+    cv.Reset();
+    cv_plain.Reset();
+    const StepResult& rh = ch.Step(x);
+    const std::vector<int> ih = rh.qp_indices;
+    const double uh = rh.u[0];
+    const StepResult& rv = cv.Step(x);
+    ASSERT_EQ(rv.qp_indices, ih);
+    ASSERT_EQ(rv.u[0], uh);
+    ASSERT_EQ(cv_plain.Step(x).qp_indices, ih);
+    nonempty += !expect.empty();
+  }
+  EXPECT_GT(compared, 2900);
+  EXPECT_GT(nonempty, 200);
+  EXPECT_GT(cv.Statistics().hull_queries, 0);
+  EXPECT_LT(cv.Statistics().hull_queries, cv_plain.Statistics().hull_queries);  // boxes prune
+  PwaModel model(hmap);
+  for (const auto& x0 : Fig6States()) {
+    Trace a = ClosedLoop(&ch, model, x0, 40);
+    Trace b = ClosedLoop(&cv, model, x0, 40);
+    EXPECT_EQ(a.u, b.u);
+    EXPECT_EQ(a.z, b.z);
+    EXPECT_EQ(a.fallback, b.fallback);
+  }
+#ifndef MODEMAP_SANITIZE
+  for (const auto& x0 : Fig6States()) {
+    Eigen::VectorXd x = x0;
+    cv.Reset();
+    for (int t = 0; t < 20; ++t) {
+      g_allocations = 0;
+      g_counting = true;
+      if (t % 2 == 1) cv.Prewarm();
+      const StepResult& r = cv.Step(x);
+      g_counting = false;
+      EXPECT_EQ(g_allocations.load(), 0) << "vertex form, step " << t;
+      Eigen::VectorXd u = r.u;
+      const int mode = model.ActiveMode(x, u);
+      if (mode < 0) break;
+      x = model.StepMode(mode, x, u);
+    }
+  }
+#endif
+}
+
 // Cost order: a tau = 0 step solves first the candidates whose bound J_z(x) is their cost, then
 // the others, each group by increasing bound; every bound is below its cost; the cheapest QP is
 // chosen whatever the order; map order keeps map order.
