@@ -113,6 +113,21 @@ def pendulum_maps() -> list:
     return out
 
 
+def pendulum_vertex_maps() -> list:
+    """pendulum_maps() in vertex form (format version 2, every region conv(its vertices)): the
+    stand-in's copy, and maps/pendulum.modemap converted into the same cache folder."""
+    from modemap.map_file import read_map
+
+    maps = cached_test_maps()
+    out = [maps["pendulum_vertex"]]
+    if COMMITTED_PENDULUM_MAP.is_file():
+        path = maps["pendulum_vertex"].parent / "pendulum_committed_vertex.modemap"
+        if not path.is_file():
+            write_map(with_vertex_form(read_map(COMMITTED_PENDULUM_MAP)), path)
+        out.append(path)
+    return out
+
+
 def enumeration_map(folder) -> Path:
     """A map holding every one of the 2^N pendulum mode sequences with the whole sample box as
     its region: the C++ controller on it with max_qps = all solves the QP of every sequence, i.e.

@@ -186,3 +186,21 @@ def test_cli_simulate_json(capsys):
     assert obj["mode_sequences"][0] == [1] * 10
     assert main(["simulate", str(PENDULUM_MAP), "--x0", "0.1", "--steps", "5"]) == 2
     assert "has 1 entries" in capsys.readouterr().err
+
+
+def test_vertex_form_map_gives_the_same_closed_loops(mmap):
+    """The pendulum map with every region in vertex form (conv(vertices): the same 2-D sets) runs
+    the Fig. 6 closed loops to the same states and costs as the halfspace map (membership through
+    modemap.core.in_hull)."""
+    pytest.importorskip("modemap.core")
+    from modemap.map_file import with_vertex_form
+
+    prob = mmap.problem
+    vmap = with_vertex_form(mmap)
+    a, b = ReferenceController(mmap), ReferenceController(vmap)
+    for x0 in pendulum.FIG6_STATES[::2]:
+        ra, rb = run_closed_loop(prob, a, x0, 80), run_closed_loop(prob, b, x0, 80)
+        assert [s.z for s in ra.steps] == [s.z for s in rb.steps]
+        assert [s.n_candidates for s in ra.steps] == [s.n_candidates for s in rb.steps]
+        np.testing.assert_array_equal(ra.states, rb.states)
+        assert rb.cost == ra.cost and all(not s.uncovered for s in rb.steps)

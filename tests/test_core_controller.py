@@ -37,7 +37,8 @@ def problem():
     return pendulum.problem()
 
 
-@pytest.mark.parametrize("map_path", core_maps.pendulum_maps(), ids=lambda p: p.name)
+@pytest.mark.parametrize("map_path", core_maps.pendulum_maps() + core_maps.pendulum_vertex_maps(),
+                         ids=lambda p: p.name)
 @pytest.mark.parametrize("max_qps", [1, 2, None])
 def test_matches_reference_controller_step_by_step(map_path, max_qps):
     controller = pytest.importorskip("modemap.controller")
@@ -267,3 +268,73 @@ def test_bench_controller_runs_on_any_map(tmp_path, capsys):
         assert sum(n.startswith("membership only") for n in names) == 2
         assert sum(n == "C++ daqp" for n in names) == 10
         assert all(r["steps"] > 0 and r["p50_us"] > 0 for r in out["rows"])
+
+
+@pytest.mark.parametrize("pair", list(zip(core_maps.pendulum_maps(), core_maps.pendulum_vertex_maps())),
+                         ids=lambda p: p[0].name)
+def test_vertex_form_gives_the_same_candidates_and_controls(pair):
+    """A map and its vertex-form copy (the pendulum is 2-D: conv(vertices) is the stored region, up
+    to the 1e-6 the format allows): the same candidates in Python and C++ at random states (apart
+    from states within 1e-7 of a region's boundary), and the same closed-loop controls."""
+    from modemap.controller import ReferenceController
+
+    h_path, v_path = pair
+    h, v = read_map(h_path), read_map(v_path)
+    assert not h.vertex_form and v.vertex_form and all(s.n_facets == 0 for s in v.sequences)
+    ch, cv = core.Controller(core.load_map(str(h_path))), core.Controller(core.load_map(str(v_path)))
+    allv = np.vstack([s.vertices for s in h.sequences])
+    lo, hi = allv.min(axis=0), allv.max(axis=0)   # the regions' extent
+    rng = np.random.default_rng(5)
+    X = rng.uniform(lo, hi, size=(3000, 2))
+    # signed distance of each state to each region's boundary (normalized rows; negative inside)
+    margin = np.stack([np.max((X @ s.region.A.T - s.region.b) / np.linalg.norm(s.region.A, axis=1),
+                              axis=1) for s in h.sequences], axis=1)
+    compared = nonempty = 0
+    for x, mg in zip(X, margin):
+        if np.any(np.abs(mg) < 1e-7):
+            continue
+        expect = h.candidates(x)
+        assert expect == [int(k) for k in np.flatnonzero(mg <= 0)]
+        assert v.candidates(x) == expect, x
+        assert cv.candidates(x) == expect, x
+        assert ch.candidates(x) == expect, x
+        assert [k for k, _ in cv.ordered_candidates(x)] == [k for k, _ in ch.ordered_candidates(x)]
+        compared += 1
+        nonempty += bool(expect)
+    assert compared > 2900 and nonempty > 250, (compared, nonempty)
+    st = cv.statistics()
+    assert st["vertex_form_regions"] == len(v.sequences) and st["unboxed_regions"] == 0
+    ref_h, ref_v = ReferenceController(h), ReferenceController(v)
+    for x0 in pendulum.FIG6_STATES[::4]:
+        Xh, log_h = _cpp_closed_loop(ch, h.problem, x0, 60)
+        Xv, log_v = _cpp_closed_loop(cv, v.problem, x0, 60)
+        assert [r["z"] for r in log_h] == [r["z"] for r in log_v]
+        np.testing.assert_array_equal([r["u"] for r in log_h], [r["u"] for r in log_v])
+        ref_h.reset()
+        ref_v.reset()
+        for x in Xh[:20]:
+            a, b = ref_h.step(x), ref_v.step(x)
+            assert a.z == b.z and a.qp_indices == b.qp_indices
+            np.testing.assert_array_equal(a.u, b.u)
+
+
+def test_map_region_and_contains_in_vertex_form():
+    v_path = core_maps.pendulum_vertex_maps()[0]
+    py = read_map(v_path)
+    cm = core.load_map(str(v_path))
+    rng = np.random.default_rng(2)
+    inside = 0
+    for k, s in enumerate(py.sequences):
+        A, b, V = cm.region(k)
+        assert A.shape == (0, 2) and b.shape == (0,) and cm.vertex_form(k)
+        np.testing.assert_array_equal(V, s.vertices)
+        pad = 0.1 * (V.max(axis=0) - V.min(axis=0))
+        for x in rng.uniform(V.min(axis=0) - pad, V.max(axis=0) + pad, size=(100, 2)):
+            assert cm.contains(k, x) == s.contains(x)
+            inside += s.contains(x)
+        assert all(cm.contains(k, x) for x in V)
+    assert 0.2 < inside / (100 * len(py.sequences)) < 0.6, inside
+    h = core.load_map(str(core_maps.pendulum_maps()[0]))
+    assert not h.vertex_form(0) and h.contains(0, h.region(0)[2][0])
+    with pytest.raises(ValueError, match="size n"):
+        cm.contains(0, np.zeros(3))

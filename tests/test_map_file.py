@@ -212,3 +212,103 @@ def test_committed_map_vertices_are_feasible_for_their_sequences(data):
             checked += 1
         assert solve_condensed(qp, s.vertices.mean(axis=0)).solved, (k, s.z)
     assert checked >= len(mmap.sequences) * 3
+
+
+# format version 2: vertex-form regions -------------------------------------------------------
+def test_writer_keeps_version_1_without_vertex_form(data):
+    mmap = from_bytes(data)
+    assert struct.unpack_from("<I", data, 8)[0] == 1 and not mmap.vertex_form
+    assert to_bytes(mmap)[8:12] == struct.pack("<I", 1)
+
+
+def test_vertex_form_round_trip(data, tmp_path):
+    from modemap.map_file import with_vertex_form
+
+    mmap = from_bytes(data)
+    for vm in (with_vertex_form(mmap),
+               ModeSequenceMap(mmap.problem, [s if k % 2 else StoredSequence(s.z, None, s.vertices)
+                                              for k, s in enumerate(mmap.sequences)], mmap.metadata)):
+        out = tmp_path / "v.modemap"
+        size = write_map(vm, out)
+        raw = out.read_bytes()
+        assert struct.unpack_from("<I", raw, 8)[0] == 2 and size == len(raw)
+        again = read_map(out)
+        assert to_bytes(again) == raw
+        assert len(again.sequences) == len(vm.sequences) == 17
+        for a, b in zip(vm.sequences, again.sequences):
+            assert a.z == b.z and (a.region is None) == (b.region is None)
+            assert np.array_equal(a.vertices, b.vertices)
+            if a.region is not None:
+                assert np.array_equal(a.region.A, b.region.A) and np.array_equal(a.region.b, b.region.b)
+            assert b.n_facets == (0 if b.region is None else b.region.n_facets)
+        assert again.metadata == mmap.metadata
+    # every region in vertex form: only the vertices remain (8 bytes per sequence for the 0 x n
+    # region header in place of the rows)
+    facet_bytes = sum(8 * s.region.A.size + 8 * s.region.b.size for s in mmap.sequences)
+    assert len(to_bytes(with_vertex_form(mmap))) == len(data) - facet_bytes
+
+
+def test_vertex_form_needs_a_vertex(data):
+    mmap = from_bytes(data)
+    s0 = mmap.sequences[0]
+    bad = ModeSequenceMap(mmap.problem, [StoredSequence(s0.z, None, np.zeros((0, 2)))], mmap.metadata)
+    with pytest.raises(ValueError, match="vertex form without vertices"):
+        to_bytes(bad)
+
+
+def test_stored_sequence_contains_in_both_forms(data):
+    mmap = from_bytes(data)
+    rng = np.random.default_rng(1)
+    agree = inside = 0
+    for s in mmap.sequences:
+        v = StoredSequence(s.z, None, s.vertices)
+        assert v.n_facets == 0 and s.n_facets == s.region.A.shape[0] > 0
+        assert v.vertex_form and not s.vertex_form
+        assert all(v.contains(x) for x in s.vertices)
+        c = s.vertices.mean(axis=0)
+        assert v.contains(c) and s.contains(c)
+        assert not v.contains(c + 10 * (s.vertices[0] - c)) and not s.contains(c + 10 * (s.vertices[0] - c))
+        lo, hi = s.vertices.min(axis=0), s.vertices.max(axis=0)
+        for x in rng.uniform(lo - 0.1 * (hi - lo), hi + 0.1 * (hi - lo), size=(100, 2)):
+            margin = np.max((s.region.A @ x - s.region.b) / np.linalg.norm(s.region.A, axis=1))
+            if abs(margin) < 1e-6:   # conv(vertices) and the rows may differ by the format's 1e-6
+                continue
+            assert v.contains(x) == s.contains(x) == (margin < 0)
+            agree += 1
+            inside += margin < 0
+    assert agree > 1600 and 300 < inside < agree - 300
+
+
+def test_in_hull_against_an_lp_in_8d():
+    """modemap.core.in_hull (the vertex-form membership of StoredSequence.contains and
+    ModeSequenceMap.candidates) against the LP {lam >= 0, sum lam = 1, V' lam = x} feasible, on
+    random 8-D point sets and points at random scales around their centroid; points within a
+    relative 1e-6 of the boundary (the LP's verdict flips between scales 1 -+ 1e-6) are skipped."""
+    from modemap.map_file import RegionStack
+    from modemap.polytope import solve_lp
+
+    rng = np.random.default_rng(8)
+    n = 8
+    checked = inside = 0
+    for trial in range(6):
+        k = int(rng.integers(12, 60))
+        V = rng.normal(size=(k, n)) * rng.uniform(0.5, 2.0, size=n)
+        c = V.mean(axis=0)
+
+        def lp_in(x):
+            A_eq = np.vstack([np.ones((1, k)), V.T])
+            status, _, _ = solve_lp(np.zeros(k), A_eq=A_eq, b_eq=np.r_[1.0, x], bounds=[(0, None)] * k)
+            return status == "optimal"
+
+        seqs = [StoredSequence((0,), None, V)]
+        stack = RegionStack(seqs, n)
+        X = c + (rng.normal(size=(60, n)) * rng.uniform(0.05, 1.5, size=(60, 1)))
+        got = stack.membership(X, 1e-9)[:, 0]
+        for x, g in zip(X, got):
+            lo, hi = lp_in(c + (1 - 1e-6) * (x - c)), lp_in(c + (1 + 1e-6) * (x - c))
+            if lo != hi:
+                continue
+            assert g == lo == seqs[0].contains(x), (trial, x)
+            checked += 1
+            inside += lo
+    assert checked > 340 and 40 < inside < checked - 40, (checked, inside)
