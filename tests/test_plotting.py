@@ -79,6 +79,47 @@ def test_coverage_plot_overlap_panel(pmap, tmp_path):
     assert x0 <= 0.1 <= x1
 
 
+def test_coverage_plot_of_a_vertex_form_map(pmap, tmp_path):
+    """A vertex-form map (conv(vertices); the pendulum's regions are these hulls) draws the same
+    polygons and the same overlap count as the halfspace map."""
+    pytest.importorskip("modemap.core")
+    from modemap.map_file import with_vertex_form
+
+    vmap = with_vertex_form(pmap)
+    for s, v in zip(pmap.sequences, vmap.sequences):
+        P = plotting.polygon_2d(*plotting.region_halfspaces(s))
+        Q = plotting.polygon_2d(*plotting.region_halfspaces(v))
+        area = plotting._polygon_area
+        assert area(P) > 0 and abs(area(P) - area(Q)) <= 1e-6 * area(P) + 1e-9
+        np.testing.assert_allclose(P.mean(axis=0), Q.mean(axis=0), atol=1e-6)
+    a = plotting.plot_coverage(pmap, tmp_path / "h.png")
+    b = plotting.plot_coverage(vmap, tmp_path / "v.png")
+    assert b["drawn"] == a["drawn"] == len(pmap.sequences)
+    assert b["max_overlap"] == a["max_overlap"] and b["overlap_box"] == pytest.approx(a["overlap_box"])
+
+
+def test_vertex_form_slice_in_3d():
+    """n > 2: the slice of conv(vertices) through ``at`` traced by support LPs: for the cube
+    [-1, 1]^3 every slice x3 = c (|c| < 1) is the square [-1, 1]^2; outside, nothing."""
+    import itertools
+
+    from modemap.map_file import StoredSequence
+
+    cube = StoredSequence((0,), None, np.array(list(itertools.product((-1.0, 1.0), repeat=3))))
+    for c in (0.0, 0.5, -0.9):
+        D, d = plotting.region_halfspaces(cube, (0, 1), np.array([0.0, 0.0, c]))
+        V = plotting.polygon_2d(D, d, (0, 1), np.array([0.0, 0.0, c]))
+        np.testing.assert_allclose(sorted(map(tuple, np.round(V, 9))),
+                                   [(-1, -1), (-1, 1), (1, -1), (1, 1)], atol=1e-7)
+    assert plotting.region_halfspaces(cube, (0, 1), np.array([0.0, 0.0, 1.5])) is None
+    # an octahedron's slice at x3 = 0.5 is the diamond |x1| + |x2| <= 0.5
+    octa = StoredSequence((0,), None, np.vstack([np.eye(3), -np.eye(3)]))
+    D, d = plotting.region_halfspaces(octa, (0, 1), np.array([0.0, 0.0, 0.5]))
+    V = plotting.polygon_2d(D, d, (0, 1), np.array([0.0, 0.0, 0.5]))
+    assert len(V) == 4
+    np.testing.assert_allclose(np.abs(V).sum(axis=1), 0.5, atol=1e-7)
+
+
 def _demo_log(tmp_path):
     from modemap import lcm_loop
 

@@ -217,6 +217,12 @@ def map_regions(mmap, dims=(0, 1), at=None):
     return [region_halfspaces(s, dims, at) for s in mmap.sequences]
 
 
+def _polygon_area(V):
+    """Area of a polygon (vertices in order), by the shoelace formula."""
+    x, y = V[:, 0], V[:, 1]
+    return 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))
+
+
 def _draw_domains(ax, system, dims, at, names):
     """Dashed outline of each mode's domain in the plane (the contact surfaces are where they
     meet); returns legend handles."""
@@ -305,7 +311,7 @@ def plot_coverage(mmap, path, dims=(0, 1), at=None, title=None, label_sequences=
         sizes = []
         for r in regions:
             V = None if r is None else polygon_2d(*r, dims, at)
-            sizes.append(0.0 if V is None else abs(np.cross(V[:, 0], np.roll(V[:, 1], -1)).sum()) / 2)
+            sizes.append(0.0 if V is None else _polygon_area(V))
         shown = list(np.argsort(sizes)[::-1][:24])
     handles = [Patch(fc=colors[k], alpha=0.5, ec=colors[k], label=strings[k]) for k in shown]
     if len(shown) < len(regions):
