@@ -11,6 +11,8 @@ Prints a Markdown table. Works on any map file (pendulum, humanoid, a user syste
     .venv/bin/python tools/bench_controller.py --map maps/pendulum.modemap [--json]
     .venv/bin/python tools/bench_controller.py --loss [--loss-states 611]      # loss table
     .venv/bin/python tools/bench_controller.py --paced --paced-only             # paced loop only
+    .venv/bin/python tools/bench_controller.py --map maps/humanoid.modemap --region-forms
+        # the map as stored (halfspaces) against its vertex-form copy: membership and step times
 """
 from __future__ import annotations
 
@@ -332,6 +334,106 @@ def memory_table(maps, budget_mb):
     return 0
 
 
+def region_forms_table(args, mmap_py):
+    """The map as stored against its copy with every region in vertex form (format version 2,
+    map_file.with_vertex_form), in one run: file size, load time, and per step the membership
+    time (StepResult.membership_time) and the whole step, in closed loops and in tau = 0 steps;
+    the candidates of both at the tau = 0 states are compared."""
+    import os
+    import tempfile
+
+    import modemap.core as core
+    from modemap.map_file import with_vertex_form, write_map
+
+    prob = mmap_py.problem
+    x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
+    fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
+    rows, cands = [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        vpath = os.path.join(tmp, "vertex_form.modemap")
+        write_map(with_vertex_form(mmap_py), vpath)
+        for form, path in (("halfspaces (as stored)", args.map), ("vertices", vpath)):
+            from modemap.map_file import read_map
+
+            t0 = time.perf_counter()
+            cmap = core.load_map(path)
+            load_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            read_map(path)
+            py_load_s = time.perf_counter() - t0
+            ctrl = core.Controller(cmap, max_qps=args.forms_max_qps, threads=1, backend="daqp")
+            for kind in ("closed loops", "tau = 0 steps"):
+                memb, total, nc, queries, separated = [], [], [], 0, 0   # reset() clears the statistics
+                if kind == "closed loops":
+                    for x0 in x0s:
+                        ctrl.reset()
+                        x = np.array(x0, float)
+                        for _ in range(args.steps):
+                            r = ctrl.step(x)
+                            memb.append(r["membership_time"])
+                            total.append(r["total_time"])
+                            nc.append(r["n_candidates"])
+                            try:
+                                x, _ = prob.system.step(x, r["u"])
+                            except ValueError:
+                                break
+                        st = ctrl.statistics()
+                        queries += st["hull_queries"]
+                        separated += st["hull_separated"]
+                else:
+                    cands[form] = []
+                    for _ in range(3):
+                        for x in fresh:
+                            ctrl.reset()
+                            r = ctrl.step(x)
+                            memb.append(r["membership_time"])
+                            total.append(r["total_time"])
+                            nc.append(r["n_candidates"])
+                            st = ctrl.statistics()
+                            queries += st["hull_queries"]
+                            separated += st["hull_separated"]
+                    cands[form] = [ctrl.candidates(x) for x in fresh]
+                memb, total = np.array(memb), np.array(total)
+                st = ctrl.statistics()
+                rows.append(dict(form=form, kind=kind, file_bytes=os.path.getsize(path), load_s=load_s,
+                                 py_load_s=py_load_s,
+                                 steps=int(total.size), candidates=float(np.mean(nc)),
+                                 hull_queries_per_step=queries / max(1, total.size),
+                                 hull_separated_per_step=separated / max(1, total.size),
+                                 membership_p50_us=1e6 * float(np.percentile(memb, 50)),
+                                 membership_p99_us=1e6 * float(np.percentile(memb, 99)),
+                                 step_p50_us=1e6 * float(np.percentile(total, 50)),
+                                 step_p99_us=1e6 * float(np.percentile(total, 99)),
+                                 unboxed=st["unboxed_regions"]))
+    a, b = cands.values()
+    differ = sum(x != y for x, y in zip(a, b))
+    meta = {"map": str(args.map), "sequences": len(mmap_py.sequences), "n": prob.n,
+            "facets": int(sum(s.n_facets for s in mmap_py.sequences)),
+            "vertices": int(sum(len(s.vertices) for s in mmap_py.sequences)),
+            "closed_loops": len(x0s), "steps": args.steps, "fresh_states": len(fresh),
+            "max_qps": args.forms_max_qps or "all", "candidate_sets_differing": differ,
+            "cpus": os.cpu_count(), "load_average": os.getloadavg()[0]}
+    if args.json:
+        print(json.dumps({"meta": meta, "rows": rows}))
+        return 0
+    print(f"map {meta['map']}: {meta['sequences']} regions in R^{meta['n']}, {meta['facets']} facets, "
+          f"{meta['vertices']} vertices; C++ daqp, 1 thread, max_qps {meta['max_qps']}; "
+          f"{meta['closed_loops']} closed loops x {meta['steps']} steps and {meta['fresh_states']} "
+          f"tau = 0 states x 3; {meta['cpus']} CPUs, load average {meta['load_average']:.1f}")
+    print("| region form | file [MB] | load C++ / Python [ms] | steps | candidates/step | "
+          "hull queries/step | outside without a query/step | "
+          "membership p50 [us] | membership p99 [us] | step p50 [us] | step p99 [us] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['form']}, {r['kind']} | {r['file_bytes'] / 1e6:.2f} | {1e3 * r['load_s']:.1f} / "
+              f"{1e3 * r['py_load_s']:.0f} | {r['steps']} | "
+              f"{r['candidates']:.2f} | {r['hull_queries_per_step']:.1f} | "
+              f"{r['hull_separated_per_step']:.1f} | {r['membership_p50_us']:.1f} | "
+              f"{r['membership_p99_us']:.1f} | {r['step_p50_us']:.1f} | {r['step_p99_us']:.1f} |")
+    print(f"candidate sets differing between the forms at the {len(fresh)} tau = 0 states: {differ}")
+    return 0
+
+
 def stats(t):
     return {"p50_us": 1e6 * float(np.percentile(t, 50)), "p99_us": 1e6 * float(np.percentile(t, 99)),
             "max_us": 1e6 * float(np.max(t)), "steps": int(t.size)}
@@ -368,6 +470,10 @@ def main(argv=None):
                     help="only the memory table, for these maps (default --map)")
     ap.add_argument("--workspace-memory-mb", type=float, default=1024.0,
                     help="the controller's budget for shifts prepared at load (--memory)")
+    ap.add_argument("--region-forms", action="store_true",
+                    help="only the table of the map as stored against its vertex-form copy")
+    ap.add_argument("--forms-max-qps", type=int, default=0,
+                    help="max_qps of the controllers of --region-forms (0 = all)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.memory is not None:
@@ -385,6 +491,8 @@ def main(argv=None):
     cmap = core.load_map(args.map)
     if args.loss:
         return loss_table(args, mmap_py, cmap)
+    if args.region_forms:
+        return region_forms_table(args, mmap_py)
     x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
     if not x0s:
         print(f"bench_controller: the map {args.map} covers none of the sampled states", file=sys.stderr)

@@ -193,6 +193,19 @@ struct Controller::Impl {
   int n_vertex_form = 0;
   mutable HullWorkspace hull_ws;
   mutable std::int64_t hull_queries = 0;
+  // Per vertex-form region, the last separating hyperplane {d.z = h}: unit d, h = min_j d.v_j,
+  // so d.x < h - tol proves dist(x, conv(vertices)) > tol (a certificate, exact whatever d is).
+  // Taken from the last query that found x outside (d = the hull's point nearest x found, minus
+  // x, normalized); states of a closed loop move little, so it usually still separates. Starts
+  // at d = 0, h = -inf (proves nothing). Changes no result, only the work.
+  mutable Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> sep_d;
+  mutable std::vector<double> sep_h;
+  mutable std::int64_t hull_separated = 0;
+  // Per vertex-form region, a second exact box in the principal axes of its vertices (rows
+  // k n .. k n + n - 1 of axes: orthonormal eigenvectors of the vertices' covariance; the
+  // projections of conv(vertices) on them lie in [axes_lo, axes_hi]). In 8-D it prunes about
+  // half of what passes the coordinate box (thin, tilted hulls).
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> axes, axes_lo, axes_hi;
 
   // Step state.
   StepResult result;
@@ -376,6 +389,9 @@ struct Controller::Impl {
     box_lo.resize(nseq, n);
     box_hi.resize(nseq, n);
     vertex_form.assign(nseq, 0);
+    axes = decltype(axes)::Zero(static_cast<Eigen::Index>(nseq) * n, n);
+    axes_lo = decltype(axes_lo)::Constant(nseq, n, -kInf);
+    axes_hi = decltype(axes_hi)::Constant(nseq, n, kInf);
     int max_vertices = 1;
     for (int k = 0; k < nseq; ++k) {
       const StoredSequence& sq = map.sequences[k];
@@ -388,6 +404,15 @@ struct Controller::Impl {
         for (int i = 0; i < n; ++i) {
           box_lo(k, i) = sq.vertices.col(i).minCoeff() - settings.membership_tol;
           box_hi(k, i) = sq.vertices.col(i).maxCoeff() + settings.membership_tol;
+        }
+        const Eigen::MatrixXd centered = sq.vertices.rowwise() - sq.vertices.colwise().mean();
+        Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(centered.transpose() * centered);
+        if (es.info() == Eigen::Success) {
+          const Eigen::MatrixXd U = es.eigenvectors().transpose();  // rows: unit axes
+          const Eigen::MatrixXd proj = sq.vertices * U.transpose();  // count x n
+          axes.middleRows(static_cast<Eigen::Index>(k) * n, n) = U;
+          axes_lo.row(k) = proj.colwise().minCoeff().array() - settings.membership_tol;
+          axes_hi.row(k) = proj.colwise().maxCoeff().array() + settings.membership_tol;
         }
         continue;
       }
@@ -415,6 +440,8 @@ struct Controller::Impl {
       }
     }
     hull_ws.Reserve(n, max_vertices);
+    sep_d = decltype(sep_d)::Zero(nseq, n);
+    sep_h.assign(nseq, -kInf);
     candidates.reserve(nseq);
     regions_in.reserve(nseq);
     prewarm_regions.reserve(nseq);
@@ -467,9 +494,7 @@ struct Controller::Impl {
         if (!in_box) continue;
       }
       if (vertex_form[k]) {
-        ++hull_queries;
-        if (NearestInHull(map.sequences[k].vertices, x, tol, /*nearest=*/false, hull_ws).inside)
-          out->push_back(k);
+        if (VertexFormContains(k, x, tol)) out->push_back(k);
         continue;
       }
       bool inside = true;
@@ -481,6 +506,45 @@ struct Controller::Impl {
       }
       if (inside) out->push_back(k);
     }
+  }
+
+  // dist(x, conv(vertices of region k)) <= tol: the cached separating hyperplane first, then
+  // NearestInHull (membership query), whose answer "outside" renews the hyperplane. No allocation.
+  bool VertexFormContains(int k, const Eigen::VectorXd& x, double tol) const {
+    const double* d = sep_d.data() + static_cast<std::size_t>(k) * n;
+    double dx = 0.0;
+    for (int i = 0; i < n; ++i) dx += d[i] * x[i];
+    if (dx < sep_h[k] - tol) {
+      ++hull_separated;
+      return false;
+    }
+    if (settings.membership_prefilter) {  // the principal-axes box
+      const double* u = axes.data() + static_cast<std::size_t>(k) * n * n;
+      for (int r = 0; r < n; ++r, u += n) {
+        double p = 0.0;
+        for (int i = 0; i < n; ++i) p += u[i] * x[i];
+        if (p < axes_lo(k, r) || p > axes_hi(k, r)) {
+          ++hull_separated;
+          return false;
+        }
+      }
+    }
+    ++hull_queries;
+    const Eigen::MatrixXd& V = map.sequences[k].vertices;
+    if (NearestInHull(V, x, tol, /*nearest=*/false, hull_ws).inside) return true;
+    const double norm = hull_ws.y.norm();
+    if (norm > 0.0 && std::isfinite(norm)) {
+      double* dk = sep_d.data() + static_cast<std::size_t>(k) * n;
+      for (int i = 0; i < n; ++i) dk[i] = hull_ws.y[i] / norm;
+      double h = kInf;
+      for (Eigen::Index j = 0; j < V.rows(); ++j) {
+        double v = 0.0;
+        for (int i = 0; i < n; ++i) v += dk[i] * V(j, i);
+        h = std::min(h, v);
+      }
+      sep_h[k] = h;
+    }
+    return false;
   }
 
   // Distinct candidates at x (the first region of each sequence that contains x), ordered by
@@ -605,9 +669,10 @@ struct Controller::Impl {
       shift_buf[N - 1] = 0;
       shifted = Find(shift_buf.data());  // never condenses (Find does not allocate)
     }
-    const std::int64_t queries = hull_queries;  // a Prewarm changes no statistics
+    const std::int64_t queries = hull_queries, separated = hull_separated;  // no statistics
     Membership(prewarm_x, &prewarm_regions);
     hull_queries = queries;
+    hull_separated = separated;
     if (force_failure) return;
     // The shifted sequence's QP and that of the first other candidate there (kPrewarmQps in all:
     // a bounded cost, paid before the state arrives).
@@ -803,6 +868,7 @@ struct Controller::Impl {
     plan_remaining = 0;
     stats = ControllerStatistics();
     hull_queries = 0;
+    hull_separated = 0;
     latency_next = 0;
     latency_count = 0;
   }
@@ -850,6 +916,7 @@ ControllerStatistics Controller::Statistics() const {
   s.unboxed_regions = impl_->unboxed;
   s.vertex_form_regions = impl_->n_vertex_form;
   s.hull_queries = impl_->hull_queries;
+  s.hull_separated = impl_->hull_separated;
   s.workspace_bytes = impl_->workspace_bytes;
   s.shifts_not_prepared = impl_->shifts_not_prepared;
   const int count = impl_->latency_count;

@@ -6,7 +6,10 @@
 // vertex-form region -- conv(vertices), map-format.md version 2 -- the Euclidean distance from x
 // to conv(vertices) <= membership_tol, by NearestInHull as a membership query with a workspace
 // reserved at load; its box, the vertex box relaxed by membership_tol, is exact and needs no
-// certificate); several polytopes of one
+// certificate; before the query, the region's last separating hyperplane -- from the last
+// query that found a state outside it, kept across steps and Reset() -- may prove x outside in
+// O(n), then the box in the principal axes of its vertices (exact too) in O(n^2): savings of
+// work that never change a result); several polytopes of one
 // mode sequence count once (the first in map order that contains x names it); (3) solve, on a persistent worker
 // pool, first the QP of the shifted previous sequence (z_1, ..., z_{N-1}, mode 1) if there is
 // one, then the QPs of the candidates in the candidate order (a candidate equal to the shifted
@@ -156,8 +159,13 @@ struct ControllerStatistics {
   int unboxed_regions = 0;
   /// Regions stored in vertex form (tested by NearestInHull).
   int vertex_form_regions = 0;
-  /// NearestInHull membership queries run (vertex-form regions whose box contained x).
+  /// NearestInHull membership queries run (vertex-form regions whose box contained x and whose
+  /// last separating hyperplane did not separate x).
   std::int64_t hull_queries = 0;
+  /// Vertex-form regions whose box contained x but which were proved not to contain it without a
+  /// query: by their last separating hyperplane (from an earlier query that found a state
+  /// outside) or by the box in the principal axes of their vertices.
+  std::int64_t hull_separated = 0;
   /// Estimated bytes of the prepared workspaces (condensed matrices and solver data).
   double workspace_bytes = 0.0;
   /// Shifts of stored sequences left to on-demand condensing by workspace_memory_mb.
