@@ -66,7 +66,8 @@ def build(target: str) -> Path:
              "-fno-sanitize-recover=undefined", "-I", str(ROOT / "cpp" / "include"),
              "-I", "/usr/include/eigen3", "-DEIGEN_NO_DEBUG"]
     if target == "map":
-        srcs = [ROOT / "tests" / "fuzz" / "map_file_fuzz.cpp", ROOT / "cpp" / "src" / "map_file.cpp"]
+        srcs = [ROOT / "tests" / "fuzz" / "map_file_fuzz.cpp", ROOT / "cpp" / "src" / "map_file.cpp",
+                ROOT / "cpp" / "src" / "hull_distance.cpp"]
         flags += ["-I", str(DEPS / "include" / "daqp")]
         libs = [str(DEPS / "lib" / "libdaqp.a"), "-lm"]
     else:

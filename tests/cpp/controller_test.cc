@@ -465,13 +465,19 @@ TEST(ControllerTest, VertexFormGivesTheSameCandidatesAndControls) {
   EXPECT_GT(cv.Statistics().hull_queries, 0);
   EXPECT_LT(cv.Statistics().hull_queries, cv_plain.Statistics().hull_queries);  // boxes prune
   PwaModel model(hmap);
+  std::int64_t separated = 0, queries = 0;
   for (const auto& x0 : Fig6States()) {
     Trace a = ClosedLoop(&ch, model, x0, 40);
     Trace b = ClosedLoop(&cv, model, x0, 40);
     EXPECT_EQ(a.u, b.u);
     EXPECT_EQ(a.z, b.z);
     EXPECT_EQ(a.fallback, b.fallback);
+    separated += cv.Statistics().hull_separated;  // since the Reset() of this closed loop
+    queries += cv.Statistics().hull_queries;
   }
+  // the cached separating hyperplanes and the principal-axes boxes spare queries
+  EXPECT_GT(separated, 0);
+  EXPECT_GT(queries, 0);
 #ifndef MODEMAP_SANITIZE
   for (const auto& x0 : Fig6States()) {
     Eigen::VectorXd x = x0;

@@ -20,8 +20,14 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     modemap::ModeSequenceMap m = modemap::ParseMap(buf.data(), buf.size());
     // A loaded map honours what the format promises.
     if (m.n < 1 || m.m < 1 || m.horizon < 1 || m.n_modes() < 1) __builtin_trap();
-    for (const auto& s : m.sequences)
+    modemap::HullWorkspace ws;
+    for (const auto& s : m.sequences) {
       if (static_cast<int>(s.modes.size()) != m.horizon || s.vertices.rows() < 1) __builtin_trap();
+      if (s.region.dim() != m.n || s.vertices.cols() != m.n) __builtin_trap();
+      // A region of either form (version 2: vertex form) contains its first vertex.
+      if (!s.Contains(s.vertices.row(0).transpose(), 1e-6 * (1.0 + s.vertices.cwiseAbs().maxCoeff()), ws))
+        __builtin_trap();
+    }
     if (!(m.sampling_period_s == 0.0 || (m.sampling_period_s >= 1e-6 && m.sampling_period_s <= 10)))
       __builtin_trap();
   } catch (const modemap::MapFileError&) {
