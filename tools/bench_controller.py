@@ -336,75 +336,84 @@ def memory_table(maps, budget_mb):
 
 def region_forms_table(args, mmap_py):
     """The map as stored against its copy with every region in vertex form (format version 2,
-    map_file.with_vertex_form), in one run: file size, load time, and per step the membership
-    time (StepResult.membership_time) and the whole step, in closed loops and in tau = 0 steps;
-    the candidates of both at the tau = 0 states are compared."""
+    map_file.with_vertex_form), side by side in one run: file size, load time, and per step the
+    membership time (StepResult.membership_time) and the whole step, in closed loops and in
+    tau = 0 steps. The two controllers alternate state by state (each closed loop runs on one,
+    then on the other), so that the machine's load weighs on both alike; the candidates of both
+    at the tau = 0 states are compared."""
     import os
     import tempfile
 
     import modemap.core as core
-    from modemap.map_file import with_vertex_form, write_map
+    from modemap.map_file import read_map, with_vertex_form, write_map
 
     prob = mmap_py.problem
     x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
     fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
-    rows, cands = [], {}
+    forms = ("halfspaces (as stored)", "vertices")
+    rows, cands = [], {f: [] for f in forms}
     with tempfile.TemporaryDirectory() as tmp:
         vpath = os.path.join(tmp, "vertex_form.modemap")
         write_map(with_vertex_form(mmap_py), vpath)
-        for form, path in (("halfspaces (as stored)", args.map), ("vertices", vpath)):
-            from modemap.map_file import read_map
+        paths = dict(zip(forms, (args.map, vpath)))
+        ctrls, load = {}, {}
+        for form in forms:
+            t0 = time.perf_counter()
+            cmap = core.load_map(paths[form])
+            t1 = time.perf_counter()
+            read_map(paths[form])
+            load[form] = (t1 - t0, time.perf_counter() - t1, os.path.getsize(paths[form]))
+            ctrls[form] = core.Controller(cmap, max_qps=args.forms_max_qps, threads=1, backend="daqp")
+        for kind in ("closed loops", "tau = 0 steps"):
+            acc = {f: dict(memb=[], total=[], nc=[], queries=0, separated=0) for f in forms}
 
-            t0 = time.perf_counter()
-            cmap = core.load_map(path)
-            load_s = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            read_map(path)
-            py_load_s = time.perf_counter() - t0
-            ctrl = core.Controller(cmap, max_qps=args.forms_max_qps, threads=1, backend="daqp")
-            for kind in ("closed loops", "tau = 0 steps"):
-                memb, total, nc, queries, separated = [], [], [], 0, 0   # reset() clears the statistics
-                if kind == "closed loops":
-                    for x0 in x0s:
+            def record(form, r):
+                a = acc[form]
+                a["memb"].append(r["membership_time"])
+                a["total"].append(r["total_time"])
+                a["nc"].append(r["n_candidates"])
+
+            def count(form):   # reset() clears the statistics: add them up before each reset
+                st = ctrls[form].statistics()
+                acc[form]["queries"] += st["hull_queries"]
+                acc[form]["separated"] += st["hull_separated"]
+
+            if kind == "closed loops":
+                for x0 in x0s:
+                    for form in forms:
+                        ctrl = ctrls[form]
                         ctrl.reset()
                         x = np.array(x0, float)
                         for _ in range(args.steps):
                             r = ctrl.step(x)
-                            memb.append(r["membership_time"])
-                            total.append(r["total_time"])
-                            nc.append(r["n_candidates"])
+                            record(form, r)
                             try:
                                 x, _ = prob.system.step(x, r["u"])
                             except ValueError:
                                 break
-                        st = ctrl.statistics()
-                        queries += st["hull_queries"]
-                        separated += st["hull_separated"]
-                else:
-                    cands[form] = []
-                    for _ in range(3):
-                        for x in fresh:
-                            ctrl.reset()
-                            r = ctrl.step(x)
-                            memb.append(r["membership_time"])
-                            total.append(r["total_time"])
-                            nc.append(r["n_candidates"])
-                            st = ctrl.statistics()
-                            queries += st["hull_queries"]
-                            separated += st["hull_separated"]
-                    cands[form] = [ctrl.candidates(x) for x in fresh]
-                memb, total = np.array(memb), np.array(total)
-                st = ctrl.statistics()
-                rows.append(dict(form=form, kind=kind, file_bytes=os.path.getsize(path), load_s=load_s,
-                                 py_load_s=py_load_s,
-                                 steps=int(total.size), candidates=float(np.mean(nc)),
-                                 hull_queries_per_step=queries / max(1, total.size),
-                                 hull_separated_per_step=separated / max(1, total.size),
+                        count(form)
+            else:
+                for _ in range(3):
+                    for x in fresh:
+                        for form in forms:
+                            ctrls[form].reset()
+                            record(form, ctrls[form].step(x))
+                            count(form)
+                for form in forms:
+                    cands[form] = [ctrls[form].candidates(x) for x in fresh]
+            for form in forms:
+                a = acc[form]
+                memb, total = np.array(a["memb"]), np.array(a["total"])
+                rows.append(dict(form=form, kind=kind, file_bytes=load[form][2], load_s=load[form][0],
+                                 py_load_s=load[form][1], steps=int(total.size),
+                                 candidates=float(np.mean(a["nc"])),
+                                 hull_queries_per_step=a["queries"] / max(1, total.size),
+                                 hull_separated_per_step=a["separated"] / max(1, total.size),
                                  membership_p50_us=1e6 * float(np.percentile(memb, 50)),
                                  membership_p99_us=1e6 * float(np.percentile(memb, 99)),
                                  step_p50_us=1e6 * float(np.percentile(total, 50)),
                                  step_p99_us=1e6 * float(np.percentile(total, 99)),
-                                 unboxed=st["unboxed_regions"]))
+                                 unboxed=ctrls[form].statistics()["unboxed_regions"]))
     a, b = cands.values()
     differ = sum(x != y for x, y in zip(a, b))
     meta = {"map": str(args.map), "sequences": len(mmap_py.sequences), "n": prob.n,
