@@ -312,3 +312,23 @@ def test_in_hull_against_an_lp_in_8d():
             checked += 1
             inside += lo
     assert checked > 340 and 40 < inside < checked - 40, (checked, inside)
+
+
+def test_cli_inspect_and_query_of_a_vertex_form_map(tmp_path, capsys):
+    pytest.importorskip("modemap.core")
+    from modemap.cli import main
+    from modemap.map_file import with_vertex_form
+
+    path = tmp_path / "v.modemap"
+    mmap = read_map(PENDULUM_MAP)
+    write_map(with_vertex_form(mmap), path)
+    assert main(["inspect", str(path), "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["vertex_form_regions"] == obj["sequences"] == 17
+    assert obj["facets"]["max"] == obj["facets"]["min"] == 0
+    assert obj["vertices"]["min"] >= 3
+    assert main(["inspect", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert "17 in vertex form" in text and text.count(": vertex form, ") == 17
+    x = mmap.sequences[0].vertices.mean(axis=0)
+    assert mmap.candidates(x) == from_bytes(path.read_bytes()).candidates(x) != []

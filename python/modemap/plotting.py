@@ -1,7 +1,9 @@
 """Figures of the map (matplotlib, Agg): coverage (paper Fig. 5) and closed-loop phase plots (Fig. 6).
 
 For n = 2 the regions are drawn as they are; for n > 2, a 2-D slice through ``at`` (default 0)
-in the coordinates ``dims``.
+in the coordinates ``dims``. A vertex-form region (format version 2: conv(vertices), no facets
+stored) is drawn through ``region_halfspaces``: the hull of its vertices in 2-D, its slice traced
+by support LPs for n > 2.
 """
 from __future__ import annotations
 
