@@ -350,7 +350,10 @@ def region_forms_table(args, mmap_py):
     prob = mmap_py.problem
     x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
     fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
-    forms = ("halfspaces (as stored)", "vertices")
+    n_vertex = sum(q.region is None for q in mmap_py.sequences)
+    stored = ("halfspaces" if n_vertex == 0 else "vertices" if n_vertex == len(mmap_py.sequences)
+              else f"{n_vertex} of {len(mmap_py.sequences)} in vertex form")
+    forms = (f"as stored ({stored})", "vertices")
     rows, cands = [], {f: [] for f in forms}
     with tempfile.TemporaryDirectory() as tmp:
         vpath = os.path.join(tmp, "vertex_form.modemap")
