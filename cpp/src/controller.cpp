@@ -183,10 +183,29 @@ struct Controller::Impl {
   int shifts_not_prepared = 0;
 
   // Regions for membership: rows of all D_z (row-major), offsets per region, vertex boxes.
+  // A vertex-form region (no rows, conv(vertices)) is tested by NearestInHull in hull_ws,
+  // reserved at load for the largest vertex count (Membership does not allocate).
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> regions_A;
   Eigen::VectorXd regions_b;
   std::vector<int> region_start;
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> box_lo, box_hi;
+  std::vector<char> vertex_form;  // per region
+  int n_vertex_form = 0;
+  mutable HullWorkspace hull_ws;
+  mutable std::int64_t hull_queries = 0;
+  // Per vertex-form region, the last separating hyperplane {d.z = h}: unit d, h = min_j d.v_j,
+  // so d.x < h - tol proves dist(x, conv(vertices)) > tol (a certificate, exact whatever d is).
+  // Taken from the last query that found x outside (d = the hull's point nearest x found, minus
+  // x, normalized); states of a closed loop move little, so it usually still separates. Starts
+  // at d = 0, h = -inf (proves nothing). Changes no result, only the work.
+  mutable Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> sep_d;
+  mutable std::vector<double> sep_h;
+  mutable std::int64_t hull_separated = 0;
+  // Per vertex-form region, a second exact box in the principal axes of its vertices (rows
+  // k n .. k n + n - 1 of axes: orthonormal eigenvectors of the vertices' covariance; the
+  // projections of conv(vertices) on them lie in [axes_lo, axes_hi]). In 8-D it prunes about
+  // half of what passes the coordinate box (thin, tilted hulls).
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> axes, axes_lo, axes_hi;
 
   // Step state.
   StepResult result;
@@ -369,8 +388,34 @@ struct Controller::Impl {
     regions_b.resize(total_rows);
     box_lo.resize(nseq, n);
     box_hi.resize(nseq, n);
+    vertex_form.assign(nseq, 0);
+    axes = decltype(axes)::Zero(static_cast<Eigen::Index>(nseq) * n, n);
+    axes_lo = decltype(axes_lo)::Constant(nseq, n, -kInf);
+    axes_hi = decltype(axes_hi)::Constant(nseq, n, kInf);
+    int max_vertices = 1;
     for (int k = 0; k < nseq; ++k) {
       const StoredSequence& sq = map.sequences[k];
+      if (sq.vertex_form()) {
+        // conv(vertices) lies in the vertex box exactly; its tol-neighbourhood (Euclidean) in
+        // the box relaxed by tol. No certificate needed.
+        vertex_form[k] = 1;
+        ++n_vertex_form;
+        max_vertices = std::max(max_vertices, static_cast<int>(sq.vertices.rows()));
+        for (int i = 0; i < n; ++i) {
+          box_lo(k, i) = sq.vertices.col(i).minCoeff() - settings.membership_tol;
+          box_hi(k, i) = sq.vertices.col(i).maxCoeff() + settings.membership_tol;
+        }
+        const Eigen::MatrixXd centered = sq.vertices.rowwise() - sq.vertices.colwise().mean();
+        Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(centered.transpose() * centered);
+        if (es.info() == Eigen::Success) {
+          const Eigen::MatrixXd U = es.eigenvectors().transpose();  // rows: unit axes
+          const Eigen::MatrixXd proj = sq.vertices * U.transpose();  // count x n
+          axes.middleRows(static_cast<Eigen::Index>(k) * n, n) = U;
+          axes_lo.row(k) = proj.colwise().minCoeff().array() - settings.membership_tol;
+          axes_hi.row(k) = proj.colwise().maxCoeff().array() + settings.membership_tol;
+        }
+        continue;
+      }
       regions_A.middleRows(region_start[k], sq.region.rows()) = sq.region.A;
       regions_b.segment(region_start[k], sq.region.rows()) = sq.region.b;
       for (int i = 0; i < n; ++i) {
@@ -394,6 +439,9 @@ struct Controller::Impl {
         ++unboxed;
       }
     }
+    hull_ws.Reserve(n, max_vertices);
+    sep_d = decltype(sep_d)::Zero(nseq, n);
+    sep_h.assign(nseq, -kInf);
     candidates.reserve(nseq);
     regions_in.reserve(nseq);
     prewarm_regions.reserve(nseq);
@@ -433,7 +481,8 @@ struct Controller::Impl {
 
   int PrepareCount() const { return static_cast<int>(owned.size() + cache.size()); }
 
-  // Regions (map order) whose rows hold at x, into `out` (no allocation: reserved).
+  // Regions (map order) that contain x, into `out` (no allocation: reserved): the rows
+  // A x <= b + tol of a halfspace region, dist(x, conv(vertices)) <= tol of a vertex-form one.
   void Membership(const Eigen::VectorXd& x, std::vector<int>* out) const {
     out->clear();
     const int nseq = static_cast<int>(map.sequences.size());
@@ -444,6 +493,10 @@ struct Controller::Impl {
         for (int i = 0; i < n && in_box; ++i) in_box = x[i] >= box_lo(k, i) && x[i] <= box_hi(k, i);
         if (!in_box) continue;
       }
+      if (vertex_form[k]) {
+        if (VertexFormContains(k, x, tol)) out->push_back(k);
+        continue;
+      }
       bool inside = true;
       for (int row = region_start[k]; row < region_start[k + 1] && inside; ++row) {
         const double* a = regions_A.data() + static_cast<std::size_t>(row) * n;
@@ -453,6 +506,45 @@ struct Controller::Impl {
       }
       if (inside) out->push_back(k);
     }
+  }
+
+  // dist(x, conv(vertices of region k)) <= tol: the cached separating hyperplane first, then
+  // NearestInHull (membership query), whose answer "outside" renews the hyperplane. No allocation.
+  bool VertexFormContains(int k, const Eigen::VectorXd& x, double tol) const {
+    const double* d = sep_d.data() + static_cast<std::size_t>(k) * n;
+    double dx = 0.0;
+    for (int i = 0; i < n; ++i) dx += d[i] * x[i];
+    if (dx < sep_h[k] - tol) {
+      ++hull_separated;
+      return false;
+    }
+    if (settings.membership_prefilter) {  // the principal-axes box
+      const double* u = axes.data() + static_cast<std::size_t>(k) * n * n;
+      for (int r = 0; r < n; ++r, u += n) {
+        double p = 0.0;
+        for (int i = 0; i < n; ++i) p += u[i] * x[i];
+        if (p < axes_lo(k, r) || p > axes_hi(k, r)) {
+          ++hull_separated;
+          return false;
+        }
+      }
+    }
+    ++hull_queries;
+    const Eigen::MatrixXd& V = map.sequences[k].vertices;
+    if (NearestInHull(V, x, tol, /*nearest=*/false, hull_ws).inside) return true;
+    const double norm = hull_ws.y.norm();
+    if (norm > 0.0 && std::isfinite(norm)) {
+      double* dk = sep_d.data() + static_cast<std::size_t>(k) * n;
+      for (int i = 0; i < n; ++i) dk[i] = hull_ws.y[i] / norm;
+      double h = kInf;
+      for (Eigen::Index j = 0; j < V.rows(); ++j) {
+        double v = 0.0;
+        for (int i = 0; i < n; ++i) v += dk[i] * V(j, i);
+        h = std::min(h, v);
+      }
+      sep_h[k] = h;
+    }
+    return false;
   }
 
   // Distinct candidates at x (the first region of each sequence that contains x), ordered by
@@ -577,7 +669,10 @@ struct Controller::Impl {
       shift_buf[N - 1] = 0;
       shifted = Find(shift_buf.data());  // never condenses (Find does not allocate)
     }
+    const std::int64_t queries = hull_queries, separated = hull_separated;  // no statistics
     Membership(prewarm_x, &prewarm_regions);
+    hull_queries = queries;
+    hull_separated = separated;
     if (force_failure) return;
     // The shifted sequence's QP and that of the first other candidate there (kPrewarmQps in all:
     // a bounded cost, paid before the state arrives).
@@ -772,6 +867,8 @@ struct Controller::Impl {
     have_plan = false;
     plan_remaining = 0;
     stats = ControllerStatistics();
+    hull_queries = 0;
+    hull_separated = 0;
     latency_next = 0;
     latency_count = 0;
   }
@@ -817,6 +914,9 @@ ControllerStatistics Controller::Statistics() const {
   s.prepared_qps = impl_->PrepareCount();
   s.distinct_sequences = impl_->distinct;
   s.unboxed_regions = impl_->unboxed;
+  s.vertex_form_regions = impl_->n_vertex_form;
+  s.hull_queries = impl_->hull_queries;
+  s.hull_separated = impl_->hull_separated;
   s.workspace_bytes = impl_->workspace_bytes;
   s.shifts_not_prepared = impl_->shifts_not_prepared;
   const int count = impl_->latency_count;
@@ -837,8 +937,9 @@ ControllerStatistics Controller::Statistics() const {
 std::vector<int> Controller::Candidates(const Eigen::Ref<const Eigen::VectorXd>& x) const {
   std::vector<int> out;
   if (x.size() != map_->n) return out;
+  HullWorkspace ws;
   for (int k = 0; k < static_cast<int>(map_->sequences.size()); ++k) {
-    if (map_->sequences[k].region.Contains(x, settings_.membership_tol)) out.push_back(k);
+    if (map_->sequences[k].Contains(x, settings_.membership_tol, ws)) out.push_back(k);
   }
   return out;
 }
