@@ -329,6 +329,7 @@ PYBIND11_MODULE(core, mod) {
         d["vertex_form_regions"] = s.vertex_form_regions;
         d["hull_queries"] = s.hull_queries;
         d["hull_separated"] = s.hull_separated;
+        d["hull_corral_hits"] = s.hull_corral_hits;
         d["workspace_bytes"] = s.workspace_bytes;
         d["shifts_not_prepared"] = s.shifts_not_prepared;
         d["latency_p50"] = s.latency_p50_s;

@@ -201,6 +201,13 @@ struct Controller::Impl {
   mutable Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> sep_d;
   mutable std::vector<double> sep_h;
   mutable std::int64_t hull_separated = 0;
+  // Per vertex-form region, the corral of its last "inside" answer: at most n + 1 of its
+  // vertices (rows 0 .. corral_count[k] - 1 of corral_V[k]) whose hull held x within tol. Their
+  // hull is inside the region's, so a state within tol of it is inside (exact); a closed loop's
+  // next state usually is, and the query on n + 1 points is much cheaper than on all of them.
+  mutable std::vector<Eigen::MatrixXd> corral_V;
+  mutable std::vector<int> corral_count;
+  mutable std::int64_t hull_corral_hits = 0;
   // Per vertex-form region, a second exact box in the principal axes of its vertices (rows
   // k n .. k n + n - 1 of axes: orthonormal eigenvectors of the vertices' covariance; the
   // projections of conv(vertices) on them lie in [axes_lo, axes_hi]). In 8-D it prunes about
@@ -442,6 +449,10 @@ struct Controller::Impl {
     hull_ws.Reserve(n, max_vertices);
     sep_d = decltype(sep_d)::Zero(nseq, n);
     sep_h.assign(nseq, -kInf);
+    corral_V.assign(nseq, Eigen::MatrixXd());
+    corral_count.assign(nseq, 0);
+    for (int k = 0; k < nseq; ++k)
+      if (vertex_form[k]) corral_V[k].setZero(n + 1, n);
     candidates.reserve(nseq);
     regions_in.reserve(nseq);
     prewarm_regions.reserve(nseq);
@@ -529,9 +540,21 @@ struct Controller::Impl {
         }
       }
     }
+    if (corral_count[k] > 0 &&
+        NearestInHull(corral_V[k].topRows(corral_count[k]), x, tol, /*nearest=*/false, hull_ws)
+            .inside) {
+      ++hull_corral_hits;
+      return true;
+    }
     ++hull_queries;
     const Eigen::MatrixXd& V = map.sequences[k].vertices;
-    if (NearestInHull(V, x, tol, /*nearest=*/false, hull_ws).inside) return true;
+    if (NearestInHull(V, x, tol, /*nearest=*/false, hull_ws).inside) {
+      const std::vector<int>& S = hull_ws.corral();
+      const int c = static_cast<int>(std::min<std::size_t>(S.size(), n + 1));
+      for (int i = 0; i < c; ++i) corral_V[k].row(i) = V.row(S[i]);
+      corral_count[k] = c;
+      return true;
+    }
     const double norm = hull_ws.y.norm();
     if (norm > 0.0 && std::isfinite(norm)) {
       double* dk = sep_d.data() + static_cast<std::size_t>(k) * n;
@@ -669,10 +692,12 @@ struct Controller::Impl {
       shift_buf[N - 1] = 0;
       shifted = Find(shift_buf.data());  // never condenses (Find does not allocate)
     }
-    const std::int64_t queries = hull_queries, separated = hull_separated;  // no statistics
+    const std::int64_t queries = hull_queries, separated = hull_separated,
+                       corral_hits = hull_corral_hits;  // no statistics
     Membership(prewarm_x, &prewarm_regions);
     hull_queries = queries;
     hull_separated = separated;
+    hull_corral_hits = corral_hits;
     if (force_failure) return;
     // The shifted sequence's QP and that of the first other candidate there (kPrewarmQps in all:
     // a bounded cost, paid before the state arrives).
@@ -869,6 +894,7 @@ struct Controller::Impl {
     stats = ControllerStatistics();
     hull_queries = 0;
     hull_separated = 0;
+    hull_corral_hits = 0;
     latency_next = 0;
     latency_count = 0;
   }
@@ -917,6 +943,7 @@ ControllerStatistics Controller::Statistics() const {
   s.vertex_form_regions = impl_->n_vertex_form;
   s.hull_queries = impl_->hull_queries;
   s.hull_separated = impl_->hull_separated;
+  s.hull_corral_hits = impl_->hull_corral_hits;
   s.workspace_bytes = impl_->workspace_bytes;
   s.shifts_not_prepared = impl_->shifts_not_prepared;
   const int count = impl_->latency_count;

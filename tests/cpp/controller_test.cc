@@ -462,10 +462,11 @@ TEST(ControllerTest, VertexFormGivesTheSameCandidatesAndControls) {
   }
   EXPECT_GT(compared, 2900);
   EXPECT_GT(nonempty, 200);
-  EXPECT_GT(cv.Statistics().hull_queries, 0);
-  EXPECT_LT(cv.Statistics().hull_queries, cv_plain.Statistics().hull_queries);  // boxes prune
+  EXPECT_GT(cv.Statistics().hull_queries + cv.Statistics().hull_corral_hits, 0);
+  EXPECT_LT(cv.Statistics().hull_queries + cv.Statistics().hull_corral_hits,
+            cv_plain.Statistics().hull_queries + cv_plain.Statistics().hull_corral_hits);
   PwaModel model(hmap);
-  std::int64_t separated = 0, queries = 0;
+  std::int64_t separated = 0, queries = 0, corral_hits = 0;
   for (const auto& x0 : Fig6States()) {
     Trace a = ClosedLoop(&ch, model, x0, 40);
     Trace b = ClosedLoop(&cv, model, x0, 40);
@@ -474,10 +475,13 @@ TEST(ControllerTest, VertexFormGivesTheSameCandidatesAndControls) {
     EXPECT_EQ(a.fallback, b.fallback);
     separated += cv.Statistics().hull_separated;  // since the Reset() of this closed loop
     queries += cv.Statistics().hull_queries;
+    corral_hits += cv.Statistics().hull_corral_hits;
   }
-  // the cached separating hyperplanes and the principal-axes boxes spare queries
+  // the cached separating hyperplanes and the principal-axes boxes spare queries, and so do the
+  // corrals of the last inside answers (a closed loop's states stay in the same small simplices)
   EXPECT_GT(separated, 0);
   EXPECT_GT(queries, 0);
+  EXPECT_GT(corral_hits, 0);
 #ifndef MODEMAP_SANITIZE
   for (const auto& x0 : Fig6States()) {
     Eigen::VectorXd x = x0;

@@ -166,6 +166,9 @@ struct ControllerStatistics {
   /// query: by their last separating hyperplane (from an earlier query that found a state
   /// outside) or by the box in the principal axes of their vertices.
   std::int64_t hull_separated = 0;
+  /// Vertex-form regions proved to contain x by the corral of their last "inside" answer (at
+  /// most n + 1 of their vertices), without a query on all their vertices.
+  std::int64_t hull_corral_hits = 0;
   /// Estimated bytes of the prepared workspaces (condensed matrices and solver data).
   double workspace_bytes = 0.0;
   /// Shifts of stored sequences left to on-demand condensing by workspace_memory_mb.

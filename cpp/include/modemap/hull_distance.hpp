@@ -36,6 +36,9 @@ class HullWorkspace {
 
   Eigen::VectorXd y;        // current nearest point minus x
   Eigen::VectorXd g;        // <y, p_j> for all points
+  /// After a query: the corral, at most n + 1 point indices whose hull holds the nearest point
+  /// found (after an "inside" answer, x is within tol of their hull: a smaller certificate).
+  const std::vector<int>& corral() const { return S_; }
  private:
   friend HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>&,
                                     const Eigen::Ref<const Eigen::VectorXd>&, double, bool,
