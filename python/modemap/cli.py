@@ -209,32 +209,35 @@ def cmd_refine(args):
     out = check_map_output(args.output)
     if out.exists() and out.resolve() == Path(args.map).resolve():
         raise UsageError(f"-o {args.output} is the input map; write the refined map elsewhere")
-    mmap = read_map(args.map)
+    from .progress import Phases
+
+    phases = Phases(prog="modemap refine", enabled=not args.json)
+    with phases.phase("loading the map"):
+        mmap = read_map(args.map)
     prob = mmap.problem
     before = after = None
-    if args.test_states:
-        X, exact, _ = feasible_states(prob, args.test_states, seed=args.seed + 1000,
-                                      time_limit=args.time_limit)
-        before = loss_table(mmap, X, exact)
-    show = not args.json and sys.stderr.isatty()
-
-    def progress(k, total, st):
-        if show and (k % 25 == 0 or k == total):
-            print(f"\rmodemap refine: {k}/{total} samples, {st.refined} refined", end="",
-                  file=sys.stderr, flush=True)
-
     if states is not None:
         bad = [k for k, x in enumerate(states) if len(x) != prob.n]
         if bad:
             raise UsageError(f"--x0-file: state {bad[0] + 1} has {len(states[bad[0]])} entries, the "
                              f"system has state dimension {prob.n}")
-    refined, st = refine(mmap, args.samples, threshold=args.threshold, seed=args.seed,
-                         time_limit=args.time_limit, progress=progress, states=states)
-    if show:
-        print(file=sys.stderr)
-    write_map(refined, out)
     if args.test_states:
-        after = loss_table(refined, X, exact)
+        with phases.phase("test states (exact MIQPs)"):
+            X, exact, _ = feasible_states(prob, args.test_states, seed=args.seed + 1000,
+                                          time_limit=args.time_limit)
+        with phases.phase("loss before"):
+            before = loss_table(mmap, X, exact)
+    with phases.phase("refining", total=args.samples + len(states or []), unit="samples") as ph:
+        def progress(k, total, st):
+            ph.update(k, f"{st.refined} refined, {st.feasible} feasible")
+
+        refined, st = refine(mmap, args.samples, threshold=args.threshold, seed=args.seed,
+                             time_limit=args.time_limit, progress=progress, states=states)
+    with phases.phase("writing the map"):
+        write_map(refined, out)
+    if args.test_states:
+        with phases.phase("loss after"):
+            after = loss_table(refined, X, exact)
     n_seq = lambda m: len({s.z for s in m.sequences})  # noqa: E731
     obj = {"input": args.map, "output": args.output, "stats": st.to_json(),
            "sequences_before": n_seq(mmap), "sequences_after": n_seq(refined),
