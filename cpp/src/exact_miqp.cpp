@@ -4,9 +4,12 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
+#include <cstring>
 #include <limits>
 #include <stdexcept>
 #include <string>
+#include <unordered_map>
 #include <utility>
 
 extern "C" {
@@ -26,6 +29,7 @@ constexpr int kSenseIneq = 0;
 constexpr int kSenseEq = 5;
 constexpr int kSenseBinary = 16;
 constexpr int kLocalSearchRounds = 3;  // rounds of one-step mode changes on the incumbent
+constexpr int kReachPasses = 8;        // most forward-backward passes of Reach (until no change)
 const double kInf = std::numeric_limits<double>::infinity();
 
 // Per step and mode: is the mode possible, and its box on (x_t, u_t).
@@ -69,42 +73,97 @@ bool Tighten(const MatrixXd& A, const VectorXd& b, VectorXd& lo, VectorXd& hi) {
   return true;
 }
 
-// Boxes containing every (x_t, u_t) of every feasible solution from x0; false if some step (or
-// x_N against X_g) meets no domain: then (2) is infeasible.
-bool Reach(const CondensedMiqpModel& M, const VectorXd& x0, Boxes* B) {
-  const int n = M.n, m = M.m, d = n + m;
-  VectorXd xlo = x0, xhi = x0;
-  B->alive.assign(M.N, std::vector<char>(M.s, 0));
-  B->lo.assign(M.N, std::vector<VectorXd>(M.s));
-  B->hi.assign(M.N, std::vector<VectorXd>(M.s));
-  for (int t = 0; t < M.N; ++t) {
-    VectorXd nlo = VectorXd::Constant(n, kInf), nhi = VectorXd::Constant(n, -kInf);
-    bool any = false;
-    for (int i = 0; i < M.s; ++i) {
-      VectorXd lo(d), hi(d);
-      lo.head(n) = xlo.cwiseMax(M.box_lo.row(i).head(n).transpose());
-      hi.head(n) = xhi.cwiseMin(M.box_hi.row(i).head(n).transpose());
-      lo.tail(m) = M.box_lo.row(i).tail(m).transpose();
-      hi.tail(m) = M.box_hi.row(i).tail(m).transpose();
-      if (((lo.array() - hi.array()) > kBoxTol).any()) continue;
-      hi = hi.cwiseMax(lo);
-      if (!Tighten(M.dom_A[i], M.dom_b[i], lo, hi)) continue;
-      const VectorXd cen = 0.5 * (lo + hi), rad = 0.5 * (hi - lo);
-      const VectorXd ncen = M.AB[i] * cen + M.c.row(i).transpose();
-      const VectorXd nrad = M.AB[i].cwiseAbs() * rad;
-      nlo = nlo.cwiseMin(ncen - nrad);
-      nhi = nhi.cwiseMax(ncen + nrad);
-      B->alive[t][i] = 1;
-      B->lo[t][i] = std::move(lo);
-      B->hi[t][i] = std::move(hi);
-      any = true;
+// Boxes containing every (x_t, u_t) of every feasible solution from x0 whose first modes are
+// `prefix` (none: any modes); false if some step (or x_N against X_g) meets no domain: then (2)
+// has no solution with that prefix. Forward: each mode's domain box, cut by the box of x_t
+// and shrunk by bound tightening on the domain's rows; its interval image under the mode's
+// dynamics bounds x_{t+1}. Backward: each mode's box at step t is shrunk by bound tightening
+// on its dynamics rows, x_{t+1} = [A_i B_i] v + c_i in the box of x_{t+1} (the union of the
+// boxes of step t + 1, or the box of x_N); a mode whose box empties is impossible there. The
+// passes alternate until a pass changes nothing (at most `passes` forward passes).
+// Every feasible solution stays inside the boxes of its modes, so every cut is exact; smaller
+// boxes mean smaller big-M constants and tighter simple bounds on u_t and w_t.
+bool Reach(const CondensedMiqpModel& M, const VectorXd& x0, const std::vector<int>& prefix,
+           Boxes* B, int passes = kReachPasses) {
+  const int n = M.n, m = M.m, d = n + m, N = M.N;
+  B->alive.assign(N, std::vector<char>(M.s, 0));
+  B->lo.assign(N, std::vector<VectorXd>(M.s));
+  B->hi.assign(N, std::vector<VectorXd>(M.s));
+  for (int t = 0; t < N; ++t)
+    for (int i = 0; i < M.s; ++i)
+      if (t >= static_cast<int>(prefix.size()) || prefix[t] == i) {
+        B->alive[t][i] = 1;
+        B->lo[t][i] = M.box_lo.row(i).transpose();
+        B->hi[t][i] = M.box_hi.row(i).transpose();
+      }
+  auto shrunk = [](const VectorXd& lo, const VectorXd& hi, double width) {
+    return (hi - lo).sum() < width - 1e-9 * (1.0 + width);
+  };
+  for (int pass = 0; pass < passes; ++pass) {
+    bool changed = false;
+    VectorXd xlo = x0, xhi = x0;
+    for (int t = 0; t < N; ++t) {  // forward
+      VectorXd nlo = VectorXd::Constant(n, kInf), nhi = VectorXd::Constant(n, -kInf);
+      bool any = false;
+      for (int i = 0; i < M.s; ++i) {
+        if (!B->alive[t][i]) continue;
+        VectorXd& lo = B->lo[t][i];
+        VectorXd& hi = B->hi[t][i];
+        const double width = (hi - lo).sum();
+        lo.head(n) = lo.head(n).cwiseMax(xlo);
+        hi.head(n) = hi.head(n).cwiseMin(xhi);
+        if (((lo.array() - hi.array()) > kBoxTol).any() ||
+            !Tighten(M.dom_A[i], M.dom_b[i], lo, hi)) {
+          B->alive[t][i] = 0;
+          changed = true;
+          continue;
+        }
+        hi = hi.cwiseMax(lo);
+        changed |= shrunk(lo, hi, width);
+        const VectorXd cen = 0.5 * (lo + hi), rad = 0.5 * (hi - lo);
+        const VectorXd ncen = M.AB[i] * cen + M.c.row(i).transpose();
+        const VectorXd nrad = M.AB[i].cwiseAbs() * rad;
+        nlo = nlo.cwiseMin(ncen - nrad);
+        nhi = nhi.cwiseMax(ncen + nrad);
+        any = true;
+      }
+      if (!any) return false;
+      const bool last = t + 1 == N;
+      xlo = nlo.cwiseMax(last ? M.xg_lo : M.x_lo);
+      xhi = nhi.cwiseMin(last ? M.xg_hi : M.x_hi);
+      if (((xlo.array() - xhi.array()) > kBoxTol).any()) return false;
+      xhi = xhi.cwiseMax(xlo);
     }
-    if (!any) return false;
-    const bool last = t + 1 == M.N;
-    xlo = nlo.cwiseMax(last ? M.xg_lo : M.x_lo);
-    xhi = nhi.cwiseMin(last ? M.xg_hi : M.x_hi);
-    if (((xlo.array() - xhi.array()) > kBoxTol).any()) return false;
-    xhi = xhi.cwiseMax(xlo);
+    if (pass + 1 == passes || (pass > 0 && !changed)) break;
+    VectorXd tlo = xlo, thi = xhi;  // box of x_{t+1}; first x_N's (its image cut by X_g's box)
+    for (int t = N - 1; t >= 0; --t) {  // backward
+      VectorXd ulo = VectorXd::Constant(n, kInf), uhi = VectorXd::Constant(n, -kInf);
+      bool any = false;
+      for (int i = 0; i < M.s; ++i) {
+        if (!B->alive[t][i]) continue;
+        const VectorXd inv = M.AB[i].rowwise().norm().cwiseMax(1e-300).cwiseInverse();
+        MatrixXd R(2 * n, d);  // [AB; -AB] v <= [hi - c; c - lo], rows scaled to unit norm
+        R.topRows(n) = inv.asDiagonal() * M.AB[i];
+        R.bottomRows(n) = -R.topRows(n);
+        VectorXd rhs(2 * n);
+        const VectorXd ci = M.c.row(i).transpose();
+        rhs.head(n) = (thi - ci).cwiseProduct(inv);
+        rhs.tail(n) = (ci - tlo).cwiseProduct(inv);
+        const double width = (B->hi[t][i] - B->lo[t][i]).sum();
+        if (!Tighten(R, rhs, B->lo[t][i], B->hi[t][i])) {
+          B->alive[t][i] = 0;
+          changed = true;
+          continue;
+        }
+        changed |= shrunk(B->lo[t][i], B->hi[t][i], width);
+        ulo = ulo.cwiseMin(B->lo[t][i].head(n));
+        uhi = uhi.cwiseMax(B->hi[t][i].head(n));
+        any = true;
+      }
+      if (!any) return false;
+      tlo = ulo;
+      thi = uhi;
+    }
   }
   return true;
 }
@@ -184,6 +243,56 @@ void AddBlock(const RowBlock& rb, const VectorXd& x0, const std::vector<char>* k
   }
   if (Gz.rows() == 0) return;
   out->push_back(Block{std::move(Gz), std::move(rhs), eq, std::move(bins)});
+}
+
+// Drops inequality rows that cannot matter: rows with no coefficient (0 <= b with b >= 0) and
+// all but the tightest of rows with the same coefficients (the multiple big-M blocks of modes
+// with equal dynamics repeat rows). Exact: the feasible set is unchanged.
+void CompactRows(Instance* I) {
+  const int nv = I->nv;
+  std::vector<char> keep(I->rows, 1);
+  std::unordered_map<std::uint64_t, std::vector<int>> seen;
+  for (int a = 0; a < I->rows; ++a) {
+    if (I->sense[nv + a] != kSenseIneq) continue;
+    const auto row = I->A.row(a);
+    if (row.cwiseAbs().maxCoeff() == 0.0) {
+      if (I->bu[nv + a] >= 0.0) keep[a] = 0;
+      continue;
+    }
+    std::uint64_t h = 1469598103934665603ull;
+    for (int j = 0; j < nv; ++j) {
+      std::uint64_t bits;
+      const double v = row(j) + 0.0;  // -0.0 hashes as 0.0
+      std::memcpy(&bits, &v, sizeof bits);
+      h = (h ^ bits) * 1099511628211ull;
+    }
+    std::vector<int>& same = seen[h];
+    bool dup = false;
+    for (int b : same)
+      if (I->A.row(b) == row) {  // identical coefficients: keep the tighter right-hand side
+        I->bu[nv + b] = std::min(I->bu[nv + b], I->bu[nv + a]);
+        keep[a] = 0;
+        dup = true;
+        break;
+      }
+    if (!dup) same.push_back(a);
+  }
+  int w = 0;
+  for (int a = 0; a < I->rows; ++a) {
+    if (!keep[a]) continue;
+    if (w != a) {
+      I->A.row(w) = I->A.row(a);
+      I->bu[nv + w] = I->bu[nv + a];
+      I->bl[nv + w] = I->bl[nv + a];
+      I->sense[nv + w] = I->sense[nv + a];
+    }
+    ++w;
+  }
+  I->A.conservativeResize(w, nv);
+  I->bu.resize(nv + w);
+  I->bl.resize(nv + w);
+  I->sense.resize(nv + w);
+  I->rows = w;
 }
 
 // forced: a mode sequence whose QP is wanted (one mode per step, no binaries); false if the
@@ -314,6 +423,7 @@ bool BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes&
     I->sense[nv + k] = kSenseEq;
     ++k;
   }
+  CompactRows(I);
   I->H = MatrixXd::Zero(nv, nv);
   I->H.topLeftCorner(nb, nb).diagonal().setConstant(2.0 * M.eps);
   I->H.bottomRightCorner(nz, nz) = 2.0 * M.Hz;
@@ -467,7 +577,7 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
   ExactMiqpResult res;
   Boxes B;
   if (opt.tighten) {
-    if (!Reach(M, x0, &B)) {
+    if (!Reach(M, x0, {}, &B)) {
       res.status = "infeasible";
       res.cost = res.bound = kInf;
       res.message =
@@ -548,8 +658,10 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
   // local search from the best: change one step's mode at a time (first improvement), a
   // bounded number of rounds; each try is one QP
   auto qp_cost = [&](const std::vector<int>& z) {
+    Boxes Bz;  // boxes of this sequence alone: empty ones prove it infeasible without a QP
+    if (!Reach(M, x0, z, &Bz)) return kInf;
     Instance J;
-    if (!BuildInstance(M, x0, B, &z, &J)) return kInf;
+    if (!BuildInstance(M, x0, Bz, &z, &J)) return kInf;
     DaqpOut o = RunDaqp(J, false, kInf, 0);
     return (o.flag == 1 || o.flag == 2) ? o.fval + J.cnst : kInf;
   };
