@@ -11,6 +11,15 @@ is its condensed QP's optimum; costs are cross-checked against SCIP where SCIP f
 
     .venv/bin/python tools/bench_miqp.py [--states 30] [--time-limit 60] [--scip-states 3]
                                          [--scip-time-limit 300] [--lifted] [--json]
+
+``--build-states K`` measures instead the states a humanoid map build sends to the oracle: the
+box samples of ``MapBuilder`` (seed ``--build-seed``, default 1) that its ``DomainSampler``
+admits and its outer bound keeps, in the build's order (coverage ignored: early in a build
+almost nothing is covered), until K of them are feasible; time limit 10 s as in the build.
+``--baseline-python PY`` runs the same states, state by state in turn, through the modemap that
+another interpreter imports (e.g. the main checkout's ``.venv/bin/python``), in a subprocess:
+
+    .venv/bin/python tools/bench_miqp.py --build-states 150 --baseline-python ../main/.venv/bin/python
 """
 import argparse
 import json
@@ -71,7 +80,118 @@ def summarize(label, case, res):
     }
 
 
+def build_candidates(problem, seed, batches=64):
+    """The uncovered states a map build of `problem` with `seed` would send to the oracle, in
+    order (box draws admitted by the DomainSampler, not rejected by the outer bound)."""
+    from modemap.coverage import BATCH_SIZE, MapBuilder
+
+    b = MapBuilder(problem, seed=seed)
+    for k in range(batches):
+        X = b._box(k * BATCH_SIZE, BATCH_SIZE)
+        ok, _, _ = b.sampler.admitted(X)
+        keep = ok & ~b.filter.outer_rejects(X)
+        yield from X[keep]
+
+
+def _solve_row(problem, x, time_limit):
+    t0 = time.perf_counter()
+    r = condensed_miqp.solve(problem, x, time_limit=time_limit)
+    return {"status": r.status, "t": time.perf_counter() - t0, "nodes": int(r.nodes),
+            "cost": float(r.cost)}
+
+
+def worker():
+    """--worker: solve the humanoid states read from stdin (one JSON list per line)."""
+    hum = humanoid.problem()
+    condensed_miqp.get_model(hum)
+    print("ready", flush=True)
+    for line in sys.stdin:
+        msg = json.loads(line)
+        print(json.dumps(_solve_row(hum, np.array(msg["x"]), msg["time_limit"])), flush=True)
+
+
+def build_states_bench(args):
+    import subprocess
+
+    hum = humanoid.problem()
+    condensed_miqp.get_model(hum)
+    base = None
+    if args.baseline_python:
+        base = subprocess.Popen([args.baseline_python, __file__, "--worker"], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, text=True)
+        assert base.stdout.readline().strip() == "ready"
+    rows = []
+    for x in build_candidates(hum, args.build_seed):
+        row = {"x": [float(v) for v in x], "new": _solve_row(hum, x, args.time_limit)}
+        if base is not None:
+            base.stdin.write(json.dumps({"x": row["x"], "time_limit": args.time_limit}) + "\n")
+            base.stdin.flush()
+            row["base"] = json.loads(base.stdout.readline())
+        rows.append(row)
+        n_feas = sum(r["new"]["status"] != "infeasible" for r in rows)
+        if n_feas % 10 == 0 and row["new"]["status"] != "infeasible":
+            print(f"  {n_feas} feasible of {len(rows)}", file=sys.stderr, flush=True)
+        if n_feas >= args.build_states:
+            break
+    if base is not None:
+        base.stdin.close()
+        base.wait()
+    feas = [r for r in rows if r["new"]["status"] != "infeasible"]
+    infeas = [r for r in rows if r["new"]["status"] == "infeasible"]
+    keys = ["new"] + (["base"] if base is not None else [])
+    names = {"new": "this checkout", "base": f"baseline ({args.baseline_python})"}
+    table = []
+    for label, group in ((f"{len(feas)} feasible", feas), (f"{len(infeas)} infeasible", infeas)):
+        if not group:
+            continue
+        for k in keys:
+            t = np.array([r[k]["t"] for r in group])
+            nd = np.array([max(r[k]["nodes"], 1) for r in group])
+            st = [r[k]["status"] for r in group]
+            table.append({"states": label, "oracle": names[k], "n": len(group),
+                          "optimal": st.count("optimal"), "infeasible": st.count("infeasible"),
+                          "time_limit": st.count("time_limit"), "error": st.count("error"),
+                          "mean_s": float(t.mean()), "median_s": float(np.median(t)),
+                          "p95_s": float(np.percentile(t, 95)), "max_s": float(t.max()),
+                          "total_s": float(t.sum()), "mean_nodes": float(nd.mean()),
+                          "median_nodes": float(np.median(nd))})
+    summary = {}
+    if base is not None and feas:
+        both = [r for r in feas if r["new"]["status"] == r["base"]["status"] == "optimal"]
+        rel = [abs(r["new"]["cost"] - r["base"]["cost"]) / max(1.0, abs(r["base"]["cost"]))
+               for r in both]
+        summary = {
+            "ratio_of_means": float(np.mean([r["base"]["t"] for r in feas]) /
+                                    np.mean([r["new"]["t"] for r in feas])),
+            "median_ratio": float(np.median([r["base"]["t"] / r["new"]["t"] for r in feas])),
+            "both_optimal": len(both), "max_rel_cost_diff": float(max(rel)) if rel else None,
+            "status_differs": sum(r["new"]["status"] != r["base"]["status"] for r in rows)}
+    if args.json:
+        print(json.dumps({"rows": table, "summary": summary, "states": rows}, indent=1))
+        return
+    out = [f"{time.strftime('%Y-%m-%d')}; humanoid build states (MapBuilder seed "
+           f"{args.build_seed}), first {len(feas)} feasible of {len(rows)} sent to the oracle; "
+           f"time limit {args.time_limit:g} s; wall clock of the solve call.", "",
+           "| states | oracle | optimal / infeasible / time-outs / errors | mean s | median s | "
+           "p95 s | max s | total s | mean nodes | median nodes |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in table:
+        out.append(f"| {r['states']} | {r['oracle']} | {r['optimal']} / {r['infeasible']} / "
+                   f"{r['time_limit']} / {r['error']} | {r['mean_s']:.4f} | {r['median_s']:.4f} | "
+                   f"{r['p95_s']:.4f} | {r['max_s']:.4f} | {r['total_s']:.1f} | "
+                   f"{r['mean_nodes']:.0f} | {r['median_nodes']:.0f} |")
+    if summary:
+        out += ["", f"Feasible states: baseline mean / this mean = {summary['ratio_of_means']:.2f}x; "
+                f"median per-state ratio {summary['median_ratio']:.2f}x; both optimal on "
+                f"{summary['both_optimal']}, largest relative cost difference "
+                f"{summary['max_rel_cost_diff']:.1e}; statuses differ on "
+                f"{summary['status_differs']} of {len(rows)} states."]
+    print("\n".join(out))
+
+
 def main():
+    if "--worker" in sys.argv:
+        return worker()
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--states", type=int, default=30, help="feasible humanoid domain states (30)")
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per MIQP (default 60)")
@@ -83,7 +203,16 @@ def main():
                     help="also modemap's lifted branch and bound (bnb; slow on the humanoid)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--build-states", type=int, default=0, metavar="K",
+                    help="instead: the first K feasible states of a humanoid map build")
+    ap.add_argument("--build-seed", type=int, default=1, help="map build seed (default 1)")
+    ap.add_argument("--baseline-python", default=None, metavar="PY",
+                    help="with --build-states: also solve each state with the modemap of PY")
     args = ap.parse_args()
+    if args.build_states:
+        if "--time-limit" not in sys.argv:
+            args.time_limit = 10.0   # the build's per-MIQP limit (cli.BUILD_TIME_LIMIT_S)
+        return build_states_bench(args)
     rng = np.random.default_rng(args.seed)
     pend, hum = pendulum.problem(), humanoid.problem()
     pend_box = [np.asarray(x) for x in rng.uniform(*pend.sample_box, size=(50, 2))]
