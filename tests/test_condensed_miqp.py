@@ -168,3 +168,82 @@ def test_a_problem_with_its_oracle_model_pickles_for_worker_processes(pendulum):
     copy = pickle.loads(pickle.dumps(pendulum))     # what Dask and process pools send
     again = solve_miqp(copy, x)
     assert again.status == "optimal" and again.cost == pytest.approx(first.cost, rel=1e-12)
+
+
+def _trajectory(problem, z, x0, u):
+    """(x_t, u_t), t < N, of the mode sequence z from x0 under the stacked input u."""
+    m, out, x = problem.m, [], np.asarray(x0, dtype=float)
+    for t, i in enumerate(z):
+        md = problem.system.modes[i]
+        ut = u[t * m:(t + 1) * m]
+        out.append(np.concatenate([x, ut]))
+        x = md.A @ x + md.B @ ut + md.c
+    return out
+
+
+def _inside(boxes, z, traj, tol=1e-7):
+    return all(boxes["alive"][t][i] and np.all(v >= boxes["lo"][t][i] - tol)
+               and np.all(v <= boxes["hi"][t][i] + tol) for t, (i, v) in enumerate(zip(z, traj)))
+
+
+@pytest.mark.parametrize("system", ["two_carts", "pendulum"])
+def test_reachable_boxes_contain_every_feasible_trajectory(system, pendulum):
+    """The forward-backward boxes (and the boxes of a whole sequence, which screen the local
+    search) contain (x_t, u_t) of every feasible solution met: feasible sequences' QP optima,
+    optimal sequences included, at random states; they never prune a feasible sequence."""
+    prob = load_problem(TWO_CARTS) if system == "two_carts" else pendulum
+    native = condensed_miqp.get_model(prob).native
+    enum = EnumerationOracle(prob)
+    rng = np.random.default_rng(3)
+    s, N = prob.system.n_modes, prob.N
+    checked = optimal = 0
+    for x in rng.uniform(*prob.sample_box, size=(25, prob.n)):
+        root = native.reach(x)
+        best = enum(x)
+        if best.z is None:
+            continue
+        assert root["feasible"]
+        seqs = [tuple(best.z)] + [tuple(rng.integers(s, size=N)) for _ in range(40)] + \
+            [(0,) * N, (s - 1,) * (N // 2) + (0,) * (N - N // 2)]
+        for k, z in enumerate(seqs):
+            qp = solve_condensed(condense(prob, z), x)
+            if not qp.solved:
+                continue
+            traj = _trajectory(prob, z, x, qp.u)
+            assert _inside(root, z, traj), (x, z)
+            own = native.reach(x, list(z))
+            assert own["feasible"] and _inside(own, z, traj), (x, z)
+            checked += 1
+            optimal += k == 0
+    assert optimal >= 8 and checked >= 30
+
+
+def test_backward_passes_shrink_the_boxes_and_keep_the_optimum(humanoid):
+    """On the humanoid the backward passes (dynamics rows against the next step's box) shrink
+    the forward boxes; the Fig. 7 optima stay inside, and the oracle's answers do not change."""
+    native = condensed_miqp.get_model(humanoid).native
+    for name, (cost, zs) in FIG7_OPTIMA.items():
+        x = humanoid_mod.FIG7_STATES[name]
+        z = tuple(int(c) - 1 for c in zs)
+        fwd, fb = native.reach(x, [], 1), native.reach(x)
+        assert fwd["feasible"] and fb["feasible"]
+        width = lambda b: sum(float(np.sum(b["hi"][t][i] - b["lo"][t][i]))  # noqa: E731
+                              for t in range(humanoid.N) for i in range(humanoid.system.n_modes)
+                              if b["alive"][t][i])
+        shrunk = 0
+        for t in range(humanoid.N):          # forward-backward boxes lie inside the forward ones
+            for i in range(humanoid.system.n_modes):
+                if fb["alive"][t][i]:
+                    assert fwd["alive"][t][i]
+                    assert np.all(fb["lo"][t][i] >= fwd["lo"][t][i] - 1e-12)
+                    assert np.all(fb["hi"][t][i] <= fwd["hi"][t][i] + 1e-12)
+                    shrunk += float(np.sum(fb["hi"][t][i] - fb["lo"][t][i])) < \
+                        float(np.sum(fwd["hi"][t][i] - fwd["lo"][t][i])) - 1e-3
+        assert shrunk >= 10 and width(fb) < 0.99 * width(fwd), name
+        qp = solve_condensed(condense(humanoid, z), x)
+        assert qp.solved and qp.cost == pytest.approx(cost, rel=1e-6)
+        assert _inside(fb, z, _trajectory(humanoid, z, x, qp.u)), name
+    with pytest.raises(ValueError, match="passes"):
+        native.reach(humanoid_mod.FIG7_STATES["wall"], [], 0)
+    with pytest.raises(ValueError, match="prefix"):
+        native.reach(humanoid_mod.FIG7_STATES["wall"], [7])

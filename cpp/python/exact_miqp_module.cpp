@@ -109,7 +109,35 @@ void RegisterExactMiqp(py::module_& mod) {
           },
           py::arg("x0"), py::arg("time_limit") = 0.0,
           py::arg("incumbents") = std::vector<std::vector<int>>{}, py::arg("tighten") = true,
-          py::arg("heuristics") = true);
+          py::arg("heuristics") = true)
+      .def(
+          "reach",
+          [](const CondensedMiqpModel& M, const Eigen::VectorXd& x0, const std::vector<int>& prefix,
+             int passes) {
+            ReachableBoxes b = ComputeReachableBoxes(M, x0, prefix, passes);
+            py::list alive, lo, hi;
+            for (int t = 0; t < M.N; ++t) {
+              py::list a, l, h;
+              for (int i = 0; i < M.s; ++i) {
+                const bool ok = b.feasible && b.alive[t][i];
+                a.append(ok);
+                l.append(ok ? py::object(py::cast(b.lo[t][i])) : py::object(py::none()));
+                h.append(ok ? py::object(py::cast(b.hi[t][i])) : py::object(py::none()));
+              }
+              alive.append(a);
+              lo.append(l);
+              hi.append(h);
+            }
+            py::dict d;
+            d["feasible"] = b.feasible;
+            d["alive"] = alive;
+            d["lo"] = lo;
+            d["hi"] = hi;
+            return d;
+          },
+          py::arg("x0"), py::arg("prefix") = std::vector<int>{}, py::arg("passes") = 8,
+          "The oracle's reachable boxes at x0 (tests): feasible, alive[t][i], lo/hi[t][i] on "
+          "(x_t, u_t); passes = 1 is the forward pass alone");
 }
 
 }  // namespace modemap

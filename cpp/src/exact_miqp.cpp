@@ -567,6 +567,24 @@ void CondensedMiqpModel::Validate() const {
   CheckSize(std::isfinite(eps) && eps > 0, "eps");
 }
 
+ReachableBoxes ComputeReachableBoxes(const CondensedMiqpModel& M, const VectorXd& x0,
+                                     const std::vector<int>& prefix, int passes) {
+  if (x0.size() != M.n || !x0.allFinite())
+    throw std::invalid_argument("x0 must have " + std::to_string(M.n) + " finite entries");
+  if (static_cast<int>(prefix.size()) > M.N)
+    throw std::invalid_argument("prefix longer than the horizon");
+  for (int i : prefix)
+    if (i < 0 || i >= M.s) throw std::invalid_argument("prefix: mode out of range");
+  if (passes < 1) throw std::invalid_argument("passes must be at least 1");
+  Boxes B;
+  ReachableBoxes out;
+  out.feasible = Reach(M, x0, prefix, &B, passes);
+  out.alive = B.alive;
+  out.lo = B.lo;
+  out.hi = B.hi;
+  return out;
+}
+
 ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
                                const std::vector<std::vector<int>>& incumbents,
                                const ExactMiqpOptions& opt) {

@@ -70,6 +70,18 @@ struct ExactMiqpResult {
   int n_binaries = 0, n_rows = 0;
 };
 
+// The reachable boxes of the oracle (exposed for tests): per step t and mode i, whether the mode
+// is possible and a box containing (x_t, u_t) of every feasible solution from x0 whose first
+// modes are `prefix`; feasible = false proves that no such solution exists. `passes`: at most
+// this many forward passes, alternating with backward passes (1: forward only).
+struct ReachableBoxes {
+  bool feasible = false;
+  std::vector<std::vector<char>> alive;              // [t][i]
+  std::vector<std::vector<Eigen::VectorXd>> lo, hi;  // [t][i], n + m each (alive only)
+};
+ReachableBoxes ComputeReachableBoxes(const CondensedMiqpModel& model, const Eigen::VectorXd& x0,
+                                     const std::vector<int>& prefix, int passes);
+
 ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& model, const Eigen::VectorXd& x0,
                                const std::vector<std::vector<int>>& incumbents,
                                const ExactMiqpOptions& options);
