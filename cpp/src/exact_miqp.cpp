@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <cstdint>
 #include <cstring>
 #include <limits>
@@ -14,6 +15,8 @@
 
 extern "C" {
 #include "api.h"
+#include "auxiliary.h"
+#include "utils.h"
 }
 
 namespace modemap {
@@ -295,23 +298,14 @@ void CompactRows(Instance* I) {
   I->rows = w;
 }
 
-// forced: a mode sequence whose QP is wanted (one mode per step, no binaries); false if the
-// boxes prove it infeasible.
-bool BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B,
-                   const std::vector<int>* forced, Instance* I) {
+// The MIQP at x0 over the modes the boxes leave possible (the sequence QPs: SequenceQps).
+void BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B, Instance* I) {
   const int n = M.n, m = M.m, N = M.N, r = M.r, nz = M.nz;
   I->possible.assign(N, {});
   I->bin_of.assign(N, std::vector<int>(M.s, -1));
-  for (int t = 0; t < N; ++t) {
-    if (forced) {
-      const int i = (*forced)[t];
-      if (!B.alive[t][i]) return false;
-      I->possible[t] = {i};
-    } else {
-      for (int i = 0; i < M.s; ++i)
-        if (B.alive[t][i]) I->possible[t].push_back(i);
-    }
-  }
+  for (int t = 0; t < N; ++t)
+    for (int i = 0; i < M.s; ++i)
+      if (B.alive[t][i]) I->possible[t].push_back(i);
   int nb = 0, n_sum = 0;
   for (int t = 0; t < N; ++t)
     if (I->possible[t].size() >= 2) {
@@ -431,7 +425,6 @@ bool BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes&
   I->f.tail(nz) = 2.0 * (M.Fz * x0 + M.fz);
   I->cnst = x0.dot(M.Y * x0) + 2.0 * M.y.dot(x0) + M.y0;
   I->shift = M.eps * n_sum;
-  return true;
 }
 
 struct DaqpOut {
@@ -479,6 +472,174 @@ DaqpOut RunDaqp(const Instance& I, bool relax, double fval_bound, double time_li
   out.nodes = res.nodes;
   return out;
 }
+
+// The QPs of single mode sequences at one state (the incumbent search): one DAQP workspace over
+// zeta holding the rows of every possible mode at every step, set up once per state (Cholesky of
+// H, M = A R^-1). A sequence switches its modes' rows on through their bounds (the others get
+// infinite ones; w_t = Phi_{z_t}(v_t, 1) as rows with equal bounds, which DAQP takes as
+// equalities), takes the simple bounds of its modes' boxes, and is solved from an empty working
+// set. It is the instance's QP with every step fixed to z_t (rows implied by simple bounds aside).
+class SequenceQps {
+ public:
+  SequenceQps(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B) : M_(M), B_(B) {
+    const int n = M.n, m = M.m, N = M.N, r = M.r, nz = M.nz;
+    int rows = 0;
+    auto add = [&](const RowBlock& rb, const std::vector<char>* keep) {
+      const VectorXd rhs = rb.g0 - rb.Gx * x0;
+      const int start = rows;
+      for (int k = 0; k < rb.Gz.rows(); ++k) {
+        if (keep && !(*keep)[k]) continue;
+        rows_of_.push_back(&rb);
+        row_idx_.push_back(k);
+        rhs_.push_back(rhs(k));
+        ++rows;
+      }
+      return std::make_pair(start, rows - start);
+    };
+    spec_.assign(N, std::vector<std::pair<int, int>>(M.s, {0, 0}));
+    w_.assign(N, std::vector<std::pair<int, int>>(M.s, {0, 0}));
+    for (int t = 0; t < N; ++t) {
+      VectorXd ulo = VectorXd::Constant(m, kInf), uhi = VectorXd::Constant(m, -kInf);
+      for (int i = 0; i < M.s; ++i)
+        if (B.alive[t][i]) {
+          ulo = ulo.cwiseMin(B.lo[t][i].tail(m));
+          uhi = uhi.cwiseMax(B.hi[t][i].tail(m));
+        }
+      std::vector<char> keep = Needed(M.common_A, M.common_b, n, ulo, uhi);
+      add(M.common_rows[t], &keep);
+      for (int i = 0; i < M.s; ++i) {
+        if (!B.alive[t][i]) continue;
+        std::vector<char> ki = Needed(M.spec_A[i], M.spec_b[i], n, B.lo[t][i].tail(m),
+                                      B.hi[t][i].tail(m));
+        spec_[t][i] = add(M.spec_rows[t][i], &ki);
+        if (r) w_[t][i] = add(M.w_rows[t][i], nullptr);
+      }
+    }
+    add(M.xg_rows, nullptr);
+    rows_ = rows;
+    A_ = RowMatrix::Zero(rows, nz);
+    for (int k = 0; k < rows; ++k) A_.row(k) = rows_of_[k]->Gz.row(row_idx_[k]);
+    common_.assign(rows, 1);
+    for (int t = 0; t < N; ++t)
+      for (int i = 0; i < M.s; ++i) {
+        for (int k = 0; k < spec_[t][i].second; ++k) common_[spec_[t][i].first + k] = 0;
+        for (int k = 0; k < w_[t][i].second; ++k) common_[w_[t][i].first + k] = 0;
+      }
+    H_ = 2.0 * M.Hz;
+    f_ = 2.0 * (M.Fz * x0 + M.fz);
+    cnst_ = x0.dot(M.Y * x0) + 2.0 * M.y.dot(x0) + M.y0;
+    bu_.assign(nz + rows, DAQP_INF);
+    bl_.assign(nz + rows, -DAQP_INF);
+    for (int k = 0; k < rows; ++k)
+      if (common_[k]) bu_[nz + k] = rhs_[k];
+    sense_.assign(nz + rows, kSenseIneq);
+    x_.assign(nz, 0.0);
+    lam_.assign(nz + rows + 1, 0.0);
+    qp_.n = nz;
+    qp_.m = nz + rows;
+    qp_.ms = nz;
+    qp_.H = H_.data();
+    qp_.f = f_.data();
+    qp_.A = rows > 0 ? A_.data() : nullptr;
+    qp_.bupper = bu_.data();
+    qp_.blower = bl_.data();
+    qp_.sense = sense_.data();
+    qp_.break_points = nullptr;
+    qp_.nh = 0;
+    qp_.problem_type = 0;
+    work_ = static_cast<DAQPWorkspace*>(std::calloc(1, sizeof(DAQPWorkspace)));
+    if (!work_) throw std::bad_alloc();
+    allocate_daqp_settings(work_);
+    c_float setup_time = 0;
+    if (setup_daqp_main(&qp_, work_, &setup_time, 0) < 0) {
+      free_daqp_workspace(work_);
+      free_daqp_ldp(work_);
+      std::free(work_);
+      work_ = nullptr;  // Cost() then reports every sequence as failed (kInf)
+    }
+  }
+  SequenceQps(const SequenceQps&) = delete;
+  SequenceQps& operator=(const SequenceQps&) = delete;
+  ~SequenceQps() {
+    if (work_) {
+      free_daqp_workspace(work_);
+      free_daqp_ldp(work_);
+      std::free(work_);
+    }
+  }
+
+  // The optimal cost (2a) of sequence z (0-based), inf when its QP is infeasible or fails.
+  double Cost(const std::vector<int>& z) {
+    const CondensedMiqpModel& M = M_;
+    const int n = M.n, m = M.m, N = M.N, r = M.r, nz = M.nz;
+    if (!work_ || static_cast<int>(z.size()) != N) return kInf;
+    for (int t = 0; t < N; ++t)
+      if (z[t] < 0 || z[t] >= M.s || !B_.alive[t][z[t]]) return kInf;
+    for (int k = 0; k < rows_; ++k)
+      if (!common_[k]) {
+        bu_[nz + k] = DAQP_INF;
+        bl_[nz + k] = -DAQP_INF;
+      }
+    for (int t = 0; t < N; ++t) {
+      const int i = z[t];
+      const VectorXd& lo = B_.lo[t][i];
+      const VectorXd& hi = B_.hi[t][i];
+      for (int j = 0; j < m; ++j) {
+        bl_[t * m + j] = lo(n + j);
+        bu_[t * m + j] = hi(n + j);
+      }
+      for (int k = 0; k < spec_[t][i].second; ++k) {
+        const int row = nz + spec_[t][i].first + k;
+        bu_[row] = rhs_[spec_[t][i].first + k];
+      }
+      if (r) {
+        const MatrixXd Px = M.Phi[i].leftCols(n + m);
+        const VectorXd cen = Px * (0.5 * (lo + hi)) + M.Phi[i].col(n + m);
+        const VectorXd rad = Px.cwiseAbs() * (0.5 * (hi - lo));
+        for (int j = 0; j < r; ++j) {
+          bl_[N * m + t * r + j] = cen(j) - rad(j);
+          bu_[N * m + t * r + j] = cen(j) + rad(j);
+        }
+        for (int k = 0; k < w_[t][i].second; ++k) {
+          const int row = nz + w_[t][i].first + k;
+          bu_[row] = bl_[row] = rhs_[w_[t][i].first + k];
+        }
+      }
+    }
+    daqp_deactivate_constraints(work_);
+    if (daqp_update_ldp(DAQP_UPDATE_d, work_, &qp_) < 0) {
+      daqp_deactivate_constraints(work_);
+      return kInf;
+    }
+    DAQPResult res{};
+    res.x = x_.data();
+    res.lam = lam_.data();
+    daqp_solve(&res, work_);
+    if (res.exitflag != 1 && res.exitflag != 2) {
+      daqp_deactivate_constraints(work_);
+      return kInf;
+    }
+    return res.fval + cnst_;
+  }
+
+ private:
+  const CondensedMiqpModel& M_;
+  const Boxes& B_;
+  std::vector<const RowBlock*> rows_of_;
+  std::vector<int> row_idx_;
+  std::vector<double> rhs_;
+  std::vector<std::vector<std::pair<int, int>>> spec_, w_;  // [t][i]: first row, count
+  std::vector<char> common_;
+  int rows_ = 0;
+  RowMatrix A_;
+  MatrixXd H_;
+  VectorXd f_;
+  double cnst_ = 0;
+  std::vector<double> bu_, bl_, x_, lam_;
+  std::vector<int> sense_;
+  DAQPProblem qp_{};
+  DAQPWorkspace* work_ = nullptr;
+};
 
 std::vector<int> SequenceOf(const Instance& I, const VectorXd& y) {
   std::vector<int> z;
@@ -608,7 +769,7 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
     GlobalBoxes(M, &B);
   }
   Instance I;
-  BuildInstance(M, x0, B, nullptr, &I);
+  BuildInstance(M, x0, B, &I);
   res.n_binaries = I.nb;
   res.n_rows = I.rows;
   auto done = [&](const std::string& status, std::vector<int> z, double cost, double bound,
@@ -661,13 +822,11 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
   }
   std::vector<int> best_z;
   double best_cost = kInf;
+  SequenceQps seq_qps(M, x0, B);
   for (size_t a = 0; a < tries.size(); ++a) {
     if (std::find(tries.begin(), tries.begin() + a, tries[a]) != tries.begin() + a) continue;
-    Instance J;
-    if (!BuildInstance(M, x0, B, &tries[a], &J)) continue;
-    DaqpOut o = RunDaqp(J, false, kInf, 0);
-    if (o.flag != 1 && o.flag != 2) continue;
-    const double cost = o.fval + J.cnst;
+    const double cost = seq_qps.Cost(tries[a]);
+    if (!(cost < kInf)) continue;
     if (cost < best_cost) {
       best_cost = cost;
       best_z = tries[a];
@@ -678,10 +837,7 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
   auto qp_cost = [&](const std::vector<int>& z) {
     Boxes Bz;  // boxes of this sequence alone: empty ones prove it infeasible without a QP
     if (!Reach(M, x0, z, &Bz)) return kInf;
-    Instance J;
-    if (!BuildInstance(M, x0, Bz, &z, &J)) return kInf;
-    DaqpOut o = RunDaqp(J, false, kInf, 0);
-    return (o.flag == 1 || o.flag == 2) ? o.fval + J.cnst : kInf;
+    return seq_qps.Cost(z);
   };
   if (opt.heuristics && !best_z.empty()) {
     for (int round = 0; round < kLocalSearchRounds; ++round) {

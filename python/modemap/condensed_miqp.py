@@ -14,15 +14,19 @@ disjunction "(x_t, u_t) in D_{z_t} and w_t = Phi_{z_t}(...)" is written with big
 Tightening at x0 (the levers that make it fast; all are exact, none drops a feasible solution):
 - interval reachability: boxes containing every (x_t, u_t) of every feasible solution from x0
   (each domain's bounding box from LPs, cut by the reachable state box and shrunk by bound
-  tightening on the domain's rows, then its interval image under the mode's dynamics); a mode
-  whose domain misses the box of step t is impossible there and gets no binary; a step with one
-  possible mode is fixed (its rows are hard, w_t an equality);
+  tightening on the domain's rows, then its interval image under the mode's dynamics); then
+  backward passes: each mode's box at step t shrunk by bound tightening on its dynamics rows
+  (x_{t+1} must lie in the box of step t + 1, finally X_g's), alternating with forward passes
+  until nothing changes; a mode whose box empties at step t is impossible there and gets no
+  binary; a step with one possible mode is fixed (its rows are hard, w_t an equality);
 - multiple big-M: a row of mode i reads a'v <= b + sum_{k != i} M_k delta_k with M_k the row's
   largest violation on mode k's box (not one M from the domains' global bounding boxes); a row
   with every M_k = 0 is hard;
 - rows common to all domains are hard; rows on u_t alone implied by its simple bounds are dropped
   (no row is dropped on the strength of a derived box: that would be circular);
-- simple bounds on u_t and w_t from the boxes; an empty box proves infeasibility with no QP.
+- simple bounds on u_t and w_t from the boxes; an empty box proves infeasibility with no QP;
+- rows with identical coefficients (modes with equal dynamics repeat big-M rows) are kept once,
+  with the smallest right-hand side, and rows with no coefficient are dropped.
 
 The binaries get the regularization eps * delta^2: since exactly one binary per branching step
 is 1 at an integer point, it adds the constant eps * (number of branching steps) to every
@@ -32,6 +36,12 @@ Where: this module builds the state-independent model once per problem (``Conden
 condensing and row blocks, in numpy) and hands it to C++ (``modemap.core.CondensedMiqpModel``,
 cpp/src/exact_miqp.cpp), which does everything that depends on the state: the boxes, the
 instance, the relaxation, the incumbents and the search (0.1-0.3 ms for a pendulum state).
+
+Incumbents: the caller's sequences, two roundings of the root relaxation, then a local search
+(one step's mode changed at a time); each sequence is first screened by its own boxes (Reach
+with the whole sequence fixed: empty means infeasible, no QP), and its QP is solved in one DAQP
+workspace per state that holds the rows of every possible mode (set up once; a sequence switches
+its rows on by their bounds).
 
 Search: DAQP's branch and bound (binaries as simple bounds of sense 16, node QPs warm started
 from the parent's working set, depth first). An incumbent (e.g. the sequence of a nearby state)

@@ -4,10 +4,11 @@
 //
 // The state-independent model (condensed mode-1 dynamics plus low-rank mode differences, row
 // blocks, cost) is built once in Python (CondensedMiqp.export()) and handed over;
-// SolveExactMiqp() is the per-state path: reachable boxes (interval images and bound tightening),
-// the tightened instance (mode pruning, multiple big-M constants from the boxes), the root
-// relaxation, incumbents (the caller's and two roundings), then DAQP's branch and bound with the
-// best incumbent as its objective bound.
+// SolveExactMiqp() is the per-state path: reachable boxes (interval images and bound tightening,
+// forward and backward passes until no change), the tightened instance (mode pruning, multiple
+// big-M constants from the boxes, repeated rows once), the root relaxation, incumbents (the
+// caller's, two roundings and a local search whose sequence QPs share one DAQP workspace), then
+// DAQP's branch and bound with the best incumbent as its objective bound.
 //
 // Statuses: "optimal" (gap closed to DAQP's tolerances), "infeasible" (proven), "time_limit"
 // (with the best incumbent if any, and the root relaxation's value as the lower bound), "error".
