@@ -4,13 +4,19 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
+#include <cstdint>
+#include <cstring>
 #include <limits>
 #include <stdexcept>
 #include <string>
+#include <unordered_map>
 #include <utility>
 
 extern "C" {
 #include "api.h"
+#include "auxiliary.h"
+#include "utils.h"
 }
 
 namespace modemap {
@@ -26,6 +32,7 @@ constexpr int kSenseIneq = 0;
 constexpr int kSenseEq = 5;
 constexpr int kSenseBinary = 16;
 constexpr int kLocalSearchRounds = 3;  // rounds of one-step mode changes on the incumbent
+constexpr int kReachPasses = 8;        // most forward-backward passes of Reach (until no change)
 const double kInf = std::numeric_limits<double>::infinity();
 
 // Per step and mode: is the mode possible, and its box on (x_t, u_t).
@@ -69,42 +76,97 @@ bool Tighten(const MatrixXd& A, const VectorXd& b, VectorXd& lo, VectorXd& hi) {
   return true;
 }
 
-// Boxes containing every (x_t, u_t) of every feasible solution from x0; false if some step (or
-// x_N against X_g) meets no domain: then (2) is infeasible.
-bool Reach(const CondensedMiqpModel& M, const VectorXd& x0, Boxes* B) {
-  const int n = M.n, m = M.m, d = n + m;
-  VectorXd xlo = x0, xhi = x0;
-  B->alive.assign(M.N, std::vector<char>(M.s, 0));
-  B->lo.assign(M.N, std::vector<VectorXd>(M.s));
-  B->hi.assign(M.N, std::vector<VectorXd>(M.s));
-  for (int t = 0; t < M.N; ++t) {
-    VectorXd nlo = VectorXd::Constant(n, kInf), nhi = VectorXd::Constant(n, -kInf);
-    bool any = false;
-    for (int i = 0; i < M.s; ++i) {
-      VectorXd lo(d), hi(d);
-      lo.head(n) = xlo.cwiseMax(M.box_lo.row(i).head(n).transpose());
-      hi.head(n) = xhi.cwiseMin(M.box_hi.row(i).head(n).transpose());
-      lo.tail(m) = M.box_lo.row(i).tail(m).transpose();
-      hi.tail(m) = M.box_hi.row(i).tail(m).transpose();
-      if (((lo.array() - hi.array()) > kBoxTol).any()) continue;
-      hi = hi.cwiseMax(lo);
-      if (!Tighten(M.dom_A[i], M.dom_b[i], lo, hi)) continue;
-      const VectorXd cen = 0.5 * (lo + hi), rad = 0.5 * (hi - lo);
-      const VectorXd ncen = M.AB[i] * cen + M.c.row(i).transpose();
-      const VectorXd nrad = M.AB[i].cwiseAbs() * rad;
-      nlo = nlo.cwiseMin(ncen - nrad);
-      nhi = nhi.cwiseMax(ncen + nrad);
-      B->alive[t][i] = 1;
-      B->lo[t][i] = std::move(lo);
-      B->hi[t][i] = std::move(hi);
-      any = true;
+// Boxes containing every (x_t, u_t) of every feasible solution from x0 whose first modes are
+// `prefix` (none: any modes); false if some step (or x_N against X_g) meets no domain: then (2)
+// has no solution with that prefix. Forward: each mode's domain box, cut by the box of x_t
+// and shrunk by bound tightening on the domain's rows; its interval image under the mode's
+// dynamics bounds x_{t+1}. Backward: each mode's box at step t is shrunk by bound tightening
+// on its dynamics rows, x_{t+1} = [A_i B_i] v + c_i in the box of x_{t+1} (the union of the
+// boxes of step t + 1, or the box of x_N); a mode whose box empties is impossible there. The
+// passes alternate until a pass changes nothing (at most `passes` forward passes).
+// Every feasible solution stays inside the boxes of its modes, so every cut is exact; smaller
+// boxes mean smaller big-M constants and tighter simple bounds on u_t and w_t.
+bool Reach(const CondensedMiqpModel& M, const VectorXd& x0, const std::vector<int>& prefix,
+           Boxes* B, int passes = kReachPasses) {
+  const int n = M.n, m = M.m, d = n + m, N = M.N;
+  B->alive.assign(N, std::vector<char>(M.s, 0));
+  B->lo.assign(N, std::vector<VectorXd>(M.s));
+  B->hi.assign(N, std::vector<VectorXd>(M.s));
+  for (int t = 0; t < N; ++t)
+    for (int i = 0; i < M.s; ++i)
+      if (t >= static_cast<int>(prefix.size()) || prefix[t] == i) {
+        B->alive[t][i] = 1;
+        B->lo[t][i] = M.box_lo.row(i).transpose();
+        B->hi[t][i] = M.box_hi.row(i).transpose();
+      }
+  auto shrunk = [](const VectorXd& lo, const VectorXd& hi, double width) {
+    return (hi - lo).sum() < width - 1e-9 * (1.0 + width);
+  };
+  for (int pass = 0; pass < passes; ++pass) {
+    bool changed = false;
+    VectorXd xlo = x0, xhi = x0;
+    for (int t = 0; t < N; ++t) {  // forward
+      VectorXd nlo = VectorXd::Constant(n, kInf), nhi = VectorXd::Constant(n, -kInf);
+      bool any = false;
+      for (int i = 0; i < M.s; ++i) {
+        if (!B->alive[t][i]) continue;
+        VectorXd& lo = B->lo[t][i];
+        VectorXd& hi = B->hi[t][i];
+        const double width = (hi - lo).sum();
+        lo.head(n) = lo.head(n).cwiseMax(xlo);
+        hi.head(n) = hi.head(n).cwiseMin(xhi);
+        if (((lo.array() - hi.array()) > kBoxTol).any() ||
+            !Tighten(M.dom_A[i], M.dom_b[i], lo, hi)) {
+          B->alive[t][i] = 0;
+          changed = true;
+          continue;
+        }
+        hi = hi.cwiseMax(lo);
+        changed |= shrunk(lo, hi, width);
+        const VectorXd cen = 0.5 * (lo + hi), rad = 0.5 * (hi - lo);
+        const VectorXd ncen = M.AB[i] * cen + M.c.row(i).transpose();
+        const VectorXd nrad = M.AB[i].cwiseAbs() * rad;
+        nlo = nlo.cwiseMin(ncen - nrad);
+        nhi = nhi.cwiseMax(ncen + nrad);
+        any = true;
+      }
+      if (!any) return false;
+      const bool last = t + 1 == N;
+      xlo = nlo.cwiseMax(last ? M.xg_lo : M.x_lo);
+      xhi = nhi.cwiseMin(last ? M.xg_hi : M.x_hi);
+      if (((xlo.array() - xhi.array()) > kBoxTol).any()) return false;
+      xhi = xhi.cwiseMax(xlo);
     }
-    if (!any) return false;
-    const bool last = t + 1 == M.N;
-    xlo = nlo.cwiseMax(last ? M.xg_lo : M.x_lo);
-    xhi = nhi.cwiseMin(last ? M.xg_hi : M.x_hi);
-    if (((xlo.array() - xhi.array()) > kBoxTol).any()) return false;
-    xhi = xhi.cwiseMax(xlo);
+    if (pass + 1 == passes || (pass > 0 && !changed)) break;
+    VectorXd tlo = xlo, thi = xhi;  // box of x_{t+1}; first x_N's (its image cut by X_g's box)
+    for (int t = N - 1; t >= 0; --t) {  // backward
+      VectorXd ulo = VectorXd::Constant(n, kInf), uhi = VectorXd::Constant(n, -kInf);
+      bool any = false;
+      for (int i = 0; i < M.s; ++i) {
+        if (!B->alive[t][i]) continue;
+        const VectorXd inv = M.AB[i].rowwise().norm().cwiseMax(1e-300).cwiseInverse();
+        MatrixXd R(2 * n, d);  // [AB; -AB] v <= [hi - c; c - lo], rows scaled to unit norm
+        R.topRows(n) = inv.asDiagonal() * M.AB[i];
+        R.bottomRows(n) = -R.topRows(n);
+        VectorXd rhs(2 * n);
+        const VectorXd ci = M.c.row(i).transpose();
+        rhs.head(n) = (thi - ci).cwiseProduct(inv);
+        rhs.tail(n) = (ci - tlo).cwiseProduct(inv);
+        const double width = (B->hi[t][i] - B->lo[t][i]).sum();
+        if (!Tighten(R, rhs, B->lo[t][i], B->hi[t][i])) {
+          B->alive[t][i] = 0;
+          changed = true;
+          continue;
+        }
+        changed |= shrunk(B->lo[t][i], B->hi[t][i], width);
+        ulo = ulo.cwiseMin(B->lo[t][i].head(n));
+        uhi = uhi.cwiseMax(B->hi[t][i].head(n));
+        any = true;
+      }
+      if (!any) return false;
+      tlo = ulo;
+      thi = uhi;
+    }
   }
   return true;
 }
@@ -186,23 +248,64 @@ void AddBlock(const RowBlock& rb, const VectorXd& x0, const std::vector<char>* k
   out->push_back(Block{std::move(Gz), std::move(rhs), eq, std::move(bins)});
 }
 
-// forced: a mode sequence whose QP is wanted (one mode per step, no binaries); false if the
-// boxes prove it infeasible.
-bool BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B,
-                   const std::vector<int>* forced, Instance* I) {
+// Drops inequality rows that cannot matter: rows with no coefficient (0 <= b with b >= 0) and
+// all but the tightest of rows with the same coefficients (the multiple big-M blocks of modes
+// with equal dynamics repeat rows). Exact: the feasible set is unchanged.
+void CompactRows(Instance* I) {
+  const int nv = I->nv;
+  std::vector<char> keep(I->rows, 1);
+  std::unordered_map<std::uint64_t, std::vector<int>> seen;
+  for (int a = 0; a < I->rows; ++a) {
+    if (I->sense[nv + a] != kSenseIneq) continue;
+    const auto row = I->A.row(a);
+    if (row.cwiseAbs().maxCoeff() == 0.0) {
+      if (I->bu[nv + a] >= 0.0) keep[a] = 0;
+      continue;
+    }
+    std::uint64_t h = 1469598103934665603ull;
+    for (int j = 0; j < nv; ++j) {
+      std::uint64_t bits;
+      const double v = row(j) + 0.0;  // -0.0 hashes as 0.0
+      std::memcpy(&bits, &v, sizeof bits);
+      h = (h ^ bits) * 1099511628211ull;
+    }
+    std::vector<int>& same = seen[h];
+    bool dup = false;
+    for (int b : same)
+      if (I->A.row(b) == row) {  // identical coefficients: keep the tighter right-hand side
+        I->bu[nv + b] = std::min(I->bu[nv + b], I->bu[nv + a]);
+        keep[a] = 0;
+        dup = true;
+        break;
+      }
+    if (!dup) same.push_back(a);
+  }
+  int w = 0;
+  for (int a = 0; a < I->rows; ++a) {
+    if (!keep[a]) continue;
+    if (w != a) {
+      I->A.row(w) = I->A.row(a);
+      I->bu[nv + w] = I->bu[nv + a];
+      I->bl[nv + w] = I->bl[nv + a];
+      I->sense[nv + w] = I->sense[nv + a];
+    }
+    ++w;
+  }
+  I->A.conservativeResize(w, nv);
+  I->bu.resize(nv + w);
+  I->bl.resize(nv + w);
+  I->sense.resize(nv + w);
+  I->rows = w;
+}
+
+// The MIQP at x0 over the modes the boxes leave possible (the sequence QPs: SequenceQps).
+void BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B, Instance* I) {
   const int n = M.n, m = M.m, N = M.N, r = M.r, nz = M.nz;
   I->possible.assign(N, {});
   I->bin_of.assign(N, std::vector<int>(M.s, -1));
-  for (int t = 0; t < N; ++t) {
-    if (forced) {
-      const int i = (*forced)[t];
-      if (!B.alive[t][i]) return false;
-      I->possible[t] = {i};
-    } else {
-      for (int i = 0; i < M.s; ++i)
-        if (B.alive[t][i]) I->possible[t].push_back(i);
-    }
-  }
+  for (int t = 0; t < N; ++t)
+    for (int i = 0; i < M.s; ++i)
+      if (B.alive[t][i]) I->possible[t].push_back(i);
   int nb = 0, n_sum = 0;
   for (int t = 0; t < N; ++t)
     if (I->possible[t].size() >= 2) {
@@ -314,6 +417,7 @@ bool BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes&
     I->sense[nv + k] = kSenseEq;
     ++k;
   }
+  CompactRows(I);
   I->H = MatrixXd::Zero(nv, nv);
   I->H.topLeftCorner(nb, nb).diagonal().setConstant(2.0 * M.eps);
   I->H.bottomRightCorner(nz, nz) = 2.0 * M.Hz;
@@ -321,7 +425,6 @@ bool BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes&
   I->f.tail(nz) = 2.0 * (M.Fz * x0 + M.fz);
   I->cnst = x0.dot(M.Y * x0) + 2.0 * M.y.dot(x0) + M.y0;
   I->shift = M.eps * n_sum;
-  return true;
 }
 
 struct DaqpOut {
@@ -369,6 +472,174 @@ DaqpOut RunDaqp(const Instance& I, bool relax, double fval_bound, double time_li
   out.nodes = res.nodes;
   return out;
 }
+
+// The QPs of single mode sequences at one state (the incumbent search): one DAQP workspace over
+// zeta holding the rows of every possible mode at every step, set up once per state (Cholesky of
+// H, M = A R^-1). A sequence switches its modes' rows on through their bounds (the others get
+// infinite ones; w_t = Phi_{z_t}(v_t, 1) as rows with equal bounds, which DAQP takes as
+// equalities), takes the simple bounds of its modes' boxes, and is solved from an empty working
+// set. It is the instance's QP with every step fixed to z_t (rows implied by simple bounds aside).
+class SequenceQps {
+ public:
+  SequenceQps(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B) : M_(M), B_(B) {
+    const int n = M.n, m = M.m, N = M.N, r = M.r, nz = M.nz;
+    int rows = 0;
+    auto add = [&](const RowBlock& rb, const std::vector<char>* keep) {
+      const VectorXd rhs = rb.g0 - rb.Gx * x0;
+      const int start = rows;
+      for (int k = 0; k < rb.Gz.rows(); ++k) {
+        if (keep && !(*keep)[k]) continue;
+        rows_of_.push_back(&rb);
+        row_idx_.push_back(k);
+        rhs_.push_back(rhs(k));
+        ++rows;
+      }
+      return std::make_pair(start, rows - start);
+    };
+    spec_.assign(N, std::vector<std::pair<int, int>>(M.s, {0, 0}));
+    w_.assign(N, std::vector<std::pair<int, int>>(M.s, {0, 0}));
+    for (int t = 0; t < N; ++t) {
+      VectorXd ulo = VectorXd::Constant(m, kInf), uhi = VectorXd::Constant(m, -kInf);
+      for (int i = 0; i < M.s; ++i)
+        if (B.alive[t][i]) {
+          ulo = ulo.cwiseMin(B.lo[t][i].tail(m));
+          uhi = uhi.cwiseMax(B.hi[t][i].tail(m));
+        }
+      std::vector<char> keep = Needed(M.common_A, M.common_b, n, ulo, uhi);
+      add(M.common_rows[t], &keep);
+      for (int i = 0; i < M.s; ++i) {
+        if (!B.alive[t][i]) continue;
+        std::vector<char> ki = Needed(M.spec_A[i], M.spec_b[i], n, B.lo[t][i].tail(m),
+                                      B.hi[t][i].tail(m));
+        spec_[t][i] = add(M.spec_rows[t][i], &ki);
+        if (r) w_[t][i] = add(M.w_rows[t][i], nullptr);
+      }
+    }
+    add(M.xg_rows, nullptr);
+    rows_ = rows;
+    A_ = RowMatrix::Zero(rows, nz);
+    for (int k = 0; k < rows; ++k) A_.row(k) = rows_of_[k]->Gz.row(row_idx_[k]);
+    common_.assign(rows, 1);
+    for (int t = 0; t < N; ++t)
+      for (int i = 0; i < M.s; ++i) {
+        for (int k = 0; k < spec_[t][i].second; ++k) common_[spec_[t][i].first + k] = 0;
+        for (int k = 0; k < w_[t][i].second; ++k) common_[w_[t][i].first + k] = 0;
+      }
+    H_ = 2.0 * M.Hz;
+    f_ = 2.0 * (M.Fz * x0 + M.fz);
+    cnst_ = x0.dot(M.Y * x0) + 2.0 * M.y.dot(x0) + M.y0;
+    bu_.assign(nz + rows, DAQP_INF);
+    bl_.assign(nz + rows, -DAQP_INF);
+    for (int k = 0; k < rows; ++k)
+      if (common_[k]) bu_[nz + k] = rhs_[k];
+    sense_.assign(nz + rows, kSenseIneq);
+    x_.assign(nz, 0.0);
+    lam_.assign(nz + rows + 1, 0.0);
+    qp_.n = nz;
+    qp_.m = nz + rows;
+    qp_.ms = nz;
+    qp_.H = H_.data();
+    qp_.f = f_.data();
+    qp_.A = rows > 0 ? A_.data() : nullptr;
+    qp_.bupper = bu_.data();
+    qp_.blower = bl_.data();
+    qp_.sense = sense_.data();
+    qp_.break_points = nullptr;
+    qp_.nh = 0;
+    qp_.problem_type = 0;
+    work_ = static_cast<DAQPWorkspace*>(std::calloc(1, sizeof(DAQPWorkspace)));
+    if (!work_) throw std::bad_alloc();
+    allocate_daqp_settings(work_);
+    c_float setup_time = 0;
+    if (setup_daqp_main(&qp_, work_, &setup_time, 0) < 0) {
+      free_daqp_workspace(work_);
+      free_daqp_ldp(work_);
+      std::free(work_);
+      work_ = nullptr;  // Cost() then reports every sequence as failed (kInf)
+    }
+  }
+  SequenceQps(const SequenceQps&) = delete;
+  SequenceQps& operator=(const SequenceQps&) = delete;
+  ~SequenceQps() {
+    if (work_) {
+      free_daqp_workspace(work_);
+      free_daqp_ldp(work_);
+      std::free(work_);
+    }
+  }
+
+  // The optimal cost (2a) of sequence z (0-based), inf when its QP is infeasible or fails.
+  double Cost(const std::vector<int>& z) {
+    const CondensedMiqpModel& M = M_;
+    const int n = M.n, m = M.m, N = M.N, r = M.r, nz = M.nz;
+    if (!work_ || static_cast<int>(z.size()) != N) return kInf;
+    for (int t = 0; t < N; ++t)
+      if (z[t] < 0 || z[t] >= M.s || !B_.alive[t][z[t]]) return kInf;
+    for (int k = 0; k < rows_; ++k)
+      if (!common_[k]) {
+        bu_[nz + k] = DAQP_INF;
+        bl_[nz + k] = -DAQP_INF;
+      }
+    for (int t = 0; t < N; ++t) {
+      const int i = z[t];
+      const VectorXd& lo = B_.lo[t][i];
+      const VectorXd& hi = B_.hi[t][i];
+      for (int j = 0; j < m; ++j) {
+        bl_[t * m + j] = lo(n + j);
+        bu_[t * m + j] = hi(n + j);
+      }
+      for (int k = 0; k < spec_[t][i].second; ++k) {
+        const int row = nz + spec_[t][i].first + k;
+        bu_[row] = rhs_[spec_[t][i].first + k];
+      }
+      if (r) {
+        const MatrixXd Px = M.Phi[i].leftCols(n + m);
+        const VectorXd cen = Px * (0.5 * (lo + hi)) + M.Phi[i].col(n + m);
+        const VectorXd rad = Px.cwiseAbs() * (0.5 * (hi - lo));
+        for (int j = 0; j < r; ++j) {
+          bl_[N * m + t * r + j] = cen(j) - rad(j);
+          bu_[N * m + t * r + j] = cen(j) + rad(j);
+        }
+        for (int k = 0; k < w_[t][i].second; ++k) {
+          const int row = nz + w_[t][i].first + k;
+          bu_[row] = bl_[row] = rhs_[w_[t][i].first + k];
+        }
+      }
+    }
+    daqp_deactivate_constraints(work_);
+    if (daqp_update_ldp(DAQP_UPDATE_d, work_, &qp_) < 0) {
+      daqp_deactivate_constraints(work_);
+      return kInf;
+    }
+    DAQPResult res{};
+    res.x = x_.data();
+    res.lam = lam_.data();
+    daqp_solve(&res, work_);
+    if (res.exitflag != 1 && res.exitflag != 2) {
+      daqp_deactivate_constraints(work_);
+      return kInf;
+    }
+    return res.fval + cnst_;
+  }
+
+ private:
+  const CondensedMiqpModel& M_;
+  const Boxes& B_;
+  std::vector<const RowBlock*> rows_of_;
+  std::vector<int> row_idx_;
+  std::vector<double> rhs_;
+  std::vector<std::vector<std::pair<int, int>>> spec_, w_;  // [t][i]: first row, count
+  std::vector<char> common_;
+  int rows_ = 0;
+  RowMatrix A_;
+  MatrixXd H_;
+  VectorXd f_;
+  double cnst_ = 0;
+  std::vector<double> bu_, bl_, x_, lam_;
+  std::vector<int> sense_;
+  DAQPProblem qp_{};
+  DAQPWorkspace* work_ = nullptr;
+};
 
 std::vector<int> SequenceOf(const Instance& I, const VectorXd& y) {
   std::vector<int> z;
@@ -457,6 +728,24 @@ void CondensedMiqpModel::Validate() const {
   CheckSize(std::isfinite(eps) && eps > 0, "eps");
 }
 
+ReachableBoxes ComputeReachableBoxes(const CondensedMiqpModel& M, const VectorXd& x0,
+                                     const std::vector<int>& prefix, int passes) {
+  if (x0.size() != M.n || !x0.allFinite())
+    throw std::invalid_argument("x0 must have " + std::to_string(M.n) + " finite entries");
+  if (static_cast<int>(prefix.size()) > M.N)
+    throw std::invalid_argument("prefix longer than the horizon");
+  for (int i : prefix)
+    if (i < 0 || i >= M.s) throw std::invalid_argument("prefix: mode out of range");
+  if (passes < 1) throw std::invalid_argument("passes must be at least 1");
+  Boxes B;
+  ReachableBoxes out;
+  out.feasible = Reach(M, x0, prefix, &B, passes);
+  out.alive = B.alive;
+  out.lo = B.lo;
+  out.hi = B.hi;
+  return out;
+}
+
 ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
                                const std::vector<std::vector<int>>& incumbents,
                                const ExactMiqpOptions& opt) {
@@ -467,7 +756,7 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
   ExactMiqpResult res;
   Boxes B;
   if (opt.tighten) {
-    if (!Reach(M, x0, &B)) {
+    if (!Reach(M, x0, {}, &B)) {
       res.status = "infeasible";
       res.cost = res.bound = kInf;
       res.message =
@@ -480,7 +769,7 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
     GlobalBoxes(M, &B);
   }
   Instance I;
-  BuildInstance(M, x0, B, nullptr, &I);
+  BuildInstance(M, x0, B, &I);
   res.n_binaries = I.nb;
   res.n_rows = I.rows;
   auto done = [&](const std::string& status, std::vector<int> z, double cost, double bound,
@@ -533,13 +822,11 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
   }
   std::vector<int> best_z;
   double best_cost = kInf;
+  SequenceQps seq_qps(M, x0, B);
   for (size_t a = 0; a < tries.size(); ++a) {
     if (std::find(tries.begin(), tries.begin() + a, tries[a]) != tries.begin() + a) continue;
-    Instance J;
-    if (!BuildInstance(M, x0, B, &tries[a], &J)) continue;
-    DaqpOut o = RunDaqp(J, false, kInf, 0);
-    if (o.flag != 1 && o.flag != 2) continue;
-    const double cost = o.fval + J.cnst;
+    const double cost = seq_qps.Cost(tries[a]);
+    if (!(cost < kInf)) continue;
     if (cost < best_cost) {
       best_cost = cost;
       best_z = tries[a];
@@ -548,10 +835,9 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
   // local search from the best: change one step's mode at a time (first improvement), a
   // bounded number of rounds; each try is one QP
   auto qp_cost = [&](const std::vector<int>& z) {
-    Instance J;
-    if (!BuildInstance(M, x0, B, &z, &J)) return kInf;
-    DaqpOut o = RunDaqp(J, false, kInf, 0);
-    return (o.flag == 1 || o.flag == 2) ? o.fval + J.cnst : kInf;
+    Boxes Bz;  // boxes of this sequence alone: empty ones prove it infeasible without a QP
+    if (!Reach(M, x0, z, &Bz)) return kInf;
+    return seq_qps.Cost(z);
   };
   if (opt.heuristics && !best_z.empty()) {
     for (int round = 0; round < kLocalSearchRounds; ++round) {

@@ -4,10 +4,11 @@
 //
 // The state-independent model (condensed mode-1 dynamics plus low-rank mode differences, row
 // blocks, cost) is built once in Python (CondensedMiqp.export()) and handed over;
-// SolveExactMiqp() is the per-state path: reachable boxes (interval images and bound tightening),
-// the tightened instance (mode pruning, multiple big-M constants from the boxes), the root
-// relaxation, incumbents (the caller's and two roundings), then DAQP's branch and bound with the
-// best incumbent as its objective bound.
+// SolveExactMiqp() is the per-state path: reachable boxes (interval images and bound tightening,
+// forward and backward passes until no change), the tightened instance (mode pruning, multiple
+// big-M constants from the boxes, repeated rows once), the root relaxation, incumbents (the
+// caller's, two roundings and a local search whose sequence QPs share one DAQP workspace), then
+// DAQP's branch and bound with the best incumbent as its objective bound.
 //
 // Statuses: "optimal" (gap closed to DAQP's tolerances), "infeasible" (proven), "time_limit"
 // (with the best incumbent if any, and the root relaxation's value as the lower bound), "error".
@@ -69,6 +70,18 @@ struct ExactMiqpResult {
   std::string message;
   int n_binaries = 0, n_rows = 0;
 };
+
+// The reachable boxes of the oracle (exposed for tests): per step t and mode i, whether the mode
+// is possible and a box containing (x_t, u_t) of every feasible solution from x0 whose first
+// modes are `prefix`; feasible = false proves that no such solution exists. `passes`: at most
+// this many forward passes, alternating with backward passes (1: forward only).
+struct ReachableBoxes {
+  bool feasible = false;
+  std::vector<std::vector<char>> alive;              // [t][i]
+  std::vector<std::vector<Eigen::VectorXd>> lo, hi;  // [t][i], n + m each (alive only)
+};
+ReachableBoxes ComputeReachableBoxes(const CondensedMiqpModel& model, const Eigen::VectorXd& x0,
+                                     const std::vector<int>& prefix, int passes);
 
 ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& model, const Eigen::VectorXd& x0,
                                const std::vector<std::vector<int>>& incumbents,
