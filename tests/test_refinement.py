@@ -12,6 +12,8 @@ from modemap.condensing import condense
 from modemap.evaluation import feasible_states, loss_table
 from modemap.map_file import read_map
 from modemap.qp import solve_condensed
+
+ROOT = Path(__file__).resolve().parents[1]
 from modemap.refinement import refine
 
 PENDULUM_MAP = Path(__file__).resolve().parents[1] / "maps" / "pendulum.modemap"
@@ -78,3 +80,14 @@ def test_refine_cli(tmp_path):
                      (["-o", str(out), "--threshold", "nan"], "--threshold")):
         r = subprocess.run(exe + bad, capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and why in r.stderr, (bad, r.stderr)
+
+
+def test_loss_table_takes_the_candidate_order():
+    """loss_table(order=...) runs the C++ controller in that order: 'map' and 'cost' give the
+    same all-QP loss (the same candidates) and each reports its order."""
+    mmap = read_map(ROOT / "maps" / "pendulum.modemap")
+    X, exact, _ = feasible_states(mmap.problem, 40, seed=5)
+    by_map, by_cost = loss_table(mmap, X, exact, order="map"), loss_table(mmap, X, exact, order="cost")
+    assert by_map["order"] == "map" and by_cost["order"] == "cost"
+    assert by_map["states"] == by_cost["states"] == 40
+    assert by_map["loss_mean_pct"]["all"] == pytest.approx(by_cost["loss_mean_pct"]["all"], abs=1e-9)

@@ -2,7 +2,7 @@
 """Reproduce the humanoid results of the paper (Section V-B, Fig. 7 and its table) from a map.
 
     .venv/bin/python tools/reproduce_humanoid.py --map maps/humanoid.modemap [--states 611]
-        [--seed 0] [--steps 100] [--time-limit 30] [--order cost|map] [--out docs/img]
+        [--seed 0] [--steps 100] [--time-limit 30] [--orders cost,map] [--out docs/img]
         [--json FILE] [--no-motions]
 
 Prints Markdown tables (ours beside the paper's numbers):
@@ -52,13 +52,17 @@ def map_table(path, mmap):
             "domain_samples": stats.get("domain_samples"), "build_time_s": stats.get("wall_time_s")}
 
 
-def paper_table(map_path, prob, n_states, seed, time_limit, order):
+def paper_table(map_path, prob, n_states, seed, time_limit, orders):
+    """The table for each candidate order (one set of states and exact MIQPs for all); the first
+    order's numbers at the top level, every order's under "by_order"."""
     t0 = time.perf_counter()
     X, exact, infeasible = feasible_states(prob, n_states, seed=seed, time_limit=time_limit)
-    t = loss_table(map_path, X, exact, order=order)
+    exact_s = time.perf_counter() - t0
+    by_order = {o: loss_table(map_path, X, exact, order=o) for o in orders}
+    t = dict(by_order[orders[0]])
     t.update(exact_optimal=sum(r.status == "optimal" for r in exact),
              exact_time_limit=sum(r.status == "time_limit" for r in exact),
-             infeasible_draws=infeasible, exact_time_s=time.perf_counter() - t0)
+             infeasible_draws=infeasible, exact_time_s=exact_s, by_order=by_order)
     return t
 
 
@@ -90,17 +94,21 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--time-limit", type=float, default=30.0, help="per exact MIQP (s)")
-    ap.add_argument("--order", choices=["cost", "map"], default=None,
-                    help="candidate order of the controller (default: the core's default)")
+    ap.add_argument("--orders", default="cost,map",
+                    help="candidate orders of the controller, comma-separated (cost, map); the "
+                         "loss rows are given for each (default: cost,map)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "img"))
     ap.add_argument("--json", help="write the numbers here")
     ap.add_argument("--no-motions", action="store_true")
     args = ap.parse_args(argv)
+    orders = [o.strip() for o in args.orders.split(",") if o.strip()]
+    if not orders or any(o not in ("cost", "map") for o in orders):
+        ap.error(f"--orders: a comma-separated list of cost and map, got {args.orders!r}")
     Path(args.out).mkdir(parents=True, exist_ok=True)
     mmap = read_map(args.map)
     prob = mmap.problem
     res = {"map": map_table(args.map, mmap)}
-    res["table"] = paper_table(args.map, prob, args.states, args.seed, args.time_limit, args.order)
+    res["table"] = paper_table(args.map, prob, args.states, args.seed, args.time_limit, orders)
     if not args.no_motions:
         res["motions"], res["figure"] = motions(args.map, prob, args.steps, args.out, args.time_limit)
     m, t = res["map"], res["table"]
@@ -112,11 +120,14 @@ def main(argv=None):
           f"{PAPER['not_covered']} of {PAPER['states']} |")
     print(f"| candidates per state, mean / max | {t['candidates_mean']:.2f} / "
           f"{t['candidates_max']} | {PAPER['cand_mean']} / {PAPER['cand_max']} |")
-    for k in PAPER_BUDGETS:
-        label = "all" if k == 0 else str(k)
-        mean, mx = t["loss_mean_pct"][label], t["loss_max_pct"][label]
-        ours = "-" if mean is None else f"{mean:.2f} % / {mx:.1f} %"
-        print(f"| loss of optimality, {label} QP(s) (mean / max) | {ours} | {PAPER['loss'][k]} % |")
+    for o in orders:
+        to = t["by_order"][o]
+        for k in PAPER_BUDGETS:
+            label = "all" if k == 0 else str(k)
+            mean, mx = to["loss_mean_pct"][label], to["loss_max_pct"][label]
+            ours = "-" if mean is None else f"{mean:.2f} % / {mx:.1f} %"
+            print(f"| loss of optimality, {label} QP(s), {o} order (mean / max) | {ours} | "
+                  f"{PAPER['loss'][k]} % |")
     for r in res.get("motions", []):
         print(f"| Fig. 7 {r['motion']}: closed-loop loss vs exact MPC ({r['steps']} steps, "
               f"{r['fallback_steps']} fallback steps) | {r['loss_pct']:.2f} % | "
