@@ -298,6 +298,7 @@ class LiftedPolytope:
         norms = np.where(keep, norms, 1.0)
         self.A = C.A / norms[:, None]
         self.b = C.b / norms - margin * keep
+        self._margin = margin * keep          # b + _margin: the rows of C_z itself
         self.n_u = qp.n_u
         self.n = qp.n
         self.stats = stats if stats is not None else ApproximationStats()
@@ -366,12 +367,14 @@ class LiftedPolytope:
         self.stats.lp_failures += 1
         return "failed", None
 
-    def holds(self, x) -> bool:
-        """Is x in the projection of the tightened C_z (a true point of X_f^z with the margin)?"""
+    def holds(self, x, tightened: bool = True) -> bool:
+        """Is x in the projection of C_z (``tightened``: of C_z tightened by the margin, a true
+        point of X_f^z with room to spare; else of C_z itself, up to HiGHS' 1e-7)?"""
         Au, Ax = self.A[:, :self.n_u], self.A[:, self.n_u:]
+        b = self.b if tightened else self.b + self._margin
         t0 = time.perf_counter()
         try:
-            res = linprog(np.zeros(self.n_u), A_ub=Au, b_ub=self.b - Ax @ np.asarray(x, dtype=float),
+            res = linprog(np.zeros(self.n_u), A_ub=Au, b_ub=b - Ax @ np.asarray(x, dtype=float),
                           bounds=[(None, None)] * self.n_u, method="highs")
         finally:
             self.stats.lp_time_s += time.perf_counter() - t0
@@ -682,6 +685,7 @@ class InnerApproximation:
 
     def _grow_nearest(self, x, tol, max_steps, x_feasible) -> str:
         steps = min(max_steps, NEAREST_STEPS_PER_DIM * self.n)
+        outcome = "max_steps"
         for _ in range(steps):
             dist, p = self.nearest(x)
             if dist <= tol:
@@ -691,19 +695,26 @@ class InnerApproximation:
             if st != "optimal":
                 if st != "failed":
                     self.stats.lp_failures += 1
-                return "lp_failure"
-            # a'y >= a'x when x is in X_f^z: the hull's support in direction a must grow
+                outcome = "lp_failure"
+                break
+            # a'y >= a'x when x is in the tightened X_f^z: the hull's support in direction a
+            # must grow; if it cannot, x is outside the tightened set (e.g. on the boundary)
             if a @ y - a @ p <= PROGRESS_TOL:
-                self.stats.not_reached += 1
-                return "not_reached"
+                outcome = "not_reached"
+                break
             self._add_vertex(y)
         if self.contains(x, tol):
             return "contained"
-        if x_feasible and self.lifted.holds(x):
+        # a sample on the boundary of X_f^z (an input or velocity bound active, as at the
+        # Fig. 7 states) is a true point of C_z but not of the tightened C_z: it still is a
+        # vertex of an inner approximation, as with_vertex makes it in halfspace form
+        if x_feasible and self.lifted.holds(x, tightened=False):
             self.stats.sample_vertices += 1
             self._add_vertex(x)
             return "contained"
-        return "max_steps"
+        if outcome == "not_reached":
+            self.stats.not_reached += 1
+        return outcome
 
 
 def max_lifted_violation(qp, x) -> float:
