@@ -46,6 +46,10 @@ options:
   --map FILE               map file (.modemap) (required)
   --threads T              threads solving QPs, this one included (default 2)
   --max-qps K              QPs per step, the shifted sequence included; 0 = all candidates (default 0)
+  --no-lazy-membership     test every region at every step (default: with --max-qps K > 0, stop
+                           membership once K QPs are found; the same QPs)
+  --no-bound-pruning       solve every task (default: skip a QP whose lower bound is >= the cost of
+                           an earlier one; the same applied plan)
   --backend NAME           QP solver: daqp or osqp (default daqp)
   --period-ms T            sampling period (default: the map's metadata sampling_period_s, else 10)
   --budget-fraction F      QP time budget per step = F x period; 0 = no time budget, only --max-qps
@@ -81,6 +85,8 @@ struct Options {
   std::string map_path;
   int threads = 2;
   int max_qps = 0;
+  bool lazy_membership = modemap::ControllerSettings::kDefaultLazyMembership;
+  bool bound_pruning = modemap::ControllerSettings::kDefaultBoundPruning;
   std::string backend = "daqp";
   double period_s = 0.0;
   double budget_fraction = 0.5;
@@ -114,6 +120,10 @@ Options ParseOptions(int argc, char** argv) {
     } else if (name == "--max-qps") {
       o.max_qps = static_cast<int>(mp::ParseInt(a.Value(), "--max-qps"));
       if (o.max_qps < 0) throw mp::UsageError("--max-qps must be >= 0");
+    } else if (name == "--no-lazy-membership") {
+      o.lazy_membership = false;
+    } else if (name == "--no-bound-pruning") {
+      o.bound_pruning = false;
     } else if (name == "--backend") {
       o.backend = a.Value();
     } else if (name == "--period-ms") {
@@ -486,6 +496,8 @@ int main(int argc, char** argv) {
     modemap::ControllerSettings s;
     s.threads = o.threads;
     s.max_qps = o.max_qps;
+    s.lazy_membership = o.lazy_membership;
+    s.bound_pruning = o.bound_pruning;
     s.backend = modemap::ParseQpBackend(o.backend);
     s.time_budget_s = o.budget_fraction * o.period_s;
     if (!o.safe_input.empty()) s.safe_input = Eigen::Map<const Eigen::VectorXd>(o.safe_input.data(), map->m);

@@ -41,7 +41,9 @@ py::dict ResultDict(const StepResult& r) {
       r.sequence.empty() ? py::object(py::none()) : py::object(py::tuple(py::cast(r.sequence)));
   d["cost"] = r.cost;
   d["n_candidates"] = r.candidates;
+  d["candidates_complete"] = r.candidates_complete;
   d["qps_solved"] = r.qps_solved;
+  d["qps_pruned"] = r.qps_pruned;
   d["qps_feasible"] = r.qps_feasible;
   d["chosen_index"] = r.chosen_index;
   d["shifted_chosen"] = r.shifted_chosen;
@@ -230,7 +232,8 @@ PYBIND11_MODULE(core, mod) {
                        py::object safe_input, double osqp_eps, bool osqp_polish,
                        double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter,
                        const std::string& candidate_order, bool membership_prefilter,
-                       double worker_spin, double workspace_memory_mb) {
+                       double worker_spin, double workspace_memory_mb, bool lazy_membership,
+                       bool bound_pruning) {
              ControllerSettings s;
              s.max_qps = max_qps;
              s.threads = threads;
@@ -248,6 +251,8 @@ PYBIND11_MODULE(core, mod) {
              s.membership_prefilter = membership_prefilter;
              s.worker_spin_s = worker_spin;
              s.workspace_memory_mb = workspace_memory_mb;
+             s.lazy_membership = lazy_membership;
+             s.bound_pruning = bound_pruning;
              py::gil_scoped_release release;
              return std::make_unique<Controller>(mp, s);
            }),
@@ -265,7 +270,9 @@ PYBIND11_MODULE(core, mod) {
                CandidateOrderName(ControllerSettings::kDefaultCandidateOrder),
            py::arg("membership_prefilter") = ControllerSettings::kDefaultMembershipPrefilter,
            py::arg("worker_spin") = ControllerSettings::kDefaultWorkerSpinS,
-           py::arg("workspace_memory_mb") = ControllerSettings::kDefaultWorkspaceMemoryMb)
+           py::arg("workspace_memory_mb") = ControllerSettings::kDefaultWorkspaceMemoryMb,
+           py::arg("lazy_membership") = ControllerSettings::kDefaultLazyMembership,
+           py::arg("bound_pruning") = ControllerSettings::kDefaultBoundPruning)
       .def(
           "step",
           [](Controller& c, py::array_t<double, py::array::c_style | py::array::forcecast> x,
@@ -281,8 +288,9 @@ PYBIND11_MODULE(core, mod) {
             return ResultDict(*r);
           },
           py::arg("x"), py::arg("utime") = 0,
-          "One step of Algorithm 1: dict with u, z, cost, n_candidates, qps_solved, fallback, "
-          "status, times.")
+          "One step of Algorithm 1: dict with u, z, cost, n_candidates (all of them if "
+          "candidates_complete, else those lazy membership found), qps_solved, qps_pruned, "
+          "fallback, status, times.")
       .def("reset", &Controller::Reset)
       .def(
           "prewarm",
@@ -310,6 +318,10 @@ PYBIND11_MODULE(core, mod) {
           "backend", [](const Controller& c) { return QpBackendName(c.settings().backend); })
       .def_property_readonly("max_qps", [](const Controller& c) { return c.settings().max_qps; })
       .def_property_readonly("threads", [](const Controller& c) { return c.settings().threads; })
+      .def_property_readonly("lazy_membership",
+                             [](const Controller& c) { return c.settings().lazy_membership; })
+      .def_property_readonly("bound_pruning",
+                             [](const Controller& c) { return c.settings().bound_pruning; })
       .def("statistics", [](const Controller& c) {
         ControllerStatistics s = c.Statistics();
         py::dict d;
@@ -317,6 +329,8 @@ PYBIND11_MODULE(core, mod) {
         d["refused_states"] = s.refused_states;
         d["uncovered_states"] = s.uncovered_states;
         d["qps_solved"] = s.qps_solved;
+        d["qps_pruned"] = s.qps_pruned;
+        d["lazy_stops"] = s.lazy_stops;
         d["qp_failures"] = s.qp_failures;
         d["fallback_shifted_plan"] = s.fallback_shifted_plan;
         d["fallback_lqr"] = s.fallback_lqr;

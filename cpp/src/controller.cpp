@@ -149,21 +149,32 @@ struct Controller::Impl {
     double r = 0.0;
     Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> T;
     Eigen::VectorXd t;
+    int owner_region = -1;  // a stored sequence's first region in map order; -1: not stored
     double Bound(const Eigen::VectorXd& x) const {
       double v = r + 2.0 * s.dot(x);
       for (Eigen::Index i = 0; i < x.size(); ++i) v += x[i] * S.row(i).dot(x);
       return v;
     }
+    // T x <= t + tol, the row that failed last time first (states of a closed loop move little,
+    // so it usually fails again: an O(n) answer "loose"; the result never depends on it).
     bool Tight(const Eigen::VectorXd& x, double tol) const {
       const Eigen::Index n = x.size();
-      for (Eigen::Index row = 0; row < T.rows(); ++row) {
+      auto row_holds = [&](Eigen::Index row) {
         const double* a = T.data() + row * n;
         double v = 0.0;
         for (Eigen::Index i = 0; i < n; ++i) v += a[i] * x[i];
-        if (!(v <= t[row] + tol)) return false;
+        return v <= t[row] + tol;
+      };
+      if (last_failed >= 0 && !row_holds(last_failed)) return false;
+      for (Eigen::Index row = 0; row < T.rows(); ++row) {
+        if (row != last_failed && !row_holds(row)) {
+          last_failed = row;
+          return false;
+        }
       }
       return true;
     }
+    mutable Eigen::Index last_failed = -1;  // see Tight
     const std::vector<int>& z() const { return ws->qp().z; }
   };
 
@@ -219,6 +230,8 @@ struct Controller::Impl {
   std::vector<int> candidates;          // distinct candidates (owner indices), then ordered
   std::vector<int> regions_in;          // scratch of Membership()
   std::vector<std::uint32_t> seen;      // per region: stamp of the last step that listed it
+  std::vector<std::uint32_t> surv_stamp;  // per region: stamp when it passed CheapOutside (lazy)
+  std::vector<std::vector<int>> regions_of;  // per owner region: its sequence's regions, map order
   std::uint32_t stamp = 0;
   struct OrderKey {
     bool loose;  // the unconstrained minimizer is infeasible: the bound is below the cost
@@ -248,6 +261,9 @@ struct Controller::Impl {
   std::vector<int> task_index;
   std::vector<QpStatus> task_status;
   std::vector<double> task_cost, task_time, task_bound;
+  std::vector<char> task_pruned;
+  std::unique_ptr<std::atomic<std::uint32_t>[]> task_done;  // == run_token: finished
+  std::uint32_t run_token = 0;  // written before the tasks are published
   int n_tasks = 0;
   std::atomic<int> published_tasks{0};
   Clock::time_point step_start;
@@ -359,6 +375,7 @@ struct Controller::Impl {
       }
       stored_qp[k] = p;
       owner[k] = first_region[p];
+      p->owner_region = owner[k];
     }
     distinct = static_cast<int>(owned.size());
     if (settings.prepare_shifts) {
@@ -457,6 +474,9 @@ struct Controller::Impl {
     regions_in.reserve(nseq);
     prewarm_regions.reserve(nseq);
     seen.assign(nseq, 0);
+    surv_stamp.assign(nseq, 0);
+    regions_of.assign(nseq, {});
+    for (int k = 0; k < nseq; ++k) regions_of[owner[k]].push_back(k);
     order_buf.reserve(nseq);
     cand_bound.assign(nseq, 0.0);
     prewarm_x = Eigen::VectorXd::Zero(n);
@@ -472,6 +492,9 @@ struct Controller::Impl {
     task_cost.assign(cap, kInf);
     task_time.assign(cap, 0.0);
     task_bound.assign(cap, 0.0);
+    task_pruned.assign(cap, 0);
+    task_done.reset(new std::atomic<std::uint32_t>[cap]);
+    for (int i = 0; i < cap; ++i) task_done[i].store(0);
     result.u = Eigen::VectorXd::Zero(m);
     result.sequence.reserve(N);
     result.qp_times_s.reserve(cap);
@@ -497,37 +520,27 @@ struct Controller::Impl {
   void Membership(const Eigen::VectorXd& x, std::vector<int>* out) const {
     out->clear();
     const int nseq = static_cast<int>(map.sequences.size());
-    const double tol = settings.membership_tol;
     for (int k = 0; k < nseq; ++k) {
-      if (settings.membership_prefilter) {
-        bool in_box = true;
-        for (int i = 0; i < n && in_box; ++i) in_box = x[i] >= box_lo(k, i) && x[i] <= box_hi(k, i);
-        if (!in_box) continue;
-      }
-      if (vertex_form[k]) {
-        if (VertexFormContains(k, x, tol)) out->push_back(k);
-        continue;
-      }
-      bool inside = true;
-      for (int row = region_start[k]; row < region_start[k + 1] && inside; ++row) {
-        const double* a = regions_A.data() + static_cast<std::size_t>(row) * n;
-        double v = 0.0;
-        for (int i = 0; i < n; ++i) v += a[i] * x[i];
-        inside = v <= regions_b[row] + tol;
-      }
-      if (inside) out->push_back(k);
+      if (!CheapOutside(k, x) && FullContains(k, x)) out->push_back(k);
     }
   }
 
-  // dist(x, conv(vertices of region k)) <= tol: the cached separating hyperplane first, then
-  // NearestInHull (membership query), whose answer "outside" renews the hyperplane. No allocation.
-  bool VertexFormContains(int k, const Eigen::VectorXd& x, double tol) const {
+  // The cheap exact prefilters of region k: true proves x outside it. The vertex box (with
+  // membership_prefilter); for a vertex-form region also its last separating hyperplane and
+  // the box in the principal axes of its vertices (with membership_prefilter).
+  bool CheapOutside(int k, const Eigen::VectorXd& x) const {
+    if (settings.membership_prefilter) {
+      for (int i = 0; i < n; ++i)
+        if (!(x[i] >= box_lo(k, i) && x[i] <= box_hi(k, i))) return true;
+    }
+    if (!vertex_form[k]) return false;
+    const double tol = settings.membership_tol;
     const double* d = sep_d.data() + static_cast<std::size_t>(k) * n;
     double dx = 0.0;
     for (int i = 0; i < n; ++i) dx += d[i] * x[i];
     if (dx < sep_h[k] - tol) {
       ++hull_separated;
-      return false;
+      return true;
     }
     if (settings.membership_prefilter) {  // the principal-axes box
       const double* u = axes.data() + static_cast<std::size_t>(k) * n * n;
@@ -536,9 +549,27 @@ struct Controller::Impl {
         for (int i = 0; i < n; ++i) p += u[i] * x[i];
         if (p < axes_lo(k, r) || p > axes_hi(k, r)) {
           ++hull_separated;
-          return false;
+          return true;
         }
       }
+    }
+    return false;
+  }
+
+  // The exact test of region k (after CheapOutside): its rows, or for a vertex-form region
+  // dist(x, conv(vertices)) <= tol by the corral of its last "inside" answer, then NearestInHull
+  // (membership query) on all its vertices, whose answer renews the corral or the separating
+  // hyperplane. No allocation.
+  bool FullContains(int k, const Eigen::VectorXd& x) const {
+    const double tol = settings.membership_tol;
+    if (!vertex_form[k]) {
+      for (int row = region_start[k]; row < region_start[k + 1]; ++row) {
+        const double* a = regions_A.data() + static_cast<std::size_t>(row) * n;
+        double v = 0.0;
+        for (int i = 0; i < n; ++i) v += a[i] * x[i];
+        if (!(v <= regions_b[row] + tol)) return false;
+      }
+      return true;
     }
     if (corral_count[k] > 0 &&
         NearestInHull(corral_V[k].topRows(corral_count[k]), x, tol, /*nearest=*/false, hull_ws)
@@ -570,14 +601,104 @@ struct Controller::Impl {
     return false;
   }
 
+  void NextStamp() {
+    if (++stamp == 0) {  // wrapped: clear the stamps
+      std::fill(seen.begin(), seen.end(), 0u);
+      std::fill(surv_stamp.begin(), surv_stamp.end(), 0u);
+      stamp = 1;
+    }
+  }
+
+  // The first region (map order) of the sequence owned by region o that contains x, among those
+  // that passed CheapOutside this stamp (surv_stamp); -1 if none.
+  int FirstContaining(int o, const Eigen::VectorXd& x) const {
+    for (int k : regions_of[o])
+      if (surv_stamp[k] == stamp && FullContains(k, x)) return k;
+    return -1;
+  }
+  // Same for the shifted sequence (CheapOutside applied here); -1 if not stored or not there.
+  int ShiftedContaining(const Prepared* shifted, const Eigen::VectorXd& x) const {
+    if (!shifted || shifted->owner_region < 0) return -1;
+    for (int k : regions_of[shifted->owner_region])
+      if (!CheapOutside(k, x) && FullContains(k, x)) return k;
+    return -1;
+  }
+
+  // Lazy membership (controller.hpp): the ordered candidates other than the shifted sequence
+  // into `candidates` (bounds in cand_bound), tested only until `need` of them (at least 1 in
+  // all) are found. Returns the candidates found, the shifted sequence included if tested;
+  // *complete = the scan did not stop early (then the count is all of Z_f(x)).
+  int OrderCandidatesLazy(const Eigen::VectorXd& x, const Prepared* shifted, int need,
+                          bool* complete) {
+    NextStamp();
+    candidates.clear();
+    const int nseq = static_cast<int>(map.sequences.size());
+    const int want = std::max(need, 1);
+    const int shifted_owner = shifted ? shifted->owner_region : -1;
+    int found_shifted = 0;
+    if (need == 0 && ShiftedContaining(shifted, x) >= 0) {
+      *complete = false;  // the others are not tested
+      return 1;
+    }
+    const double tol = settings.membership_tol;
+    bool stopped = false;
+    if (settings.candidate_order == CandidateOrder::kMap) {
+      for (int k = 0; k < nseq && !stopped; ++k) {
+        const int o = owner[k];
+        if (o == shifted_owner || seen[o] == stamp) continue;
+        if (CheapOutside(k, x) || !FullContains(k, x)) continue;
+        seen[o] = stamp;
+        candidates.push_back(k);
+        cand_bound[k] = stored_qp[k]->Bound(x);
+        stopped = static_cast<int>(candidates.size()) >= want;
+      }
+    } else {
+      // The cheap prefilters of every region; the bound of every sequence with a survivor.
+      order_buf.clear();
+      for (int k = 0; k < nseq; ++k) {
+        const int o = owner[k];
+        if (o == shifted_owner || CheapOutside(k, x)) continue;
+        surv_stamp[k] = stamp;
+        if (seen[o] == stamp) continue;
+        seen[o] = stamp;
+        order_buf.push_back(OrderKey{false, stored_qp[k]->Bound(x), o});
+      }
+      std::sort(order_buf.begin(), order_buf.end());  // by bound (all loose = false here)
+      // Pass 1 the tight sequences, pass 2 (only if pass 1 did not stop) the loose ones, each by
+      // bound: the order (tight, bound). Tightness (O(rows n)) is computed in pass 1 in bound
+      // order, only until the scan stops. A group of an exactly equal bound is tested whole and
+      // sorted by first region, as the full order does.
+      const std::size_t nk = order_buf.size();
+      for (int pass = 0; pass < 2 && !stopped; ++pass) {
+        for (std::size_t i = 0; i < nk && !stopped;) {
+          std::size_t j = i + 1;
+          while (j < nk && order_buf[j].bound == order_buf[i].bound) ++j;
+          const std::size_t group = candidates.size();
+          for (std::size_t g = i; g < j; ++g) {
+            OrderKey& key = order_buf[g];
+            if (pass == 0) key.loose = !stored_qp[key.index]->Tight(x, tol);
+            if (key.loose != (pass == 1)) continue;
+            const int k = FirstContaining(key.index, x);
+            if (k < 0) continue;
+            candidates.push_back(k);
+            cand_bound[k] = key.bound;
+          }
+          if (candidates.size() - group > 1) std::sort(candidates.begin() + group, candidates.end());
+          stopped = static_cast<int>(candidates.size()) >= want;
+          i = j;
+        }
+      }
+    }
+    if (!stopped && need > 0) found_shifted = ShiftedContaining(shifted, x) >= 0 ? 1 : 0;
+    *complete = !stopped;
+    return static_cast<int>(candidates.size()) + found_shifted;
+  }
+
   // Distinct candidates at x (the first region of each sequence that contains x), ordered by
   // the candidate order, into `candidates`, with their bounds in cand_bound[region].
   void OrderCandidates(const Eigen::VectorXd& x) {
     Membership(x, &regions_in);
-    if (++stamp == 0) {  // wrapped: clear the stamps
-      std::fill(seen.begin(), seen.end(), 0u);
-      stamp = 1;
-    }
+    NextStamp();
     candidates.clear();
     for (int k : regions_in) {
       const int o = owner[k];
@@ -597,8 +718,45 @@ struct Controller::Impl {
     }
   }
 
+  bool Lazy() const { return settings.lazy_membership && settings.max_qps > 0; }
+
+  // Bound pruning's view of the finished tasks of one thread within one RunTasks(): the
+  // cheapest cost of tasks [0, next). A thread's claims increase, so it only extends it.
+  struct PruneScan {
+    int next = 0;
+    double best = kInf;
+  };
+
+  // Task i may be skipped when its bound is >= the cheapest cost of tasks 0 .. i - threads (a
+  // fixed set, so the decision does not depend on timing): waits until they are finished.
+  bool Pruned(int i, PruneScan* scan) {
+    if (!settings.bound_pruning) return false;
+    const int upto = i - settings.threads;
+    for (; scan->next <= upto; ++scan->next) {
+      const int j = scan->next;
+      while (task_done[j].load(std::memory_order_acquire) != run_token) MODEMAP_PAUSE();
+      scan->best = std::min(scan->best, task_cost[j]);
+    }
+    const double best = scan->best;
+    return std::isfinite(best) &&
+           task_bound[i] >= best + ControllerSettings::kPruneMargin * (1.0 + std::abs(best));
+  }
+
   // Runs task i (claimed by this thread).
-  void RunTask(int i) {
+  void RunTask(int i, PruneScan* scan) {
+    RunTaskBody(i, scan);
+    task_done[i].store(run_token, std::memory_order_release);
+  }
+
+  void RunTaskBody(int i, PruneScan* scan) {
+    task_pruned[i] = 0;
+    if (Pruned(i, scan)) {
+      task_pruned[i] = 1;
+      task_status[i] = QpStatus::kNotSolved;
+      task_cost[i] = kInf;
+      task_time[i] = 0.0;
+      return;
+    }
     auto t0 = Clock::now();
     if (budget_s > 0.0 && Seconds(t0 - step_start) > budget_s) {
       task_status[i] = QpStatus::kNotSolved;
@@ -616,6 +774,7 @@ struct Controller::Impl {
 
   // Claims and runs tasks of generation `gen` until none is left. Returns tasks run.
   void Drain(std::uint32_t gen) {
+    PruneScan scan;
     std::uint64_t v = claim.load(std::memory_order_acquire);
     while (true) {
       if (static_cast<std::uint32_t>(v >> 32) != gen) return;
@@ -623,7 +782,7 @@ struct Controller::Impl {
       if (idx >= static_cast<std::uint32_t>(published_tasks.load(std::memory_order_relaxed)))
         return;
       if (claim.compare_exchange_weak(v, v + 1, std::memory_order_acq_rel)) {
-        RunTask(static_cast<int>(idx));
+        RunTask(static_cast<int>(idx), &scan);
         done.fetch_add(1, std::memory_order_release);
         v = claim.load(std::memory_order_acquire);
       }
@@ -694,7 +853,14 @@ struct Controller::Impl {
     }
     const std::int64_t queries = hull_queries, separated = hull_separated,
                        corral_hits = hull_corral_hits;  // no statistics
-    Membership(prewarm_x, &prewarm_regions);
+    if (Lazy()) {
+      // The membership work the step will do there; then the QPs of its task list's head.
+      bool complete = true;
+      OrderCandidatesLazy(prewarm_x, shifted, settings.max_qps - (shifted ? 1 : 0), &complete);
+      prewarm_regions.assign(candidates.begin(), candidates.end());  // reserved: no allocation
+    } else {
+      Membership(prewarm_x, &prewarm_regions);
+    }
     hull_queries = queries;
     hull_separated = separated;
     hull_corral_hits = corral_hits;
@@ -721,9 +887,15 @@ struct Controller::Impl {
   // are done and no more can be claimed.
   void RunTasks() {
     if (n_tasks == 0) return;
+    ++run_token;  // task_done[i] == run_token: task i of this call is finished
+    if (run_token == 0) {
+      for (int i = 0; i < static_cast<int>(task_pruned.size()); ++i) task_done[i].store(0);
+      run_token = 1;
+    }
     if (n_tasks == 1 || workers.empty()) {
       // One QP (the common case once a plan exists): waking a worker would only add latency.
-      for (int i = 0; i < n_tasks; ++i) RunTask(i);
+      PruneScan scan;
+      for (int i = 0; i < n_tasks; ++i) RunTask(i, &scan);
       return;
     }
     done.store(0, std::memory_order_relaxed);
@@ -789,7 +961,9 @@ struct Controller::Impl {
     r.qp_bounds.clear();
     r.cost = kInf;
     r.candidates = 0;
+    r.candidates_complete = true;
     r.qps_solved = 0;
+    r.qps_pruned = 0;
     r.qps_feasible = 0;
     r.chosen_index = -1;
     r.shifted_chosen = false;
@@ -811,21 +985,35 @@ struct Controller::Impl {
     }
     for (int i = 0; i < n; ++i) x_buf[i] = x_raw[i];
 
-    // Membership (prefiltered by the vertex boxes), distinct sequences, candidate order.
-    OrderCandidates(x_buf);
-    r.candidates = static_cast<int>(candidates.size());
-    r.uncovered = candidates.empty();
-    if (r.uncovered) ++stats.uncovered_states;
-    r.membership_time_s = Seconds(Clock::now() - step_start);
-
-    // Task list: the shifted previous sequence first, then the candidates in their order.
-    n_tasks = 0;
-    const int limit = settings.max_qps == 0 ? std::numeric_limits<int>::max() : settings.max_qps;
+    // The shifted previous sequence (condensed here on a cache miss, outside membership_time).
+    const auto lookup_start = Clock::now();
     Prepared* shifted = nullptr;
     if (have_plan) {
       for (int t = 0; t + 1 < N; ++t) shift_buf[t] = plan_z[t + 1];
       shift_buf[N - 1] = 0;
       shifted = Lookup(shift_buf.data());
+    }
+    const auto membership_start = Clock::now();
+    const int limit = settings.max_qps == 0 ? std::numeric_limits<int>::max() : settings.max_qps;
+
+    // Membership (prefiltered), distinct sequences, candidate order; lazily if it may stop.
+    if (Lazy()) {
+      bool complete = true;
+      r.candidates = OrderCandidatesLazy(x_buf, shifted, limit - (shifted ? 1 : 0), &complete);
+      r.candidates_complete = complete;
+      if (!complete) ++stats.lazy_stops;
+    } else {
+      OrderCandidates(x_buf);
+      r.candidates = static_cast<int>(candidates.size());
+    }
+    r.uncovered = r.candidates == 0;
+    if (r.uncovered) ++stats.uncovered_states;
+    r.membership_time_s =
+        Seconds(Clock::now() - step_start) - Seconds(membership_start - lookup_start);
+
+    // Task list: the shifted previous sequence first, then the candidates in their order.
+    n_tasks = 0;
+    if (shifted) {
       task_ws[n_tasks] = shifted;
       task_index[n_tasks] = -1;
       task_bound[n_tasks] = shifted->Bound(x_buf);
@@ -846,6 +1034,10 @@ struct Controller::Impl {
     // Cheapest solved QP; ties go to the earlier task.
     int best = -1;
     for (int i = 0; i < n_tasks; ++i) {
+      if (task_pruned[i]) {
+        ++r.qps_pruned;
+        continue;
+      }
       if (task_status[i] == QpStatus::kNotSolved) continue;
       ++r.qps_solved;
       r.qp_times_s.push_back(task_time[i]);
@@ -862,6 +1054,7 @@ struct Controller::Impl {
       }
     }
     stats.qps_solved += r.qps_solved;
+    stats.qps_pruned += r.qps_pruned;
     if (best >= 0) {
       QpWorkspace* ws = task_ws[best]->ws.get();
       r.u = ws->u().head(m);

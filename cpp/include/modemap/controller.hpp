@@ -26,8 +26,32 @@
 // cost), ties by map index; all of it precomputed at load. kMap keeps map order.
 // python/modemap/controller.py implements the same rule.
 //
+// Lazy membership (lazy_membership, with max_qps > 0): the same QPs in the same order with less
+// membership work. Every region first meets only the cheap exact prefilters (vertex box; for a
+// vertex-form region also its cached separating hyperplane and principal-axes box); with kCost the
+// order key (tight, J_z(x)) of every sequence with a surviving region is computed, once, and
+// sorted, then the expensive tests (rows, corral, hull query) run sequence by sequence in that
+// order -- a sequence's surviving regions in map order, the first containing x names it -- a
+// group of sequences with an exactly equal key at once (then sorted by that first region, as the
+// full order does), and stop after the group in which max_qps - 1 (max_qps without a previous
+// plan) candidates other than the shifted sequence are found; with kMap the regions are tested in
+// map order and the scan stops at that many. The shifted sequence's regions are tested only when
+// the scan did not stop (or first, when no other candidate is needed: max_qps = 1 with a plan).
+// StepResult::candidates then counts the candidates found and candidates_complete says whether
+// that is all of them (uncovered stays exact: a stopped scan found one).
+//
+// Bound pruning (bound_pruning): J_z(x) is a lower bound of the QP's cost, so once the task list
+// is fixed, task i is skipped (counted in qps_pruned) when its bound is >= the cheapest cost of
+// tasks 0 .. i - threads (plus kPruneMargin relative): such a task can neither win nor tie (ties
+// go to the earlier task), so the applied plan is the one of the unpruned list. The thread that
+// takes task i waits until tasks 0 .. i - threads are finished (with one thread: all earlier
+// tasks), so which tasks are pruned is a function of the input, not of timing.
+//
 // Determinism: when only max_qps limits the work (time_budget_s = 0), the result depends only on
-// the input sequence (Step and Prewarm calls), whatever the thread count.
+// the input sequence (Step and Prewarm calls) and the settings, and, without bound_pruning, not on
+// the thread count. With bound_pruning another thread count prunes other tasks (the lag above), so
+// other QPs keep their warm starts: the same plan is chosen at the same state, its u equal up to
+// the solver's rounding (DAQP) or tolerance (OSQP).
 #pragma once
 
 #include <Eigen/Dense>
@@ -69,6 +93,11 @@ struct ControllerSettings {
   static constexpr bool kDefaultMembershipPrefilter = true;
   static constexpr double kDefaultWorkerSpinS = 500e-6;
   static constexpr double kDefaultWorkspaceMemoryMb = 1024.0;
+  static constexpr bool kDefaultLazyMembership = true;
+  static constexpr bool kDefaultBoundPruning = true;
+  /// Bound pruning skips a task when bound >= best + kPruneMargin * (1 + |best|): rounding of the
+  /// bound or of a solver's cost cannot turn a near-tie into a different choice.
+  static constexpr double kPruneMargin = 1e-9;
 
   /// QPs per step, the shifted sequence included; kAllQps = every candidate.
   int max_qps = kDefaultMaxQps;
@@ -103,6 +132,12 @@ struct ControllerSettings {
   /// A worker keeps polling for work this long after its last task or a Prewarm() before it
   /// sleeps on a condition variable. [0, 0.1].
   double worker_spin_s = kDefaultWorkerSpinS;
+  /// With max_qps > 0: test membership only until the task list is full (see the file
+  /// comment). The same QPs in the same order; StepResult::candidates may then be incomplete.
+  bool lazy_membership = kDefaultLazyMembership;
+  /// Skip a task whose bound J_z(x) is >= the cost of a finished earlier task (see the file
+  /// comment). The same applied plan.
+  bool bound_pruning = kDefaultBoundPruning;
   /// Safe default input (size m); empty = zero.
   Eigen::VectorXd safe_input;
   QpSettings qp;
@@ -118,8 +153,12 @@ struct StepResult {
   Eigen::VectorXd u;          // applied input u_0 (size m); always finite
   std::vector<int> sequence;  // mode sequence of the applied plan (empty after lqr/default)
   double cost = 0.0;          // q_z(u, x) of the applied QP; +inf after a fallback
-  int candidates = 0;         // distinct mode sequences whose stored regions contain x
+  /// Distinct mode sequences whose stored regions contain x: all of them if
+  /// candidates_complete, else those the lazy membership found before it stopped (>= 1).
+  int candidates = 0;
+  bool candidates_complete = true;  // false: lazy membership stopped early
   int qps_solved = 0;         // QPs attempted in this step
+  int qps_pruned = 0;         // tasks skipped by bound pruning (not attempted)
   int qps_feasible = 0;       // of those, status kSolved
   /// Index of the applied stored sequence in the map; -1 = the shifted previous sequence or a
   /// fallback.
@@ -146,7 +185,9 @@ struct ControllerStatistics {
   std::int64_t refused_states = 0;
   std::int64_t uncovered_states = 0;
   std::int64_t qps_solved = 0;
+  std::int64_t qps_pruned = 0;   // tasks skipped by bound pruning
   std::int64_t qp_failures = 0;  // attempted QPs not kSolved
+  std::int64_t lazy_stops = 0;   // steps whose lazy membership stopped early
   std::int64_t fallback_shifted_plan = 0;
   std::int64_t fallback_lqr = 0;
   std::int64_t fallback_safe_default = 0;
