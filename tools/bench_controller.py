@@ -64,12 +64,17 @@ def closed_loop_states(mmap_py, n_random, steps, seed, fig6=True):
     return x0s
 
 
+#: Controller settings of the latency rows (--no-lazy-membership, --no-bound-pruning)
+SETTINGS = {}
+
+
 def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0, prewarm_lead=0.0,
-            order="cost"):
+            order="cost", membership=None):
     """Closed loops; with ``period``, one step per period (sleeping in between), and with
-    ``prewarm_lead``, ``prewarm()`` that long before each step (then a spin-wait to the step)."""
+    ``prewarm_lead``, ``prewarm()`` that long before each step (then a spin-wait to the step).
+    ``membership``: a list that receives every step's membership time."""
     ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend,
-                           candidate_order=order)
+                           candidate_order=order, **SETTINGS)
     times, qps, fallbacks, cost = [], [], 0, 0.0
     for x0 in x0s:
         ctrl.reset()
@@ -87,6 +92,8 @@ def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0,
                     time.sleep(max(0.0, next_t - time.perf_counter()))
             r = ctrl.step(x)
             times.append(r["total_time"])
+            if membership is not None:
+                membership.append(r["membership_time"])
             qps.append(r["qps_solved"])
             fallbacks += r["fallback"] is not None
             cost += float(x @ prob.Q @ x + r["u"] @ prob.R @ r["u"])
@@ -97,15 +104,17 @@ def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0,
     return np.array(times), float(np.mean(qps)), fallbacks, cost
 
 
-def run_fresh(core, cmap, states, backend, threads, max_qps, repeats=5):
+def run_fresh(core, cmap, states, backend, threads, max_qps, repeats=5, membership=None):
     """tau = 0 steps (reset before each): every candidate of Z_f(x), no shifted sequence."""
-    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend)
+    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **SETTINGS)
     times, qps, fallbacks = [], [], 0
     for _ in range(repeats):
         for x in states:
             ctrl.reset()
             r = ctrl.step(x)
             times.append(r["total_time"])
+            if membership is not None:
+                membership.append(r["membership_time"])
             qps.append(r["qps_solved"])
             fallbacks += r["fallback"] is not None
     return np.array(times), float(np.mean(qps)), fallbacks
@@ -113,8 +122,9 @@ def run_fresh(core, cmap, states, backend, threads, max_qps, repeats=5):
 
 def run_membership(core, cmap, states, prefilter, repeats=3):
     """Membership time of tau = 0 steps (StepResult.membership_time) with or without the
-    bounding-box prefilter; also checks that both find the same candidates."""
-    ctrl = core.Controller(cmap, max_qps=1, membership_prefilter=prefilter)
+    bounding-box prefilter, testing every region (no lazy membership: n_candidates is all of
+    Z_f(x)); also checks that both find the same candidates."""
+    ctrl = core.Controller(cmap, max_qps=1, membership_prefilter=prefilter, lazy_membership=False)
     times, cands = [], []
     for _ in range(repeats):
         for x in states:
@@ -128,7 +138,8 @@ def run_membership(core, cmap, states, prefilter, repeats=3):
 def run_python(mmap_py, prob, x0s, steps, max_qps):
     from modemap.controller import ReferenceController
 
-    ctrl = ReferenceController(mmap_py, max_qps=max_qps)
+    ctrl = ReferenceController(mmap_py, max_qps=max_qps, lazy_membership=SETTINGS.get("lazy_membership", True),
+                               bound_pruning=SETTINGS.get("bound_pruning", True))
     times, qps, cost = [], [], 0.0
     for x0 in x0s:
         ctrl.reset()
@@ -230,7 +241,8 @@ def loss_table(args, mmap_py, cmap):
     rows = []
     for order in ("map", "cost"):
         for max_qps in (1, 2, 5, 10, 0):
-            ctrl = core.Controller(cmap, max_qps=max_qps, candidate_order=order)
+            # candidates per state: all of them (no lazy membership; the same QPs either way)
+            ctrl = core.Controller(cmap, max_qps=max_qps, candidate_order=order, lazy_membership=False)
             losses, uncovered, cands, fallbacks = [], 0, [], 0
             for x, opt in states:
                 ctrl.reset()
@@ -366,7 +378,8 @@ def region_forms_table(args, mmap_py):
             t1 = time.perf_counter()
             read_map(paths[form])
             load[form] = (t1 - t0, time.perf_counter() - t1, os.path.getsize(paths[form]))
-            ctrls[form] = core.Controller(cmap, max_qps=args.forms_max_qps, threads=1, backend="daqp")
+            ctrls[form] = core.Controller(cmap, max_qps=args.forms_max_qps, threads=1, backend="daqp",
+                                          lazy_membership=False)   # the whole membership per form
         for kind in ("closed loops", "tau = 0 steps"):
             acc = {f: dict(memb=[], total=[], nc=[], queries=0, separated=0) for f in forms}
 
@@ -461,6 +474,10 @@ def main(argv=None):
     ap.add_argument("--python-steps", type=int, default=20, help="steps per state for the Python reference")
     ap.add_argument("--miqp-states", type=int, default=3, help="states for the exact MIQP (0 = skip)")
     ap.add_argument("--miqp-time-limit", type=float, default=60.0)
+    ap.add_argument("--no-lazy-membership", dest="lazy_membership", action="store_false",
+                    help="latency rows: test every region at every step (the controller before lazy membership)")
+    ap.add_argument("--no-bound-pruning", dest="bound_pruning", action="store_false",
+                    help="latency rows: solve every task (no pruning by the lower bounds)")
     ap.add_argument("--no-enumeration", dest="enumeration", action="store_false",
                     help="skip the rows on the map of all 2^N sequences")
     ap.add_argument("--paced", action="store_true",
@@ -488,6 +505,11 @@ def main(argv=None):
                     help="max_qps of the controllers of --region-forms (0 = all)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    SETTINGS.clear()
+    if not args.lazy_membership:
+        SETTINGS["lazy_membership"] = False
+    if not args.bound_pruning:
+        SETTINGS["bound_pruning"] = False
     if args.memory is not None:
         return memory_table(args.memory or [args.map], args.workspace_memory_mb)
     if args.rt:
@@ -513,19 +535,24 @@ def main(argv=None):
     for backend in (() if args.paced_only else args.backends):
         for threads in (1, 2):
             for max_qps in (1, 2, 5, 10, 0):
-                t, q, fb, cost = run_cpp(core, cmap, prob, x0s, args.steps, backend, threads, max_qps)
+                memb = []
+                t, q, fb, cost = run_cpp(core, cmap, prob, x0s, args.steps, backend, threads, max_qps,
+                                         membership=memb)
                 rows.append(dict(controller=f"C++ {backend}", threads=threads,
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
-                                 closed_loop_cost=cost, **stats(t)))
+                                 closed_loop_cost=cost, membership_p50_us=1e6 * float(np.median(memb)),
+                                 **stats(t)))
     # tau = 0 steps at random covered states: several candidate QPs per step
     fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
     for backend in (() if args.paced_only else args.backends):
         for threads in (1, 2):
             for max_qps in (1, 2, 5, 10, 0):
-                t, q, fb = run_fresh(core, cmap, fresh, backend, threads, max_qps)
+                memb = []
+                t, q, fb = run_fresh(core, cmap, fresh, backend, threads, max_qps, membership=memb)
                 rows.append(dict(controller=f"C++ {backend}, tau = 0 steps", threads=threads,
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
-                                 closed_loop_cost=None, **stats(t)))
+                                 closed_loop_cost=None, membership_p50_us=1e6 * float(np.median(memb)),
+                                 **stats(t)))
     if not args.paced_only:
         for prefilter in (False, True):
             t, q, unboxed = run_membership(core, cmap, fresh, prefilter)
@@ -572,20 +599,23 @@ def main(argv=None):
     meta = {"map": str(args.map), "sequences": cmap.n_sequences, "initial_states": len(x0s),
             "steps_per_state": args.steps, "machine": platform.processor() or platform.machine(),
             "cpus": __import__("os").cpu_count(), "load_average": __import__("os").getloadavg()[0],
-            "sched_fifo": bool(args.rt)}
+            "sched_fifo": bool(args.rt), "settings": dict(SETTINGS)}
     if args.json:
         print(json.dumps({"meta": meta, "rows": rows}))
         return 0
     loops = (f"{min(17, len(x0s))} paced closed loops x {args.paced_steps} steps" if args.paced_only
              else f"{meta['initial_states']} closed loops x {args.steps} steps")
     print(f"map {meta['map']} ({meta['sequences']} sequences), {loops}, {meta['cpus']} CPUs, "
-          f"load average {meta['load_average']:.1f}{', SCHED_FIFO' if args.rt else ''}")
-    print("| controller | threads | max_qps | QPs/step | p50 [us] | p99 [us] | max [us] | fallbacks |")
-    print("|---|---|---|---|---|---|---|---|")
+          f"load average {meta['load_average']:.1f}{', SCHED_FIFO' if args.rt else ''}"
+          f"{''.join(f', {k} off' for k in SETTINGS)}")
+    print("| controller | threads | max_qps | QPs/step | membership p50 [us] | p50 [us] | p99 [us] | "
+          "max [us] | fallbacks |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         q = "-" if r["mean_qps"] is None else f"{r['mean_qps']:.2f}"
         fb = "-" if r["fallbacks"] is None else r["fallbacks"]
-        print(f"| {r['controller']} | {r['threads']} | {r['max_qps']} | {q} | {r['p50_us']:.1f} | "
+        mb = f"{r['membership_p50_us']:.1f}" if r.get("membership_p50_us") is not None else "-"
+        print(f"| {r['controller']} | {r['threads']} | {r['max_qps']} | {q} | {mb} | {r['p50_us']:.1f} | "
               f"{r['p99_us']:.1f} | {r['max_us']:.1f} | {fb} |")
     if miqp:
         print(f"MIQP statuses: {miqp['statuses']}")

@@ -470,7 +470,8 @@ def _controller(args, mmap):
     if args.controller == "python":
         from .controller import ReferenceController
 
-        return ReferenceController(mmap, max_qps=args.max_qps)
+        # simulate reports the candidates of every step: all of them (no lazy membership)
+        return ReferenceController(mmap, max_qps=args.max_qps, lazy_membership=False)
     if args.controller == "exact":
         from .controller import ExactController
         from .coverage import make_oracle
@@ -489,7 +490,8 @@ class _CppController:
     """modemap.core.Controller behind the ReferenceController step interface."""
 
     def __init__(self, core, path, max_qps):
-        self._ctl = core.Controller(core.load_map(path), max_qps=0 if max_qps is None else max_qps)
+        self._ctl = core.Controller(core.load_map(path), max_qps=0 if max_qps is None else max_qps,
+                                    lazy_membership=False)   # every step's candidates, all of them
 
     def reset(self):
         self._ctl.reset()

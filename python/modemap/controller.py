@@ -18,6 +18,18 @@ One step at state x:
   3. QPs, in this order, at most ``max_qps`` of them (None = all): the shifted previous sequence
      (z_1, ..., z_{N-1}, mode 1) when there is a previous plan (Theorem 1: feasible on the nominal
      system), then the ordered candidates, skipping a candidate equal to the shifted sequence.
+     Bound pruning (``bound_pruning``, default on): task i of that fixed list is skipped
+     (``qps_pruned``; not attempted) when its bound J_z(x) is >= the cheapest cost among tasks
+     0 .. i - ``prune_lag`` plus PRUNE_MARGIN * (1 + |cost|) (the C++ controller's lag is its
+     thread count; 1 = every earlier task). Such a task can neither win nor tie, so the outcome
+     is that of the unpruned list.
+     Lazy membership (``lazy_membership``, default on, with ``max_qps``): the C++ controller tests
+     regions only until the task list is full (controller.hpp); the QPs are the same, but
+     ``n_candidates`` then counts what it found: with need = max_qps - (1 if a plan else 0) and
+     L' the ordered candidates other than the shifted sequence, if need = 0 and the shifted
+     sequence is a candidate: 1; else if L' has q = max(need, 1) elements: those of L' whose key
+     (tight, bound) -- "map": the position -- is <= that of the q-th; ``candidates_complete`` is
+     then False. Otherwise all of them (complete).
   4. The cheapest solved QP wins, ties going to the earlier one; its u_0 is applied and its
      (z, u) becomes the plan.
   5. No QP solved: the fallbacks of reliability.md item 5, in order: "shifted_plan" (the next
@@ -36,6 +48,7 @@ from .map_file import RegionStack
 from .qp import solve_condensed
 
 MEMBERSHIP_TOL = 1e-9
+PRUNE_MARGIN = 1e-9   # ControllerSettings::kPruneMargin
 TERMINAL_TOL = 1e-9
 FALLBACKS = (None, "shifted_plan", "lqr", "safe_default")
 CANDIDATE_ORDERS = ("cost", "map")
@@ -76,7 +89,7 @@ class ControlStep:
     u: np.ndarray                   # applied input u_0, always finite
     z: Optional[tuple]              # 0-based mode sequence of the applied plan; None after lqr/default
     cost: float                     # q_z(u, x) of the applied QP; inf after a fallback
-    n_candidates: int               # stored regions that contain x
+    n_candidates: int               # distinct candidates (found so far, unless candidates_complete)
     qps_solved: int                 # QPs attempted in this step
     fallback: Optional[str] = None  # None, "shifted_plan", "lqr" or "safe_default"
     qps_feasible: int = 0           # of those, solved
@@ -87,11 +100,14 @@ class ControlStep:
     qp_indices: list = field(default_factory=list)  # per QP attempted: stored index, -1 = shifted
     qp_costs: list = field(default_factory=list)    # per QP attempted: cost, inf unless solved
     qp_bounds: list = field(default_factory=list)   # per QP attempted: its bound J_z(x)
+    qps_pruned: int = 0             # tasks skipped by bound pruning
+    candidates_complete: bool = True  # n_candidates is all of Z_f(x) (lazy membership did not stop)
 
     def to_json(self) -> dict:
         return {"u": self.u.tolist(), "mode_sequence": None if self.z is None else
                 [i + 1 for i in self.z], "cost": self.cost if np.isfinite(self.cost) else None,
-                "candidates": self.n_candidates, "qps_solved": self.qps_solved,
+                "candidates": self.n_candidates, "candidates_complete": self.candidates_complete,
+                "qps_solved": self.qps_solved, "qps_pruned": self.qps_pruned,
                 "qps_feasible": self.qps_feasible, "fallback": self.fallback,
                 "chosen_index": self.chosen_index, "shifted_chosen": self.shifted_chosen,
                 "uncovered": self.uncovered, "state_refused": self.state_refused}
@@ -100,9 +116,14 @@ class ControlStep:
 class ReferenceController:
     """Algorithm 1 on a ModeSequenceMap (see the module docstring for the exact rules)."""
 
-    def __init__(self, mmap, max_qps: Optional[int] = None, safe_input=None, order: str = "cost"):
+    def __init__(self, mmap, max_qps: Optional[int] = None, safe_input=None, order: str = "cost",
+                 lazy_membership: bool = True, bound_pruning: bool = True, prune_lag: int = 1):
         if max_qps is not None and int(max_qps) < 1:
             raise ValueError(f"max_qps must be >= 1 (or None for all), got {max_qps}")
+        if int(prune_lag) < 1:
+            raise ValueError(f"prune_lag must be >= 1, got {prune_lag}")
+        self.lazy_membership, self.bound_pruning = bool(lazy_membership), bool(bound_pruning)
+        self.prune_lag = int(prune_lag)
         if order not in CANDIDATE_ORDERS:
             raise ValueError(f"order must be one of {CANDIDATE_ORDERS}, got {order!r}")
         self.order = order
@@ -161,11 +182,12 @@ class ReferenceController:
             r = ControlStep(self.safe_input.copy(), None, np.inf, 0, 0, state_refused=True)
             return self._fallback(r, None)
         cands = self.ordered_candidates(x)
-        r = ControlStep(self.safe_input.copy(), None, np.inf, len(cands), 0, uncovered=not cands)
+        shifted = None if self.plan_z is None else self.plan_z[1:] + (0,)
+        n_cand, complete = self._candidates_found(x, cands, shifted)
+        r = ControlStep(self.safe_input.copy(), None, np.inf, n_cand, 0, uncovered=not cands,
+                        candidates_complete=complete)
         tasks = []                                          # (stored index or -1, qp, bound)
-        shifted = None
-        if self.plan_z is not None:
-            shifted = self.plan_z[1:] + (0,)
+        if shifted is not None:
             tasks.append((-1, self._qp(shifted), self.bound(shifted, x)))
         limit = self.max_qps if self.max_qps is not None else len(cands) + 1
         for k, bnd in cands:
@@ -176,8 +198,16 @@ class ReferenceController:
             tasks.append((k, self.stored_qps[k], bnd))
         tasks = tasks[:limit]
         best = None
-        for k, qp, bnd in tasks:
+        costs = []                                          # per task: cost, inf unless solved
+        for i, (k, qp, bnd) in enumerate(tasks):
+            earlier = costs[:max(0, i - self.prune_lag + 1)]
+            low = min(earlier, default=np.inf)
+            if self.bound_pruning and np.isfinite(low) and bnd >= low + PRUNE_MARGIN * (1 + abs(low)):
+                r.qps_pruned += 1
+                costs.append(np.inf)
+                continue
             sol = solve_condensed(qp, x)
+            costs.append(sol.cost if sol.solved else np.inf)
             r.qps_solved += 1
             r.qp_indices.append(k)
             r.qp_bounds.append(bnd)
@@ -193,6 +223,25 @@ class ReferenceController:
         r.z, r.cost, r.chosen_index, r.shifted_chosen = qp.z, cost, k, k < 0
         self.plan_z, self.plan_u, self.plan_remaining = qp.z, u.reshape(self.N, self.m), self.N - 1
         return r
+
+    def _candidates_found(self, x, cands, shifted):
+        """(n_candidates, candidates_complete) as the C++ lazy membership reports them (module
+        docstring, step 3) for the ordered candidates ``cands``."""
+        if not self.lazy_membership or self.max_qps is None:
+            return len(cands), True
+        need = self.max_qps - (0 if shifted is None else 1)
+        others = [(k, b) for k, b in cands
+                  if shifted is None or tuple(self.map.sequences[k].z) != shifted]
+        if need == 0 and len(others) < len(cands):
+            return 1, False
+        q = max(need, 1)
+        if len(others) < q:
+            return len(cands), True
+        if self.order == "map":
+            return q, False
+        key = lambda kb: (not self._bounds[tuple(self.map.sequences[kb[0]].z)].tight(x), kb[1])
+        last = key(others[q - 1])
+        return sum(1 for c in others if key(c) <= last), False
 
     def _fallback(self, r: ControlStep, x) -> ControlStep:
         r.cost, r.chosen_index, r.shifted_chosen = np.inf, -1, False

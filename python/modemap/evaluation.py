@@ -75,7 +75,7 @@ def controller(cmap, max_qps: int, order: Optional[str] = None):
 
     if order is None:
         return core.Controller(cmap, max_qps=max_qps)
-    return core.Controller(cmap, max_qps=max_qps, order=order)
+    return core.Controller(cmap, max_qps=max_qps, candidate_order=order)
 
 
 def loss_table(mmap_or_path, states, exact, budgets: Sequence[int] = PAPER_BUDGETS,

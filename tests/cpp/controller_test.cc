@@ -97,6 +97,7 @@ TEST(ControllerTest, DeterministicAcrossThreadCounts) {
     ControllerSettings s1;
     s1.max_qps = max_qps;
     s1.threads = 1;
+    s1.bound_pruning = false;  // its lag is the thread count (see LazyAndPruningMatchTheFullPath)
     ControllerSettings s2 = s1;
     s2.threads = 2;
     Controller c1(map, s1), c2(map, s2);
@@ -154,6 +155,7 @@ TEST(ControllerTest, PoolSolvesManyQpsDeterministically) {
   const int N = map->horizon;
   ControllerSettings s1;
   s1.prepare_shifts = false;
+  s1.bound_pruning = false;  // every QP
   ControllerSettings s2 = s1;
   s2.threads = 2;
   Controller c1(map, s1), c2(map, s2);
@@ -181,6 +183,7 @@ TEST(ControllerTest, MoreQpsNeverCostMore) {
   auto map = Map();
   ControllerSettings one, all;
   one.max_qps = 1;
+  all.bound_pruning = false;  // every candidate's QP
   Controller c1(map, one), call(map, all);
   for (const auto& seq : map->sequences) {
     Eigen::VectorXd x = seq.vertices.colwise().mean().transpose();
@@ -207,14 +210,17 @@ TEST(ControllerTest, PreparedStepsDoNotAllocate) {
     QpBackend backend;
     int threads;
     bool polish;
+    int max_qps;  // > 0: lazy membership; bound pruning is on in every case
   };
-  for (Case cs : {Case{QpBackend::kDaqp, 1, true}, Case{QpBackend::kDaqp, 2, true},
-                  Case{QpBackend::kOsqp, 1, false}, Case{QpBackend::kOsqp, 1, true},
-                  Case{QpBackend::kOsqp, 2, true}}) {
+  for (Case cs : {Case{QpBackend::kDaqp, 1, true, 0}, Case{QpBackend::kDaqp, 2, true, 0},
+                  Case{QpBackend::kOsqp, 1, false, 0}, Case{QpBackend::kOsqp, 1, true, 0},
+                  Case{QpBackend::kOsqp, 2, true, 0}, Case{QpBackend::kDaqp, 1, true, 2},
+                  Case{QpBackend::kDaqp, 2, true, 3}, Case{QpBackend::kOsqp, 2, true, 2}}) {
     ControllerSettings s;
     s.backend = cs.backend;
     s.threads = cs.threads;
     s.qp.osqp_polish = cs.polish;
+    s.max_qps = cs.max_qps;
     Controller c(map, s);
     long steps = 0;
     for (const auto& x0 : Fig6States()) {
@@ -369,6 +375,7 @@ TEST(ControllerTest, PrefilterGivesTheSameCandidates) {
   auto map = Map();
   ControllerSettings with, without;
   with.candidate_order = without.candidate_order = CandidateOrder::kMap;
+  with.bound_pruning = without.bound_pruning = false;  // qp_indices = every candidate
   without.membership_prefilter = false;
   Controller a(map, with), b(map, without);
   EXPECT_EQ(a.Statistics().unboxed_regions, 0);  // every vertex box proved
@@ -483,20 +490,26 @@ TEST(ControllerTest, VertexFormGivesTheSameCandidatesAndControls) {
   EXPECT_GT(queries, 0);
   EXPECT_GT(corral_hits, 0);
 #ifndef MODEMAP_SANITIZE
-  for (const auto& x0 : Fig6States()) {
-    Eigen::VectorXd x = x0;
-    cv.Reset();
-    for (int t = 0; t < 20; ++t) {
-      g_allocations = 0;
-      g_counting = true;
-      if (t % 2 == 1) cv.Prewarm();
-      const StepResult& r = cv.Step(x);
-      g_counting = false;
-      EXPECT_EQ(g_allocations.load(), 0) << "vertex form, step " << t;
-      Eigen::VectorXd u = r.u;
-      const int mode = model.ActiveMode(x, u);
-      if (mode < 0) break;
-      x = model.StepMode(mode, x, u);
+  ControllerSettings lazy;  // lazy membership (max_qps > 0) and bound pruning, 2 threads
+  lazy.max_qps = 2;
+  lazy.threads = 2;
+  Controller cv_lazy(vmap, lazy);
+  for (Controller* c : {&cv, &cv_lazy}) {
+    for (const auto& x0 : Fig6States()) {
+      Eigen::VectorXd x = x0;
+      c->Reset();
+      for (int t = 0; t < 20; ++t) {
+        g_allocations = 0;
+        g_counting = true;
+        if (t % 2 == 1) c->Prewarm();
+        const StepResult& r = c->Step(x);
+        g_counting = false;
+        EXPECT_EQ(g_allocations.load(), 0) << "vertex form, step " << t;
+        Eigen::VectorXd u = r.u;
+        const int mode = model.ActiveMode(x, u);
+        if (mode < 0) break;
+        x = model.StepMode(mode, x, u);
+      }
     }
   }
 #endif
@@ -594,6 +607,162 @@ TEST(ControllerTest, PrewarmDoesNotChangeTheClosedLoop) {
     }
     EXPECT_GT(warmed.Statistics().prewarms, 10);  // since the last Reset()
   }
+}
+
+// Lazy membership solves exactly the QPs of the full membership (same tasks, same order, so the
+// same warm starts: bit-identical costs and inputs), with fewer membership tests; bound pruning
+// on top chooses the same plan, skipping tasks (qps_solved + qps_pruned = the full task count).
+// On the halfspace test map and its vertex-form copy (both orders, both backends, 1 and 2
+// threads) and on the map of all 2^N sequences (every state in all of them), at tau = 0 steps at
+// random states and in closed loops driven by the full controller's inputs.
+TEST(ControllerTest, LazyAndPruningMatchTheFullPath) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto hmap = Map();
+  auto vmap = std::make_shared<const ModeSequenceMap>(
+      LoadMap(test::TestMapPath("pendulum_vertex_test.modemap")));
+  auto all_map = AllSequencesMap(path);
+  PwaModel model(hmap);
+  Eigen::VectorXd lo = hmap->sequences[0].vertices.colwise().minCoeff().transpose(), hi = lo;
+  for (const auto& sq : hmap->sequences) {
+    lo = lo.cwiseMin(sq.vertices.colwise().minCoeff().transpose());
+    hi = hi.cwiseMax(sq.vertices.colwise().maxCoeff().transpose());
+  }
+  std::srand(23);
+  std::vector<Eigen::VectorXd> fresh;
+  for (int i = 0; i < 300; ++i) {
+    Eigen::VectorXd r = (Eigen::VectorXd::Random(2).array() + 1.0) / 2.0;
+    fresh.push_back(lo.array() + r.array() * (hi - lo).array());
+  }
+  std::int64_t stops = 0, pruned = 0, steps = 0, incomplete_lower = 0;
+  auto run = [&](std::shared_ptr<const ModeSequenceMap> map, QpBackend backend,
+                 CandidateOrder order, int max_qps, int threads, std::size_t n_fresh,
+                 int loop_steps) {
+    ControllerSettings full;
+    full.backend = backend;
+    full.candidate_order = order;
+    full.max_qps = max_qps;
+    full.threads = threads;
+    full.lazy_membership = false;
+    full.bound_pruning = false;
+    full.prepare_shifts = map != all_map;
+    ControllerSettings lazy = full, both = full;
+    lazy.lazy_membership = true;
+    both.lazy_membership = true;
+    both.bound_pruning = true;
+    Controller cf(map, full), cl(map, lazy), cb(map, both);
+    const std::string where =
+        std::string(QpBackendName(backend)) + " " + CandidateOrderName(order) + " max_qps " +
+        std::to_string(max_qps) + " threads " + std::to_string(threads) +
+        (map == vmap ? " vertex form" : map == all_map ? " all sequences" : " halfspaces");
+    Eigen::VectorXd u_full;  // the full controller's input: it drives the closed loops
+    auto compare = [&](const Eigen::VectorXd& x) {
+      const StepResult& f = cf.Step(x);
+      const StepResult F = f;  // a copy: the reference is valid only until the next Step
+      u_full = F.u;
+      const StepResult& l = cl.Step(x);
+      ASSERT_EQ(l.qp_indices, F.qp_indices) << where;
+      ASSERT_EQ(l.qp_costs, F.qp_costs) << where;
+      ASSERT_EQ(l.u, F.u) << where;
+      ASSERT_EQ(l.chosen_index, F.chosen_index) << where;
+      ASSERT_EQ(l.fallback, F.fallback) << where;
+      ASSERT_EQ(l.uncovered, F.uncovered) << where;
+      if (l.candidates_complete) {
+        ASSERT_EQ(l.candidates, F.candidates) << where;
+      } else {
+        ASSERT_GT(max_qps, 0) << where;
+        ASSERT_GE(l.candidates, 1) << where;
+        ASSERT_LE(l.candidates, F.candidates) << where;
+        incomplete_lower += l.candidates < F.candidates;
+        ++stops;
+      }
+      const StepResult& b = cb.Step(x);
+      ASSERT_EQ(b.chosen_index, F.chosen_index) << where;
+      ASSERT_EQ(b.shifted_chosen, F.shifted_chosen) << where;
+      ASSERT_EQ(b.sequence, F.sequence) << where;
+      ASSERT_EQ(b.fallback, F.fallback) << where;
+      ASSERT_NEAR(b.u[0], F.u[0], backend == QpBackend::kDaqp ? 1e-9 : 1e-6) << where;
+      ASSERT_EQ(b.qps_solved + b.qps_pruned, F.qps_solved) << where;
+      std::size_t j = 0;  // the QPs solved are a subsequence of the full list
+      for (int k : b.qp_indices) {
+        while (j < F.qp_indices.size() && F.qp_indices[j] != k) ++j;
+        ASSERT_LT(j, F.qp_indices.size()) << where;
+        ++j;
+      }
+      pruned += b.qps_pruned;
+      ++steps;
+    };
+    for (std::size_t i = 0; i < n_fresh && i < fresh.size(); ++i) {
+      cf.Reset();
+      cl.Reset();
+      cb.Reset();
+      compare(fresh[i]);
+      if (::testing::Test::HasFatalFailure()) return;
+    }
+    for (const auto& x0 : Fig6States()) {
+      cf.Reset();
+      cl.Reset();
+      cb.Reset();
+      Eigen::VectorXd x = x0;
+      for (int t = 0; t < loop_steps; ++t) {
+        compare(x);
+        if (::testing::Test::HasFatalFailure()) return;
+        const int mode = model.ActiveMode(x, u_full);
+        if (mode < 0) break;
+        x = model.StepMode(mode, x, u_full);
+      }
+    }
+    if (map == vmap && max_qps > 0 && max_qps < 5) {
+      EXPECT_LT(cl.Statistics().hull_queries + cl.Statistics().hull_corral_hits,
+                cf.Statistics().hull_queries + cf.Statistics().hull_corral_hits)
+          << where;
+    }
+  };
+  for (const auto& map : {hmap, vmap})
+    for (QpBackend backend : {QpBackend::kDaqp, QpBackend::kOsqp})
+      for (CandidateOrder order : {CandidateOrder::kCost, CandidateOrder::kMap})
+        for (int max_qps : {1, 2, 3, 5, 0})
+          for (int threads : {1, 2}) {
+            run(map, backend, order, max_qps, threads, 300, 30);
+            if (::testing::Test::HasFatalFailure()) return;
+          }
+  const std::int64_t test_map_steps = steps, test_map_stops = stops;
+  for (CandidateOrder order : {CandidateOrder::kCost, CandidateOrder::kMap})
+    for (int max_qps : {1, 2, 5, 0})
+      for (int threads : {1, 2}) {
+        run(all_map, QpBackend::kDaqp, order, max_qps, threads, 20, 8);
+        if (::testing::Test::HasFatalFailure()) return;
+      }
+  EXPECT_GT(test_map_steps, 10000);
+  EXPECT_GT(test_map_stops, 1000);   // lazy membership stopped early often on the test maps...
+  EXPECT_GT(incomplete_lower, 200);  // ... and on all 2^N: then it found fewer than all
+  EXPECT_GT(pruned, 100000);         // bound pruning skipped most of the 2^N QPs
+}
+
+// Bound pruning with 2 threads prunes tasks 0 .. i - 2 (a fixed set), so it is deterministic: two
+// controllers with the same settings give identical results (pruned counts included).
+TEST(ControllerTest, BoundPruningIsDeterministicWithThreads) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto map = AllSequencesMap(path);
+  ControllerSettings s;
+  s.prepare_shifts = false;
+  s.threads = 2;
+  Controller a(map, s), b(map, s);
+  std::int64_t pruned = 0;
+  for (const auto& x : Fig6States()) {
+    a.Reset();
+    b.Reset();
+    const StepResult& ra = a.Step(x);
+    const std::vector<double> costs = ra.qp_costs;
+    const int npruned = ra.qps_pruned;
+    const Eigen::VectorXd u = ra.u;
+    const StepResult& rb = b.Step(x);
+    EXPECT_EQ(rb.qps_pruned, npruned);
+    EXPECT_EQ(rb.qp_costs, costs);
+    EXPECT_EQ(rb.u, u);
+    EXPECT_EQ(rb.qps_solved + rb.qps_pruned, 1 << map->horizon);
+    pruned += npruned;
+  }
+  EXPECT_GT(pruned, 17 * 100);  // most of the 2^N QPs of every step
 }
 
 // Several polytopes of one sequence share one workspace and are one candidate.
