@@ -39,14 +39,18 @@ def problem():
 
 @pytest.mark.parametrize("map_path", core_maps.pendulum_maps() + core_maps.pendulum_vertex_maps(),
                          ids=lambda p: p.name)
-@pytest.mark.parametrize("max_qps", [1, 2, None])
-def test_matches_reference_controller_step_by_step(map_path, max_qps):
+@pytest.mark.parametrize("max_qps", [1, 2, 3, None])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_matches_reference_controller_step_by_step(map_path, max_qps, threads):
+    """Field by field, lazy membership's candidate counts and bound pruning included (the C++
+    pruning lag is the thread count: the reference's prune_lag)."""
     controller = pytest.importorskip("modemap.controller")
     py_map = read_map(map_path)
-    ref = controller.ReferenceController(py_map, max_qps=max_qps)
-    cpp = core.Controller(core.load_map(str(map_path)), max_qps=max_qps or 0, threads=2)
+    ref = controller.ReferenceController(py_map, max_qps=max_qps, prune_lag=threads)
+    cpp = core.Controller(core.load_map(str(map_path)), max_qps=max_qps or 0, threads=threads)
+    assert cpp.lazy_membership and cpp.bound_pruning       # the defaults under test
     prob = py_map.problem
-    compared = 0
+    compared = incomplete = pruned = 0
     for x0 in pendulum.FIG6_STATES[::2]:
         ref.reset()
         cpp.reset()
@@ -58,18 +62,28 @@ def test_matches_reference_controller_step_by_step(map_path, max_qps):
             assert b["fallback"] == a.fallback, where
             assert b["z"] == (tuple(a.z) if a.z is not None else None), where
             assert b["n_candidates"] == a.n_candidates, where
+            assert b["candidates_complete"] == a.candidates_complete, where
             assert b["qps_solved"] == a.qps_solved, where
+            assert b["qps_pruned"] == a.qps_pruned, where
             assert b["qp_indices"] == a.qp_indices, where
             assert b["chosen_index"] == a.chosen_index, where
             np.testing.assert_allclose(b["u"], a.u, rtol=1e-6, atol=1e-7, err_msg=where)
             if np.isfinite(a.cost):
                 assert abs(b["cost"] - a.cost) <= 1e-6 * max(1.0, abs(a.cost)), where
             compared += 1
+            incomplete += not a.candidates_complete
+            pruned += a.qps_pruned
             try:
                 x, _ = prob.system.step(x, a.u)
             except ValueError:
                 break
     assert compared > 50
+    # the stand-in map has at most one candidate per state; the committed map up to 6
+    several = map_path.name not in ("pendulum_test.modemap", "pendulum_vertex_test.modemap")
+    if max_qps is not None and (several or max_qps <= 2):
+        assert incomplete > 0          # lazy membership stopped in some steps
+    if several and (max_qps is None or max_qps > threads):   # task i waits for 0 .. i - threads
+        assert pruned > 0              # and bound pruning skipped QPs
 
 
 def test_fig6_closed_loop_matches_exact_hybrid_mpc(problem, tmp_path_factory):
@@ -338,3 +352,66 @@ def test_map_region_and_contains_in_vertex_form():
     assert not h.vertex_form(0) and h.contains(0, h.region(0)[2][0])
     with pytest.raises(ValueError, match="size n"):
         cm.contains(0, np.zeros(3))
+
+
+@pytest.mark.parametrize("map_path", core_maps.pendulum_maps() + core_maps.pendulum_vertex_maps(),
+                         ids=lambda p: p.name)
+@pytest.mark.parametrize("backend", ["daqp", "osqp"])
+def test_lazy_membership_and_bound_pruning_keep_the_plan(map_path, backend):
+    """Lazy membership solves the QPs of the full membership (the same list; identical costs and
+    inputs with DAQP; with OSQP to 1e-3: two identical OSQP controllers already differ by up to
+    ~4e-5 in u at times, OSQP's ADMM step-size adaptation being timed),
+    bound pruning chooses the same plan: against the controller without both, at seeded states
+    (tau = 0) and along the Fig. 6 closed loops it drives, 1 and 2 threads, 1, 2, 3 and all QPs."""
+    cmap = core.load_map(str(map_path))
+    prob = pendulum.problem()
+    states = _seeded_states(None, 200, 9)
+    stops = pruned = steps = 0
+    tol = 0.0 if backend == "daqp" else 1e-3
+    for max_qps in (1, 2, 3, 0):
+        for threads in (1, 2):
+            kw = dict(max_qps=max_qps, threads=threads, backend=backend)
+            full = core.Controller(cmap, lazy_membership=False, bound_pruning=False, **kw)
+            lazy = core.Controller(cmap, bound_pruning=False, **kw)
+            both = core.Controller(cmap, **kw)
+
+            def compare(x, where):
+                f, l, b = full.step(x), lazy.step(x), both.step(x)
+                assert l["qp_indices"] == f["qp_indices"], where
+                np.testing.assert_allclose(l["qp_costs"], f["qp_costs"], rtol=tol, atol=tol, err_msg=where)
+                np.testing.assert_allclose(l["u"], f["u"], rtol=0, atol=tol, err_msg=where)
+                assert l["n_candidates"] <= f["n_candidates"], where
+                if l["candidates_complete"]:
+                    assert l["n_candidates"] == f["n_candidates"], where
+                assert (b["chosen_index"], b["shifted_chosen"], b["z"], b["fallback"]) == \
+                    (f["chosen_index"], f["shifted_chosen"], f["z"], f["fallback"]), where
+                np.testing.assert_allclose(b["u"], f["u"], atol=1e-9 if backend == "daqp" else 1e-3,
+                                           err_msg=where)
+                assert b["qps_solved"] + b["qps_pruned"] == f["qps_solved"], where
+                return f, l, b
+
+            for x in states:
+                for c in (full, lazy, both):
+                    c.reset()
+                _, l, b = compare(x, f"tau = 0 x={x.tolist()} {kw}")
+                stops += not l["candidates_complete"]
+                pruned += b["qps_pruned"]
+                steps += 1
+            for x0 in pendulum.FIG6_STATES:
+                for c in (full, lazy, both):
+                    c.reset()
+                x = np.array(x0, float)
+                for t in range(40):
+                    f, l, b = compare(x, f"x0={x0.tolist()} t={t} {kw}")
+                    stops += not l["candidates_complete"]
+                    pruned += b["qps_pruned"]
+                    steps += 1
+                    try:
+                        x, _ = prob.system.step(x, f["u"])
+                    except ValueError:
+                        break
+    assert steps > 4000
+    if map_path.name not in ("pendulum_test.modemap", "pendulum_vertex_test.modemap"):
+        assert stops > 100 and pruned > 100, (stops, pruned)
+    else:
+        assert stops > 100, stops
