@@ -13,6 +13,8 @@ Prints a Markdown table. Works on any map file (pendulum, humanoid, a user syste
     .venv/bin/python tools/bench_controller.py --paced --paced-only             # paced loop only
     .venv/bin/python tools/bench_controller.py --map maps/humanoid.modemap --region-forms
         # the map as stored (halfspaces) against its vertex-form copy: membership and step times
+    .venv/bin/python tools/bench_controller.py --map MAP --lazy-compare --backends daqp
+        # the full path against lazy membership and bound pruning, interleaved
 """
 from __future__ import annotations
 
@@ -459,6 +461,86 @@ def region_forms_table(args, mmap_py):
     return 0
 
 
+def lazy_compare_table(args, mmap_py, cmap):
+    """The controller without lazy membership and bound pruning (the full path: every region
+    tested, every task solved), with lazy membership, and with both, side by side: the three step
+    the same closed loops (driven by the full controller's inputs) and the same tau = 0 states,
+    interleaved step by step, so that the machine's load weighs on all alike. Also checks that they
+    choose the same plans."""
+    import modemap.core as core
+
+    prob = mmap_py.problem
+    x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
+    fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
+    variants = {"full (before)": dict(lazy_membership=False, bound_pruning=False),
+                "lazy membership": dict(bound_pruning=False),
+                "lazy + bound pruning": {}}
+    rows, differ = [], 0
+    for backend in args.backends:
+        for threads in (1, 2):
+            for max_qps in (1, 2, 5, 10, 0):
+                ctrls = {v: core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **kw)
+                         for v, kw in variants.items()}
+                for kind in ("closed loops", "tau = 0 steps"):
+                    acc = {v: dict(t=[], m=[], q=[], p=[]) for v in variants}
+
+                    def step_all(x):
+                        nonlocal differ
+                        out = {}
+                        for v, c in ctrls.items():
+                            r = c.step(x)
+                            a = acc[v]
+                            a["t"].append(r["total_time"])
+                            a["m"].append(r["membership_time"])
+                            a["q"].append(r["qps_solved"])
+                            a["p"].append(r["qps_pruned"])
+                            out[v] = r
+                        ref = out["full (before)"]
+                        differ += any(r["z"] != ref["z"] for r in out.values())
+                        return ref
+
+                    if kind == "closed loops":
+                        for x0 in x0s:
+                            for c in ctrls.values():
+                                c.reset()
+                            x = np.array(x0, float)
+                            for _ in range(args.steps):
+                                r = step_all(x)
+                                try:
+                                    x, _ = prob.system.step(x, r["u"])
+                                except ValueError:
+                                    break
+                    else:
+                        for x in fresh:
+                            for c in ctrls.values():
+                                c.reset()
+                            step_all(x)
+                    for v, a in acc.items():
+                        rows.append(dict(kind=kind, variant=v, backend=backend, threads=threads,
+                                         max_qps=max_qps or "all", qps=float(np.mean(a["q"])),
+                                         pruned=float(np.mean(a["p"])),
+                                         membership_p50_us=1e6 * float(np.median(a["m"])),
+                                         membership_p99_us=1e6 * float(np.percentile(a["m"], 99)),
+                                         **stats(np.array(a["t"]))))
+    meta = {"map": str(args.map), "sequences": cmap.n_sequences, "closed_loops": len(x0s),
+            "steps": args.steps, "fresh_states": len(fresh), "plans_differing": differ,
+            "load_average": __import__("os").getloadavg()[0]}
+    if args.json:
+        print(json.dumps({"meta": meta, "rows": rows}))
+        return 0
+    print(f"map {meta['map']} ({meta['sequences']} sequences); {len(x0s)} closed loops x {args.steps} steps "
+          f"and {len(fresh)} tau = 0 states, the three variants interleaved step by step; load average "
+          f"{meta['load_average']:.1f}; steps whose applied sequence differs from the full path's: {differ}")
+    print("| steps | backend | threads | max_qps | variant | QPs/step | pruned/step | membership p50 / p99 [us] | "
+          "p50 [us] | p99 [us] | max [us] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['kind']} | {r['backend']} | {r['threads']} | {r['max_qps']} | {r['variant']} | {r['qps']:.2f} | "
+              f"{r['pruned']:.2f} | {r['membership_p50_us']:.0f} / {r['membership_p99_us']:.0f} | "
+              f"{r['p50_us']:.0f} | {r['p99_us']:.0f} | {r['max_us']:.0f} |")
+    return 0
+
+
 def stats(t):
     return {"p50_us": 1e6 * float(np.percentile(t, 50)), "p99_us": 1e6 * float(np.percentile(t, 99)),
             "max_us": 1e6 * float(np.max(t)), "steps": int(t.size)}
@@ -478,6 +560,9 @@ def main(argv=None):
                     help="latency rows: test every region at every step (the controller before lazy membership)")
     ap.add_argument("--no-bound-pruning", dest="bound_pruning", action="store_false",
                     help="latency rows: solve every task (no pruning by the lower bounds)")
+    ap.add_argument("--lazy-compare", action="store_true",
+                    help="only the table of the full path against lazy membership and bound pruning, "
+                         "interleaved step by step")
     ap.add_argument("--no-enumeration", dest="enumeration", action="store_false",
                     help="skip the rows on the map of all 2^N sequences")
     ap.add_argument("--paced", action="store_true",
@@ -527,6 +612,8 @@ def main(argv=None):
         return loss_table(args, mmap_py, cmap)
     if args.region_forms:
         return region_forms_table(args, mmap_py)
+    if args.lazy_compare:
+        return lazy_compare_table(args, mmap_py, cmap)
     x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
     if not x0s:
         print(f"bench_controller: the map {args.map} covers none of the sampled states", file=sys.stderr)

@@ -242,9 +242,10 @@ class Controller {
 
   /// For a paced loop: call shortly before the next state is expected (less than worker_spin_s
   /// ahead, e.g. 200-300 us). Wakes the workers (they spin until the step), and brings the data of
-  /// the coming step into cache: membership at the state the plan predicts and solves there of
-  /// the shifted sequence's QP and of one other candidate's (at most 2 QPs; their warm starts
-  /// then fit the coming step). Changes no plan and no statistics but `prewarms`;
+  /// the coming step into cache: membership at the state the plan predicts (the lazy scan of the
+  /// step with lazy membership) and solves there of the shifted sequence's QP and of one other
+  /// candidate's (the first in the order, if the lazy scan found one; at most 2 QPs; their warm
+  /// starts then fit the coming step). Changes no plan and no statistics but `prewarms`;
   /// allocation-free; never throws.
   void Prewarm();
 
