@@ -734,7 +734,12 @@ struct Controller::Impl {
     const int upto = i - settings.threads;
     for (; scan->next <= upto; ++scan->next) {
       const int j = scan->next;
-      while (task_done[j].load(std::memory_order_acquire) != run_token) MODEMAP_PAUSE();
+      // Spin, yielding now and then: on a shared machine the thread finishing task j may be
+      // preempted, and a pure spin would hold its core.
+      for (int spins = 1; task_done[j].load(std::memory_order_acquire) != run_token; ++spins) {
+        MODEMAP_PAUSE();
+        if (spins % 256 == 0) std::this_thread::yield();
+      }
       scan->best = std::min(scan->best, task_cost[j]);
     }
     const double best = scan->best;
