@@ -332,3 +332,20 @@ def test_cli_inspect_and_query_of_a_vertex_form_map(tmp_path, capsys):
     assert "17 in vertex form" in text and text.count(": vertex form, ") == 17
     x = mmap.sequences[0].vertices.mean(axis=0)
     assert mmap.candidates(x) == from_bytes(path.read_bytes()).candidates(x) != []
+
+
+def test_region_stack_covered_is_any_membership_over_both_forms():
+    """RegionStack.covered (the builder's coverage test, which skips rows already covered) equals
+    'some region contains the row' from membership, on the pendulum map with half of its entries
+    in vertex form."""
+    from modemap.map_file import RegionStack
+
+    mmap = read_map(ROOT / "maps" / "pendulum.modemap")
+    seqs = [StoredSequence(s.z, None if k % 2 else s.region, s.vertices)
+            for k, s in enumerate(mmap.sequences)]
+    stack = RegionStack(seqs, 2)
+    X = np.random.default_rng(4).uniform(*mmap.problem.sample_box, size=(3000, 2))
+    expect = stack.membership(X).any(axis=1)
+    got = stack.covered(X)
+    assert 300 < expect.sum() < 2900
+    np.testing.assert_array_equal(got, expect)

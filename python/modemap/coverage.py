@@ -34,8 +34,8 @@ from . import __version__
 from .condensing import condense
 from .inner_approximation import (ApproximationStats, DegenerateSetError, InnerApproximation,
                                   LiftedPolytope, CONTAINS_TOL, resolve_form)
-from .map_file import ModeSequenceMap, StoredSequence, write_map
-from .polytope import Polytope, PolytopeStack
+from .map_file import ModeSequenceMap, RegionStack, StoredSequence, write_map
+from .polytope import Polytope
 
 BATCH_SIZE = 1024
 #: The enumeration oracle is used by "auto" when s^N is at most this.
@@ -677,59 +677,23 @@ class MapBuilder:
         return k
 
     # membership ---------------------------------------------------------------------------
-    def _stack(self) -> PolytopeStack:
-        """All facets of all halfspace-form approximations in one matrix, for vectorized
-        membership; the vertex-form entries with their vertex bounding boxes."""
+    def _stack(self) -> RegionStack:
+        """Every approximation (either form) for membership, rebuilt when one has changed."""
         if self._stack_dirty:
-            h = [k for k, e in enumerate(self.entries) if e.approx.D is not None]
-            self._regions = PolytopeStack([Polytope(self.entries[k].approx.D,
-                                                    self.entries[k].approx.d) for k in h],
-                                          self.problem.n)
-            self._vform = [k for k, e in enumerate(self.entries) if e.approx.D is None]
-            V = [self.entries[k].approx.vertices for k in self._vform]
-            self._vbox = (np.array([v.min(axis=0) for v in V]).reshape(-1, self.problem.n),
-                          np.array([v.max(axis=0) for v in V]).reshape(-1, self.problem.n))
+            self._regions = RegionStack(
+                [StoredSequence(e.z, None if e.approx.D is None else Polytope(e.approx.D, e.approx.d),
+                                e.approx.vertices) for e in self.entries],
+                self.problem.n)
             self._stack_dirty = False
         return self._regions
 
     def covered_mask(self, X, tol: float = CONTAINS_TOL) -> np.ndarray:
-        """For each row of X: is it inside some stored approximation? (Halfspace entries in
-        blocks of rows, so that the rows x facets products stay within ~16 MB; vertex-form
-        entries by their vertex box, then the distance to their hull, on the rows still open.)"""
-        from . import core
-
-        X = np.atleast_2d(X)
-        stack = self._stack()
-        out = np.zeros(X.shape[0], dtype=bool)
-        if stack.count:
-            block = max(1, int(2e6 // max(stack.A.shape[0], 1)))
-            for i in range(0, X.shape[0], block):
-                out[i:i + block] = np.any(stack.membership(X[i:i + block], tol), axis=1)
-        lo, hi = self._vbox
-        for j, k in enumerate(self._vform):
-            open_ = np.flatnonzero(~out)
-            if open_.size == 0:
-                break
-            inbox = open_[np.all((X[open_] >= lo[j] - tol) & (X[open_] <= hi[j] + tol), axis=1)]
-            if inbox.size:
-                out[inbox] = core.in_hull(self.entries[k].approx.vertices, X[inbox], tol)
-        return out
+        """For each row of X: is it inside some stored approximation?"""
+        return self._stack().covered(X, tol)
 
     def containing(self, x, tol: float = CONTAINS_TOL) -> list:
         """Indices of the stored entries whose approximation contains x (both forms)."""
-        from . import core
-
-        x = np.asarray(x, dtype=float)
-        stack = self._stack()
-        h = [k for k, e in enumerate(self.entries) if e.approx.D is not None]
-        out = [h[i] for i in np.flatnonzero(stack.membership(x[None, :], tol)[0])] \
-            if stack.count else []
-        lo, hi = self._vbox
-        for j, k in enumerate(self._vform):
-            if np.all(x >= lo[j] - tol) and np.all(x <= hi[j] + tol) and \
-                    core.in_hull(self.entries[k].approx.vertices, x[None], tol)[0]:
-                out.append(k)
-        return sorted(out)
+        return self._stack().containing(np.asarray(x, dtype=float), tol)
 
     def incumbents_at(self, X) -> list:
         """For each row x of X: the mode sequences of the ``incumbents`` stored entries with the

@@ -128,6 +128,26 @@ class RegionStack:
         """Indices of the regions that contain the single point x, in order."""
         return [int(k) for k in np.flatnonzero(self.membership(x, tol)[0])]
 
+    def covered(self, X, tol: float = 1e-9) -> np.ndarray:
+        """Boolean len(X): row i of X inside some region. The halfspace entries in blocks of
+        rows (the rows x facets products stay within ~16 MB), then the vertex-form entries on
+        the rows no region has covered yet."""
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        out = np.zeros(X.shape[0], dtype=bool)
+        if self.halfspace:
+            block = max(1, int(2e6 // max(self._stack.A.shape[0], 1)))
+            for i in range(0, X.shape[0], block):
+                out[i:i + block] = np.any(self._stack.membership(X[i:i + block], tol), axis=1)
+        for j in range(len(self.vertex)):
+            open_ = np.flatnonzero(~out)
+            if open_.size == 0:
+                break
+            near = open_[np.all((X[open_] >= self._lo[j] - tol) & (X[open_] <= self._hi[j] + tol),
+                                axis=1)]
+            if near.size:
+                out[near] = _in_hull(self._V[j], X[near], tol)
+        return out
+
 
 def with_vertex_form(mmap: ModeSequenceMap) -> ModeSequenceMap:
     """The same map with every entry in vertex form (region None, the same vertices): the region
