@@ -653,9 +653,10 @@ class InnerApproximation:
 
         Halfspace form: each step takes the facet i most violated by x and adds argmax D_i x over
         C_z. Vertex form: each step adds argmax (x - p)'y over C_z for the point p of the
-        approximation nearest to x; after NEAREST_STEPS_PER_DIM n steps without reaching x, and
-        when ``x_feasible`` (x is a true point of X_f^z: the oracle's sequence is feasible at x),
-        x itself is added as a vertex. Returns "contained" (x is inside), "not_reached" (an LP
+        approximation nearest to x; when these steps end without reaching x (after
+        NEAREST_STEPS_PER_DIM n of them, or at an LP that makes no progress or fails) and
+        ``x_feasible`` (the oracle's sequence is feasible at x), x itself is added as a vertex if
+        it is a point of C_z (one LP). Returns "contained" (x is inside), "not_reached" (an LP
         made no progress: x is outside X_f^z up to the tolerances), "facet_budget" (the next
         vertex would exceed the facet budget), "lp_failure", "hull_failure" or "max_steps". The
         approximation stays a valid inner approximation whatever the outcome. The LPs start cold
