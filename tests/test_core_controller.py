@@ -41,14 +41,18 @@ def problem():
                          ids=lambda p: p.name)
 @pytest.mark.parametrize("max_qps", [1, 2, 3, None])
 @pytest.mark.parametrize("threads", [1, 2])
-def test_matches_reference_controller_step_by_step(map_path, max_qps, threads):
+@pytest.mark.parametrize("order", ["interval", "cost"])
+def test_matches_reference_controller_step_by_step(map_path, max_qps, threads, order):
     """Field by field, lazy membership's candidate counts and bound pruning included (the C++
-    pruning lag is the thread count: the reference's prune_lag)."""
+    pruning lag is the thread count: the reference's prune_lag), in the default candidate order
+    and in the cost order."""
     controller = pytest.importorskip("modemap.controller")
     py_map = read_map(map_path)
-    ref = controller.ReferenceController(py_map, max_qps=max_qps, prune_lag=threads)
-    cpp = core.Controller(core.load_map(str(map_path)), max_qps=max_qps or 0, threads=threads)
+    ref = controller.ReferenceController(py_map, max_qps=max_qps, prune_lag=threads, order=order)
+    cpp = core.Controller(core.load_map(str(map_path)), max_qps=max_qps or 0, threads=threads,
+                          candidate_order=order)
     assert cpp.lazy_membership and cpp.bound_pruning       # the defaults under test
+    assert core.Controller(core.load_map(str(map_path))).candidate_order == "interval"
     prob = py_map.problem
     compared = incomplete = pruned = 0
     for x0 in pendulum.FIG6_STATES[::2]:
@@ -80,8 +84,9 @@ def test_matches_reference_controller_step_by_step(map_path, max_qps, threads):
     assert compared > 50
     # the stand-in map has at most one candidate per state; the committed map up to 6
     several = map_path.name not in ("pendulum_test.modemap", "pendulum_vertex_test.modemap")
-    if max_qps is not None and (several or max_qps <= 2):
-        assert incomplete > 0          # lazy membership stopped in some steps
+    # lazy membership stopped in some steps (with "interval" only its max_qps = 1 shortcut)
+    if max_qps is not None and (several or max_qps <= 2) and (order == "cost" or max_qps == 1):
+        assert incomplete > 0
     if several and (max_qps is None or max_qps > threads):   # task i waits for 0 .. i - threads
         assert pruned > 0              # and bound pruning skipped QPs
 
@@ -201,7 +206,7 @@ def test_candidate_order_rule_identical_in_cpp_and_python(map_path):
     cmap = core.load_map(str(map_path))
     checked = multi = 0
     states = _seeded_states(py_map, 1500, 5)
-    for order in ("cost", "map"):
+    for order in ("interval", "cost", "map"):
         cpp = core.Controller(cmap, max_qps=1, candidate_order=order)
         ref = ReferenceController(py_map, max_qps=1, order=order)
         assert cpp.candidate_order == order
@@ -357,7 +362,8 @@ def test_map_region_and_contains_in_vertex_form():
 @pytest.mark.parametrize("map_path", core_maps.pendulum_maps() + core_maps.pendulum_vertex_maps(),
                          ids=lambda p: p.name)
 @pytest.mark.parametrize("backend", ["daqp", "osqp"])
-def test_lazy_membership_and_bound_pruning_keep_the_plan(map_path, backend):
+@pytest.mark.parametrize("order", ["interval", "cost"])
+def test_lazy_membership_and_bound_pruning_keep_the_plan(map_path, backend, order):
     """Lazy membership solves the QPs of the full membership (the same list; identical costs and
     inputs with DAQP; with OSQP to 1e-3: two identical OSQP controllers already differ by up to
     ~4e-5 in u at times, OSQP's ADMM step-size adaptation being timed),
@@ -370,7 +376,7 @@ def test_lazy_membership_and_bound_pruning_keep_the_plan(map_path, backend):
     tol = 0.0 if backend == "daqp" else 1e-3
     for max_qps in (1, 2, 3, 0):
         for threads in (1, 2):
-            kw = dict(max_qps=max_qps, threads=threads, backend=backend)
+            kw = dict(max_qps=max_qps, threads=threads, backend=backend, candidate_order=order)
             full = core.Controller(cmap, lazy_membership=False, bound_pruning=False, **kw)
             lazy = core.Controller(cmap, bound_pruning=False, **kw)
             both = core.Controller(cmap, **kw)

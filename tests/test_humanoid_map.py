@@ -77,3 +77,44 @@ def test_fig7_push_recovery_over_lcm_in_lockstep(tmp_path, name):
     assert s["outside_domain_steps"] == 0          # every applied (x, u) lies in some domain
     assert s["commands_missing"] == 0 and s["final_state_norm"] < 0.02
     assert s["contacts"] >= 1                      # each Fig. 7 motion uses a contact
+
+
+def test_interval_order_bounds_hold_and_lower_the_few_qp_loss(hmap):
+    """The "interval" order on the paper-scale map: at seeded covered states (tau = 0 steps),
+    U_z(x) (the Python reference's upper_bound, from the vertex costs and the hull query's
+    weights) is at or above each candidate's QP cost and J_z(x) at or below it; C++ and Python
+    give the same order; and with 1 and 2 QPs the loss against the best of all candidates is
+    below that of the cost and map orders (measured when written, 150 states: 1 QP 20 % against
+    56 % and 81 %)."""
+    from modemap.evaluation import domain_states
+
+    cmap = core.load_map(str(MAP))
+    orders = ("interval", "cost", "map")
+    ctl = {o: core.Controller(cmap, max_qps=0, candidate_order=o) for o in orders}
+    ref = ReferenceController(hmap)
+    rng = np.random.default_rng(5)
+    loss = {(o, q): [] for o in orders for q in (1, 2)}
+    checked = 0
+    while len(loss[("map", 1)]) < 60:
+        for x in domain_states(hmap.problem, 20, rng):
+            oc = {o: ctl[o].ordered_candidates(x) for o in orders}
+            if len(oc["map"]) < 2:
+                continue
+            costs = {k: core.solve_qp(cmap, list(cmap.sequences[k]), x)["cost"] for k, _ in oc["map"]}
+            best = min(costs.values())
+            assert np.isfinite(best)
+            for k, bound in oc["map"]:
+                upper = ref.upper_bound(k, x)
+                assert bound <= costs[k] * (1 + 1e-7) + 1e-7
+                assert costs[k] <= upper * (1 + 1e-6) + 1e-6, (k, costs[k], upper)
+                checked += 1
+            if len(loss[("map", 1)]) < 20:          # the Python order, on the first states
+                assert [k for k, _ in ref.ordered_candidates(x)] == [k for k, _ in oc["interval"]]
+            for o in orders:
+                for q in (1, 2):
+                    loss[(o, q)].append(min(costs[k] for k, _ in oc[o][:q]) / best - 1)
+    mean = {key: 100 * float(np.mean(v)) for key, v in loss.items()}
+    print("loss against the best candidate [%]:", {f"{o} {q}": round(v, 2) for (o, q), v in mean.items()})
+    assert checked > 200
+    for q in (1, 2):
+        assert mean[("interval", q)] < 0.8 * min(mean[("cost", q)], mean[("map", q)]), mean

@@ -66,17 +66,18 @@ def closed_loop_states(mmap_py, n_random, steps, seed, fig6=True):
     return x0s
 
 
-#: Controller settings of the latency rows (--no-lazy-membership, --no-bound-pruning)
+#: Controller settings of the latency rows (--order, --no-lazy-membership, --no-bound-pruning)
 SETTINGS = {}
+#: The C++ controller's candidate orders (controller.hpp), the rows of --loss
+ORDERS = ("map", "cost", "interval")
 
 
 def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0, prewarm_lead=0.0,
-            order="cost", membership=None):
+            membership=None):
     """Closed loops; with ``period``, one step per period (sleeping in between), and with
     ``prewarm_lead``, ``prewarm()`` that long before each step (then a spin-wait to the step).
     ``membership``: a list that receives every step's membership time."""
-    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend,
-                           candidate_order=order, **SETTINGS)
+    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **SETTINGS)
     times, qps, fallbacks, cost = [], [], 0, 0.0
     for x0 in x0s:
         ctrl.reset()
@@ -218,7 +219,7 @@ def feasible_states(mmap_py, count, seed, exact_cpp, oracle):
 
 def loss_table(args, mmap_py, cmap):
     """Loss of optimality of a tau = 0 step (the paper's table: every state is a first step) and
-    of closed loops, against exact hybrid MPC, for both candidate orders and 1, 2, 5, 10, all
+    of closed loops, against exact hybrid MPC, for every candidate order and 1, 2, 5, 10, all
     QPs."""
     import tempfile
 
@@ -241,7 +242,7 @@ def loss_table(args, mmap_py, cmap):
                 costs.append(closed_loop_cost(exact, prob, x0, args.steps))
             exact_cl = np.array(costs)
     rows = []
-    for order in ("map", "cost"):
+    for order in ORDERS:
         for max_qps in (1, 2, 5, 10, 0):
             # candidates per state: all of them (no lazy membership; the same QPs either way)
             ctrl = core.Controller(cmap, max_qps=max_qps, candidate_order=order, lazy_membership=False)
@@ -574,7 +575,9 @@ def main(argv=None):
     ap.add_argument("--backends", type=lambda s: s.split(","), default=["daqp", "osqp"],
                     help="comma-separated QP backends of the latency rows (default daqp,osqp)")
     ap.add_argument("--loss", action="store_true",
-                    help="only the loss-of-optimality table (both candidate orders)")
+                    help="only the loss-of-optimality table (every candidate order)")
+    ap.add_argument("--order", choices=ORDERS, default=None,
+                    help="candidate order of the latency rows (default: the controller's)")
     ap.add_argument("--loss-states", type=int, default=611,
                     help="seeded feasible states for --loss (the paper: 611)")
     ap.add_argument("--rt", action="store_true",
@@ -591,6 +594,8 @@ def main(argv=None):
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     SETTINGS.clear()
+    if args.order is not None:
+        SETTINGS["candidate_order"] = args.order
     if not args.lazy_membership:
         SETTINGS["lazy_membership"] = False
     if not args.bound_pruning:

@@ -2,7 +2,7 @@
 """Reproduce the humanoid results of the paper (Section V-B, Fig. 7 and its table) from a map.
 
     .venv/bin/python tools/reproduce_humanoid.py --map maps/humanoid.modemap [--states 611]
-        [--seed 0] [--steps 100] [--time-limit 30] [--orders cost,map] [--out docs/img]
+        [--seed 0] [--steps 100] [--time-limit 30] [--orders interval,cost,map] [--out docs/img]
         [--json FILE] [--no-motions]
 
 Prints Markdown tables (ours beside the paper's numbers):
@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from modemap import core  # noqa: E402
 from modemap.evaluation import PAPER_BUDGETS, feasible_states, loss_table  # noqa: E402
+from modemap.controller import CANDIDATE_ORDERS as ORDERS  # noqa: E402
 from modemap.map_file import read_map  # noqa: E402
 from modemap.plotting import plot_frames  # noqa: E402
 from modemap.simulation import closed_loop, exact_mpc_policy  # noqa: E402
@@ -94,16 +95,16 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--time-limit", type=float, default=30.0, help="per exact MIQP (s)")
-    ap.add_argument("--orders", default="cost,map",
-                    help="candidate orders of the controller, comma-separated (cost, map); the "
-                         "loss rows are given for each (default: cost,map)")
+    ap.add_argument("--orders", default=",".join(ORDERS),
+                    help="candidate orders of the controller, comma-separated (interval, cost, "
+                         "map); the loss rows are given for each (default: all three)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "img"))
     ap.add_argument("--json", help="write the numbers here")
     ap.add_argument("--no-motions", action="store_true")
     args = ap.parse_args(argv)
     orders = [o.strip() for o in args.orders.split(",") if o.strip()]
-    if not orders or any(o not in ("cost", "map") for o in orders):
-        ap.error(f"--orders: a comma-separated list of cost and map, got {args.orders!r}")
+    if not orders or any(o not in ORDERS for o in orders):
+        ap.error(f"--orders: a comma-separated list of {', '.join(ORDERS)}, got {args.orders!r}")
     Path(args.out).mkdir(parents=True, exist_ok=True)
     mmap = read_map(args.map)
     prob = mmap.problem

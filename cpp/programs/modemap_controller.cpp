@@ -50,6 +50,9 @@ options:
                            membership once K QPs are found; the same QPs)
   --no-bound-pruning       solve every task (default: skip a QP whose lower bound is >= the cost of
                            an earlier one; the same applied plan)
+  --candidate-order NAME   order of the candidates' QPs: interval (by a point of [lower bound,
+                           upper bound from the vertex costs], solved at load), cost (by the
+                           lower bound), map (default interval)
   --backend NAME           QP solver: daqp or osqp (default daqp)
   --period-ms T            sampling period (default: the map's metadata sampling_period_s, else 10)
   --budget-fraction F      QP time budget per step = F x period; 0 = no time budget, only --max-qps
@@ -87,6 +90,7 @@ struct Options {
   int max_qps = 0;
   bool lazy_membership = modemap::ControllerSettings::kDefaultLazyMembership;
   bool bound_pruning = modemap::ControllerSettings::kDefaultBoundPruning;
+  modemap::CandidateOrder candidate_order = modemap::ControllerSettings::kDefaultCandidateOrder;
   std::string backend = "daqp";
   double period_s = 0.0;
   double budget_fraction = 0.5;
@@ -124,6 +128,12 @@ Options ParseOptions(int argc, char** argv) {
       o.lazy_membership = false;
     } else if (name == "--no-bound-pruning") {
       o.bound_pruning = false;
+    } else if (name == "--candidate-order") {
+      try {
+        o.candidate_order = modemap::ParseCandidateOrder(a.Value());
+      } catch (const std::invalid_argument& e) {
+        throw mp::UsageError(std::string("--candidate-order: ") + e.what());
+      }
     } else if (name == "--backend") {
       o.backend = a.Value();
     } else if (name == "--period-ms") {
@@ -498,6 +508,7 @@ int main(int argc, char** argv) {
     s.max_qps = o.max_qps;
     s.lazy_membership = o.lazy_membership;
     s.bound_pruning = o.bound_pruning;
+    s.candidate_order = o.candidate_order;
     s.backend = modemap::ParseQpBackend(o.backend);
     s.time_budget_s = o.budget_fraction * o.period_s;
     if (!o.safe_input.empty()) s.safe_input = Eigen::Map<const Eigen::VectorXd>(o.safe_input.data(), map->m);

@@ -41,6 +41,23 @@ void RegisterHull(py::module_& mod) {
       py::arg("vertices"), py::arg("x"), py::arg("tol") = 0.0,
       "(distance, nearest point, converged) of conv(rows of vertices) to x (Wolfe's algorithm)");
   mod.def(
+      "hull_weights",
+      [](const Eigen::MatrixXd& V, const Eigen::VectorXd& x, double tol) {
+        CheckArgs(V, x.size(), tol);
+        if (!x.allFinite()) throw std::invalid_argument("hull: non-finite point");
+        HullWorkspace ws(static_cast<int>(x.size()), static_cast<int>(V.rows()));
+        const HullDistance h = NearestInHull(V, x, tol, /*nearest=*/false, ws);
+        const std::vector<int>& S = ws.corral();
+        Eigen::VectorXd w(h.inside ? S.size() : 0);
+        for (Eigen::Index i = 0; i < w.size(); ++i) w[i] = ws.weight(static_cast<int>(i));
+        Eigen::VectorXi idx(w.size());
+        for (Eigen::Index i = 0; i < w.size(); ++i) idx[i] = S[i];
+        return py::make_tuple(h.inside, idx, w);
+      },
+      py::arg("vertices"), py::arg("x"), py::arg("tol") = 0.0,
+      "(inside, corral indices, convex weights) of the membership query of x in conv(rows of "
+      "vertices): the weights the controller's 'upper' candidate order uses (empty if outside)");
+  mod.def(
       "in_hull",
       [](const Eigen::MatrixXd& V, const RowMatrix& X, double tol) {
         CheckArgs(V, X.cols(), tol);

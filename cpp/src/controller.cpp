@@ -7,6 +7,7 @@
 #include <cmath>
 #include <condition_variable>
 #include <cstring>
+#include <exception>
 #include <limits>
 #include <mutex>
 #include <stdexcept>
@@ -82,6 +83,8 @@ const char* CandidateOrderName(CandidateOrder order) {
       return "map";
     case CandidateOrder::kCost:
       return "cost";
+    case CandidateOrder::kInterval:
+      return "interval";
   }
   return "unknown";
 }
@@ -89,7 +92,9 @@ const char* CandidateOrderName(CandidateOrder order) {
 CandidateOrder ParseCandidateOrder(const std::string& name) {
   if (name == "map") return CandidateOrder::kMap;
   if (name == "cost") return CandidateOrder::kCost;
-  throw std::invalid_argument("unknown candidate order '" + name + "' (expected 'map' or 'cost')");
+  if (name == "interval") return CandidateOrder::kInterval;
+  throw std::invalid_argument("unknown candidate order '" + name +
+                              "' (expected 'map', 'cost' or 'interval')");
 }
 
 const char* FallbackName(Fallback fallback) {
@@ -119,8 +124,9 @@ void ControllerSettings::Validate(int m) const {
     throw std::invalid_argument("ControllerSettings.terminal_tol must be finite and >= 0");
   if (!(worker_spin_s >= 0.0 && worker_spin_s <= 0.1))
     throw std::invalid_argument("ControllerSettings.worker_spin_s must be in [0, 0.1] seconds");
-  if (candidate_order != CandidateOrder::kMap && candidate_order != CandidateOrder::kCost)
-    throw std::invalid_argument("ControllerSettings.candidate_order must be kMap or kCost");
+  if (candidate_order != CandidateOrder::kMap && candidate_order != CandidateOrder::kCost &&
+      candidate_order != CandidateOrder::kInterval)
+    throw std::invalid_argument("ControllerSettings.candidate_order must be kMap, kCost or kInterval");
   if (!(workspace_memory_mb > 0.0) || !std::isfinite(workspace_memory_mb))
     throw std::invalid_argument("ControllerSettings.workspace_memory_mb must be positive and finite");
   if (shifted_cache_size < 1)
@@ -224,6 +230,13 @@ struct Controller::Impl {
   // projections of conv(vertices) on them lie in [axes_lo, axes_hi]). In 8-D it prunes about
   // half of what passes the coordinate box (thin, tilted hulls).
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> axes, axes_lo, axes_hi;
+  // kInterval only: per region, the QP cost of its sequence at each stored vertex (+inf where that
+  // QP is not solved), computed at load; and, per region found to contain x this step, the
+  // upper bound U_z(x) = sum_i w_i vertex_cost[S_i] from the convex weights w of a fresh hull
+  // query at x (the corral S; J_z is convex on X_f^z, x = sum_i w_i v_i up to tol).
+  std::vector<Eigen::VectorXd> vertex_cost;
+  mutable std::vector<double> cand_upper;
+  bool interval_order = false;
 
   // Step state.
   StepResult result;
@@ -417,8 +430,10 @@ struct Controller::Impl {
     axes_lo = decltype(axes_lo)::Constant(nseq, n, -kInf);
     axes_hi = decltype(axes_hi)::Constant(nseq, n, kInf);
     int max_vertices = 1;
+    interval_order = settings.candidate_order == CandidateOrder::kInterval;
     for (int k = 0; k < nseq; ++k) {
       const StoredSequence& sq = map.sequences[k];
+      if (interval_order) max_vertices = std::max(max_vertices, static_cast<int>(sq.vertices.rows()));
       if (sq.vertex_form()) {
         // conv(vertices) lies in the vertex box exactly; its tol-neighbourhood (Euclidean) in
         // the box relaxed by tol. No certificate needed.
@@ -477,6 +492,7 @@ struct Controller::Impl {
     surv_stamp.assign(nseq, 0);
     regions_of.assign(nseq, {});
     for (int k = 0; k < nseq; ++k) regions_of[owner[k]].push_back(k);
+    if (interval_order) ComputeVertexCosts();
     order_buf.reserve(nseq);
     cand_bound.assign(nseq, 0.0);
     prewarm_x = Eigen::VectorXd::Zero(n);
@@ -514,6 +530,72 @@ struct Controller::Impl {
   }
 
   int PrepareCount() const { return static_cast<int>(owned.size() + cache.size()); }
+
+  // kInterval: the QP of every region's sequence at each of its vertices, by DAQP, on `threads`
+  // threads (a sequence's regions on one thread, in a fixed order: the costs are a function of
+  // the map and the QP settings only).
+  void ComputeVertexCosts() {
+    const int nseq = static_cast<int>(map.sequences.size());
+    vertex_cost.assign(nseq, Eigen::VectorXd());
+    cand_upper.assign(nseq, kInf);
+    const int T = settings.threads;
+    std::exception_ptr error;
+    std::mutex error_mu;
+    auto work = [&](int t) {
+      try {
+        for (int o = t; o < nseq; o += T) {
+          if (owner[o] != o) continue;  // o is not the first region of its sequence
+          // A DAQP workspace of its own, whatever the backend: exact (active set) and
+          // deterministic costs (OSQP's are tolerance-limited, its adaptation timed), and the
+          // controller's workspaces keep their state.
+          const std::unique_ptr<QpWorkspace> own =
+              MakeQpWorkspace(QpBackend::kDaqp, stored_qp[o]->ws->shared_qp(), settings.qp);
+          QpWorkspace* ws = own.get();
+          for (int k : regions_of[o]) {
+            const Eigen::MatrixXd& V = map.sequences[k].vertices;
+            Eigen::VectorXd& c = vertex_cost[k];
+            c.resize(V.rows());
+            // Nearest-neighbour chain through the vertices: each QP warm-starts from a nearby
+            // one's active set (the order changes only the work, up to the solver's rounding).
+            std::vector<char> done(V.rows(), 0);
+            Eigen::Index j = 0;
+            for (Eigen::Index count = 0; count < V.rows(); ++count) {
+              done[j] = 1;
+              const Eigen::VectorXd v = V.row(j).transpose();
+              c[j] = ws->Solve(v) == QpStatus::kSolved ? ws->cost() : kInf;
+              Eigen::Index next = -1;
+              double best = kInf;
+              for (Eigen::Index i = 0; i < V.rows(); ++i) {
+                if (done[i]) continue;
+                const double d = (V.row(i) - V.row(j)).squaredNorm();
+                if (d < best) best = d, next = i;
+              }
+              if (next < 0) break;
+              j = next;
+            }
+          }
+        }
+      } catch (...) {
+        std::lock_guard<std::mutex> lock(error_mu);
+        if (!error) error = std::current_exception();
+      }
+    };
+    std::vector<std::thread> pool;
+    for (int t = 1; t < T; ++t) pool.emplace_back(work, t);
+    work(0);
+    for (auto& th : pool) th.join();
+    if (error) std::rethrow_exception(error);
+
+  }
+
+  // kInterval: U_z(x) of region k from the hull query that just found x inside it (hull_ws).
+  double UpperFromCorral(int k) const {
+    const std::vector<int>& S = hull_ws.corral();
+    double u = 0.0;
+    for (std::size_t i = 0; i < S.size(); ++i)
+      u += hull_ws.weight(static_cast<int>(i)) * vertex_cost[k][S[i]];
+    return std::isfinite(u) ? u : kInf;
+  }
 
   // Regions (map order) that contain x, into `out` (no allocation: reserved): the rows
   // A x <= b + tol of a halfspace region, dist(x, conv(vertices)) <= tol of a vertex-form one.
@@ -569,9 +651,17 @@ struct Controller::Impl {
         for (int i = 0; i < n; ++i) v += a[i] * x[i];
         if (!(v <= regions_b[row] + tol)) return false;
       }
+      if (interval_order) {
+        const Eigen::MatrixXd& V = map.sequences[k].vertices;
+        cand_upper[k] = V.rows() > 0 && NearestInHull(V, x, tol, /*nearest=*/false, hull_ws).inside
+                            ? UpperFromCorral(k)
+                            : kInf;
+      }
       return true;
     }
-    if (corral_count[k] > 0 &&
+    // kInterval needs the weights of a fresh query (a function of x and the region only), so the
+    // cached corral is not used for it.
+    if (!interval_order && corral_count[k] > 0 &&
         NearestInHull(corral_V[k].topRows(corral_count[k]), x, tol, /*nearest=*/false, hull_ws)
             .inside) {
       ++hull_corral_hits;
@@ -580,6 +670,7 @@ struct Controller::Impl {
     ++hull_queries;
     const Eigen::MatrixXd& V = map.sequences[k].vertices;
     if (NearestInHull(V, x, tol, /*nearest=*/false, hull_ws).inside) {
+      if (interval_order) cand_upper[k] = UpperFromCorral(k);
       const std::vector<int>& S = hull_ws.corral();
       const int c = static_cast<int>(std::min<std::size_t>(S.size(), n + 1));
       for (int i = 0; i < c; ++i) corral_V[k].row(i) = V.row(S[i]);
@@ -639,6 +730,11 @@ struct Controller::Impl {
     if (need == 0 && ShiftedContaining(shifted, x) >= 0) {
       *complete = false;  // the others are not tested
       return 1;
+    }
+    if (interval_order) {  // every candidate's key needs its hull query: the full path
+      OrderCandidates(x);
+      *complete = true;
+      return static_cast<int>(candidates.size());
     }
     const double tol = settings.membership_tol;
     bool stopped = false;
@@ -715,7 +811,24 @@ struct Controller::Impl {
       }
       std::sort(order_buf.begin(), order_buf.end());
       for (std::size_t i = 0; i < order_buf.size(); ++i) candidates[i] = order_buf[i].index;
+    } else if (interval_order && candidates.size() > 1) {
+      order_buf.clear();
+      for (int k : candidates) order_buf.push_back(IntervalKey(k, x));
+      std::sort(order_buf.begin(), order_buf.end());
+      for (std::size_t i = 0; i < order_buf.size(); ++i) candidates[i] = order_buf[i].index;
     }
+  }
+
+  // kInterval's key of candidate region k (cand_bound[k] and cand_upper[k] set): the cost lies
+  // in [J_z(x), U_z(x)]; by max(J_z(x), midpoint) (never below J_z(x), which lazy membership
+  // relies on), or J_z(x), the cost itself, when the unconstrained minimizer is feasible; without
+  // a finite U_z(x) (OrderKey::loose): after the others, by J_z(x).
+  OrderKey IntervalKey(int k, const Eigen::VectorXd& x) const {
+    const double lo = cand_bound[k];
+    if (stored_qp[k]->Tight(x, settings.membership_tol)) return OrderKey{false, lo, k};
+    if (std::isfinite(cand_upper[k]))
+      return OrderKey{false, std::max(lo, 0.5 * (lo + cand_upper[k])), k};
+    return OrderKey{true, lo, k};
   }
 
   bool Lazy() const { return settings.lazy_membership && settings.max_qps > 0; }

@@ -10,11 +10,19 @@ One step at state x:
      sequence stored with several regions counts once, named by the first of them (map order)
      that contains x.
      None: ``uncovered`` (reliability.md item 6). They are ordered by ``order``:
-     "cost" (default): by the unconstrained minimum of the candidate's condensed QP,
+     "cost": by the unconstrained minimum of the candidate's condensed QP,
        J_z(x) = x'S_z x + 2 s_z'x + r_z, S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f
        (a lower bound of the QP's cost), the candidates whose unconstrained minimizer
        -H^-1 (F x + f) is feasible first (T_z x <= t_z + MEMBERSHIP_TOL, T_z = -(G H^-1 F + E),
-       t_z = w + G H^-1 f: their J_z(x) is their QP cost), ties by map index; "map": map order.
+       t_z = w + G H^-1 f: their J_z(x) is their QP cost), ties by map index;
+     "interval" (default): by a point of the interval [J_z(x), U_z(x)] that holds the QP's cost:
+       U_z(x) = sum_i w_i J_z(v_i), the QP costs at the entry's stored vertices (solved once)
+       weighted by the convex weights w of the membership query of x on them
+       (``upper_bound``; J_z is convex on X_f^z, which holds the vertices). The key is J_z(x)
+       where the unconstrained minimizer is feasible (the interval is one point), else
+       max(J_z(x), (J_z(x) + U_z(x)) / 2); candidates without a finite U_z(x) after the others,
+       by J_z(x); ties by map index;
+     "map": map order.
   3. QPs, in this order, at most ``max_qps`` of them (None = all): the shifted previous sequence
      (z_1, ..., z_{N-1}, mode 1) when there is a previous plan (Theorem 1: feasible on the nominal
      system), then the ordered candidates, skipping a candidate equal to the shifted sequence.
@@ -27,7 +35,8 @@ One step at state x:
      regions only until the task list is full (controller.hpp); the QPs are the same, but
      ``n_candidates`` then counts what it found: with need = max_qps - (1 if a plan else 0) and
      L' the ordered candidates other than the shifted sequence, if need = 0 and the shifted
-     sequence is a candidate: 1; else if L' has q = max(need, 1) elements: those of L' whose key
+     sequence is a candidate: 1; else with "interval" all of them (its key needs every
+     candidate's query); else if L' has q = max(need, 1) elements: those of L' whose key
      (tight, bound) -- "map": the position -- is <= that of the q-th; ``candidates_complete`` is
      then False. Otherwise all of them (complete).
   4. The cheapest solved QP wins, ties going to the earlier one; its u_0 is applied and its
@@ -51,7 +60,8 @@ MEMBERSHIP_TOL = 1e-9
 PRUNE_MARGIN = 1e-9   # ControllerSettings::kPruneMargin
 TERMINAL_TOL = 1e-9
 FALLBACKS = (None, "shifted_plan", "lqr", "safe_default")
-CANDIDATE_ORDERS = ("cost", "map")
+CANDIDATE_ORDERS = ("interval", "cost", "map")
+DEFAULT_ORDER = "interval"   # ControllerSettings::kDefaultCandidateOrder
 
 
 @dataclass(frozen=True)
@@ -116,7 +126,8 @@ class ControlStep:
 class ReferenceController:
     """Algorithm 1 on a ModeSequenceMap (see the module docstring for the exact rules)."""
 
-    def __init__(self, mmap, max_qps: Optional[int] = None, safe_input=None, order: str = "cost",
+    def __init__(self, mmap, max_qps: Optional[int] = None, safe_input=None,
+                 order: str = DEFAULT_ORDER,
                  lazy_membership: bool = True, bound_pruning: bool = True, prune_lag: int = 1):
         if max_qps is not None and int(max_qps) < 1:
             raise ValueError(f"max_qps must be >= 1 (or None for all), got {max_qps}")
@@ -139,6 +150,7 @@ class ReferenceController:
         #: owner[k]: the first stored index (map order) of sequence k's mode sequence
         self.owner = [first.setdefault(tuple(s.z), k) for k, s in enumerate(mmap.sequences)]
         self._regions = RegionStack(mmap.sequences, self.n)
+        self._vertex_costs = {}
         self.reset()
 
     def _qp(self, z):
@@ -152,6 +164,39 @@ class ReferenceController:
         """J_z(x), the unconstrained minimum of sequence z's condensed QP at x."""
         self._qp(z)
         return self._bounds[tuple(int(i) for i in z)](np.asarray(x, dtype=float))
+
+    def vertex_costs(self, k) -> np.ndarray:
+        """The QP cost of stored entry k's sequence at each of its stored vertices (inf where that
+        QP is not solved): the values behind the "interval" order's upper bound."""
+        if k not in self._vertex_costs:
+            qp = self.stored_qps[k]
+            self._vertex_costs[k] = np.array(
+                [(lambda r: r.cost if r.solved else np.inf)(solve_condensed(qp, v))
+                 for v in self.map.sequences[k].vertices], dtype=float).reshape(-1)
+        return self._vertex_costs[k]
+
+    def upper_bound(self, k, x) -> float:
+        """U_z(x) = sum_i w_i J_z(v_i) of stored entry k: w the convex weights of the membership
+        query of x on its vertices (modemap.core.hull_weights, the C++ controller's query); inf
+        when x is not within MEMBERSHIP_TOL of their hull or a weighted vertex QP is unsolved."""
+        from . import core
+
+        V = self.map.sequences[k].vertices
+        if len(V) == 0:
+            return np.inf
+        inside, S, w = core.hull_weights(V, np.asarray(x, dtype=float), MEMBERSHIP_TOL)
+        if not inside:
+            return np.inf
+        u = float(w @ self.vertex_costs(k)[S])
+        return u if np.isfinite(u) else np.inf
+
+    def _interval_key(self, k, bound, x):
+        """(no finite upper bound, key): key = J_z(x) when the unconstrained minimizer is
+        feasible, else max(J_z(x), (J_z(x) + U_z(x)) / 2) (module docstring, step 2)."""
+        if self._bounds[tuple(self.map.sequences[k].z)].tight(x):
+            return (False, bound)
+        u = self.upper_bound(k, x)
+        return (False, max(bound, 0.5 * (bound + u))) if np.isfinite(u) else (True, bound)
 
     def reset(self):
         """Forget the previous plan: the next step is a tau = 0 step."""
@@ -174,6 +219,8 @@ class ReferenceController:
         if self.order == "cost":
             z = lambda k: tuple(self.map.sequences[k].z)
             out.sort(key=lambda kb: (not self._bounds[z(kb[0])].tight(x), kb[1], kb[0]))
+        elif self.order == "interval":
+            out.sort(key=lambda kb: (*self._interval_key(kb[0], kb[1], x), kb[0]))
         return out
 
     def step(self, x) -> ControlStep:
@@ -239,6 +286,8 @@ class ReferenceController:
             return len(cands), True
         if self.order == "map":
             return q, False
+        if self.order == "interval":   # every candidate's key needs its hull query
+            return len(cands), True
         key = lambda kb: (not self._bounds[tuple(self.map.sequences[kb[0]].z)].tight(x), kb[1])
         last = key(others[q - 1])
         return sum(1 for c in others if key(c) <= last), False

@@ -18,13 +18,25 @@
 // was solved, the fallbacks of reliability.md item 5 run in order: the shifted previous plan (its
 // next input), the terminal LQR law u = K x if x is in X_g, the safe default input.
 //
-// Candidate order (CandidateOrder): kCost (default) sorts the candidates by the unconstrained
-// minimum of their condensed QP, J_z(x) = x'S_z x + 2 s_z'x + r_z with S_z = Y - F'H^-1 F,
-// s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f (a lower bound of the QP's cost, O(n^2)), the
-// candidates whose unconstrained minimizer -H^-1 (F x + f) is feasible first (T_z x <= t_z +
-// membership_tol, T_z = -(G H^-1 F + E), t_z = w + G H^-1 f, O(rows n): their J_z(x) is their QP
-// cost), ties by map index; all of it precomputed at load. kMap keeps map order.
-// python/modemap/controller.py implements the same rule.
+// Candidate order (CandidateOrder). kInterval (default) sorts by an estimate inside an interval
+// known to hold the QP's cost: at the bottom kCost's lower bound J_z(x) (below), at the top
+// U_z(x) = sum_i w_i J_z(v_i) -- J_z (the QP's optimal cost) is convex on X_f^z and every stored
+// vertex v_i of a region lies in X_f^z, so for convex weights w with x = sum_i w_i v_i the cost
+// is at most U_z(x). The key is max(J_z(x), (J_z(x) + U_z(x)) / 2), or J_z(x) itself where the
+// unconstrained minimizer is feasible (then J_z(x) is the cost); candidates without a finite
+// U_z(x) (a vertex QP not solved) go last, by J_z(x); ties by map index. The vertex costs
+// J_z(v_i) are solved once at load (by DAQP whatever the backend, on `threads` threads); w are
+// the corral weights of the membership query at x on the region's vertices (a fresh query, so
+// the key depends only on x and the region; a halfspace-form region gets one too). Unlike
+// J_z(x), U_z(x) sees the constraints (contact forces, friction), which is what decides the cost
+// of a contact sequence.
+// kCost sorts the candidates by the unconstrained minimum of their condensed QP,
+// J_z(x) = x'S_z x + 2 s_z'x + r_z with S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f,
+// r_z = y0 - f'H^-1 f (a lower bound of the QP's cost, O(n^2)), the candidates whose
+// unconstrained minimizer -H^-1 (F x + f) is feasible first (T_z x <= t_z + membership_tol,
+// T_z = -(G H^-1 F + E), t_z = w + G H^-1 f, O(rows n): their J_z(x) is their QP cost), ties by
+// map index; all of it precomputed at load. kMap keeps map order.
+// python/modemap/controller.py implements the same rules.
 //
 // Lazy membership (lazy_membership, with max_qps > 0): the same QPs in the same order with less
 // membership work. Every region first meets only the cheap exact prefilters (vertex box; for a
@@ -35,7 +47,9 @@
 // group of sequences with an exactly equal key at once (then sorted by that first region, as the
 // full order does), and stop after the group in which max_qps - 1 (max_qps without a previous
 // plan) candidates other than the shifted sequence are found; with kMap the regions are tested in
-// map order and the scan stops at that many. The shifted sequence's regions are tested only when
+// map order and the scan stops at that many; with kInterval (whose key needs every candidate's
+// hull query) only the shortcut below applies, else every region is tested. The shifted
+// sequence's regions are tested only when
 // the scan did not stop (or first, when no other candidate is needed: max_qps = 1 with a plan).
 // StepResult::candidates then counts the candidates found and candidates_complete says whether
 // that is all of them (uncovered stays exact: a stopped scan found one).
@@ -72,8 +86,8 @@ enum class Fallback { kNone = 0, kShiftedPlan, kLqr, kSafeDefault };
 const char* FallbackName(Fallback fallback);
 
 /// Order in which the candidates' QPs are solved (after the shifted previous sequence).
-enum class CandidateOrder { kMap = 0, kCost = 1 };
-/// "map" / "cost".
+enum class CandidateOrder { kMap = 0, kCost = 1, kInterval = 2 };
+/// "map" / "cost" / "interval".
 const char* CandidateOrderName(CandidateOrder order);
 /// Inverse of CandidateOrderName. @throws std::invalid_argument for any other name.
 CandidateOrder ParseCandidateOrder(const std::string& name);
@@ -89,7 +103,7 @@ struct ControllerSettings {
   static constexpr int kDefaultShiftedCacheSize = 256;
   static constexpr bool kDefaultPrepareShifts = true;
   static constexpr int kLatencyWindow = 4096;
-  static constexpr CandidateOrder kDefaultCandidateOrder = CandidateOrder::kCost;
+  static constexpr CandidateOrder kDefaultCandidateOrder = CandidateOrder::kInterval;
   static constexpr bool kDefaultMembershipPrefilter = true;
   static constexpr double kDefaultWorkerSpinS = 500e-6;
   static constexpr double kDefaultWorkspaceMemoryMb = 1024.0;

@@ -39,6 +39,9 @@ class HullWorkspace {
   /// After a query: the corral, at most n + 1 point indices whose hull holds the nearest point
   /// found (after an "inside" answer, x is within tol of their hull: a smaller certificate).
   const std::vector<int>& corral() const { return S_; }
+  /// After an "inside" answer: the convex weights of the corral's points (entry i for
+  /// corral()[i]; they sum to 1 and their combination is within tol of x). Undefined otherwise.
+  double weight(int i) const { return w_(i); }
  private:
   friend HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>&,
                                     const Eigen::Ref<const Eigen::VectorXd>&, double, bool,
