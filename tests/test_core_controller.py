@@ -54,7 +54,7 @@ def test_matches_reference_controller_step_by_step(map_path, max_qps, threads, o
     assert cpp.lazy_membership and cpp.bound_pruning       # the defaults under test
     assert core.Controller(core.load_map(str(map_path))).candidate_order == "interval"
     prob = py_map.problem
-    compared = incomplete = pruned = 0
+    compared = incomplete = pruned = shortened = 0
     for x0 in pendulum.FIG6_STATES[::2]:
         ref.reset()
         cpp.reset()
@@ -77,6 +77,8 @@ def test_matches_reference_controller_step_by_step(map_path, max_qps, threads, o
             compared += 1
             incomplete += not a.candidates_complete
             pruned += a.qps_pruned
+            # lazy membership or the shifted-first bound left candidates untested
+            shortened += a.n_candidates < len(ref.ordered_candidates(x))
             try:
                 x, _ = prob.system.step(x, a.u)
             except ValueError:
@@ -88,7 +90,7 @@ def test_matches_reference_controller_step_by_step(map_path, max_qps, threads, o
     if max_qps is not None and (several or max_qps <= 2) and (order == "cost" or max_qps == 1):
         assert incomplete > 0
     if several and (max_qps is None or max_qps > threads):   # task i waits for 0 .. i - threads
-        assert pruned > 0              # and bound pruning skipped QPs
+        assert pruned + shortened > 0  # and bound pruning skipped QPs or their membership
 
 
 def test_fig6_closed_loop_matches_exact_hybrid_mpc(problem, tmp_path_factory):
@@ -393,15 +395,19 @@ def test_lazy_membership_and_bound_pruning_keep_the_plan(map_path, backend, orde
                     (f["chosen_index"], f["shifted_chosen"], f["z"], f["fallback"]), where
                 np.testing.assert_allclose(b["u"], f["u"], atol=1e-9 if backend == "daqp" else 1e-3,
                                            err_msg=where)
-                assert b["qps_solved"] + b["qps_pruned"] == f["qps_solved"], where
+                # bound pruning skips tasks, and with a plan also the candidates whose bound is
+                # at or above the shifted sequence's cost (not in the task list at all)
+                assert b["qps_solved"] + b["qps_pruned"] <= f["qps_solved"], where
+                if b["candidates_complete"]:
+                    assert b["qps_solved"] + b["qps_pruned"] == f["qps_solved"], where
                 return f, l, b
 
             for x in states:
                 for c in (full, lazy, both):
                     c.reset()
-                _, l, b = compare(x, f"tau = 0 x={x.tolist()} {kw}")
+                f, l, b = compare(x, f"tau = 0 x={x.tolist()} {kw}")
                 stops += not l["candidates_complete"]
-                pruned += b["qps_pruned"]
+                pruned += f["qps_solved"] - b["qps_solved"]   # QPs bound pruning saved
                 steps += 1
             for x0 in pendulum.FIG6_STATES:
                 for c in (full, lazy, both):
@@ -410,7 +416,7 @@ def test_lazy_membership_and_bound_pruning_keep_the_plan(map_path, backend, orde
                 for t in range(40):
                     f, l, b = compare(x, f"x0={x0.tolist()} t={t} {kw}")
                     stops += not l["candidates_complete"]
-                    pruned += b["qps_pruned"]
+                    pruned += f["qps_solved"] - b["qps_solved"]
                     steps += 1
                     try:
                         x, _ = prob.system.step(x, f["u"])

@@ -278,6 +278,7 @@ struct Controller::Impl {
   std::unique_ptr<std::atomic<std::uint32_t>[]> task_done;  // == run_token: finished
   std::uint32_t run_token = 0;  // written before the tasks are published
   int n_tasks = 0;
+  int first_task = 0;  // tasks before it were run before membership (the shifted sequence)
   std::atomic<int> published_tasks{0};
   Clock::time_point step_start;
   double budget_s = 0.0;
@@ -599,12 +600,23 @@ struct Controller::Impl {
 
   // Regions (map order) that contain x, into `out` (no allocation: reserved): the rows
   // A x <= b + tol of a halfspace region, dist(x, conv(vertices)) <= tol of a vertex-form one.
-  void Membership(const Eigen::VectorXd& x, std::vector<int>* out) const {
+  // With a finite `below`, only the regions whose sequence has J_z(x) < below are tested.
+  void Membership(const Eigen::VectorXd& x, std::vector<int>* out, double below = kInf) const {
     out->clear();
     const int nseq = static_cast<int>(map.sequences.size());
     for (int k = 0; k < nseq; ++k) {
-      if (!CheapOutside(k, x) && FullContains(k, x)) out->push_back(k);
+      if (CheapOutside(k, x)) continue;
+      if (below < kInf && !(stored_qp[k]->Bound(x) < below)) continue;
+      if (FullContains(k, x)) out->push_back(k);
     }
+  }
+
+  // Whether any region contains x (exact; stops at the first).
+  bool AnyContaining(const Eigen::VectorXd& x) const {
+    const int nseq = static_cast<int>(map.sequences.size());
+    for (int k = 0; k < nseq; ++k)
+      if (!CheapOutside(k, x) && FullContains(k, x)) return true;
+    return false;
   }
 
   // The cheap exact prefilters of region k: true proves x outside it. The vertex box (with
@@ -720,7 +732,7 @@ struct Controller::Impl {
   // all) are found. Returns the candidates found, the shifted sequence included if tested;
   // *complete = the scan did not stop early (then the count is all of Z_f(x)).
   int OrderCandidatesLazy(const Eigen::VectorXd& x, const Prepared* shifted, int need,
-                          bool* complete) {
+                          bool* complete, double below = kInf) {
     NextStamp();
     candidates.clear();
     const int nseq = static_cast<int>(map.sequences.size());
@@ -732,7 +744,7 @@ struct Controller::Impl {
       return 1;
     }
     if (interval_order) {  // every candidate's key needs its hull query: the full path
-      OrderCandidates(x);
+      OrderCandidates(x, below);
       *complete = true;
       return static_cast<int>(candidates.size());
     }
@@ -742,10 +754,12 @@ struct Controller::Impl {
       for (int k = 0; k < nseq && !stopped; ++k) {
         const int o = owner[k];
         if (o == shifted_owner || seen[o] == stamp) continue;
-        if (CheapOutside(k, x) || !FullContains(k, x)) continue;
+        if (CheapOutside(k, x)) continue;
+        const double lo = stored_qp[k]->Bound(x);
+        if (!(lo < below) || !FullContains(k, x)) continue;
         seen[o] = stamp;
         candidates.push_back(k);
-        cand_bound[k] = stored_qp[k]->Bound(x);
+        cand_bound[k] = lo;
         stopped = static_cast<int>(candidates.size()) >= want;
       }
     } else {
@@ -757,7 +771,8 @@ struct Controller::Impl {
         surv_stamp[k] = stamp;
         if (seen[o] == stamp) continue;
         seen[o] = stamp;
-        order_buf.push_back(OrderKey{false, stored_qp[k]->Bound(x), o});
+        const double lo = stored_qp[k]->Bound(x);
+        if (lo < below) order_buf.push_back(OrderKey{false, lo, o});
       }
       std::sort(order_buf.begin(), order_buf.end());  // by bound (all loose = false here)
       // Pass 1 the tight sequences, pass 2 (only if pass 1 did not stop) the loose ones, each by
@@ -792,8 +807,8 @@ struct Controller::Impl {
 
   // Distinct candidates at x (the first region of each sequence that contains x), ordered by
   // the candidate order, into `candidates`, with their bounds in cand_bound[region].
-  void OrderCandidates(const Eigen::VectorXd& x) {
-    Membership(x, &regions_in);
+  void OrderCandidates(const Eigen::VectorXd& x, double below = kInf) {
+    Membership(x, &regions_in, below);
     NextStamp();
     candidates.clear();
     for (int k : regions_in) {
@@ -1003,25 +1018,28 @@ struct Controller::Impl {
 
   // Solves tasks [0, n_tasks) on the pool (the caller included); returns when all claimed ones
   // are done and no more can be claimed.
+  // Runs tasks first_task .. n_tasks - 1 (the earlier ones are finished already).
   void RunTasks() {
-    if (n_tasks == 0) return;
+    if (n_tasks <= first_task) return;
     ++run_token;  // task_done[i] == run_token: task i of this call is finished
     if (run_token == 0) {
       for (int i = 0; i < static_cast<int>(task_pruned.size()); ++i) task_done[i].store(0);
       run_token = 1;
     }
-    if (n_tasks == 1 || workers.empty()) {
+    for (int i = 0; i < first_task; ++i) task_done[i].store(run_token, std::memory_order_release);
+    if (n_tasks - first_task == 1 || workers.empty()) {
       // One QP (the common case once a plan exists): waking a worker would only add latency.
       PruneScan scan;
-      for (int i = 0; i < n_tasks; ++i) RunTask(i, &scan);
+      for (int i = first_task; i < n_tasks; ++i) RunTask(i, &scan);
       return;
     }
-    done.store(0, std::memory_order_relaxed);
+    done.store(first_task, std::memory_order_relaxed);
     published_tasks.store(n_tasks, std::memory_order_relaxed);
     ++generation;
     // seq_cst: ordered before the read of `sleepers` (a worker between its check and its wait
     // then sees the new generation).
-    claim.store(static_cast<std::uint64_t>(generation) << 32, std::memory_order_seq_cst);
+    claim.store((static_cast<std::uint64_t>(generation) << 32) | static_cast<std::uint32_t>(first_task),
+                std::memory_order_seq_cst);
     if (!workers.empty() && sleepers.load() > 0) {
       { std::lock_guard<std::mutex> lock(mu); }
       cv.notify_all();
@@ -1111,23 +1129,42 @@ struct Controller::Impl {
       shift_buf[N - 1] = 0;
       shifted = Lookup(shift_buf.data());
     }
-    const auto membership_start = Clock::now();
     const int limit = settings.max_qps == 0 ? std::numeric_limits<int>::max() : settings.max_qps;
+
+    // Shifted first (bound_pruning, a plan): its QP, task 0, is solved before membership; a
+    // sequence with J_z(x) >= its cost (+ kPruneMargin relative) can neither win nor tie (ties
+    // go to the earlier task), so its regions are not tested.
+    first_task = 0;
+    double below = kInf;
+    if (shifted && settings.bound_pruning) {
+      task_ws[0] = shifted;
+      task_index[0] = -1;
+      task_bound[0] = shifted->Bound(x_buf);
+      PruneScan scan;
+      RunTaskBody(0, &scan);
+      first_task = 1;
+      if (task_status[0] == QpStatus::kSolved)
+        below = task_cost[0] + ControllerSettings::kPruneMargin * (1.0 + std::abs(task_cost[0]));
+    }
+    const auto membership_start = Clock::now();
 
     // Membership (prefiltered), distinct sequences, candidate order; lazily if it may stop.
     if (Lazy()) {
       bool complete = true;
-      r.candidates = OrderCandidatesLazy(x_buf, shifted, limit - (shifted ? 1 : 0), &complete);
+      r.candidates =
+          OrderCandidatesLazy(x_buf, shifted, limit - (shifted ? 1 : 0), &complete, below);
       r.candidates_complete = complete;
       if (!complete) ++stats.lazy_stops;
     } else {
-      OrderCandidates(x_buf);
+      OrderCandidates(x_buf, below);
       r.candidates = static_cast<int>(candidates.size());
     }
-    r.uncovered = r.candidates == 0;
+    if (below < kInf) r.candidates_complete = false;  // the sequences above it were not tested
+    // uncovered stays exact: x in no region at all
+    r.uncovered = r.candidates == 0 && !(below < kInf && AnyContaining(x_buf));
     if (r.uncovered) ++stats.uncovered_states;
     r.membership_time_s =
-        Seconds(Clock::now() - step_start) - Seconds(membership_start - lookup_start);
+        Seconds(Clock::now() - membership_start) + Seconds(lookup_start - step_start);
 
     // Task list: the shifted previous sequence first, then the candidates in their order.
     n_tasks = 0;

@@ -30,7 +30,11 @@ One step at state x:
      (``qps_pruned``; not attempted) when its bound J_z(x) is >= the cheapest cost among tasks
      0 .. i - ``prune_lag`` plus PRUNE_MARGIN * (1 + |cost|) (the C++ controller's lag is its
      thread count; 1 = every earlier task). Such a task can neither win nor tie, so the outcome
-     is that of the unpruned list.
+     is that of the unpruned list. With a plan, bound pruning also solves the shifted sequence's
+     QP first and keeps, before anything else, only the candidates whose bound is below its cost
+     plus PRUNE_MARGIN * (1 + |cost|) (the C++ controller does not test the others' regions);
+     ``n_candidates`` then counts the kept ones and ``candidates_complete`` is False
+     (``uncovered`` stays exact).
      Lazy membership (``lazy_membership``, default on, with ``max_qps``): the C++ controller tests
      regions only until the task list is full (controller.hpp); the QPs are the same, but
      ``n_candidates`` then counts what it found: with need = max_qps - (1 if a plan else 0) and
@@ -230,14 +234,24 @@ class ReferenceController:
             return self._fallback(r, None)
         cands = self.ordered_candidates(x)
         shifted = None if self.plan_z is None else self.plan_z[1:] + (0,)
-        n_cand, complete = self._candidates_found(x, cands, shifted)
+        # shifted first: its QP before membership; a sequence whose bound is at or above its
+        # cost (+ PRUNE_MARGIN relative) can neither win nor tie and is not tested
+        first = None
+        listed = cands
+        if shifted is not None and self.bound_pruning:
+            first = solve_condensed(self._qp(shifted), x)
+            if first.solved:
+                below = first.cost + PRUNE_MARGIN * (1 + abs(first.cost))
+                listed = [(k, b) for k, b in cands if b < below]
+        n_cand, complete = self._candidates_found(x, listed, shifted)
+        complete = complete and listed is cands
         r = ControlStep(self.safe_input.copy(), None, np.inf, n_cand, 0, uncovered=not cands,
                         candidates_complete=complete)
         tasks = []                                          # (stored index or -1, qp, bound)
         if shifted is not None:
             tasks.append((-1, self._qp(shifted), self.bound(shifted, x)))
         limit = self.max_qps if self.max_qps is not None else len(cands) + 1
-        for k, bnd in cands:
+        for k, bnd in listed:
             if len(tasks) >= limit:
                 break
             if shifted is not None and tuple(self.map.sequences[k].z) == shifted:
@@ -253,7 +267,7 @@ class ReferenceController:
                 r.qps_pruned += 1
                 costs.append(np.inf)
                 continue
-            sol = solve_condensed(qp, x)
+            sol = first if (i == 0 and first is not None) else solve_condensed(qp, x)
             costs.append(sol.cost if sol.solved else np.inf)
             r.qps_solved += 1
             r.qp_indices.append(k)

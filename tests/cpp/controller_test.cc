@@ -430,6 +430,7 @@ TEST(ControllerTest, VertexFormGivesTheSameCandidatesAndControls) {
   auto vmap = std::make_shared<const ModeSequenceMap>(
       LoadMap(test::TestMapPath("pendulum_vertex_test.modemap")));
   ControllerSettings s, plain;
+  s.candidate_order = plain.candidate_order = CandidateOrder::kCost;  // uses the cached corrals
   plain.membership_prefilter = false;
   Controller ch(hmap, s), cv(vmap, s), cv_plain(vmap, plain);
   EXPECT_EQ(cv.Statistics().vertex_form_regions, static_cast<int>(vmap->sequences.size()));
@@ -522,6 +523,7 @@ TEST(ControllerTest, CostOrderSortsByTheUnconstrainedBound) {
   MODEMAP_REQUIRE_MAP(path);
   auto map = Map();
   ControllerSettings cost_s, map_s;
+  cost_s.candidate_order = CandidateOrder::kCost;
   map_s.candidate_order = CandidateOrder::kMap;
   Controller by_cost(map, cost_s), by_map(map, map_s);
   EXPECT_EQ(by_cost.settings().candidate_order, CandidateOrder::kCost);
@@ -633,7 +635,8 @@ TEST(ControllerTest, LazyAndPruningMatchTheFullPath) {
     Eigen::VectorXd r = (Eigen::VectorXd::Random(2).array() + 1.0) / 2.0;
     fresh.push_back(lo.array() + r.array() * (hi - lo).array());
   }
-  std::int64_t stops = 0, pruned = 0, steps = 0, incomplete_lower = 0;
+  std::int64_t stops = 0, pruned = 0, steps = 0, incomplete_lower = 0, cheaper = 0;
+  bool b_synced = true;  // the pruning controller's plan is the full controller's (this loop)
   auto run = [&](std::shared_ptr<const ModeSequenceMap> map, QpBackend backend,
                  CandidateOrder order, int max_qps, int threads, std::size_t n_fresh,
                  int loop_steps) {
@@ -680,26 +683,45 @@ TEST(ControllerTest, LazyAndPruningMatchTheFullPath) {
         incomplete_lower += l.candidates < F.candidates;
         ++stops;
       }
+      if (!b_synced) {  // b's plan left F's earlier in this loop: its shifted sequence differs
+        ++steps;
+        return;
+      }
       const StepResult& b = cb.Step(x);
-      ASSERT_EQ(b.chosen_index, F.chosen_index) << where;
-      ASSERT_EQ(b.shifted_chosen, F.shifted_chosen) << where;
+      ++steps;
+      pruned += F.qps_solved - b.qps_solved;  // QPs bound pruning saved
+      // With a plan, the candidates whose bound is at or above the shifted sequence's cost are
+      // left out before the task list (they cannot win); with max_qps > 0 their slots go to the
+      // next candidates, so the plan may be cheaper than the full list's, never costlier.
+      const bool freed = max_qps > 0 && !b.candidates_complete && F.candidates > 0;
+      if (freed && b.sequence != F.sequence) {
+        ASSERT_EQ(F.fallback, Fallback::kNone) << where;
+        ASSERT_EQ(b.fallback, Fallback::kNone) << where;
+        ASSERT_LE(b.cost, F.cost + 1e-9 * (1.0 + std::abs(F.cost))) << where;
+        ++cheaper;
+        b_synced = false;
+        return;
+      }
       ASSERT_EQ(b.sequence, F.sequence) << where;
       ASSERT_EQ(b.fallback, F.fallback) << where;
       ASSERT_NEAR(b.u[0], F.u[0], backend == QpBackend::kDaqp ? 1e-9 : 1e-3) << where;
-      ASSERT_EQ(b.qps_solved + b.qps_pruned, F.qps_solved) << where;
+      if (freed) return;
+      ASSERT_EQ(b.chosen_index, F.chosen_index) << where;
+      ASSERT_EQ(b.shifted_chosen, F.shifted_chosen) << where;
+      ASSERT_LE(b.qps_solved + b.qps_pruned, F.qps_solved) << where;
+      if (b.candidates_complete) ASSERT_EQ(b.qps_solved + b.qps_pruned, F.qps_solved) << where;
       std::size_t j = 0;  // the QPs solved are a subsequence of the full list
       for (int k : b.qp_indices) {
         while (j < F.qp_indices.size() && F.qp_indices[j] != k) ++j;
         ASSERT_LT(j, F.qp_indices.size()) << where;
         ++j;
       }
-      pruned += b.qps_pruned;
-      ++steps;
     };
     for (std::size_t i = 0; i < n_fresh && i < fresh.size(); ++i) {
       cf.Reset();
       cl.Reset();
       cb.Reset();
+      b_synced = true;
       compare(fresh[i]);
       if (::testing::Test::HasFatalFailure()) return;
     }
@@ -707,6 +729,7 @@ TEST(ControllerTest, LazyAndPruningMatchTheFullPath) {
       cf.Reset();
       cl.Reset();
       cb.Reset();
+      b_synced = true;
       Eigen::VectorXd x = x0;
       for (int t = 0; t < loop_steps; ++t) {
         compare(x);
@@ -716,7 +739,8 @@ TEST(ControllerTest, LazyAndPruningMatchTheFullPath) {
         x = model.StepMode(mode, x, u_full);
       }
     }
-    if (map == vmap && max_qps > 0 && max_qps < 5) {
+    // (the interval order's key needs every candidate's query: only the max_qps = 1 shortcut)
+    if (map == vmap && max_qps > 0 && max_qps < 5 && order != CandidateOrder::kInterval) {
       EXPECT_LT(cl.Statistics().hull_queries + cl.Statistics().hull_corral_hits,
                 cf.Statistics().hull_queries + cf.Statistics().hull_corral_hits)
           << where;
@@ -724,7 +748,8 @@ TEST(ControllerTest, LazyAndPruningMatchTheFullPath) {
   };
   for (const auto& map : {hmap, vmap})
     for (QpBackend backend : {QpBackend::kDaqp, QpBackend::kOsqp})
-      for (CandidateOrder order : {CandidateOrder::kCost, CandidateOrder::kMap})
+      for (CandidateOrder order :
+           {CandidateOrder::kInterval, CandidateOrder::kCost, CandidateOrder::kMap})
         for (int max_qps : {1, 2, 3, 5, 0})
           for (int threads : {1, 2}) {
             run(map, backend, order, max_qps, threads, 300, 30);
@@ -740,7 +765,7 @@ TEST(ControllerTest, LazyAndPruningMatchTheFullPath) {
   EXPECT_GT(test_map_steps, 10000);
   EXPECT_GT(test_map_stops, 1000);   // lazy membership stopped early often on the test maps...
   EXPECT_GT(incomplete_lower, 200);  // ... and on all 2^N: then it found fewer than all
-  EXPECT_GT(pruned, 100000);         // bound pruning skipped most of the 2^N QPs
+  EXPECT_GT(pruned, 100000);         // bound pruning saved most of the 2^N QPs
 }
 
 // Bound pruning with 2 threads prunes tasks 0 .. i - 2 (a fixed set), so it is deterministic: two

@@ -54,6 +54,13 @@
 // StepResult::candidates then counts the candidates found and candidates_complete says whether
 // that is all of them (uncovered stays exact: a stopped scan found one).
 //
+// Shifted first (bound_pruning, with a previous plan): the shifted sequence's QP (task 0) is solved
+// before membership, and a sequence whose J_z(x) is >= its cost (plus kPruneMargin relative) is
+// not tested at all: it can neither win nor tie (ties go to the earlier task). In a closed loop
+// that leaves a few of the ~40 sequences around the equilibrium of the humanoid map.
+// StepResult::candidates then counts the tested ones that contain x and candidates_complete is
+// false; uncovered stays exact (when none is found, every region is tested until one contains x).
+//
 // Bound pruning (bound_pruning): J_z(x) is a lower bound of the QP's cost, so once the task list
 // is fixed, task i is skipped (counted in qps_pruned) when its bound is >= the cheapest cost of
 // tasks 0 .. i - threads (plus kPruneMargin relative): such a task can neither win nor tie (ties
