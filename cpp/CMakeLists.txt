@@ -7,7 +7,8 @@ add_library(modemap_core STATIC
   src/qp_osqp.cpp
   src/controller.cpp
   src/exact_miqp.cpp
-  src/hull_distance.cpp)
+  src/hull_distance.cpp
+  src/convex_envelope.cpp)
 add_library(modemap::core ALIAS modemap_core)
 target_include_directories(modemap_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:include>)

@@ -5,9 +5,12 @@
 #include <pybind11/pybind11.h>
 
 #include <cmath>
+#include <limits>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
+#include "modemap/convex_envelope.hpp"
 #include "modemap/hull_distance.hpp"
 
 namespace py = pybind11;
@@ -57,6 +60,32 @@ void RegisterHull(py::module_& mod) {
       py::arg("vertices"), py::arg("x"), py::arg("tol") = 0.0,
       "(inside, corral indices, convex weights) of the membership query of x in conv(rows of "
       "vertices): the weights the controller's 'upper' candidate order uses (empty if outside)");
+  mod.def(
+      "hull_upper_bound",
+      [](const Eigen::MatrixXd& V, const Eigen::VectorXd& c, const Eigen::VectorXd& x, double tol,
+         int max_pivots) {
+        CheckArgs(V, x.size(), tol);
+        if (!x.allFinite()) throw std::invalid_argument("hull: non-finite point");
+        if (c.size() != V.rows())
+          throw std::invalid_argument("hull: " + std::to_string(c.size()) + " values for " +
+                                      std::to_string(V.rows()) + " vertices");
+        if (max_pivots < 0) max_pivots = kEnvelopePivotsPerRow * static_cast<int>(x.size() + 1);
+        HullWorkspace ws(static_cast<int>(x.size()), static_cast<int>(V.rows()));
+        if (!NearestInHull(V, x, tol, /*nearest=*/false, ws).inside)
+          return std::numeric_limits<double>::infinity();
+        EnvelopeWorkspace env(static_cast<int>(x.size()), static_cast<int>(V.rows()));
+        const std::vector<int>& S = ws.corral();
+        std::vector<double> w(S.size());
+        for (std::size_t i = 0; i < S.size(); ++i) w[i] = ws.weight(static_cast<int>(i));
+        return ConvexEnvelopeAt(V, c, x, S.data(), w.data(), static_cast<int>(S.size()),
+                                max_pivots, env);
+      },
+      py::arg("vertices"), py::arg("values"), py::arg("x"), py::arg("tol") = 0.0,
+      py::arg("max_pivots") = -1,
+      "min sum_j w_j values_j over convex weights w with sum_j w_j v_j = x (the convex envelope "
+      "of the values at x; inf outside the hull), from the membership query's corral by at most "
+      "max_pivots simplex pivots (-1: the controller's 8 (n + 1)): the upper bound of the "
+      "controller's 'interval' order");
   mod.def(
       "in_hull",
       [](const Eigen::MatrixXd& V, const RowMatrix& X, double tol) {

@@ -15,6 +15,7 @@
 #include <unordered_map>
 
 #include "modemap/condensing.hpp"
+#include "modemap/convex_envelope.hpp"
 
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
@@ -236,6 +237,9 @@ struct Controller::Impl {
   // query at x (the corral S; J_z is convex on X_f^z, x = sum_i w_i v_i up to tol).
   std::vector<Eigen::VectorXd> vertex_cost;
   mutable std::vector<double> cand_upper;
+  mutable EnvelopeWorkspace env_ws;
+  mutable std::vector<int> cand_corral, cand_corral_n;  // per region: its last inside corral
+  mutable std::vector<double> cand_corral_w;
   bool interval_order = false;
 
   // Step state.
@@ -480,6 +484,12 @@ struct Controller::Impl {
       }
     }
     hull_ws.Reserve(n, max_vertices);
+    if (interval_order) {
+      env_ws.Reserve(n, max_vertices);
+      cand_corral.assign(static_cast<std::size_t>(nseq) * (n + 1), 0);
+      cand_corral_w.assign(static_cast<std::size_t>(nseq) * (n + 1), 0.0);
+      cand_corral_n.assign(nseq, 0);
+    }
     sep_d = decltype(sep_d)::Zero(nseq, n);
     sep_h.assign(nseq, -kInf);
     corral_V.assign(nseq, Eigen::MatrixXd());
@@ -589,13 +599,29 @@ struct Controller::Impl {
 
   }
 
-  // kInterval: U_z(x) of region k from the hull query that just found x inside it (hull_ws).
+  // kInterval: keeps the corral of the hull query that just found x inside region k (hull_ws)
+  // and returns its value sum_i w_i J_z(v_i), an upper bound of the cost.
   double UpperFromCorral(int k) const {
     const std::vector<int>& S = hull_ws.corral();
+    const int count = static_cast<int>(std::min<std::size_t>(S.size(), n + 1));
+    int* idx = cand_corral.data() + static_cast<std::size_t>(k) * (n + 1);
+    double* w = cand_corral_w.data() + static_cast<std::size_t>(k) * (n + 1);
     double u = 0.0;
-    for (std::size_t i = 0; i < S.size(); ++i)
-      u += hull_ws.weight(static_cast<int>(i)) * vertex_cost[k][S[i]];
+    for (int i = 0; i < count; ++i) {
+      idx[i] = S[i];
+      w[i] = hull_ws.weight(i);
+      u += w[i] * vertex_cost[k][S[i]];
+    }
+    cand_corral_n[k] = count;
     return std::isfinite(u) ? u : kInf;
+  }
+  // kInterval: the tightest such bound, the convex envelope of the vertex costs at x (a simplex
+  // from the kept corral, convex_envelope.hpp).
+  double UpperByEnvelope(int k, const Eigen::VectorXd& x) const {
+    const std::size_t at = static_cast<std::size_t>(k) * (n + 1);
+    return ConvexEnvelopeAt(map.sequences[k].vertices, vertex_cost[k], x, cand_corral.data() + at,
+                            cand_corral_w.data() + at, cand_corral_n[k],
+                            kEnvelopePivotsPerRow * (n + 1), env_ws);
   }
 
   // Regions (map order) that contain x, into `out` (no allocation: reserved): the rows
@@ -665,6 +691,7 @@ struct Controller::Impl {
       }
       if (interval_order) {
         const Eigen::MatrixXd& V = map.sequences[k].vertices;
+        cand_corral_n[k] = 0;
         cand_upper[k] = V.rows() > 0 && NearestInHull(V, x, tol, /*nearest=*/false, hull_ws).inside
                             ? UpperFromCorral(k)
                             : kInf;
@@ -744,7 +771,7 @@ struct Controller::Impl {
       return 1;
     }
     if (interval_order) {  // every candidate's key needs its hull query: the full path
-      OrderCandidates(x, below);
+      OrderCandidates(x, below, need, shifted);
       *complete = true;
       return static_cast<int>(candidates.size());
     }
@@ -807,7 +834,11 @@ struct Controller::Impl {
 
   // Distinct candidates at x (the first region of each sequence that contains x), ordered by
   // the candidate order, into `candidates`, with their bounds in cand_bound[region].
-  void OrderCandidates(const Eigen::VectorXd& x, double below = kInf) {
+  // kInterval: the envelope bound replaces the corral's for every candidate when the order
+  // matters, that is when more candidates other than `shifted` were found than `need` QPs take.
+  void OrderCandidates(const Eigen::VectorXd& x, double below = kInf,
+                       int need = std::numeric_limits<int>::max(),
+                       const Prepared* shifted = nullptr) {
     Membership(x, &regions_in, below);
     NextStamp();
     candidates.clear();
@@ -827,6 +858,11 @@ struct Controller::Impl {
       std::sort(order_buf.begin(), order_buf.end());
       for (std::size_t i = 0; i < order_buf.size(); ++i) candidates[i] = order_buf[i].index;
     } else if (interval_order && candidates.size() > 1) {
+      int others = 0;
+      for (int k : candidates) others += stored_qp[k] != shifted;
+      if (others > need)
+        for (int k : candidates)
+          if (cand_corral_n[k] > 0) cand_upper[k] = UpperByEnvelope(k, x);
       order_buf.clear();
       for (int k : candidates) order_buf.push_back(IntervalKey(k, x));
       std::sort(order_buf.begin(), order_buf.end());
@@ -1156,7 +1192,10 @@ struct Controller::Impl {
       r.candidates_complete = complete;
       if (!complete) ++stats.lazy_stops;
     } else {
-      OrderCandidates(x_buf, below);
+      OrderCandidates(x_buf, below,
+                      settings.max_qps == 0 ? std::numeric_limits<int>::max()
+                                            : limit - (shifted ? 1 : 0),
+                      shifted);
       r.candidates = static_cast<int>(candidates.size());
     }
     if (below < kInf) r.candidates_complete = false;  // the sequences above it were not tested
@@ -1276,7 +1315,8 @@ std::vector<std::pair<int, double>> Controller::OrderedCandidates(
   std::vector<std::pair<int, double>> out;
   if (x.size() != map_->n || !x.allFinite()) return out;
   Eigen::VectorXd xv = x;
-  impl_->OrderCandidates(xv);
+  const int need = settings_.max_qps == 0 ? std::numeric_limits<int>::max() : settings_.max_qps;
+  impl_->OrderCandidates(xv, kInf, need);
   for (int k : impl_->candidates) out.emplace_back(k, impl_->cand_bound[k]);
   return out;
 }

@@ -179,28 +179,41 @@ class ReferenceController:
                  for v in self.map.sequences[k].vertices], dtype=float).reshape(-1)
         return self._vertex_costs[k]
 
-    def upper_bound(self, k, x) -> float:
-        """U_z(x) = sum_i w_i J_z(v_i) of stored entry k: w the convex weights of the membership
-        query of x on its vertices (modemap.core.hull_weights, the C++ controller's query); inf
-        when x is not within MEMBERSHIP_TOL of their hull or a weighted vertex QP is unsolved."""
+    def upper_bound(self, k, x, envelope: bool = True) -> float:
+        """An upper bound of stored entry k's QP cost at x from its vertex costs (J_z is convex
+        on X_f^z): with ``envelope`` their convex envelope at x, min sum_i w_i J_z(v_i) over the
+        convex weights w with sum_i w_i v_i = x (modemap.core.hull_upper_bound, the C++
+        controller's simplex), else sum_i w_i J_z(v_i) for the weights of the membership query
+        (modemap.core.hull_weights). inf when x is not within MEMBERSHIP_TOL of the hull or no
+        combination of solved vertex QPs gives x."""
         from . import core
 
         V = self.map.sequences[k].vertices
+        x = np.asarray(x, dtype=float)
         if len(V) == 0:
             return np.inf
-        inside, S, w = core.hull_weights(V, np.asarray(x, dtype=float), MEMBERSHIP_TOL)
+        if envelope:
+            return float(core.hull_upper_bound(V, self.vertex_costs(k), x, MEMBERSHIP_TOL))
+        inside, S, w = core.hull_weights(V, x, MEMBERSHIP_TOL)
         if not inside:
             return np.inf
         u = float(w @ self.vertex_costs(k)[S])
         return u if np.isfinite(u) else np.inf
 
-    def _interval_key(self, k, bound, x):
+    def _interval_key(self, k, bound, x, envelope):
         """(no finite upper bound, key): key = J_z(x) when the unconstrained minimizer is
         feasible, else max(J_z(x), (J_z(x) + U_z(x)) / 2) (module docstring, step 2)."""
         if self._bounds[tuple(self.map.sequences[k].z)].tight(x):
             return (False, bound)
-        u = self.upper_bound(k, x)
+        u = self.upper_bound(k, x, envelope)
         return (False, max(bound, 0.5 * (bound + u))) if np.isfinite(u) else (True, bound)
+
+    def _interval_sort(self, cands, x, need, shifted=None):
+        """Sorts (index, bound) pairs in place by the interval key: with the envelope bound when
+        more of them than ``need`` (None: all QPs) are other than the shifted sequence."""
+        others = sum(1 for k, _ in cands if tuple(self.map.sequences[k].z) != shifted)
+        envelope = need is not None and others > need
+        cands.sort(key=lambda kb: (*self._interval_key(kb[0], kb[1], x, envelope), kb[0]))
 
     def reset(self):
         """Forget the previous plan: the next step is a tau = 0 step."""
@@ -213,7 +226,16 @@ class ReferenceController:
         return self._regions.containing(x, MEMBERSHIP_TOL)
 
     def ordered_candidates(self, x) -> list:
-        """[(stored index, J_z(x))] of the distinct candidates at x in the QP order."""
+        """[(stored index, J_z(x))] of the distinct candidates at x in the QP order of a tau = 0
+        step."""
+        out = self._ordered(x)
+        if self.order == "interval":
+            self._interval_sort(out, np.asarray(x, dtype=float).reshape(-1), self.max_qps)
+        return out
+
+    def _ordered(self, x) -> list:
+        """The distinct candidates at x, with their bounds, in the candidate order ("interval":
+        by the corral's upper bound)."""
         x = np.asarray(x, dtype=float).reshape(-1)
         out, seen = [], set()
         for k in self.candidates(x):
@@ -224,7 +246,7 @@ class ReferenceController:
             z = lambda k: tuple(self.map.sequences[k].z)
             out.sort(key=lambda kb: (not self._bounds[z(kb[0])].tight(x), kb[1], kb[0]))
         elif self.order == "interval":
-            out.sort(key=lambda kb: (*self._interval_key(kb[0], kb[1], x), kb[0]))
+            self._interval_sort(out, x, None)
         return out
 
     def step(self, x) -> ControlStep:
@@ -232,19 +254,22 @@ class ReferenceController:
         if x.size != self.n or not np.all(np.isfinite(x)):
             r = ControlStep(self.safe_input.copy(), None, np.inf, 0, 0, state_refused=True)
             return self._fallback(r, None)
-        cands = self.ordered_candidates(x)
+        cands = self._ordered(x)
         shifted = None if self.plan_z is None else self.plan_z[1:] + (0,)
         # shifted first: its QP before membership; a sequence whose bound is at or above its
         # cost (+ PRUNE_MARGIN relative) can neither win nor tie and is not tested
         first = None
-        listed = cands
+        listed, thresholded = cands, False
         if shifted is not None and self.bound_pruning:
             first = solve_condensed(self._qp(shifted), x)
             if first.solved:
                 below = first.cost + PRUNE_MARGIN * (1 + abs(first.cost))
-                listed = [(k, b) for k, b in cands if b < below]
+                listed, thresholded = [(k, b) for k, b in cands if b < below], True
+        if self.order == "interval" and self.max_qps is not None:
+            listed = list(listed)
+            self._interval_sort(listed, x, self.max_qps - (0 if shifted is None else 1), shifted)
         n_cand, complete = self._candidates_found(x, listed, shifted)
-        complete = complete and listed is cands
+        complete = complete and not thresholded
         r = ControlStep(self.safe_input.copy(), None, np.inf, n_cand, 0, uncovered=not cands,
                         candidates_complete=complete)
         tasks = []                                          # (stored index or -1, qp, bound)

@@ -27,9 +27,12 @@
 // U_z(x) (a vertex QP not solved) go last, by J_z(x); ties by map index. The vertex costs
 // J_z(v_i) are solved once at load (by DAQP whatever the backend, on `threads` threads); w are
 // the corral weights of the membership query at x on the region's vertices (a fresh query, so
-// the key depends only on x and the region; a halfspace-form region gets one too). Unlike
-// J_z(x), U_z(x) sees the constraints (contact forces, friction), which is what decides the cost
-// of a contact sequence.
+// the key depends only on x and the region; a halfspace-form region gets one too). When the
+// order decides which QPs run -- max_qps > 0 and more candidates other than the shifted
+// sequence than the QPs left for them -- U_z(x) is the tightest such bound, the convex envelope
+// of the vertex costs at x (ConvexEnvelopeAt: a simplex from that corral, at most 8 (n + 1)
+// pivots). Unlike J_z(x), U_z(x) sees the constraints (contact forces, friction), which is what
+// decides the cost of a contact sequence.
 // kCost sorts the candidates by the unconstrained minimum of their condensed QP,
 // J_z(x) = x'S_z x + 2 s_z'x + r_z with S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f,
 // r_z = y0 - f'H^-1 f (a lower bound of the QP's cost, O(n^2)), the candidates whose
