@@ -73,17 +73,18 @@ ORDERS = ("map", "cost", "interval")
 
 
 def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0, prewarm_lead=0.0,
-            membership=None):
+            membership=None, steady=None):
     """Closed loops; with ``period``, one step per period (sleeping in between), and with
     ``prewarm_lead``, ``prewarm()`` that long before each step (then a spin-wait to the step).
-    ``membership``: a list that receives every step's membership time."""
+    ``membership``: a list that receives every step's membership time; ``steady``: one that
+    receives the times of the steps after the first of each loop (those with a plan)."""
     ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **SETTINGS)
     times, qps, fallbacks, cost = [], [], 0, 0.0
     for x0 in x0s:
         ctrl.reset()
         x = np.array(x0, float)
         next_t = time.perf_counter()
-        for _ in range(steps):
+        for t_step in range(steps):
             if period:
                 next_t += period
                 if prewarm_lead:
@@ -97,6 +98,8 @@ def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0,
             times.append(r["total_time"])
             if membership is not None:
                 membership.append(r["membership_time"])
+            if steady is not None and t_step > 0:
+                steady.append(r["total_time"])
             qps.append(r["qps_solved"])
             fallbacks += r["fallback"] is not None
             cost += float(x @ prob.Q @ x + r["u"] @ prob.R @ r["u"])
@@ -627,12 +630,13 @@ def main(argv=None):
     for backend in (() if args.paced_only else args.backends):
         for threads in (1, 2):
             for max_qps in (1, 2, 5, 10, 0):
-                memb = []
+                memb, steady = [], []
                 t, q, fb, cost = run_cpp(core, cmap, prob, x0s, args.steps, backend, threads, max_qps,
-                                         membership=memb)
+                                         membership=memb, steady=steady)
                 rows.append(dict(controller=f"C++ {backend}", threads=threads,
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
                                  closed_loop_cost=cost, membership_p50_us=1e6 * float(np.median(memb)),
+                                 p99_with_plan_us=1e6 * float(np.percentile(steady, 99)) if steady else None,
                                  **stats(t)))
     # tau = 0 steps at random covered states: several candidate QPs per step
     fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
@@ -672,11 +676,14 @@ def main(argv=None):
         for threads in (1, 2):
             for max_qps in (1, 0):
                 for pre in (0.0, lead):
+                    steady = []
                     t, q, fb, cost = run_cpp(core, cmap, prob, x0s[:17], args.paced_steps, "daqp", threads,
-                                             max_qps, period=0.01, prewarm_lead=pre)
+                                             max_qps, period=0.01, prewarm_lead=pre, steady=steady)
                     label = "C++ daqp, 10 ms period" + (f", prewarm() {pre * 1e6:.0f} us ahead" if pre else "")
                     rows.append(dict(controller=label, threads=threads, max_qps=max_qps or "all",
-                                     mean_qps=q, fallbacks=fb, closed_loop_cost=cost, **stats(t)))
+                                     mean_qps=q, fallbacks=fb, closed_loop_cost=cost,
+                                     p99_with_plan_us=1e6 * float(np.percentile(steady, 99)) if steady else None,
+                                     **stats(t)))
     for max_qps in (() if args.paced_only else (1, None)):
         t, q, cost = run_python(mmap_py, prob, x0s[:17], args.python_steps, max_qps)
         rows.append(dict(controller="Python reference (DAQP)", threads=1, max_qps=max_qps or "all",
@@ -702,14 +709,15 @@ def main(argv=None):
     print(f"map {meta['map']} ({meta['sequences']} sequences), {loops}, {meta['cpus']} CPUs, "
           f"load average {meta['load_average']:.1f}{', SCHED_FIFO' if args.rt else ''}{settings}")
     print("| controller | threads | max_qps | QPs/step | membership p50 [us] | p50 [us] | p99 [us] | "
-          "max [us] | fallbacks |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "p99 with a plan [us] | max [us] | fallbacks |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         q = "-" if r["mean_qps"] is None else f"{r['mean_qps']:.2f}"
         fb = "-" if r["fallbacks"] is None else r["fallbacks"]
         mb = f"{r['membership_p50_us']:.1f}" if r.get("membership_p50_us") is not None else "-"
+        pp = "-" if r.get("p99_with_plan_us") is None else f"{r['p99_with_plan_us']:.1f}"
         print(f"| {r['controller']} | {r['threads']} | {r['max_qps']} | {q} | {mb} | {r['p50_us']:.1f} | "
-              f"{r['p99_us']:.1f} | {r['max_us']:.1f} | {fb} |")
+              f"{r['p99_us']:.1f} | {pp} | {r['max_us']:.1f} | {fb} |")
     if miqp:
         print(f"MIQP statuses: {miqp['statuses']}")
     return 0
