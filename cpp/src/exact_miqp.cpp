@@ -13,11 +13,7 @@
 #include <unordered_map>
 #include <utility>
 
-extern "C" {
-#include "api.h"
-#include "auxiliary.h"
-#include "utils.h"
-}
+#include "daqp_problem.hpp"
 
 namespace modemap {
 namespace {
@@ -443,19 +439,9 @@ DaqpOut RunDaqp(const Instance& I, bool relax, double fval_bound, double time_li
   MatrixXd H = I.H;  // symmetric: column-major is row-major
   VectorXd f = I.f;
   RowMatrix A = I.A;
-  DAQPProblem qp{};
-  qp.n = I.nv;
-  qp.m = I.nv + I.rows;
-  qp.ms = I.nv;
-  qp.H = H.data();
-  qp.f = f.data();
-  qp.A = I.rows > 0 ? A.data() : nullptr;
-  qp.bupper = bu.data();
-  qp.blower = bl.data();
-  qp.sense = sense.data();
-  qp.break_points = nullptr;
-  qp.nh = 0;
-  qp.problem_type = 0;
+  DAQPProblem qp = MakeDaqpProblem(I.nv, I.nv + I.rows, I.nv, H.data(), f.data(),
+                                   I.rows > 0 ? A.data() : nullptr, bu.data(), bl.data(),
+                                   sense.data());
   DAQPSettings st;
   daqp_default_settings(&st);
   if (fval_bound < kInf) st.fval_bound = fval_bound;
@@ -535,37 +521,21 @@ class SequenceQps {
     sense_.assign(nz + rows, kSenseIneq);
     x_.assign(nz, 0.0);
     lam_.assign(nz + rows + 1, 0.0);
-    qp_.n = nz;
-    qp_.m = nz + rows;
-    qp_.ms = nz;
-    qp_.H = H_.data();
-    qp_.f = f_.data();
-    qp_.A = rows > 0 ? A_.data() : nullptr;
-    qp_.bupper = bu_.data();
-    qp_.blower = bl_.data();
-    qp_.sense = sense_.data();
-    qp_.break_points = nullptr;
-    qp_.nh = 0;
-    qp_.problem_type = 0;
+    qp_ = MakeDaqpProblem(nz, nz + rows, nz, H_.data(), f_.data(), rows > 0 ? A_.data() : nullptr,
+                          bu_.data(), bl_.data(), sense_.data());
     work_ = static_cast<DAQPWorkspace*>(std::calloc(1, sizeof(DAQPWorkspace)));
     if (!work_) throw std::bad_alloc();
     allocate_daqp_settings(work_);
     c_float setup_time = 0;
     if (setup_daqp_main(&qp_, work_, &setup_time, 0) < 0) {
-      free_daqp_workspace(work_);
-      free_daqp_ldp(work_);
-      std::free(work_);
+      FreeDaqpWorkspace(work_);
       work_ = nullptr;  // Cost() then reports every sequence as failed (kInf)
     }
   }
   SequenceQps(const SequenceQps&) = delete;
   SequenceQps& operator=(const SequenceQps&) = delete;
   ~SequenceQps() {
-    if (work_) {
-      free_daqp_workspace(work_);
-      free_daqp_ldp(work_);
-      std::free(work_);
-    }
+    if (work_) FreeDaqpWorkspace(work_);
   }
 
   // The optimal cost (2a) of sequence z (0-based), inf when its QP is infeasible or fails.

@@ -9,11 +9,7 @@
 
 #include "modemap/qp_solver.hpp"
 
-extern "C" {
-#include "api.h"
-#include "auxiliary.h"
-#include "utils.h"
-}
+#include "daqp_problem.hpp"
 
 namespace modemap {
 namespace {
@@ -30,18 +26,9 @@ class DaqpWorkspace final : public QpWorkspace {
     sense_.assign(rows, 0);
     x_.assign(nu, 0.0);
     lam_.assign(rows + 1, 0.0);
-    problem_.n = nu;
-    problem_.m = rows;
-    problem_.ms = 0;
-    problem_.H = H2_.data();
-    problem_.f = f_.data();
-    problem_.A = const_cast<c_float*>(qp_->G.data());  // row-major, read only
-    problem_.bupper = bu_.data();
-    problem_.blower = bl_.data();
-    problem_.sense = sense_.data();
-    problem_.break_points = nullptr;
-    problem_.nh = 0;
-    problem_.problem_type = 0;
+    problem_ = MakeDaqpProblem(nu, rows, 0, H2_.data(), f_.data(),
+                               const_cast<c_float*>(qp_->G.data()),  // row-major, read only
+                               bu_.data(), bl_.data(), sense_.data());
     work_ = static_cast<DAQPWorkspace*>(std::calloc(1, sizeof(DAQPWorkspace)));
     if (!work_) throw std::bad_alloc();
     allocate_daqp_settings(work_);
@@ -58,11 +45,7 @@ class DaqpWorkspace final : public QpWorkspace {
   }
 
   ~DaqpWorkspace() override {
-    if (work_) {
-      free_daqp_workspace(work_);
-      free_daqp_ldp(work_);
-      std::free(work_);
-    }
+    if (work_) FreeDaqpWorkspace(work_);
   }
 
   QpStatus Solve(const Eigen::Ref<const Eigen::VectorXd>& x, double /*time_limit_s*/) override {
