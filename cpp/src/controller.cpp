@@ -232,9 +232,10 @@ struct Controller::Impl {
   // half of what passes the coordinate box (thin, tilted hulls).
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> axes, axes_lo, axes_hi;
   // kInterval only: per region, the QP cost of its sequence at each stored vertex (+inf where that
-  // QP is not solved), computed at load; and, per region found to contain x this step, the
-  // upper bound U_z(x) = sum_i w_i vertex_cost[S_i] from the convex weights w of a fresh hull
-  // query at x (the corral S; J_z is convex on X_f^z, x = sum_i w_i v_i up to tol).
+  // QP is not solved), computed at load; and, per region found to contain x this step, the corral
+  // S and convex weights w of its fresh hull query at x (x = sum_i w_i v_i up to tol) and the
+  // upper bound U_z(x): sum_i w_i vertex_cost[S_i], or the convex envelope of the vertex costs at
+  // x when the order decides which QPs run (J_z is convex on X_f^z).
   std::vector<Eigen::VectorXd> vertex_cost;
   mutable std::vector<double> cand_upper;
   mutable EnvelopeWorkspace env_ws;
@@ -596,7 +597,6 @@ struct Controller::Impl {
     work(0);
     for (auto& th : pool) th.join();
     if (error) std::rethrow_exception(error);
-
   }
 
   // kInterval: keeps the corral of the hull query that just found x inside region k (hull_ws)
@@ -871,9 +871,9 @@ struct Controller::Impl {
   }
 
   // kInterval's key of candidate region k (cand_bound[k] and cand_upper[k] set): the cost lies
-  // in [J_z(x), U_z(x)]; by max(J_z(x), midpoint) (never below J_z(x), which lazy membership
-  // relies on), or J_z(x), the cost itself, when the unconstrained minimizer is feasible; without
-  // a finite U_z(x) (OrderKey::loose): after the others, by J_z(x).
+  // in [J_z(x), U_z(x)]; by max(J_z(x), midpoint) (the max guards against a U_z(x) rounded below
+  // J_z(x)), or J_z(x), the cost itself, when the unconstrained minimizer is feasible; without a
+  // finite U_z(x) (OrderKey::loose): after the others, by J_z(x).
   OrderKey IntervalKey(int k, const Eigen::VectorXd& x) const {
     const double lo = cand_bound[k];
     if (stored_qp[k]->Tight(x, settings.membership_tol)) return OrderKey{false, lo, k};
@@ -1052,9 +1052,8 @@ struct Controller::Impl {
     }
   }
 
-  // Solves tasks [0, n_tasks) on the pool (the caller included); returns when all claimed ones
-  // are done and no more can be claimed.
-  // Runs tasks first_task .. n_tasks - 1 (the earlier ones are finished already).
+  // Solves tasks [first_task, n_tasks) on the pool (the caller included; the earlier ones are
+  // finished already); returns when all claimed ones are done and no more can be claimed.
   void RunTasks() {
     if (n_tasks <= first_task) return;
     ++run_token;  // task_done[i] == run_token: task i of this call is finished
@@ -1074,7 +1073,8 @@ struct Controller::Impl {
     ++generation;
     // seq_cst: ordered before the read of `sleepers` (a worker between its check and its wait
     // then sees the new generation).
-    claim.store((static_cast<std::uint64_t>(generation) << 32) | static_cast<std::uint32_t>(first_task),
+    claim.store((static_cast<std::uint64_t>(generation) << 32) |
+                    static_cast<std::uint32_t>(first_task),
                 std::memory_order_seq_cst);
     if (!workers.empty() && sleepers.load() > 0) {
       { std::lock_guard<std::mutex> lock(mu); }
@@ -1205,12 +1205,15 @@ struct Controller::Impl {
     r.membership_time_s =
         Seconds(Clock::now() - membership_start) + Seconds(lookup_start - step_start);
 
-    // Task list: the shifted previous sequence first, then the candidates in their order.
+    // Task list: the shifted previous sequence first (task 0, set above if already solved),
+    // then the candidates in their order.
     n_tasks = 0;
     if (shifted) {
-      task_ws[n_tasks] = shifted;
-      task_index[n_tasks] = -1;
-      task_bound[n_tasks] = shifted->Bound(x_buf);
+      if (first_task == 0) {
+        task_ws[0] = shifted;
+        task_index[0] = -1;
+        task_bound[0] = shifted->Bound(x_buf);
+      }
       ++n_tasks;
     }
     for (int k : candidates) {

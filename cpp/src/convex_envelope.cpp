@@ -92,36 +92,36 @@ double ConvexEnvelopeAt(const Eigen::Ref<const Eigen::MatrixXd>& V,
   ws.basis_.clear();
   std::fill(ws.in_basis_.begin(), ws.in_basis_.begin() + k, 0);
   int r = 0;
-  auto residual = [&](int j, bool store) {
+  // Column j minus its projection on the basis so far, left in col_; returns its norm.
+  auto residual = [&](int j) {
     column(j);
     for (int pass = 0; pass < 2; ++pass)
       for (int q = 0; q < r; ++q) ws.col_ -= ws.Q_.col(q).dot(ws.col_) * ws.Q_.col(q);
-    const double res = ws.col_.norm();
-    if (store) ws.Q_.col(r) = ws.col_ / res;
-    return res;
+    return ws.col_.norm();
   };
-  for (int i = 0; i < count; ++i) {
+  // Takes column j into the basis (col_ holds its residual `res`).
+  auto take = [&](int j, double res) {
+    ws.Q_.col(r) = ws.col_ / res;
+    ws.basis_.push_back(j);
+    ws.in_basis_[j] = 1;
+    ++r;
+  };
+  for (int i = 0; i < count && r < m; ++i) {
     const int j = corral[i];
-    if (r < m && !ws.in_basis_[j] && residual(j, false) > kIndependentTol * scale) {
-      residual(j, true);
-      ws.basis_.push_back(j);
-      ws.in_basis_[j] = 1;
-      ++r;
-    }
+    if (ws.in_basis_[j]) continue;
+    const double res = residual(j);
+    if (res > kIndependentTol * scale) take(j, res);
   }
   while (r < m) {
     int best = -1;
     double best_res = kIndependentTol * scale;
     for (int j = 0; j < k; ++j) {
       if (ws.in_basis_[j]) continue;
-      const double res = residual(j, false);
+      const double res = residual(j);
       if (res > best_res) best_res = res, best = j;
     }
     if (best < 0) return corral_value;  // the vertices do not span n dimensions
-    residual(best, true);
-    ws.basis_.push_back(best);
-    ws.in_basis_[best] = 1;
-    ++r;
+    take(best, residual(best));
   }
   for (int i = 0; i < n; ++i) ws.b_[i] = x[i];
   ws.b_[n] = 1.0;

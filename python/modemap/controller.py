@@ -17,8 +17,11 @@ One step at state x:
        t_z = w + G H^-1 f: their J_z(x) is their QP cost), ties by map index;
      "interval" (default): by a point of the interval [J_z(x), U_z(x)] that holds the QP's cost:
        U_z(x) = sum_i w_i J_z(v_i), the QP costs at the entry's stored vertices (solved once)
-       weighted by the convex weights w of the membership query of x on them
-       (``upper_bound``; J_z is convex on X_f^z, which holds the vertices). The key is J_z(x)
+       weighted by the convex weights w of the membership query of x on them, or, when the
+       order decides which QPs run (max_qps set and more candidates other than the shifted
+       sequence than the QPs left for them), the convex envelope of those costs at x, the
+       smallest such combination (``upper_bound``; J_z is convex on X_f^z, which holds the
+       vertices). The key is J_z(x)
        where the unconstrained minimizer is feasible (the interval is one point), else
        max(J_z(x), (J_z(x) + U_z(x)) / 2); candidates without a finite U_z(x) after the others,
        by J_z(x); ties by map index;
@@ -174,9 +177,9 @@ class ReferenceController:
         QP is not solved): the values behind the "interval" order's upper bound."""
         if k not in self._vertex_costs:
             qp = self.stored_qps[k]
-            self._vertex_costs[k] = np.array(
-                [(lambda r: r.cost if r.solved else np.inf)(solve_condensed(qp, v))
-                 for v in self.map.sequences[k].vertices], dtype=float).reshape(-1)
+            self._vertex_costs[k] = np.array(     # QpSolution.cost is inf unless solved
+                [solve_condensed(qp, v).cost for v in self.map.sequences[k].vertices],
+                dtype=float).reshape(-1)
         return self._vertex_costs[k]
 
     def upper_bound(self, k, x, envelope: bool = True) -> float:
@@ -235,7 +238,7 @@ class ReferenceController:
 
     def _ordered(self, x) -> list:
         """The distinct candidates at x, with their bounds, in the candidate order ("interval":
-        by the corral's upper bound)."""
+        not sorted here, see _interval_sort)."""
         x = np.asarray(x, dtype=float).reshape(-1)
         out, seen = [], set()
         for k in self.candidates(x):
@@ -245,8 +248,6 @@ class ReferenceController:
         if self.order == "cost":
             z = lambda k: tuple(self.map.sequences[k].z)
             out.sort(key=lambda kb: (not self._bounds[z(kb[0])].tight(x), kb[1], kb[0]))
-        elif self.order == "interval":
-            self._interval_sort(out, x, None)
         return out
 
     def step(self, x) -> ControlStep:
@@ -265,9 +266,9 @@ class ReferenceController:
             if first.solved:
                 below = first.cost + PRUNE_MARGIN * (1 + abs(first.cost))
                 listed, thresholded = [(k, b) for k, b in cands if b < below], True
-        if self.order == "interval" and self.max_qps is not None:
-            listed = list(listed)
-            self._interval_sort(listed, x, self.max_qps - (0 if shifted is None else 1), shifted)
+        if self.order == "interval":
+            need = None if self.max_qps is None else self.max_qps - (0 if shifted is None else 1)
+            self._interval_sort(listed, x, need, shifted)
         n_cand, complete = self._candidates_found(x, listed, shifted)
         complete = complete and not thresholded
         r = ControlStep(self.safe_input.copy(), None, np.inf, n_cand, 0, uncovered=not cands,
