@@ -151,6 +151,20 @@ def test_safe_input_outside_the_input_bounds_is_refused(programs, value):
     assert "--safe-input" in r.stderr
 
 
+@pytest.mark.parametrize("value", ["upper", "", "Interval"])
+def test_an_unknown_candidate_order_is_refused(programs, value):
+    r = _controller_rc(programs, "--map", MAP, f"--candidate-order={value}", "--max-steps", 1)
+    assert r.returncode == 2, r.stderr
+    assert "--candidate-order" in r.stderr and "'map', 'cost' or 'interval'" in r.stderr, r.stderr
+
+
+def test_each_candidate_order_is_accepted(programs):
+    for order in ("interval", "cost", "map"):
+        r = _controller_rc(programs, "--map", MAP, "--candidate-order", order, "--lcm-url", "memq://",
+                           "--max-steps", 1)
+        assert r.returncode == 0, (order, r.stderr)
+
+
 def test_safe_input_inside_the_input_bounds_is_sent(url):
     with lcm_loop.Recorder(url) as rec, _controller(url, "--safe-input", "3.5") as ctl:
         assert rec.wait_for(lambda ev: sum(c == COMMAND_CHANNEL for _, c, _ in ev) >= 2, 5.0)
