@@ -79,7 +79,22 @@ CondensedQp Condense(const ModeSequenceMap& map, const std::vector<int>& z) {
   qp.G.bottomRows(Xg.rows()) = Xg.A * Bbar[N];
   qp.w.tail(Xg.rows()) = Xg.b - Xg.A * cbar[N];
   qp.E.bottomRows(Xg.rows()) = -Xg.A * Abar[N];
+  AddUnconstrainedMinimum(&qp);
   return qp;
+}
+
+void AddUnconstrainedMinimum(CondensedQp* qp) {
+  Eigen::LLT<Eigen::MatrixXd> llt(qp->H);
+  if (llt.info() != Eigen::Success)
+    throw std::invalid_argument("condensed Hessian of mode sequence is not positive definite");
+  qp->K = llt.solve(qp->F);
+  qp->k = llt.solve(qp->f);
+  qp->S = qp->Y - qp->F.transpose() * qp->K;
+  qp->S = (0.5 * (qp->S + qp->S.transpose())).eval();
+  qp->s = qp->y - qp->F.transpose() * qp->k;
+  qp->r = qp->y0 - qp->f.dot(qp->k);
+  qp->T = -(qp->G * qp->K + qp->E);
+  qp->t = qp->w + qp->G * qp->k;
 }
 
 }  // namespace modemap

@@ -69,6 +69,7 @@ bool BoxSideHolds(const Polytope& region, double tol, int j, double bound, doubl
   qp->w[rows] = -sign * bound;
   qp->E = Eigen::MatrixXd::Zero(rows + 1, n);
   try {
+    AddUnconstrainedMinimum(qp.get());
     auto ws = MakeQpWorkspace(QpBackend::kDaqp, qp);
     return ws->Solve(Eigen::VectorXd::Zero(n)) == QpStatus::kInfeasible;
   } catch (const std::exception&) {
@@ -145,27 +146,23 @@ struct Controller::Impl {
   const ControllerSettings& settings;
   int n, m, N;
 
-  // A prepared QP: the solver workspace and the unconstrained minimum of its cost,
-  // J(x) = x'S x + 2 s'x + r (S = Y - F'H^-1 F, s = y - F'H^-1 f, r = y0 - f'H^-1 f), attained at
-  // u(x) = -H^-1 (F x + f), which is feasible (J(x) is then the QP's cost) iff T x <= t with
-  // T = -(G H^-1 F + E), t = w + G H^-1 f.
+  // A prepared QP: the solver workspace; the unconstrained minimum of its cost (CondensedQp: K, S,
+  // s, r, T, t) gives the bound J(x) and the tightness test T x <= t.
   struct Prepared {
     std::unique_ptr<QpWorkspace> ws;
-    Eigen::MatrixXd S;
-    Eigen::VectorXd s;
-    double r = 0.0;
-    Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> T;
-    Eigen::VectorXd t;
     int owner_region = -1;  // a stored sequence's first region in map order; -1: not stored
     double Bound(const Eigen::VectorXd& x) const {
-      double v = r + 2.0 * s.dot(x);
-      for (Eigen::Index i = 0; i < x.size(); ++i) v += x[i] * S.row(i).dot(x);
+      const CondensedQp& q = ws->qp();
+      double v = q.r + 2.0 * q.s.dot(x);
+      for (Eigen::Index i = 0; i < x.size(); ++i) v += x[i] * q.S.row(i).dot(x);
       return v;
     }
     // T x <= t + tol, the row that failed last time first (states of a closed loop move little,
     // so it usually fails again: an O(n) answer "loose"; the result never depends on it).
     bool Tight(const Eigen::VectorXd& x, double tol) const {
       const Eigen::Index n = x.size();
+      const CondensedQp::RowMatrix& T = ws->qp().T;
+      const Eigen::VectorXd& t = ws->qp().t;
       auto row_holds = [&](Eigen::Index row) {
         const double* a = T.data() + row * n;
         double v = 0.0;
@@ -321,18 +318,6 @@ struct Controller::Impl {
   std::unique_ptr<Prepared> Prepare(const std::vector<int>& z) {
     auto qp = std::make_shared<CondensedQp>(Condense(map, z));
     auto p = std::make_unique<Prepared>();
-    // Unconstrained minimum of q_z(., x): H is positive definite (R > 0).
-    Eigen::LLT<Eigen::MatrixXd> llt(qp->H);
-    if (llt.info() != Eigen::Success)
-      throw std::runtime_error("Controller: condensed Hessian of a sequence is not positive definite");
-    Eigen::MatrixXd HiF = llt.solve(qp->F);
-    Eigen::VectorXd Hif = llt.solve(qp->f);
-    p->S = qp->Y - qp->F.transpose() * HiF;
-    p->S = (0.5 * (p->S + p->S.transpose())).eval();
-    p->s = qp->y - qp->F.transpose() * Hif;
-    p->r = qp->y0 - qp->f.dot(Hif);
-    p->T = -(qp->G * HiF + qp->E);
-    p->t = qp->w + qp->G * Hif;
     p->ws = MakeQpWorkspace(settings.backend, std::move(qp), settings.qp);
     return p;
   }

@@ -1,6 +1,10 @@
-// DAQP backend: min 0.5 u'(2H)u + (2(F x + f))'u  s.t.  G u <= w + E x.
-// Set up once (Cholesky of H, M = G R^-1); a solve rewrites f and the upper bounds, updates the
-// LDP vectors (DAQP_UPDATE_v | DAQP_UPDATE_d) and starts from the previous working set.
+// DAQP backend, in the deviation d = u - u*(x) from the unconstrained minimizer u*(x) = -(K x + k)
+// (CondensedQp): min 0.5 d'(2H)d  s.t.  G d <= t - T x, then u = u*(x) + d and the cost is
+// J(x) + d'H d. The problem has no linear term, so a solve rewrites only the upper bounds
+// (DAQP_UPDATE_d, O(rows): no product with M = G R^-1, which is set up once with the Cholesky
+// factor of H) and starts from the previous working set. Where t - T x >= 0, d = 0 is the solution
+// and DAQP is not called (its working set is emptied: the solution's). The feasibility check is
+// max(G d - (t - T x)), the same rows.
 #include <cstdlib>
 #include <limits>
 #include <stdexcept>
@@ -20,13 +24,15 @@ class DaqpWorkspace final : public QpWorkspace {
       : QpWorkspace(QpBackend::kDaqp, std::move(qp), s) {
     const int nu = static_cast<int>(qp_->H.rows()), rows = static_cast<int>(qp_->G.rows());
     H2_ = 2.0 * qp_->H;  // symmetric: row/column major alike
-    f_.assign(nu, 0.0);
     bu_.assign(rows, 0.0);
     bl_.assign(rows, -DAQP_INF);
     sense_.assign(rows, 0);
     x_.assign(nu, 0.0);
     lam_.assign(rows + 1, 0.0);
-    problem_ = MakeDaqpProblem(nu, rows, 0, H2_.data(), f_.data(),
+    if (!qp_->HasUnconstrainedMinimum())
+      throw std::invalid_argument("DAQP workspace: the QP lacks its unconstrained minimum "
+                                  "(AddUnconstrainedMinimum)");
+    problem_ = MakeDaqpProblem(nu, rows, 0, H2_.data(), /*f=*/nullptr,
                                const_cast<c_float*>(qp_->G.data()),  // row-major, read only
                                bu_.data(), bl_.data(), sense_.data());
     work_ = static_cast<DAQPWorkspace*>(std::calloc(1, sizeof(DAQPWorkspace)));
@@ -52,16 +58,21 @@ class DaqpWorkspace final : public QpWorkspace {
     iterations_ = 0;
     cost_ = std::numeric_limits<double>::infinity();
     if (settings_.force_failure) return QpStatus::kForcedFailure;
-    lin_.noalias() = qp_->F * x;
-    lin_ += qp_->f;
-    rhs_.noalias() = qp_->E * x;
-    rhs_ += qp_->w;
-    for (Eigen::Index i = 0; i < lin_.size(); ++i) f_[i] = 2.0 * lin_[i];
-    for (Eigen::Index i = 0; i < rhs_.size(); ++i) bu_[i] = rhs_[i];
-    if (!settings_.warm_start) {
+    const CondensedQp& q = *qp_;
+    const Eigen::Index rows = q.G.rows();
+    lin_.noalias() = -q.K * x;  // u*(x)
+    lin_ -= q.k;
+    rhs_.noalias() = -q.T * x;  // t - T x: the rows' slack at u*(x)
+    rhs_ += q.t;
+    double bound = q.r + 2.0 * q.s.dot(x);
+    for (Eigen::Index i = 0; i < x.size(); ++i) bound += x[i] * q.S.row(i).dot(x);
+    if (rows == 0 || rhs_.minCoeff() >= 0.0) {  // u*(x) is feasible: d = 0
       daqp_deactivate_constraints(work_);
+      return Accept(lin_.data(), rows ? -rhs_.minCoeff() : 0.0, bound);
     }
-    int flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d, work_, &problem_);
+    for (Eigen::Index i = 0; i < rows; ++i) bu_[i] = rhs_[i];
+    if (!settings_.warm_start) daqp_deactivate_constraints(work_);
+    int flag = daqp_update_ldp(DAQP_UPDATE_d, work_, &problem_);
     if (flag < 0) {
       daqp_deactivate_constraints(work_);
       return flag == DAQP_EXIT_INFEASIBLE ? QpStatus::kInfeasible : QpStatus::kNumericalError;
@@ -74,8 +85,16 @@ class DaqpWorkspace final : public QpWorkspace {
     switch (res.exitflag) {
       case DAQP_EXIT_OPTIMAL:
       case DAQP_EXIT_SOFT_OPTIMAL:
-      case DAQP_EXIT_OPTIMAL_INEXACT:
-        return Finish(x, x_.data());
+      case DAQP_EXIT_OPTIMAL_INEXACT: {
+        const Eigen::Map<const Eigen::VectorXd> d(x_.data(), x_.size());
+        auto Gd = scratch_.head(rows);
+        Gd.noalias() = q.G * d;
+        const double violation = (Gd - rhs_).maxCoeff();
+        auto Hd = scratch_.head(d.size());
+        Hd.noalias() = q.H * d;
+        lin_ += d;  // u = u*(x) + d
+        return Accept(lin_.data(), violation, bound + d.dot(Hd));
+      }
       case DAQP_EXIT_INFEASIBLE:
         daqp_deactivate_constraints(work_);
         return QpStatus::kInfeasible;
@@ -90,7 +109,7 @@ class DaqpWorkspace final : public QpWorkspace {
 
  private:
   Eigen::MatrixXd H2_;
-  std::vector<c_float> f_, bu_, bl_, x_, lam_;
+  std::vector<c_float> bu_, bl_, x_, lam_;
   std::vector<int> sense_;
   DAQPProblem problem_{};
   DAQPWorkspace* work_ = nullptr;

@@ -77,14 +77,25 @@ QpStatus QpWorkspace::Finish(const Eigen::Ref<const Eigen::VectorXd>& x, const d
   // rhs_ holds w + E x (set by the backend before solving).
   auto Gu = scratch_.head(rows);
   Gu.noalias() = qp_->G * u_;
-  violation_ = rows ? (Gu - rhs_).maxCoeff() : 0.0;
-  if (!(violation_ <= settings_.feasibility_tol)) return QpStatus::kConstraintViolation;
+  const double violation = rows ? (Gu - rhs_).maxCoeff() : 0.0;
   auto Hu = scratch_.head(nu);
   Hu.noalias() = qp_->H * u_;
   double c = u_.dot(Hu) + 2.0 * u_.dot(lin_) + 2.0 * qp_->y.dot(x) + qp_->y0;
   for (Eigen::Index i = 0; i < x.size(); ++i) c += x[i] * qp_->Y.row(i).dot(x);
-  if (!std::isfinite(c)) return QpStatus::kNonFinite;
-  cost_ = c;
+  return Accept(u_.data(), violation, c);
+}
+
+QpStatus QpWorkspace::Accept(const double* u_raw, double violation, double cost) {
+  const Eigen::Index nu = u_.size();
+  cost_ = std::numeric_limits<double>::infinity();
+  violation_ = violation;
+  for (Eigen::Index i = 0; i < nu; ++i) {
+    if (!std::isfinite(u_raw[i])) return QpStatus::kNonFinite;
+    u_[i] = u_raw[i];
+  }
+  if (!(violation <= settings_.feasibility_tol)) return QpStatus::kConstraintViolation;
+  if (!std::isfinite(cost)) return QpStatus::kNonFinite;
+  cost_ = cost;
   return QpStatus::kSolved;
 }
 

@@ -28,6 +28,21 @@ struct CondensedQp {
   Eigen::VectorXd w;  // rows
   Eigen::MatrixXd E;  // rows x n
 
+  /// The unconstrained minimum (filled by AddUnconstrainedMinimum; Condense does): the minimizer
+  /// u*(x) = -(K x + k) (K = H^-1 F, k = H^-1 f), the minimum J(x) = x'S x + 2 s'x + r
+  /// (S = Y - F'K, s = y - F'k, r = y0 - f'k: a lower bound of the QP's cost), and the
+  /// constraints around it: with u = u*(x) + d, q_z(u, x) = J(x) + d'H d and G u <= w + E x
+  /// iff G d <= t - T x (T = -(G K + E), t = w + G k), so u*(x) is feasible iff T x <= t.
+  Eigen::MatrixXd K;  // Nm x n
+  Eigen::VectorXd k;  // Nm
+  Eigen::MatrixXd S;  // n x n, symmetric
+  Eigen::VectorXd s;  // n
+  double r = 0.0;
+  RowMatrix T;        // rows x n
+  Eigen::VectorXd t;  // rows
+
+  bool HasUnconstrainedMinimum() const { return K.rows() == H.rows() && T.rows() == G.rows(); }
+
   /// q_z(u, x). Preconditions: u.size() == H.rows(), x.size() == F.cols().
   double Cost(const Eigen::Ref<const Eigen::VectorXd>& u,
               const Eigen::Ref<const Eigen::VectorXd>& x) const;
@@ -35,6 +50,11 @@ struct CondensedQp {
 
 /// Condenses problem (2) of `map` for the 0-based mode sequence z.
 /// @throws std::invalid_argument if z.size() != horizon or an entry is not a mode index.
+/// With AddUnconstrainedMinimum applied.
 CondensedQp Condense(const ModeSequenceMap& map, const std::vector<int>& z);
+
+/// Fills K, k, S, s, r, T, t of `qp` from H, F, f, Y, y, y0, G, w, E.
+/// @throws std::invalid_argument if H is not positive definite.
+void AddUnconstrainedMinimum(CondensedQp* qp);
 
 }  // namespace modemap

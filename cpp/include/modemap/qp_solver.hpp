@@ -91,7 +91,11 @@ class QpWorkspace {
  protected:
   QpWorkspace(QpBackend backend, std::shared_ptr<const CondensedQp> qp, const QpSettings& s);
   /// Shared post-check: finiteness, feasibility, cost. Sets u_, cost_, violation_.
+  /// Precondition: rhs_ = w + E x and lin_ = F x + f.
   QpStatus Finish(const Eigen::Ref<const Eigen::VectorXd>& x, const double* u_raw);
+  /// The same with the violation max(G u - w - E x) and the cost computed by the backend (in an
+  /// equivalent form): refuses a non-finite u or cost and a violation above feasibility_tol.
+  QpStatus Accept(const double* u_raw, double violation, double cost);
 
   QpBackend backend_;
   std::shared_ptr<const CondensedQp> qp_;
