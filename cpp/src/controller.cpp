@@ -622,13 +622,24 @@ struct Controller::Impl {
     }
   }
 
-  // Whether any region contains x (exact; stops at the first).
-  bool AnyContaining(const Eigen::VectorXd& x) const {
+  // Whether any region contains x (exact; stops at the first), after a membership scan with
+  // bound `tested_below` found none: the regions whose sequence has J_z(x) < tested_below were
+  // tested then and are skipped. The region that answered last time is tried first (a closed
+  // loop's states move little); the answer never depends on it.
+  bool AnyContaining(const Eigen::VectorXd& x, double tested_below) const {
     const int nseq = static_cast<int>(map.sequences.size());
+    auto contains = [&](int k) {
+      if (CheapOutside(k, x) || stored_qp[k]->Bound(x) < tested_below || !FullContains(k, x))
+        return false;
+      last_any = k;
+      return true;
+    };
+    if (last_any >= 0 && last_any < nseq && contains(last_any)) return true;
     for (int k = 0; k < nseq; ++k)
-      if (!CheapOutside(k, x) && FullContains(k, x)) return true;
+      if (k != last_any && contains(k)) return true;
     return false;
   }
+  mutable int last_any = -1;  // see AnyContaining
 
   // The cheap exact prefilters of region k: true proves x outside it. The vertex box (with
   // membership_prefilter); for a vertex-form region also its last separating hyperplane and
@@ -1185,7 +1196,7 @@ struct Controller::Impl {
     }
     if (below < kInf) r.candidates_complete = false;  // the sequences above it were not tested
     // uncovered stays exact: x in no region at all
-    r.uncovered = r.candidates == 0 && !(below < kInf && AnyContaining(x_buf));
+    r.uncovered = r.candidates == 0 && !(below < kInf && AnyContaining(x_buf, below));
     if (r.uncovered) ++stats.uncovered_states;
     r.membership_time_s =
         Seconds(Clock::now() - membership_start) + Seconds(lookup_start - step_start);
