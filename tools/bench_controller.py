@@ -75,7 +75,8 @@ ORDERS = ("map", "cost", "interval")
 def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0, prewarm_lead=0.0,
             membership=None, steady=None):
     """Closed loops; with ``period``, one step per period (sleeping in between), and with
-    ``prewarm_lead``, ``prewarm()`` that long before each step (then a spin-wait to the step).
+    ``prewarm_lead``, ``prewarm()`` that long before each step (then a spin-wait to the step);
+    the part of a prewarm() that ran past the state's due time is added to that step's latency.
     ``membership``: a list that receives every step's membership time; ``steady``: one that
     receives the times of the steps after the first of each loop (those with a plan)."""
     ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **SETTINGS)
@@ -85,21 +86,28 @@ def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0,
         x = np.array(x0, float)
         next_t = time.perf_counter()
         for t_step in range(steps):
+            overrun = 0.0
             if period:
                 next_t += period
                 if prewarm_lead:
                     time.sleep(max(0.0, next_t - prewarm_lead - time.perf_counter()))
-                    ctrl.prewarm()
+                    t0 = time.perf_counter()
+                    # done a quarter of the lead before the due time, less if the sleep overran
+                    ctrl.prewarm(next_t - 0.25 * prewarm_lead - t0)
+                    t1 = time.perf_counter()
+                    overrun = max(0.0, t1 - max(t0, next_t))
                     while time.perf_counter() < next_t:
                         pass
                 else:
                     time.sleep(max(0.0, next_t - time.perf_counter()))
             r = ctrl.step(x)
-            times.append(r["total_time"])
+            # a prewarm() that ran past the state's due time delays the step: counted
+            latency = r["total_time"] + overrun
+            times.append(latency)
             if membership is not None:
                 membership.append(r["membership_time"])
             if steady is not None and t_step > 0:
-                steady.append(r["total_time"])
+                steady.append(latency)
             qps.append(r["qps_solved"])
             fallbacks += r["fallback"] is not None
             cost += float(x @ prob.Q @ x + r["u"] @ prob.R @ r["u"])

@@ -69,8 +69,9 @@ options:
   --state-timeout-ms T     with no valid state for T, run the fallback once per period
                            (default: 3 periods)
   --prewarm-us T           wake the workers and touch the hot data T us before the next state
-                           is due (last state + one period; Controller::Prewarm), so the step
-                           after a sleep is not a cold one (default 300; 0: off)
+                           is due (last state + one period; Controller::Prewarm, for at most
+                           3/4 T), so the step after a sleep is not a cold one (default 300;
+                           0: off)
   --safe-input V,V,...     the safe default input; (x = 0, u) must lie in a mode's domain
                            (default: zero)
   --max-steps N            exit after N control steps (default 0 = run until a signal)
@@ -239,7 +240,10 @@ class ControllerNode {
       }
       if (prewarm_at_ns >= 0 && !pending_valid_ && !pending_refused_ &&
           mp::SteadyNs() >= prewarm_at_ns) {
-        controller_->Prewarm();  // allocation-free; the workers then spin until the state
+        // allocation-free; done a quarter of the lead before the state is due (less if this
+        // wake-up came late); the workers then spin until the state
+        const std::int64_t due_ns = prewarm_at_ns + prewarm_ns;
+        controller_->Prewarm(1e-9 * static_cast<double>(due_ns - prewarm_ns / 4 - mp::SteadyNs()));
         prewarm_at_ns = -1;
       }
       if (pending_valid_ || pending_refused_) {

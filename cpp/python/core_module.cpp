@@ -294,11 +294,13 @@ PYBIND11_MODULE(core, mod) {
       .def("reset", &Controller::Reset)
       .def(
           "prewarm",
-          [](Controller& c) {
+          [](Controller& c, double budget_s) {
             py::gil_scoped_release release;
-            c.Prewarm();
+            c.Prewarm(budget_s);
           },
-          "Before an expected state in a paced loop: wake the workers, warm the caches "
+          py::arg("budget_s") = ControllerSettings::kDefaultPrewarmBudgetS,
+          "Before an expected state in a paced loop: wake the workers, warm the caches by the "
+          "step's work at the predicted state, for at most budget_s seconds "
           "(Controller::Prewarm).")
       .def(
           "ordered_candidates",

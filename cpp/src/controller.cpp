@@ -616,6 +616,7 @@ struct Controller::Impl {
     out->clear();
     const int nseq = static_cast<int>(map.sequences.size());
     for (int k = 0; k < nseq; ++k) {
+      if (WarmExpired()) break;
       if (CheapOutside(k, x)) continue;
       if (below < kInf && !(stored_qp[k]->Bound(x) < below)) continue;
       if (FullContains(k, x)) out->push_back(k);
@@ -635,11 +636,16 @@ struct Controller::Impl {
       return true;
     };
     if (last_any >= 0 && last_any < nseq && contains(last_any)) return true;
-    for (int k = 0; k < nseq; ++k)
+    for (int k = 0; k < nseq && !WarmExpired(); ++k)
       if (k != last_any && contains(k)) return true;
     return false;
   }
   mutable int last_any = -1;  // see AnyContaining
+
+  // Prewarm's budget: the membership scans stop when it is spent (Step never sets it).
+  bool warm_budget = false;
+  Clock::time_point warm_deadline;
+  bool WarmExpired() const { return warm_budget && Clock::now() >= warm_deadline; }
 
   // The cheap exact prefilters of region k: true proves x outside it. The vertex box (with
   // membership_prefilter); for a vertex-form region also its last separating hyperplane and
@@ -774,7 +780,7 @@ struct Controller::Impl {
     const double tol = settings.membership_tol;
     bool stopped = false;
     if (settings.candidate_order == CandidateOrder::kMap) {
-      for (int k = 0; k < nseq && !stopped; ++k) {
+      for (int k = 0; k < nseq && !stopped && !WarmExpired(); ++k) {
         const int o = owner[k];
         if (o == shifted_owner || seen[o] == stamp) continue;
         if (CheapOutside(k, x)) continue;
@@ -804,7 +810,7 @@ struct Controller::Impl {
       // sorted by first region, as the full order does.
       const std::size_t nk = order_buf.size();
       for (int pass = 0; pass < 2 && !stopped; ++pass) {
-        for (std::size_t i = 0; i < nk && !stopped;) {
+        for (std::size_t i = 0; i < nk && !stopped && !WarmExpired();) {
           std::size_t j = i + 1;
           while (j < nk && order_buf[j].bound == order_buf[i].bound) ++j;
           const std::size_t group = candidates.size();
@@ -994,8 +1000,9 @@ struct Controller::Impl {
     }
   }
 
-  void Prewarm() {
+  void Prewarm(double budget_s) {
     ++stats.prewarms;
+    const auto start = Clock::now();
     if (!workers.empty()) {
       wake.fetch_add(1, std::memory_order_seq_cst);
       if (sleepers.load() > 0) {
@@ -1003,6 +1010,18 @@ struct Controller::Impl {
         cv.notify_all();
       }
     }
+    if (std::isnan(budget_s)) budget_s = ControllerSettings::kDefaultPrewarmBudgetS;
+    if (!(budget_s > 0.0)) return;  // too late for any warm-up: the workers are awake
+    budget_s = std::min(budget_s, 1.0);
+    warm_deadline = start + std::chrono::duration_cast<Clock::duration>(
+                                std::chrono::duration<double>(budget_s));
+    warm_budget = true;
+    PrewarmWork();
+    warm_budget = false;
+  }
+
+  // Prewarm's work, the step's at the predicted state, until warm_deadline.
+  void PrewarmWork() {
     // The state the plan predicts (nominal model, mode z_0 of the plan); else the last state.
     prewarm_x = x_buf;
     Prepared* shifted = nullptr;
@@ -1016,29 +1035,36 @@ struct Controller::Impl {
       shift_buf[N - 1] = 0;
       shifted = Find(shift_buf.data());  // never condenses (Find does not allocate)
     }
+    // As the step: with bound pruning the shifted sequence's QP first, its cost the bound below
+    // which the membership scan tests (at most kPrewarmQps QPs in all).
+    int solved = 0;
+    double below = kInf;
+    if (shifted && !force_failure) {
+      if (shifted->ws->Solve(prewarm_x, 0.0) == QpStatus::kSolved && settings.bound_pruning) {
+        const double c = shifted->ws->cost();
+        below = c + ControllerSettings::kPruneMargin * (1.0 + std::abs(c));
+      }
+      ++solved;
+    }
     const std::int64_t queries = hull_queries, separated = hull_separated,
                        corral_hits = hull_corral_hits;  // no statistics
     if (Lazy()) {
       // The membership work the step will do there; then the QPs of its task list's head.
       bool complete = true;
-      OrderCandidatesLazy(prewarm_x, shifted, settings.max_qps - (shifted ? 1 : 0), &complete);
+      const int found = OrderCandidatesLazy(prewarm_x, shifted, settings.max_qps - (shifted ? 1 : 0),
+                                            &complete, below);
       prewarm_regions.assign(candidates.begin(), candidates.end());  // reserved: no allocation
+      if (found == 0 && below < kInf) AnyContaining(prewarm_x, below);
     } else {
-      Membership(prewarm_x, &prewarm_regions);
+      Membership(prewarm_x, &prewarm_regions, below);
+      if (prewarm_regions.empty() && below < kInf) AnyContaining(prewarm_x, below);
     }
     hull_queries = queries;
     hull_separated = separated;
     hull_corral_hits = corral_hits;
     if (force_failure) return;
-    // The shifted sequence's QP and that of the first other candidate there (kPrewarmQps in all:
-    // a bounded cost, paid before the state arrives).
-    int solved = 0;
-    if (shifted) {
-      shifted->ws->Solve(prewarm_x, 0.0);
-      ++solved;
-    }
     for (int k : prewarm_regions) {
-      if (solved >= kPrewarmQps) break;
+      if (solved >= kPrewarmQps || WarmExpired()) break;
       Prepared* p = stored_qp[k];
       if (p == shifted) continue;
       volatile double sink = p->Bound(prewarm_x);
@@ -1307,7 +1333,7 @@ const StepResult& Controller::Step(const double* x, int size, std::int64_t utime
 
 void Controller::Reset() { impl_->Reset(); }
 
-void Controller::Prewarm() { impl_->Prewarm(); }
+void Controller::Prewarm(double budget_s) { impl_->Prewarm(budget_s); }
 
 std::vector<std::pair<int, double>> Controller::OrderedCandidates(
     const Eigen::Ref<const Eigen::VectorXd>& x) {

@@ -4,6 +4,7 @@
 #include <atomic>
 #include <cmath>
 #include <cstdlib>
+#include <limits>
 #include <new>
 
 #include "modemap/pwa_model.hpp"
@@ -580,7 +581,8 @@ TEST(ControllerTest, CostOrderSortsByTheUnconstrainedBound) {
 }
 
 // Prewarm() between steps (as a paced loop calls it) changes no applied input beyond the QP
-// tolerance, with 1 and 2 threads.
+// tolerance, with 1 and 2 threads, whatever its budget (the default, none left, NaN, one
+// microsecond: a warm-up stopped anywhere).
 TEST(ControllerTest, PrewarmDoesNotChangeTheClosedLoop) {
   MODEMAP_REQUIRE_MAP(path);
   auto map = Map();
@@ -597,7 +599,9 @@ TEST(ControllerTest, PrewarmDoesNotChangeTheClosedLoop) {
         const StepResult& p = plain.Step(x);
         Eigen::VectorXd u = p.u;
         std::vector<int> z = p.sequence;
-        warmed.Prewarm();
+        const double budgets[] = {ControllerSettings::kDefaultPrewarmBudgetS, 0.0,
+                                  std::numeric_limits<double>::quiet_NaN(), 1e-6, -1.0};
+        warmed.Prewarm(budgets[t % 5]);
         warmed.Prewarm();  // twice: idempotent
         const StepResult& r = warmed.Step(x);
         ASSERT_EQ(r.sequence, z) << "threads " << threads << " t " << t;

@@ -116,6 +116,8 @@ struct ControllerSettings {
   static constexpr CandidateOrder kDefaultCandidateOrder = CandidateOrder::kInterval;
   static constexpr bool kDefaultMembershipPrefilter = true;
   static constexpr double kDefaultWorkerSpinS = 500e-6;
+  /// Prewarm()'s default budget (for a lead of 250-300 us).
+  static constexpr double kDefaultPrewarmBudgetS = 200e-6;
   static constexpr double kDefaultWorkspaceMemoryMb = 1024.0;
   static constexpr bool kDefaultLazyMembership = true;
   static constexpr bool kDefaultBoundPruning = true;
@@ -266,12 +268,16 @@ class Controller {
 
   /// For a paced loop: call shortly before the next state is expected (less than worker_spin_s
   /// ahead, e.g. 200-300 us). Wakes the workers (they spin until the step), and brings the data of
-  /// the coming step into cache: membership at the state the plan predicts (the lazy scan of the
-  /// step with lazy membership) and solves there of the shifted sequence's QP and of one other
-  /// candidate's (the first in the order, if the lazy scan found one; at most 2 QPs; their warm
-  /// starts then fit the coming step). Changes no plan and no statistics but `prewarms`;
+  /// the coming step into cache by the step's work at the state the plan predicts: the shifted
+  /// sequence's QP (first, as the step does with bound pruning), the membership scan (the lazy
+  /// one with lazy membership; the exact uncovered test if it finds nothing) and the QP of one
+  /// other candidate (the first in the order, if the scan found one; at most 2 QPs; their warm
+  /// starts then fit the coming step). Stops when `budget_s` of wall clock is spent (checked
+  /// between regions and QPs; one QP or hull query may run past it), so that it ends before the
+  /// state is due: pass what is left of the lead less a margin (<= 0: only wake the workers; NaN:
+  /// kDefaultPrewarmBudgetS; at most 1 s). Changes no plan and no statistics but `prewarms`;
   /// allocation-free; never throws.
-  void Prewarm();
+  void Prewarm(double budget_s = ControllerSettings::kDefaultPrewarmBudgetS);
 
   /// Forgets the previous plan (the next step is a tau = 0 step) and the statistics.
   void Reset();
