@@ -289,6 +289,39 @@ def test_bench_controller_runs_on_any_map(tmp_path, capsys):
         assert sum(n.startswith("membership only") for n in names) == 2
         assert sum(n == "C++ daqp" for n in names) == 10
         assert all(r["steps"] > 0 and r["p50_us"] > 0 for r in out["rows"])
+    # --python-steps 0: no Python rows (and no crash on their empty timings)
+    assert bench_controller.main(["--map", str(hmap), "--steps", "3", "--random-states", "2",
+                                  "--fresh-states", "0", "--miqp-states", "0", "--no-enumeration",
+                                  "--python-steps", "0", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert not any(r["controller"].startswith("Python") for r in out["rows"])
+
+
+def test_bench_ab_compares_two_interpreters_and_refuses_bad_arguments(capsys):
+    """tools/bench_ab.py with this interpreter as its own baseline: a row per configuration with
+    both builds' numbers; a malformed configuration or a baseline that is not an executable is
+    refused by name (exit 2)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import bench_ab
+
+    path = str(core_maps.cached_test_maps()["pendulum"])
+    assert bench_ab.main(["--baseline-python", sys.executable, "--map", path, "--rounds", "1",
+                          "--loops", "2", "--steps", "4", "--config", "cost:1:1", "interval:0:2"]) == 0
+    out = capsys.readouterr().out
+    rows = [ln for ln in out.splitlines() if ln.startswith("| cost:1:1") or ln.startswith("| interval:0:2")]
+    assert len(rows) == 2, out
+    for ln in rows:
+        cells = [c.strip() for c in ln.strip("|").split("|")]
+        step_p50 = [float(v) for v in cells[3].split(" / ")]
+        assert len(step_p50) == 2 and all(v > 0 for v in step_p50), ln
+    for bad, what in ((["--config", "cost:x:1"], "ORDER:MAX_QPS:THREADS"),
+                      (["--config", "fast:1:1"], "interval, cost or map"),
+                      (["--baseline-python", "/dev/null"], "executable interpreter")):
+        args = ["--map", path, "--baseline-python", sys.executable] + bad
+        with pytest.raises(SystemExit) as e:
+            bench_ab.main(args)
+        assert e.value.code == 2
+        assert what in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("pair", list(zip(core_maps.pendulum_maps(), core_maps.pendulum_vertex_maps())),

@@ -564,8 +564,9 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=100, help="closed-loop steps per initial state")
     ap.add_argument("--random-states", type=int, default=33)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--fresh-states", type=int, default=400, help="random covered states for tau = 0 steps")
-    ap.add_argument("--python-steps", type=int, default=20, help="steps per state for the Python reference")
+    ap.add_argument("--fresh-states", type=int, default=400, help="random covered states for tau = 0 steps (0: no tau = 0 or membership rows)")
+    ap.add_argument("--python-steps", type=int, default=20,
+                    help="steps per state for the Python reference (0: no Python rows)")
     ap.add_argument("--miqp-states", type=int, default=3, help="states for the exact MIQP (0 = skip)")
     ap.add_argument("--miqp-time-limit", type=float, default=60.0)
     ap.add_argument("--no-lazy-membership", dest="lazy_membership", action="store_false",
@@ -648,7 +649,7 @@ def main(argv=None):
                                  **stats(t)))
     # tau = 0 steps at random covered states: several candidate QPs per step
     fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
-    for backend in (() if args.paced_only else args.backends):
+    for backend in (() if args.paced_only or not fresh else args.backends):
         for threads in (1, 2):
             for max_qps in (1, 2, 5, 10, 0):
                 memb = []
@@ -657,7 +658,7 @@ def main(argv=None):
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
                                  closed_loop_cost=None, membership_p50_us=1e6 * float(np.median(memb)),
                                  **stats(t)))
-    if not args.paced_only:
+    if not args.paced_only and fresh:
         for prefilter in (False, True):
             t, q, unboxed = run_membership(core, cmap, fresh, prefilter)
             rows.append(dict(controller=f"membership only, tau = 0 steps, prefilter {'on' if prefilter else 'off'}"
@@ -692,7 +693,7 @@ def main(argv=None):
                                      mean_qps=q, fallbacks=fb, closed_loop_cost=cost,
                                      p99_with_plan_us=1e6 * float(np.percentile(steady, 99)) if steady else None,
                                      **stats(t)))
-    for max_qps in (() if args.paced_only else (1, None)):
+    for max_qps in (() if args.paced_only or args.python_steps < 1 else (1, None)):
         t, q, cost = run_python(mmap_py, prob, x0s[:17], args.python_steps, max_qps)
         rows.append(dict(controller="Python reference (DAQP)", threads=1, max_qps=max_qps or "all",
                          mean_qps=q, fallbacks=None, closed_loop_cost=None, **stats(t)))

@@ -1,0 +1,131 @@
+#!/usr/bin/env python3
+"""Side-by-side latency of two builds of the C++ controller (this checkout and another one) on the
+same closed loops, alternating rounds in one run so that both see the same machine load.
+
+Each round runs this file once per interpreter (``--one``): every configuration's closed loops
+from the same seeded covered states (tools/bench_controller.py's ``closed_loop_states``), the
+states stepped on the map's own PWA model; the table gives, per configuration, the median over
+the rounds of the per-QP and per-step p50 / p99 of each build.
+
+    .venv/bin/python tools/bench_ab.py --baseline-python ../other/.venv/bin/python \\
+        [--map maps/humanoid.modemap] [--rounds 3] [--loops 30] [--steps 60]
+
+The baseline interpreter must import its own ``modemap`` (an editable install of the other
+checkout); a configuration is ORDER:MAX_QPS:THREADS (max_qps 0 = all).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CONFIGS = ("cost:1:1", "interval:1:1", "cost:10:2", "interval:10:2")
+
+
+def parse_config(text: str):
+    """(order, max_qps, threads) of ORDER:MAX_QPS:THREADS."""
+    try:
+        order, max_qps, threads = text.split(":")
+        max_qps, threads = int(max_qps), int(threads)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"configuration {text!r} is not ORDER:MAX_QPS:THREADS")
+    if order not in ("interval", "cost", "map") or max_qps < 0 or threads < 1:
+        raise argparse.ArgumentTypeError(f"configuration {text!r}: ORDER is interval, cost or map, "
+                                         "MAX_QPS >= 0, THREADS >= 1")
+    return order, max_qps, threads
+
+
+def config_arg(text: str) -> str:
+    parse_config(text)
+    return text
+
+
+def run_one(args) -> dict:
+    """The measurement in this interpreter (its modemap), as JSON-able percentiles."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    from bench_controller import closed_loop_states  # noqa: E402
+    from modemap import core
+    from modemap.map_file import read_map
+
+    mmap = read_map(args.map)
+    cmap = core.load_map(args.map)
+    x0s = closed_loop_states(mmap, args.loops, args.steps, args.seed, fig6=False)
+    out = {}
+    for text in args.config:
+        order, max_qps, threads = parse_config(text)
+        ctrl = core.Controller(cmap, max_qps=max_qps, candidate_order=order, threads=threads)
+        qp, step = [], []
+        for x0 in x0s:
+            ctrl.reset()
+            x = np.array(x0, float)
+            for t in range(args.steps):
+                r = ctrl.step(x)
+                if t > 0:                      # steps with a plan
+                    qp += r["qp_times"]
+                    step.append(r["total_time"])
+                try:
+                    x, _ = mmap.problem.system.step(x, r["u"])
+                except ValueError:
+                    break
+        out[text] = {"qp": np.percentile(1e6 * np.array(qp), [50, 99]).tolist() if qp else [np.nan] * 2,
+                     "step": np.percentile(1e6 * np.array(step), [50, 99]).tolist()}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--baseline-python", help="interpreter of the other checkout (required unless --one)")
+    ap.add_argument("--map", default=str(ROOT / "maps" / "humanoid.modemap"))
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--loops", type=int, default=30, help="closed loops (seeded covered start states)")
+    ap.add_argument("--steps", type=int, default=60, help="steps per closed loop")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--config", nargs="+", type=config_arg, default=list(DEFAULT_CONFIGS),
+                    help="ORDER:MAX_QPS:THREADS ... (default: %(default)s)")
+    ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.rounds < 1 or args.loops < 1 or args.steps < 2:
+        ap.error("--rounds and --loops must be >= 1, --steps >= 2")
+    if not Path(args.map).is_file():
+        ap.error(f"--map {args.map}: not a file")
+    if args.one:
+        print(json.dumps(run_one(args)))
+        return 0
+    if not args.baseline_python or not os.access(args.baseline_python, os.X_OK):
+        ap.error("--baseline-python must name an executable interpreter")
+    builds = {"baseline": args.baseline_python, "this": sys.executable}
+    common = ["--one", "--map", args.map, "--loops", str(args.loops), "--steps", str(args.steps),
+              "--seed", str(args.seed), "--config", *args.config]
+    results = {name: [] for name in builds}
+    for rnd in range(args.rounds):
+        for name, py in builds.items():
+            print(f"round {rnd + 1}/{args.rounds}: {name}", file=sys.stderr, flush=True)
+            run = subprocess.run([py, str(Path(__file__).resolve()), *common], capture_output=True,
+                                 text=True)
+            if run.returncode != 0:
+                print(f"{name} ({py}) failed:\n{run.stderr[-2000:]}", file=sys.stderr)
+                return 1
+            results[name].append(json.loads(run.stdout.strip().splitlines()[-1]))
+    print(f"map {args.map}, {args.loops} closed loops x {args.steps} steps (the steps with a plan), "
+          f"median of {args.rounds} alternating rounds, load average {os.getloadavg()[0]:.1f}")
+    print("| configuration (order:max_qps:threads) | QP p50 baseline / this [us] | QP p99 | "
+          "step p50 | step p99 | step p50 ratio |")
+    print("|---|---|---|---|---|---|")
+    for text in args.config:
+        med = {n: {f: np.median([r[text][f] for r in results[n]], axis=0) for f in ("qp", "step")}
+               for n in builds}
+        b, a = med["baseline"], med["this"]
+        print(f"| {text} | {b['qp'][0]:.1f} / {a['qp'][0]:.1f} | {b['qp'][1]:.0f} / {a['qp'][1]:.0f} | "
+              f"{b['step'][0]:.1f} / {a['step'][0]:.1f} | {b['step'][1]:.0f} / {a['step'][1]:.0f} | "
+              f"{b['step'][0] / a['step'][0]:.1f}x |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
