@@ -81,3 +81,17 @@ def test_daqp_unconstrained_shortcut_and_active_set_path_agree_with_reference(ma
                 assert d["cost"] >= float(u_star @ qp.H @ u_star + 2 * u_star @ (qp.F @ x + qp.f)
                                           + x @ qp.Y @ x + 2 * qp.y @ x + qp.y0) - 1e-9
     assert paths["shortcut"] >= 3 and paths["active set"] >= 3, paths
+
+
+def test_overflowing_state_is_refused_not_certified():
+    """A finite state so large that t - T x or u*(x) overflows: no row can be certified, so the
+    DAQP backend answers "nonfinite" (never "solved"); OSQP does not solve it either."""
+    path = core_maps.cached_test_maps()["pendulum"]
+    cpp = core.load_map(str(path))
+    z = list(cpp.sequences[0])
+    for scale in (1e306, -1e306):
+        x = np.full(cpp.n, scale)
+        d = core.solve_qp(cpp, z, x, "daqp")
+        assert d["status"] == "nonfinite" and d["u"] is None and np.isinf(d["cost"]), d
+        o = core.solve_qp(cpp, z, x, "osqp")
+        assert o["status"] != "solved", o

@@ -5,6 +5,7 @@
 // factor of H) and starts from the previous working set. Where t - T x >= 0, d = 0 is the solution
 // and DAQP is not called (its working set is emptied: the solution's). The feasibility check is
 // max(G d - (t - T x)), the same rows.
+#include <cmath>
 #include <cstdlib>
 #include <limits>
 #include <stdexcept>
@@ -66,6 +67,8 @@ class DaqpWorkspace final : public QpWorkspace {
     rhs_ += q.t;
     double bound = q.r + 2.0 * q.s.dot(x);
     for (Eigen::Index i = 0; i < x.size(); ++i) bound += x[i] * q.S.row(i).dot(x);
+    // (a crafted map can overflow them; then no row could be certified)
+    if (!rhs_.allFinite() || !lin_.allFinite() || !std::isfinite(bound)) return QpStatus::kNonFinite;
     if (rows == 0 || rhs_.minCoeff() >= 0.0) {  // u*(x) is feasible: d = 0
       daqp_deactivate_constraints(work_);
       return Accept(lin_.data(), rows ? -rhs_.minCoeff() : 0.0, bound);
