@@ -49,30 +49,20 @@ def config_arg(text: str) -> str:
 def run_one(args) -> dict:
     """The measurement in this interpreter (its modemap), as JSON-able percentiles."""
     sys.path.insert(0, str(ROOT / "tools"))
-    from bench_controller import closed_loop_states  # noqa: E402
+    import bench_controller  # noqa: E402
     from modemap import core
     from modemap.map_file import read_map
 
     mmap = read_map(args.map)
     cmap = core.load_map(args.map)
-    x0s = closed_loop_states(mmap, args.loops, args.steps, args.seed, fig6=False)
+    x0s = bench_controller.closed_loop_states(mmap, args.loops, args.steps, args.seed, fig6=False)
     out = {}
     for text in args.config:
         order, max_qps, threads = parse_config(text)
-        ctrl = core.Controller(cmap, max_qps=max_qps, candidate_order=order, threads=threads)
-        qp, step = [], []
-        for x0 in x0s:
-            ctrl.reset()
-            x = np.array(x0, float)
-            for t in range(args.steps):
-                r = ctrl.step(x)
-                if t > 0:                      # steps with a plan
-                    qp += r["qp_times"]
-                    step.append(r["total_time"])
-                try:
-                    x, _ = mmap.problem.system.step(x, r["u"])
-                except ValueError:
-                    break
+        bench_controller.SETTINGS["candidate_order"] = order
+        qp, step = [], []                      # the steps with a plan
+        bench_controller.run_cpp(core, cmap, mmap.problem, x0s, args.steps, "daqp", threads, max_qps,
+                                 steady=step, steady_qps=qp)
         out[text] = {"qp": np.percentile(1e6 * np.array(qp), [50, 99]).tolist() if qp else [np.nan] * 2,
                      "step": np.percentile(1e6 * np.array(step), [50, 99]).tolist()}
     return out

@@ -40,6 +40,12 @@ constexpr int kPrewarmQps = 2;
 
 double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
 
+// Bound pruning and shifted first: a task whose bound is >= this can neither win nor tie against
+// a solved task of cost `best` (ControllerSettings::kPruneMargin).
+double PruneThreshold(double best) {
+  return best + ControllerSettings::kPruneMargin * (1.0 + std::abs(best));
+}
+
 std::uint64_t HashSequence(const int* z, int n) {
   std::uint64_t h = 1469598103934665603ull;
   for (int i = 0; i < n; ++i) {
@@ -151,12 +157,7 @@ struct Controller::Impl {
   struct Prepared {
     std::unique_ptr<QpWorkspace> ws;
     int owner_region = -1;  // a stored sequence's first region in map order; -1: not stored
-    double Bound(const Eigen::VectorXd& x) const {
-      const CondensedQp& q = ws->qp();
-      double v = q.r + 2.0 * q.s.dot(x);
-      for (Eigen::Index i = 0; i < x.size(); ++i) v += x[i] * q.S.row(i).dot(x);
-      return v;
-    }
+    double Bound(const Eigen::VectorXd& x) const { return ws->qp().MinimumCost(x); }
     // T x <= t + tol, the row that failed last time first (states of a closed loop move little,
     // so it usually fails again: an O(n) answer "loose"; the result never depends on it).
     bool Tight(const Eigen::VectorXd& x, double tol) const {
@@ -910,7 +911,7 @@ struct Controller::Impl {
     }
     const double best = scan->best;
     return std::isfinite(best) &&
-           task_bound[i] >= best + ControllerSettings::kPruneMargin * (1.0 + std::abs(best));
+           task_bound[i] >= PruneThreshold(best);
   }
 
   // Runs task i (claimed by this thread).
@@ -1042,7 +1043,7 @@ struct Controller::Impl {
     if (shifted && !force_failure) {
       if (shifted->ws->Solve(prewarm_x, 0.0) == QpStatus::kSolved && settings.bound_pruning) {
         const double c = shifted->ws->cost();
-        below = c + ControllerSettings::kPruneMargin * (1.0 + std::abs(c));
+        below = PruneThreshold(c);
       }
       ++solved;
     }
@@ -1202,7 +1203,7 @@ struct Controller::Impl {
       RunTaskBody(0, &scan);
       first_task = 1;
       if (task_status[0] == QpStatus::kSolved)
-        below = task_cost[0] + ControllerSettings::kPruneMargin * (1.0 + std::abs(task_cost[0]));
+        below = PruneThreshold(task_cost[0]);
     }
     const auto membership_start = Clock::now();
 

@@ -65,8 +65,7 @@ class DaqpWorkspace final : public QpWorkspace {
     lin_ -= q.k;
     rhs_.noalias() = -q.T * x;  // t - T x: the rows' slack at u*(x)
     rhs_ += q.t;
-    double bound = q.r + 2.0 * q.s.dot(x);
-    for (Eigen::Index i = 0; i < x.size(); ++i) bound += x[i] * q.S.row(i).dot(x);
+    const double bound = q.MinimumCost(x);
     // (a crafted map can overflow them; then no row could be certified)
     if (!rhs_.allFinite() || !lin_.allFinite() || !std::isfinite(bound)) return QpStatus::kNonFinite;
     if (rows == 0 || rhs_.minCoeff() >= 0.0) {  // u*(x) is feasible: d = 0

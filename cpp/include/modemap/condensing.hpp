@@ -43,6 +43,13 @@ struct CondensedQp {
 
   bool HasUnconstrainedMinimum() const { return K.rows() == H.rows() && T.rows() == G.rows(); }
 
+  /// J(x) = x'S x + 2 s'x + r, the unconstrained minimum. Precondition: HasUnconstrainedMinimum().
+  double MinimumCost(const Eigen::Ref<const Eigen::VectorXd>& x) const {
+    double v = r + 2.0 * s.dot(x);
+    for (Eigen::Index i = 0; i < x.size(); ++i) v += x[i] * S.row(i).dot(x);
+    return v;
+  }
+
   /// q_z(u, x). Preconditions: u.size() == H.rows(), x.size() == F.cols().
   double Cost(const Eigen::Ref<const Eigen::VectorXd>& u,
               const Eigen::Ref<const Eigen::VectorXd>& x) const;
