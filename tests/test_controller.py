@@ -74,7 +74,15 @@ def test_qp_order_shifted_first_then_candidate_order(mmap):
     assert cands == [0, 14, 15, 16]
     by_map = ReferenceController(mmap, order="map").step(x)
     assert by_map.n_candidates == 4 and by_map.qp_indices == cands   # tau = 0: map order, no shift
-    ctl = ReferenceController(mmap)                                   # default: cost order
+    # the default "interval" order: its bounds (with the dual cuts) prune 14 after 0 was solved
+    dflt = ReferenceController(mmap).step(x)
+    assert dflt.qp_indices == [0, 15, 16] and dflt.qps_pruned == 1, dflt.qp_indices
+    assert dflt.cost == by_map.cost
+    cost_bounds = [ReferenceController(mmap, order="cost").bound(mmap.sequences[k].z, x)
+                   for k in dflt.qp_indices]
+    assert all(j - 1e-9 <= b <= c + 1e-9 * abs(c)
+               for j, b, c in zip(cost_bounds, dflt.qp_bounds, dflt.qp_costs))
+    ctl = ReferenceController(mmap, order="cost")
     first = ctl.step(x)
     assert first.qp_indices == [0, 14, 16, 15]       # 0 (1^10): its unconstrained minimizer is feasible
     assert in_cost_order(first.qp_bounds, first.qp_costs)
@@ -97,7 +105,7 @@ def test_bound_is_the_unconstrained_minimum(mmap):
     """J_z(x) equals min_u q_z(u, x) (the stationary point), and lies below the QP's optimum."""
     from modemap.qp import solve_condensed
 
-    ctl = ReferenceController(mmap)
+    ctl = ReferenceController(mmap, order="cost")      # ("interval" adds the dual cuts)
     rng = np.random.default_rng(3)
     for k in range(len(mmap.sequences)):
         qp = ctl.stored_qps[k]

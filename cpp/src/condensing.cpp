@@ -2,6 +2,7 @@
 // two agree to rounding (tests/test_core_condensing.py checks 1e-9).
 #include "modemap/condensing.hpp"
 
+#include <cmath>
 #include <stdexcept>
 #include <string>
 
@@ -81,6 +82,25 @@ CondensedQp Condense(const ModeSequenceMap& map, const std::vector<int>& z) {
   qp.E.bottomRows(Xg.rows()) = -Xg.A * Abar[N];
   AddUnconstrainedMinimum(&qp);
   return qp;
+}
+
+bool DualCut(const CondensedQp& qp, const Eigen::LLT<Eigen::MatrixXd>& llt,
+             const Eigen::Ref<const Eigen::VectorXd>& lam, Eigen::Ref<Eigen::VectorXd> a,
+             double* b) {
+  for (Eigen::Index i = 0; i < lam.size(); ++i)
+    if (!(lam[i] >= 0.0) || !std::isfinite(lam[i])) return false;
+  Eigen::VectorXd g = Eigen::VectorXd::Zero(qp.H.rows());  // G'lam over the rows with lam > 0
+  a.setZero();
+  double lt = 0.0;
+  for (Eigen::Index i = 0; i < lam.size(); ++i) {
+    if (lam[i] == 0.0) continue;
+    g.noalias() += lam[i] * qp.G.row(i).transpose();
+    a.noalias() += lam[i] * qp.T.row(i).transpose();
+    lt += lam[i] * qp.t[i];
+  }
+  llt.matrixL().solveInPlace(g);
+  *b = lt + 0.25 * g.squaredNorm();
+  return std::isfinite(*b) && a.allFinite();
 }
 
 void AddUnconstrainedMinimum(CondensedQp* qp) {

@@ -29,6 +29,21 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 constexpr double kInf = std::numeric_limits<double>::infinity();
+
+// The kInterval key of a cost known to lie in [lo, hi] (0 <= lo: the costs are sums of squares):
+// the geometric mean sqrt(lo hi), the midpoint on the log scale: the upper bounds are often an
+// order of magnitude above the costs, and the arithmetic midpoint then ranks by them alone
+// (docs/reproduction.md measures both). At least lo (a hi rounded below lo); 0 when lo <= 0.
+double IntervalMidpoint(double lo, double hi) {
+  if (!(lo > 0.0)) return std::max(lo, 0.0);
+  return std::sqrt(lo) * std::sqrt(std::max(hi, lo));  // (no overflow of lo hi)
+}
+
+// Where the dual cuts of the kInterval order are anchored: each stored vertex moved this share of
+// the way to the mean of its region's vertices (any share in [0, 1) gives valid lower bounds; this
+// one gave the tightest on held-out humanoid states, docs/reproduction.md).
+constexpr double kDualCutAnchor = 0.3;
+
 // Enlargement of a region's vertex box for the membership prefilter: kBoxMargin of its extent
 // plus kBoxMarginAbs (relative to the coordinates' size). Large enough for DAQP to certify at
 // load that the relaxed region lies inside (an infeasibility gap well above its tolerances; the
@@ -157,7 +172,26 @@ struct Controller::Impl {
   struct Prepared {
     std::unique_ptr<QpWorkspace> ws;
     int owner_region = -1;  // a stored sequence's first region in map order; -1: not stored
-    double Bound(const Eigen::VectorXd& x) const { return ws->qp().MinimumCost(x); }
+    // The bound of the QP's cost at x: J_z(x), the unconstrained minimum; with dual cuts (the
+    // kInterval order keeps them: DualCut at the sequence's stored vertices) J_z(x) plus the
+    // largest cut a'x - b above 0 (each is a lower bound, condensing.hpp). `below` only saves
+    // work: when J_z(x) >= below, the cuts (which only raise it) are not evaluated, so
+    // Bound(x, below) < below exactly when Bound(x) < below.
+    double Bound(const Eigen::VectorXd& x, double below = kInf) const {
+      const double j = ws->qp().MinimumCost(x);
+      if (cut_b.size() == 0 || !(j < below)) return j;
+      const Eigen::Index n = x.size();
+      double gain = 0.0;
+      const double* a = cut_a.data();
+      for (Eigen::Index r = 0; r < cut_b.size(); ++r, a += n) {
+        double v = -cut_b[r];
+        for (Eigen::Index i = 0; i < n; ++i) v += a[i] * x[i];
+        if (v > gain) gain = v;  // (a NaN never raises it)
+      }
+      return j + gain;
+    }
+    Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> cut_a;  // cuts x n
+    Eigen::VectorXd cut_b;
     // T x <= t + tol, the row that failed last time first (states of a closed loop move little,
     // so it usually fails again: an O(n) answer "loose"; the result never depends on it).
     bool Tight(const Eigen::VectorXd& x, double tol) const {
@@ -531,7 +565,11 @@ struct Controller::Impl {
 
   // kInterval: the QP of every region's sequence at each of its vertices, by DAQP, on `threads`
   // threads (a sequence's regions on one thread, in a fixed order: the costs are a function of
-  // the map and the QP settings only).
+  // the map and the QP settings only); and from their multipliers the sequence's dual cuts
+  // (Prepared::Bound), its lower bound J_z(x) + max(0, max_v a_v'x - b_v), from the multipliers
+  // of the QP at an anchor of each vertex v, v + kDualCutAnchor (mean - v) (inside the region:
+  // a vertex lies on the boundary of X_f^z, where the multipliers are not unique and those a
+  // solver returns bound the interior poorly), exact at the anchors.
   void ComputeVertexCosts() {
     const int nseq = static_cast<int>(map.sequences.size());
     vertex_cost.assign(nseq, Eigen::VectorXd());
@@ -549,10 +587,16 @@ struct Controller::Impl {
           const std::unique_ptr<QpWorkspace> own =
               MakeQpWorkspace(QpBackend::kDaqp, stored_qp[o]->ws->shared_qp(), settings.qp);
           QpWorkspace* ws = own.get();
+          const CondensedQp& qp = ws->qp();
+          const Eigen::LLT<Eigen::MatrixXd> llt(qp.H);  // positive definite: Condense checked
+          std::vector<double> cuts;                     // rows (a', b), n + 1 each
+          Eigen::VectorXd a(n);
+          double b = 0.0;
           for (int k : regions_of[o]) {
             const Eigen::MatrixXd& V = map.sequences[k].vertices;
             Eigen::VectorXd& c = vertex_cost[k];
             c.resize(V.rows());
+            const Eigen::VectorXd mean = V.colwise().mean().transpose();
             // Nearest-neighbour chain through the vertices: each QP warm-starts from a nearby
             // one's active set (the order changes only the work, up to the solver's rounding).
             std::vector<char> done(V.rows(), 0);
@@ -561,6 +605,15 @@ struct Controller::Impl {
               done[j] = 1;
               const Eigen::VectorXd v = V.row(j).transpose();
               c[j] = ws->Solve(v) == QpStatus::kSolved ? ws->cost() : kInf;
+              // The dual cut of the multipliers at this vertex's anchor (none where u* is
+              // feasible there: the cut would be 0, below J_z itself).
+              const Eigen::VectorXd anchor = v + kDualCutAnchor * (mean - v);
+              const Eigen::VectorXd* lam =
+                  ws->Solve(anchor) == QpStatus::kSolved ? ws->multipliers() : nullptr;
+              if (lam && lam->maxCoeff() > 0.0 && DualCut(qp, llt, *lam, a, &b)) {
+                cuts.insert(cuts.end(), a.data(), a.data() + n);
+                cuts.push_back(b);
+              }
               Eigen::Index next = -1;
               double best = kInf;
               for (Eigen::Index i = 0; i < V.rows(); ++i) {
@@ -571,6 +624,14 @@ struct Controller::Impl {
               if (next < 0) break;
               j = next;
             }
+          }
+          Prepared* p = stored_qp[o];
+          const Eigen::Index count = static_cast<Eigen::Index>(cuts.size()) / (n + 1);
+          p->cut_a.resize(count, n);
+          p->cut_b.resize(count);
+          for (Eigen::Index r = 0; r < count; ++r) {
+            for (int i = 0; i < n; ++i) p->cut_a(r, i) = cuts[r * (n + 1) + i];
+            p->cut_b[r] = cuts[r * (n + 1) + n];
           }
         }
       } catch (...) {
@@ -619,7 +680,7 @@ struct Controller::Impl {
     for (int k = 0; k < nseq; ++k) {
       if (WarmExpired()) break;
       if (CheapOutside(k, x)) continue;
-      if (below < kInf && !(stored_qp[k]->Bound(x) < below)) continue;
+      if (below < kInf && !(stored_qp[k]->Bound(x, below) < below)) continue;
       if (FullContains(k, x)) out->push_back(k);
     }
   }
@@ -631,7 +692,8 @@ struct Controller::Impl {
   bool AnyContaining(const Eigen::VectorXd& x, double tested_below) const {
     const int nseq = static_cast<int>(map.sequences.size());
     auto contains = [&](int k) {
-      if (CheapOutside(k, x) || stored_qp[k]->Bound(x) < tested_below || !FullContains(k, x))
+      if (CheapOutside(k, x) || stored_qp[k]->Bound(x, tested_below) < tested_below ||
+          !FullContains(k, x))
         return false;
       last_any = k;
       return true;
@@ -874,14 +936,13 @@ struct Controller::Impl {
   }
 
   // kInterval's key of candidate region k (cand_bound[k] and cand_upper[k] set): the cost lies
-  // in [J_z(x), U_z(x)]; by max(J_z(x), midpoint) (the max guards against a U_z(x) rounded below
-  // J_z(x)), or J_z(x), the cost itself, when the unconstrained minimizer is feasible; without a
-  // finite U_z(x) (OrderKey::loose): after the others, by J_z(x).
+  // in [L_z(x), U_z(x)] (L_z = Prepared::Bound, with the dual cuts); by the geometric mean
+  // IntervalMidpoint(L_z(x), U_z(x)), or J_z(x), the cost itself, when the unconstrained
+  // minimizer is feasible; without a finite U_z(x) (OrderKey::loose): after the others, by L_z(x).
   OrderKey IntervalKey(int k, const Eigen::VectorXd& x) const {
     const double lo = cand_bound[k];
     if (stored_qp[k]->Tight(x, settings.membership_tol)) return OrderKey{false, lo, k};
-    if (std::isfinite(cand_upper[k]))
-      return OrderKey{false, std::max(lo, 0.5 * (lo + cand_upper[k])), k};
+    if (std::isfinite(cand_upper[k])) return OrderKey{false, IntervalMidpoint(lo, cand_upper[k]), k};
     return OrderKey{true, lo, k};
   }
 

@@ -30,6 +30,7 @@ class DaqpWorkspace final : public QpWorkspace {
     sense_.assign(rows, 0);
     x_.assign(nu, 0.0);
     lam_.assign(rows + 1, 0.0);
+    mult_ = Eigen::VectorXd::Zero(rows);
     if (!qp_->HasUnconstrainedMinimum())
       throw std::invalid_argument("DAQP workspace: the QP lacks its unconstrained minimum "
                                   "(AddUnconstrainedMinimum)");
@@ -55,9 +56,14 @@ class DaqpWorkspace final : public QpWorkspace {
     if (work_) FreeDaqpWorkspace(work_);
   }
 
+  // DAQP's multipliers of the rows G d <= t - T x are those of G u <= w + E x (the same rows,
+  // the variable shifted by u*(x)); zero where d = 0 solved it.
+  const Eigen::VectorXd* multipliers() const override { return mult_valid_ ? &mult_ : nullptr; }
+
   QpStatus Solve(const Eigen::Ref<const Eigen::VectorXd>& x, double /*time_limit_s*/) override {
     iterations_ = 0;
     cost_ = std::numeric_limits<double>::infinity();
+    mult_valid_ = false;
     if (settings_.force_failure) return QpStatus::kForcedFailure;
     const CondensedQp& q = *qp_;
     const Eigen::Index rows = q.G.rows();
@@ -70,7 +76,10 @@ class DaqpWorkspace final : public QpWorkspace {
     if (!rhs_.allFinite() || !lin_.allFinite() || !std::isfinite(bound)) return QpStatus::kNonFinite;
     if (rows == 0 || rhs_.minCoeff() >= 0.0) {  // u*(x) is feasible: d = 0
       daqp_deactivate_constraints(work_);
-      return Accept(lin_.data(), rows ? -rhs_.minCoeff() : 0.0, bound);
+      mult_.setZero();
+      const QpStatus st = Accept(lin_.data(), rows ? -rhs_.minCoeff() : 0.0, bound);
+      mult_valid_ = st == QpStatus::kSolved;
+      return st;
     }
     for (Eigen::Index i = 0; i < rows; ++i) bu_[i] = rhs_[i];
     if (!settings_.warm_start) daqp_deactivate_constraints(work_);
@@ -95,7 +104,10 @@ class DaqpWorkspace final : public QpWorkspace {
         auto Hd = scratch_.head(d.size());
         Hd.noalias() = q.H * d;
         lin_ += d;  // u = u*(x) + d
-        return Accept(lin_.data(), violation, bound + d.dot(Hd));
+        for (Eigen::Index i = 0; i < rows; ++i) mult_[i] = lam_[i] > 0.0 ? lam_[i] : 0.0;
+        const QpStatus st = Accept(lin_.data(), violation, bound + d.dot(Hd));
+        mult_valid_ = st == QpStatus::kSolved;
+        return st;
       }
       case DAQP_EXIT_INFEASIBLE:
         daqp_deactivate_constraints(work_);
@@ -113,6 +125,8 @@ class DaqpWorkspace final : public QpWorkspace {
   Eigen::MatrixXd H2_;
   std::vector<c_float> bu_, bl_, x_, lam_;
   std::vector<int> sense_;
+  Eigen::VectorXd mult_;
+  bool mult_valid_ = false;
   DAQPProblem problem_{};
   DAQPWorkspace* work_ = nullptr;
 };

@@ -69,6 +69,7 @@ TERMINAL_TOL = 1e-9
 FALLBACKS = (None, "shifted_plan", "lqr", "safe_default")
 CANDIDATE_ORDERS = ("interval", "cost", "map")
 DEFAULT_ORDER = "interval"   # ControllerSettings::kDefaultCandidateOrder
+DUAL_CUT_ANCHOR = 0.3        # kDualCutAnchor (cpp/src/controller.cpp)
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,29 @@ class UnconstrainedBound:
     def tight(self, x, tol: float = MEMBERSHIP_TOL) -> bool:
         """The unconstrained minimizer is feasible at x (then J_z(x) is the QP's cost)."""
         return bool(np.all(self.T @ x <= self.t + tol))
+
+
+def dual_cut(qp, bound: UnconstrainedBound, lam) -> Optional[tuple]:
+    """(a, b) with min_u {q_z(u, x) : G u <= w + E x} >= J_z(x) + a'x - b at every state x, from
+    multipliers lam >= 0 of the QP's rows (weak duality: the dual function at lam is
+    J_z(x) - lam'(t - T x) - lam'G H^-1 G'lam / 4), so a = T'lam, b = lam't + lam'G H^-1 G'lam / 4;
+    equality where lam are the QP's multipliers. None when lam is not finite and >= 0 (the C++
+    controller's DualCut, cpp/include/modemap/condensing.hpp)."""
+    lam = np.asarray(lam, dtype=float).reshape(-1)
+    if lam.shape != (qp.G.shape[0],) or not np.all(np.isfinite(lam)) or np.any(lam < 0):
+        return None
+    g = np.linalg.solve(np.linalg.cholesky(qp.H), qp.G.T @ lam)
+    a, b = bound.T.T @ lam, float(lam @ bound.t + 0.25 * g @ g)
+    return (a, b) if np.all(np.isfinite(a)) and np.isfinite(b) else None
+
+
+def interval_midpoint(lo: float, hi: float) -> float:
+    """The "interval" key of a cost in [lo, hi]: the geometric mean sqrt(lo hi) (the midpoint on
+    the log scale: the upper bounds are often an order of magnitude above the costs), at least
+    lo; 0 when lo <= 0 (the C++ controller's IntervalMidpoint)."""
+    if not lo > 0.0:
+        return max(lo, 0.0)
+    return float(np.sqrt(lo) * np.sqrt(max(hi, lo)))
 
 
 @dataclass
@@ -157,7 +181,10 @@ class ReferenceController:
         #: owner[k]: the first stored index (map order) of sequence k's mode sequence
         self.owner = [first.setdefault(tuple(s.z), k) for k, s in enumerate(mmap.sequences)]
         self._regions = RegionStack(mmap.sequences, self.n)
-        self._vertex_costs = {}
+        self._stored_z = {}     # stored sequence -> its entries, map order
+        for k, sq in enumerate(mmap.sequences):
+            self._stored_z.setdefault(tuple(int(i) for i in sq.z), []).append(k)
+        self._vertex_costs, self._vertex_lams, self._cuts = {}, {}, {}
         self.reset()
 
     def _qp(self, z):
@@ -168,18 +195,48 @@ class ReferenceController:
         return self._qps[z]
 
     def bound(self, z, x) -> float:
-        """J_z(x), the unconstrained minimum of sequence z's condensed QP at x."""
+        """The lower bound of sequence z's QP cost at x: J_z(x), the unconstrained minimum of its
+        condensed QP; in the "interval" order, for a stored sequence, J_z(x) plus the largest of
+        its dual cuts above 0 (``dual_cuts``)."""
+        z = tuple(int(i) for i in z)
         self._qp(z)
-        return self._bounds[tuple(int(i) for i in z)](np.asarray(x, dtype=float))
+        x = np.asarray(x, dtype=float)
+        j = self._bounds[z](x)
+        if self.order != "interval" or z not in self._stored_z:
+            return j
+        A, b = self.dual_cuts(z)
+        return j + max(0.0, float(np.max(A @ x - b, initial=0.0)))
+
+    def dual_cuts(self, z):
+        """(A, b): the dual cuts (``dual_cut``) of stored sequence z from the multipliers of its
+        QPs at the anchors v + DUAL_CUT_ANCHOR (mean - v) of the stored vertices v of all its
+        entries (mean: the entry's vertex mean; those with a multiplier > 0), so
+        J_z(x) + max(0, max_i A_i x - b_i) <= its QP cost at every x, exactly at the anchors."""
+        z = tuple(int(i) for i in z)
+        if z not in self._cuts:
+            qp, cuts = self._qp(z), []
+            for k in self._stored_z[z]:
+                self.vertex_costs(k)
+                for lam in self._vertex_lams[k]:
+                    if lam is not None and lam.max(initial=0.0) > 0.0:
+                        c = dual_cut(qp, self._bounds[z], lam)
+                        if c is not None:
+                            cuts.append(c)
+            self._cuts[z] = (np.array([a for a, _ in cuts]).reshape(-1, self.n),
+                             np.array([b for _, b in cuts], dtype=float))
+        return self._cuts[z]
 
     def vertex_costs(self, k) -> np.ndarray:
         """The QP cost of stored entry k's sequence at each of its stored vertices (inf where that
         QP is not solved): the values behind the "interval" order's upper bound."""
         if k not in self._vertex_costs:
             qp = self.stored_qps[k]
+            V = self.map.sequences[k].vertices
             self._vertex_costs[k] = np.array(     # QpSolution.cost is inf unless solved
-                [solve_condensed(qp, v).cost for v in self.map.sequences[k].vertices],
-                dtype=float).reshape(-1)
+                [solve_condensed(qp, v).cost for v in V], dtype=float).reshape(-1)
+            mean = V.mean(axis=0) if len(V) else None
+            self._vertex_lams[k] = [solve_condensed(qp, v + DUAL_CUT_ANCHOR * (mean - v)).lam
+                                    for v in V]
         return self._vertex_costs[k]
 
     def upper_bound(self, k, x, envelope: bool = True) -> float:
@@ -209,7 +266,7 @@ class ReferenceController:
         if self._bounds[tuple(self.map.sequences[k].z)].tight(x):
             return (False, bound)
         u = self.upper_bound(k, x, envelope)
-        return (False, max(bound, 0.5 * (bound + u))) if np.isfinite(u) else (True, bound)
+        return (False, interval_midpoint(bound, u)) if np.isfinite(u) else (True, bound)
 
     def _interval_sort(self, cands, x, need, shifted=None):
         """Sorts (index, bound) pairs in place by the interval key: with the envelope bound when

@@ -17,6 +17,7 @@ class QpSolution:
     status: str            # "solved", "infeasible", or what went wrong
     u: Optional[np.ndarray]
     cost: float            # q_z(u, x), the full cost (2a); inf unless solved
+    lam: Optional[np.ndarray] = None   # multipliers (>= 0) of the rows G u <= w + E x, if solved
 
     @property
     def solved(self):
@@ -30,7 +31,7 @@ def solve_condensed(qp: CondensedQp, x) -> QpSolution:
     x = np.asarray(x, dtype=float)
     bu = qp.rhs(x)
     bl = np.full_like(bu, -1e30)
-    u, _, flag, _ = daqp.solve(2.0 * qp.H, 2.0 * (qp.F @ x + qp.f), qp.G, bu, bl,
+    u, _, flag, info = daqp.solve(2.0 * qp.H, 2.0 * (qp.F @ x + qp.f), qp.G, bu, bl,
                                np.zeros(bu.size, dtype=np.int32))
     status = _DAQP_STATUS.get(int(flag), f"daqp_exitflag_{int(flag)}")
     if status != "solved" or not np.all(np.isfinite(u)):
@@ -39,4 +40,4 @@ def solve_condensed(qp: CondensedQp, x) -> QpSolution:
     viol = float(np.max(qp.G @ u - bu, initial=0.0))
     if viol > 1e-6:
         return QpSolution("constraint_violation", None, np.inf)
-    return QpSolution("solved", u, qp.cost(u, x))
+    return QpSolution("solved", u, qp.cost(u, x), np.maximum(np.asarray(info["lam"], float), 0.0))

@@ -60,6 +60,19 @@ struct CondensedQp {
 /// With AddUnconstrainedMinimum applied.
 CondensedQp Condense(const ModeSequenceMap& map, const std::vector<int>& z);
 
+/// A lower bound of the QP's minimum from multipliers lam >= 0 of its rows G u <= w + E x (weak
+/// duality: for every such lam and every state x),
+///   min_u {q_z(u, x) : G u <= w + E x} >= J(x) - lam'(t - T x) - lam'G H^-1 G'lam / 4
+///                                        = J(x) + a'x - b,
+/// a = T'lam, b = lam't + |L^-1 G'lam|^2 / 4 (`llt`: the Cholesky factorization H = L L').
+/// Equality at a state whose QP has the multipliers lam (strong duality), so the multipliers of
+/// the QPs at some states give a lower bound that is exact there. Returns false, with a and b
+/// unspecified, when lam has an entry that is not finite and >= 0 or a, b are not finite.
+/// Preconditions: HasUnconstrainedMinimum(), lam.size() == G.rows(), a.size() == F.cols().
+bool DualCut(const CondensedQp& qp, const Eigen::LLT<Eigen::MatrixXd>& llt,
+             const Eigen::Ref<const Eigen::VectorXd>& lam, Eigen::Ref<Eigen::VectorXd> a,
+             double* b);
+
 /// Fills K, k, S, s, r, T, t of `qp` from H, F, f, Y, y, y0, G, w, E.
 /// @throws std::invalid_argument if H is not positive definite.
 void AddUnconstrainedMinimum(CondensedQp* qp);

@@ -87,6 +87,9 @@ class QpWorkspace {
   int iterations() const { return iterations_; }
   /// max(G u - w - E x) of the last solution (<= feasibility_tol when solved).
   double violation() const { return violation_; }
+  /// The multipliers (>= 0, one per row of G u <= w + E x) of the last kSolved solve, or nullptr
+  /// when the backend does not report them (OSQP) or the last solve did not succeed.
+  virtual const Eigen::VectorXd* multipliers() const { return nullptr; }
 
  protected:
   QpWorkspace(QpBackend backend, std::shared_ptr<const CondensedQp> qp, const QpSettings& s);
