@@ -82,10 +82,11 @@ def test_fig7_push_recovery_over_lcm_in_lockstep(tmp_path, name):
 def test_interval_order_bounds_hold_and_lower_the_few_qp_loss(hmap):
     """The "interval" order on the paper-scale map: at seeded covered states (tau = 0 steps),
     U_z(x) (the Python reference's upper_bound, from the vertex costs and the hull query's
-    weights) is at or above each candidate's QP cost and J_z(x) at or below it; C++ and Python
+    weights) is at or above each candidate's QP cost and its bound L_z(x) (J_z(x) raised by the
+    dual cuts) at or below it and at or above J_z(x), strictly above at many; C++ and Python
     give the same order; and with 1 and 2 QPs the loss against the best of all candidates is
-    below that of the cost and map orders (measured when written, 150 states: 1 QP 20 % against
-    56 % and 81 %)."""
+    below that of the cost and map orders (measured when written, 60 states: 1 QP 9.3 % against
+    64 % and 61 %)."""
     from modemap.evaluation import domain_states
 
     cmap = core.load_map(str(MAP))
@@ -94,7 +95,8 @@ def test_interval_order_bounds_hold_and_lower_the_few_qp_loss(hmap):
     ref = ReferenceController(hmap)
     rng = np.random.default_rng(5)
     loss = {(o, q): [] for o in orders for q in (1, 2)}
-    checked = 0
+    checked = raised = 0
+    gap_l, gap_j = [], []
     while len(loss[("map", 1)]) < 60:
         for x in domain_states(hmap.problem, 20, rng):
             oc = {o: ctl[o].ordered_candidates(x) for o in orders}
@@ -103,9 +105,14 @@ def test_interval_order_bounds_hold_and_lower_the_few_qp_loss(hmap):
             costs = {k: core.solve_qp(cmap, list(cmap.sequences[k]), x)["cost"] for k, _ in oc["map"]}
             best = min(costs.values())
             assert np.isfinite(best)
+            lower = dict(oc["interval"])
             for k, bound in oc["map"]:
                 upper = ref.upper_bound(k, x)
                 assert bound <= costs[k] * (1 + 1e-7) + 1e-7
+                assert bound - 1e-9 <= lower[k] <= costs[k] * (1 + 1e-7) + 1e-7, (k, bound, lower[k])
+                raised += lower[k] > bound * (1 + 1e-6) + 1e-9
+                gap_l.append((costs[k] - lower[k]) / costs[k])
+                gap_j.append((costs[k] - bound) / costs[k])
                 assert costs[k] <= upper * (1 + 1e-6) + 1e-6, (k, costs[k], upper)
                 checked += 1
             if len(loss[("map", 1)]) < 20:          # the Python order, on the first states
@@ -115,6 +122,9 @@ def test_interval_order_bounds_hold_and_lower_the_few_qp_loss(hmap):
                     loss[(o, q)].append(min(costs[k] for k, _ in oc[o][:q]) / best - 1)
     mean = {key: 100 * float(np.mean(v)) for key, v in loss.items()}
     print("loss against the best candidate [%]:", {f"{o} {q}": round(v, 2) for (o, q), v in mean.items()})
+    print(f"mean (cost - bound) / cost: J_z {np.mean(gap_j):.3f}, L_z {np.mean(gap_l):.3f}; "
+          f"L_z > J_z at {raised} of {checked}")
     assert checked > 200
+    assert raised > checked / 4 and np.mean(gap_l) < 0.75 * np.mean(gap_j)
     for q in (1, 2):
         assert mean[("interval", q)] < 0.8 * min(mean[("cost", q)], mean[("map", q)]), mean

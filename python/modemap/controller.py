@@ -15,16 +15,20 @@ One step at state x:
        (a lower bound of the QP's cost), the candidates whose unconstrained minimizer
        -H^-1 (F x + f) is feasible first (T_z x <= t_z + MEMBERSHIP_TOL, T_z = -(G H^-1 F + E),
        t_z = w + G H^-1 f: their J_z(x) is their QP cost), ties by map index;
-     "interval" (default): by a point of the interval [J_z(x), U_z(x)] that holds the QP's cost:
+     "interval" (default): by a point of the interval [L_z(x), U_z(x)] that holds the QP's cost:
+       L_z(x) = J_z(x) + max(0, max_j a_j'x - b_j), J_z(x) raised by the sequence's dual cuts
+       (``dual_cut``, ``dual_cuts``: the multipliers of its QP at the anchors
+       v + DUAL_CUT_ANCHOR (mean - v) of the stored vertices v of its entries), which is then
+       the bound of this order everywhere below (pruning, the shifted-first scan, qp_bounds);
        U_z(x) = sum_i w_i J_z(v_i), the QP costs at the entry's stored vertices (solved once)
        weighted by the convex weights w of the membership query of x on them, or, when the
        order decides which QPs run (max_qps set and more candidates other than the shifted
        sequence than the QPs left for them), the convex envelope of those costs at x, the
        smallest such combination (``upper_bound``; J_z is convex on X_f^z, which holds the
        vertices). The key is J_z(x)
-       where the unconstrained minimizer is feasible (the interval is one point), else
-       max(J_z(x), (J_z(x) + U_z(x)) / 2); candidates without a finite U_z(x) after the others,
-       by J_z(x); ties by map index;
+       where the unconstrained minimizer is feasible (the interval is one point), else the
+       geometric mean ``interval_midpoint(L_z(x), U_z(x))``; candidates without a finite U_z(x)
+       after the others, by L_z(x); ties by map index;
      "map": map order.
   3. QPs, in this order, at most ``max_qps`` of them (None = all): the shifted previous sequence
      (z_1, ..., z_{N-1}, mode 1) when there is a previous plan (Theorem 1: feasible on the nominal
@@ -262,7 +266,7 @@ class ReferenceController:
 
     def _interval_key(self, k, bound, x, envelope):
         """(no finite upper bound, key): key = J_z(x) when the unconstrained minimizer is
-        feasible, else max(J_z(x), (J_z(x) + U_z(x)) / 2) (module docstring, step 2)."""
+        feasible, else interval_midpoint(L_z(x), U_z(x)) (module docstring, step 2)."""
         if self._bounds[tuple(self.map.sequences[k].z)].tight(x):
             return (False, bound)
         u = self.upper_bound(k, x, envelope)

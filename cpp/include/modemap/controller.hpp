@@ -19,13 +19,18 @@
 // next input), the terminal LQR law u = K x if x is in X_g, the safe default input.
 //
 // Candidate order (CandidateOrder). kInterval (default) sorts by an estimate inside an interval
-// known to hold the QP's cost: at the bottom kCost's lower bound J_z(x) (below), at the top
-// U_z(x) = sum_i w_i J_z(v_i) -- J_z (the QP's optimal cost) is convex on X_f^z and every stored
-// vertex v_i of a region lies in X_f^z, so for convex weights w with x = sum_i w_i v_i the cost
-// is at most U_z(x). The key is max(J_z(x), (J_z(x) + U_z(x)) / 2), or J_z(x) itself where the
-// unconstrained minimizer is feasible (then J_z(x) is the cost); candidates without a finite
-// U_z(x) (a vertex QP not solved) go last, by J_z(x); ties by map index. The vertex costs
-// J_z(v_i) are solved once at load (by DAQP whatever the backend, on `threads` threads); w are
+// known to hold the QP's cost: at the bottom L_z(x) = J_z(x) + max(0, max_j a_j'x - b_j),
+// kCost's lower bound J_z(x) (below) raised by the sequence's dual cuts (DualCut, condensing.hpp:
+// weak duality with the multipliers of its QP at one anchor per stored vertex, 30 % of the way
+// from the vertex to its region's vertex mean; exact at the anchors; O(cuts n) per candidate), at
+// the top U_z(x) = sum_i w_i J_z(v_i) -- J_z (the QP's optimal cost) is convex on X_f^z and every
+// stored vertex v_i of a region lies in X_f^z, so for convex weights w with x = sum_i w_i v_i the
+// cost is at most U_z(x). The key is the geometric mean sqrt(L_z(x) U_z(x)) (at least L_z(x)),
+// or J_z(x) itself where the unconstrained minimizer is feasible (then J_z(x) is the cost);
+// candidates without a finite U_z(x) (a vertex QP not solved) go last, by L_z(x); ties by map
+// index. In this order L_z(x) is also the bound of bound pruning and of the shifted-first scan
+// (StepResult::qp_bounds). The vertex costs J_z(v_i) and the cuts are solved once at load (by
+// DAQP whatever the backend, on `threads` threads); w are
 // the corral weights of the membership query at x on the region's vertices (a fresh query, so
 // the key depends only on x and the region; a halfspace-form region gets one too). When the
 // order decides which QPs run -- max_qps > 0 and more candidates other than the shifted
