@@ -74,20 +74,22 @@ def test_qp_order_shifted_first_then_candidate_order(mmap):
     assert cands == [0, 14, 15, 16]
     by_map = ReferenceController(mmap, order="map").step(x)
     assert by_map.n_candidates == 4 and by_map.qp_indices == cands   # tau = 0: map order, no shift
-    # the default "interval" order: its bounds (with the dual cuts) prune 14 after 0 was solved
-    dflt = ReferenceController(mmap).step(x)
-    assert dflt.qp_indices == [0, 15, 16] and dflt.qps_pruned == 1, dflt.qp_indices
-    assert dflt.cost == by_map.cost
-    cost_bounds = [ReferenceController(mmap, order="cost").bound(mmap.sequences[k].z, x)
-                   for k in dflt.qp_indices]
-    assert all(j - 1e-9 <= b <= c + 1e-9 * abs(c)
-               for j, b, c in zip(cost_bounds, dflt.qp_bounds, dflt.qp_costs))
+    # the "interval" (default) and "cost" orders: their bounds (J_z raised by the dual cuts)
+    # prune 14 once 0 is solved; map order's bound J_z(x) does not
+    assert by_map.qps_pruned == 0
+    unconstrained = {k: ReferenceController(mmap, order="map").bound(mmap.sequences[k].z, x)
+                     for k in cands}
+    for order in ("interval", "cost"):
+        step = ReferenceController(mmap, order=order).step(x)
+        assert step.qp_indices == [0, 15, 16] and step.qps_pruned == 1, (order, step.qp_indices)
+        assert step.cost == by_map.cost
+        assert all(unconstrained[k] - 1e-9 <= b <= c + 1e-9 * abs(c)
+                   for k, b, c in zip(step.qp_indices, step.qp_bounds, step.qp_costs))
+        assert any(b > unconstrained[k] + 1e-6 for k, b in zip(step.qp_indices, step.qp_bounds))
     ctl = ReferenceController(mmap, order="cost")
     first = ctl.step(x)
-    assert first.qp_indices == [0, 14, 16, 15]       # 0 (1^10): its unconstrained minimizer is feasible
+    assert first.qp_indices[0] == 0                  # 0 (1^10): its unconstrained minimizer is feasible
     assert in_cost_order(first.qp_bounds, first.qp_costs)
-    # the bound is the unconstrained minimum: never above the QP's cost
-    assert all(b <= c + 1e-9 * abs(c) for b, c in zip(first.qp_bounds, first.qp_costs))
     assert first.cost == min(first.qp_costs) and by_map.cost == first.cost
     x1, _ = mmap.problem.system.step(x, first.u)
     second = ctl.step(x1)
@@ -105,7 +107,7 @@ def test_bound_is_the_unconstrained_minimum(mmap):
     """J_z(x) equals min_u q_z(u, x) (the stationary point), and lies below the QP's optimum."""
     from modemap.qp import solve_condensed
 
-    ctl = ReferenceController(mmap, order="cost")      # ("interval" adds the dual cuts)
+    ctl = ReferenceController(mmap, order="map")      # ("interval" and "cost" add the dual cuts)
     rng = np.random.default_rng(3)
     for k in range(len(mmap.sequences)):
         qp = ctl.stored_qps[k]

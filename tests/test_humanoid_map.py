@@ -85,8 +85,9 @@ def test_interval_order_bounds_hold_and_lower_the_few_qp_loss(hmap):
     weights) is at or above each candidate's QP cost and its bound L_z(x) (J_z(x) raised by the
     dual cuts) at or below it and at or above J_z(x), strictly above at many; C++ and Python
     give the same order; and with 1 and 2 QPs the loss against the best of all candidates is
-    below that of the cost and map orders (measured when written, 60 states: 1 QP 9.3 % against
-    64 % and 61 %)."""
+    in the interval and cost orders (both with the dual cuts) below half that of the map order
+    (measured when written, 60 states, 1 QP: interval 9.3 %, cost 6.8 %, map 61 %; the cost
+    order without the cuts: 64 %)."""
     from modemap.evaluation import domain_states
 
     cmap = core.load_map(str(MAP))
@@ -127,4 +128,5 @@ def test_interval_order_bounds_hold_and_lower_the_few_qp_loss(hmap):
     assert checked > 200
     assert raised > checked / 4 and np.mean(gap_l) < 0.75 * np.mean(gap_j)
     for q in (1, 2):
-        assert mean[("interval", q)] < 0.8 * min(mean[("cost", q)], mean[("map", q)]), mean
+        for o in ("interval", "cost"):
+            assert mean[(o, q)] < 0.5 * mean[("map", q)], mean

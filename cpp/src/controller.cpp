@@ -524,7 +524,8 @@ struct Controller::Impl {
     surv_stamp.assign(nseq, 0);
     regions_of.assign(nseq, {});
     for (int k = 0; k < nseq; ++k) regions_of[owner[k]].push_back(k);
-    if (interval_order) ComputeVertexCosts();
+    if (interval_order || settings.candidate_order == CandidateOrder::kCost)
+      ComputeVertexData(/*costs=*/interval_order);
     order_buf.reserve(nseq);
     cand_bound.assign(nseq, 0.0);
     prewarm_x = Eigen::VectorXd::Zero(n);
@@ -563,14 +564,14 @@ struct Controller::Impl {
 
   int PrepareCount() const { return static_cast<int>(owned.size() + cache.size()); }
 
-  // kInterval: the QP of every region's sequence at each of its vertices, by DAQP, on `threads`
-  // threads (a sequence's regions on one thread, in a fixed order: the costs are a function of
-  // the map and the QP settings only); and from their multipliers the sequence's dual cuts
-  // (Prepared::Bound), its lower bound J_z(x) + max(0, max_v a_v'x - b_v), from the multipliers
-  // of the QP at an anchor of each vertex v, v + kDualCutAnchor (mean - v) (inside the region:
-  // a vertex lies on the boundary of X_f^z, where the multipliers are not unique and those a
-  // solver returns bound the interior poorly), exact at the anchors.
-  void ComputeVertexCosts() {
+  // kInterval: the QP of every region's sequence at each of its vertices (`costs`); kInterval and
+  // kCost: the sequence's dual cuts (Prepared::Bound), its lower bound
+  // J_z(x) + max(0, max_v a_v'x - b_v), from the multipliers of the QP at an anchor of each
+  // vertex v, v + kDualCutAnchor (mean - v) (inside the region: a vertex lies on the boundary of
+  // X_f^z, where the multipliers are not unique and those a solver returns bound the interior
+  // poorly), exact at the anchors. By DAQP, on `threads` threads (a sequence's regions on one
+  // thread, in a fixed order: the results are a function of the map and the QP settings only).
+  void ComputeVertexData(bool costs) {
     const int nseq = static_cast<int>(map.sequences.size());
     vertex_cost.assign(nseq, Eigen::VectorXd());
     cand_upper.assign(nseq, kInf);
@@ -595,7 +596,7 @@ struct Controller::Impl {
           for (int k : regions_of[o]) {
             const Eigen::MatrixXd& V = map.sequences[k].vertices;
             Eigen::VectorXd& c = vertex_cost[k];
-            c.resize(V.rows());
+            if (costs) c.resize(V.rows());
             const Eigen::VectorXd mean = V.colwise().mean().transpose();
             // Nearest-neighbour chain through the vertices: each QP warm-starts from a nearby
             // one's active set (the order changes only the work, up to the solver's rounding).
@@ -604,7 +605,7 @@ struct Controller::Impl {
             for (Eigen::Index count = 0; count < V.rows(); ++count) {
               done[j] = 1;
               const Eigen::VectorXd v = V.row(j).transpose();
-              c[j] = ws->Solve(v) == QpStatus::kSolved ? ws->cost() : kInf;
+              if (costs) c[j] = ws->Solve(v) == QpStatus::kSolved ? ws->cost() : kInf;
               // The dual cut of the multipliers at this vertex's anchor (none where u* is
               // feasible there: the cut would be 0, below J_z itself).
               const Eigen::VectorXd anchor = v + kDualCutAnchor * (mean - v);

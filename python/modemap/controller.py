@@ -10,16 +10,16 @@ One step at state x:
      sequence stored with several regions counts once, named by the first of them (map order)
      that contains x.
      None: ``uncovered`` (reliability.md item 6). They are ordered by ``order``:
-     "cost": by the unconstrained minimum of the candidate's condensed QP,
-       J_z(x) = x'S_z x + 2 s_z'x + r_z, S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f
-       (a lower bound of the QP's cost), the candidates whose unconstrained minimizer
-       -H^-1 (F x + f) is feasible first (T_z x <= t_z + MEMBERSHIP_TOL, T_z = -(G H^-1 F + E),
-       t_z = w + G H^-1 f: their J_z(x) is their QP cost), ties by map index;
+     "cost": by a lower bound of the QP's cost, L_z(x) = J_z(x) + max(0, max_j a_j'x - b_j):
+       the unconstrained minimum of the candidate's condensed QP,
+       J_z(x) = x'S_z x + 2 s_z'x + r_z, S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f,
+       raised by the sequence's dual cuts (``dual_cut``, ``dual_cuts``: the multipliers of its
+       QP at the anchors v + DUAL_CUT_ANCHOR (mean - v) of the stored vertices v of its entries),
+       the candidates whose unconstrained minimizer -H^-1 (F x + f) is feasible first
+       (T_z x <= t_z + MEMBERSHIP_TOL, T_z = -(G H^-1 F + E), t_z = w + G H^-1 f: their J_z(x) is
+       their QP cost), ties by map index. In the "cost" and "interval" orders L_z(x) is the
+       bound everywhere below (pruning, the shifted-first scan, qp_bounds); in "map" J_z(x);
      "interval" (default): by a point of the interval [L_z(x), U_z(x)] that holds the QP's cost:
-       L_z(x) = J_z(x) + max(0, max_j a_j'x - b_j), J_z(x) raised by the sequence's dual cuts
-       (``dual_cut``, ``dual_cuts``: the multipliers of its QP at the anchors
-       v + DUAL_CUT_ANCHOR (mean - v) of the stored vertices v of its entries), which is then
-       the bound of this order everywhere below (pruning, the shifted-first scan, qp_bounds);
        U_z(x) = sum_i w_i J_z(v_i), the QP costs at the entry's stored vertices (solved once)
        weighted by the convex weights w of the membership query of x on them, or, when the
        order decides which QPs run (max_qps set and more candidates other than the shifted
@@ -74,6 +74,7 @@ FALLBACKS = (None, "shifted_plan", "lqr", "safe_default")
 CANDIDATE_ORDERS = ("interval", "cost", "map")
 DEFAULT_ORDER = "interval"   # ControllerSettings::kDefaultCandidateOrder
 DUAL_CUT_ANCHOR = 0.3        # kDualCutAnchor (cpp/src/controller.cpp)
+CUT_ORDERS = ("interval", "cost")   # the orders whose bound has the dual cuts
 
 
 @dataclass(frozen=True)
@@ -206,7 +207,7 @@ class ReferenceController:
         self._qp(z)
         x = np.asarray(x, dtype=float)
         j = self._bounds[z](x)
-        if self.order != "interval" or z not in self._stored_z:
+        if self.order not in CUT_ORDERS or z not in self._stored_z:
             return j
         A, b = self.dual_cuts(z)
         return j + max(0.0, float(np.max(A @ x - b, initial=0.0)))
@@ -220,8 +221,7 @@ class ReferenceController:
         if z not in self._cuts:
             qp, cuts = self._qp(z), []
             for k in self._stored_z[z]:
-                self.vertex_costs(k)
-                for lam in self._vertex_lams[k]:
+                for lam in self._anchor_multipliers(k):
                     if lam is not None and lam.max(initial=0.0) > 0.0:
                         c = dual_cut(qp, self._bounds[z], lam)
                         if c is not None:
@@ -235,13 +235,20 @@ class ReferenceController:
         QP is not solved): the values behind the "interval" order's upper bound."""
         if k not in self._vertex_costs:
             qp = self.stored_qps[k]
-            V = self.map.sequences[k].vertices
             self._vertex_costs[k] = np.array(     # QpSolution.cost is inf unless solved
-                [solve_condensed(qp, v).cost for v in V], dtype=float).reshape(-1)
+                [solve_condensed(qp, v).cost for v in self.map.sequences[k].vertices],
+                dtype=float).reshape(-1)
+        return self._vertex_costs[k]
+
+    def _anchor_multipliers(self, k) -> list:
+        """The multipliers (None where not solved) of stored entry k's QP at the anchors
+        v + DUAL_CUT_ANCHOR (mean - v) of its vertices v (mean: their mean)."""
+        if k not in self._vertex_lams:
+            qp, V = self.stored_qps[k], self.map.sequences[k].vertices
             mean = V.mean(axis=0) if len(V) else None
             self._vertex_lams[k] = [solve_condensed(qp, v + DUAL_CUT_ANCHOR * (mean - v)).lam
                                     for v in V]
-        return self._vertex_costs[k]
+        return self._vertex_lams[k]
 
     def upper_bound(self, k, x, envelope: bool = True) -> float:
         """An upper bound of stored entry k's QP cost at x from its vertex costs (J_z is convex
