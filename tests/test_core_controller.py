@@ -52,7 +52,7 @@ def test_matches_reference_controller_step_by_step(map_path, max_qps, threads, o
     cpp = core.Controller(core.load_map(str(map_path)), max_qps=max_qps or 0, threads=threads,
                           candidate_order=order)
     assert cpp.lazy_membership and cpp.bound_pruning       # the defaults under test
-    assert core.Controller(core.load_map(str(map_path))).candidate_order == "interval"
+    assert core.Controller(core.load_map(str(map_path))).candidate_order == "cost"
     prob = py_map.problem
     compared = incomplete = pruned = shortened = 0
     for x0 in pendulum.FIG6_STATES[::2]:

@@ -130,3 +130,42 @@ def test_interval_order_bounds_hold_and_lower_the_few_qp_loss(hmap):
     for q in (1, 2):
         for o in ("interval", "cost"):
             assert mean[(o, q)] < 0.5 * mean[("map", q)], mean
+
+
+@pytest.mark.parametrize("order", ["cost", "map"])
+def test_overlapped_membership_changes_no_result(hmap, order):
+    """overlap_membership (the workers start on the candidates' QPs while the lazy scan goes
+    on): step by step the same tasks, prune decisions, costs and inputs as without it, in
+    closed loops from seeded covered states with 5 and 10 QPs on 2 threads."""
+    from modemap.evaluation import domain_states
+
+    cmap = core.load_map(str(MAP))
+    rng = np.random.default_rng(11)
+    probe = core.Controller(cmap, max_qps=1, candidate_order="map")
+    states = [x for x in domain_states(hmap.problem, 60, rng) if probe.candidates(x)][:12]
+    assert len(states) >= 8
+    overlapped = several = 0
+    for max_qps in (5, 10):
+        on = core.Controller(cmap, max_qps=max_qps, threads=2, candidate_order=order)
+        off = core.Controller(cmap, max_qps=max_qps, threads=2, candidate_order=order,
+                              overlap_membership=False)
+        assert on.overlap_membership and not off.overlap_membership
+        for x0 in states:
+            on.reset()
+            off.reset()
+            x = np.array(x0, float)
+            for t in range(25):
+                a, b = on.step(x), off.step(x)
+                where = f"max_qps={max_qps} x0={x0.tolist()} t={t}"
+                for key in ("z", "qp_indices", "qps_solved", "qps_pruned", "n_candidates",
+                            "candidates_complete", "chosen_index", "fallback", "uncovered"):
+                    assert a[key] == b[key], (key, where)
+                assert a["cost"] == b["cost"] or not np.isfinite(b["cost"]), where
+                np.testing.assert_array_equal(a["u"], b["u"], err_msg=where)
+                overlapped += a["qps_solved"] >= 2
+                several += a["qps_solved"] + a["qps_pruned"] >= 3
+                try:
+                    x, _ = hmap.problem.system.step(x, a["u"])
+                except ValueError:
+                    break
+    assert overlapped > 20 and several > 10, (overlapped, several)

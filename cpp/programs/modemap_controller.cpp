@@ -50,9 +50,10 @@ options:
                            membership once K QPs are found; the same QPs)
   --no-bound-pruning       solve every task (default: skip a QP whose lower bound is >= the cost of
                            an earlier one; the same applied plan)
-  --candidate-order NAME   order of the candidates' QPs: interval (by a point of [lower bound,
-                           upper bound from the vertex costs], solved at load), cost (by the
-                           lower bound), map (default interval)
+  --candidate-order NAME   order of the candidates' QPs: cost (by a lower bound: the
+                           unconstrained minimum raised by dual cuts solved at load), interval
+                           (by a point of [lower bound, upper bound from the vertex costs]), map
+                           (the map's order) (default cost)
   --backend NAME           QP solver: daqp or osqp (default daqp)
   --period-ms T            sampling period (default: the map's metadata sampling_period_s, else 10)
   --budget-fraction F      QP time budget per step = F x period; 0 = no time budget, only --max-qps

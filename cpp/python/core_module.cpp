@@ -233,7 +233,7 @@ PYBIND11_MODULE(core, mod) {
                        double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter,
                        const std::string& candidate_order, bool membership_prefilter,
                        double worker_spin, double workspace_memory_mb, bool lazy_membership,
-                       bool bound_pruning) {
+                       bool bound_pruning, bool overlap_membership) {
              ControllerSettings s;
              s.max_qps = max_qps;
              s.threads = threads;
@@ -253,6 +253,7 @@ PYBIND11_MODULE(core, mod) {
              s.workspace_memory_mb = workspace_memory_mb;
              s.lazy_membership = lazy_membership;
              s.bound_pruning = bound_pruning;
+             s.overlap_membership = overlap_membership;
              py::gil_scoped_release release;
              return std::make_unique<Controller>(mp, s);
            }),
@@ -272,7 +273,8 @@ PYBIND11_MODULE(core, mod) {
            py::arg("worker_spin") = ControllerSettings::kDefaultWorkerSpinS,
            py::arg("workspace_memory_mb") = ControllerSettings::kDefaultWorkspaceMemoryMb,
            py::arg("lazy_membership") = ControllerSettings::kDefaultLazyMembership,
-           py::arg("bound_pruning") = ControllerSettings::kDefaultBoundPruning)
+           py::arg("bound_pruning") = ControllerSettings::kDefaultBoundPruning,
+           py::arg("overlap_membership") = ControllerSettings::kDefaultOverlapMembership)
       .def(
           "step",
           [](Controller& c, py::array_t<double, py::array::c_style | py::array::forcecast> x,
@@ -322,6 +324,8 @@ PYBIND11_MODULE(core, mod) {
       .def_property_readonly("threads", [](const Controller& c) { return c.settings().threads; })
       .def_property_readonly("lazy_membership",
                              [](const Controller& c) { return c.settings().lazy_membership; })
+      .def_property_readonly("overlap_membership",
+                             [](const Controller& c) { return c.settings().overlap_membership; })
       .def_property_readonly("bound_pruning",
                              [](const Controller& c) { return c.settings().bound_pruning; })
       .def("statistics", [](const Controller& c) {

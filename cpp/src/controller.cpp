@@ -317,6 +317,14 @@ struct Controller::Impl {
   int n_tasks = 0;
   int first_task = 0;  // tasks before it were run before membership (the shifted sequence)
   std::atomic<int> published_tasks{0};
+  std::atomic<bool> publishing{false};  // overlapped membership: more tasks may be published
+  // Overlapped membership (ControllerSettings::overlap_membership) in this step: the lazy scan
+  // calls PublishCandidates() whenever its candidate list has grown by final entries.
+  bool overlapping = false;
+  // The task list being built (BeginTaskList, AppendCandidates).
+  const Prepared* list_shifted = nullptr;
+  int list_limit = 0;
+  std::size_t listed_candidates = 0;  // candidates[0, listed_candidates) were considered
   Clock::time_point step_start;
   double budget_s = 0.0;
 
@@ -853,6 +861,7 @@ struct Controller::Impl {
         seen[o] = stamp;
         candidates.push_back(k);
         cand_bound[k] = lo;
+        PublishCandidates();
         stopped = static_cast<int>(candidates.size()) >= want;
       }
     } else {
@@ -888,6 +897,7 @@ struct Controller::Impl {
             cand_bound[k] = key.bound;
           }
           if (candidates.size() - group > 1) std::sort(candidates.begin() + group, candidates.end());
+          PublishCandidates();  // the group is final
           stopped = static_cast<int>(candidates.size()) >= want;
           i = j;
         }
@@ -896,6 +906,14 @@ struct Controller::Impl {
     if (!stopped && need > 0) found_shifted = ShiftedContaining(shifted, x) >= 0 ? 1 : 0;
     *complete = !stopped;
     return static_cast<int>(candidates.size()) + found_shifted;
+  }
+
+  // Overlapped membership: the candidates found since the last call (final in order) join the
+  // task list and are published to the workers.
+  void PublishCandidates() {
+    if (!overlapping) return;
+    AppendCandidates();
+    published_tasks.store(n_tasks, std::memory_order_release);
   }
 
   // Distinct candidates at x (the first region of each sequence that contains x), ordered by
@@ -1013,8 +1031,14 @@ struct Controller::Impl {
     while (true) {
       if (static_cast<std::uint32_t>(v >> 32) != gen) return;
       std::uint32_t idx = static_cast<std::uint32_t>(v);
-      if (idx >= static_cast<std::uint32_t>(published_tasks.load(std::memory_order_relaxed)))
-        return;
+      if (idx >= static_cast<std::uint32_t>(published_tasks.load(std::memory_order_acquire))) {
+        // Overlapped membership: more tasks may come until the scan ends (the caller drains
+        // whatever is left after it, so returning early loses nothing).
+        if (!publishing.load(std::memory_order_acquire)) return;
+        MODEMAP_PAUSE();
+        v = claim.load(std::memory_order_acquire);
+        continue;
+      }
       if (claim.compare_exchange_weak(v, v + 1, std::memory_order_acq_rel)) {
         RunTask(static_cast<int>(idx), &scan);
         done.fetch_add(1, std::memory_order_release);
@@ -1141,20 +1165,35 @@ struct Controller::Impl {
   // finished already); returns when all claimed ones are done and no more can be claimed.
   void RunTasks() {
     if (n_tasks <= first_task) return;
-    ++run_token;  // task_done[i] == run_token: task i of this call is finished
-    if (run_token == 0) {
-      for (int i = 0; i < static_cast<int>(task_pruned.size()); ++i) task_done[i].store(0);
-      run_token = 1;
-    }
-    for (int i = 0; i < first_task; ++i) task_done[i].store(run_token, std::memory_order_release);
+    NextRunToken();
     if (n_tasks - first_task == 1 || workers.empty()) {
       // One QP (the common case once a plan exists): waking a worker would only add latency.
       PruneScan scan;
       for (int i = first_task; i < n_tasks; ++i) RunTask(i, &scan);
       return;
     }
+    StartTasks(/*more_to_come=*/false);
+    FinishTasks();
+  }
+
+  // A new run_token (task_done[i] == run_token: task i of this run is finished); the tasks
+  // before first_task count as finished.
+  void NextRunToken() {
+    ++run_token;
+    if (run_token == 0) {
+      for (int i = 0; i < static_cast<int>(task_pruned.size()); ++i) task_done[i].store(0);
+      run_token = 1;
+    }
+    for (int i = 0; i < first_task; ++i) task_done[i].store(run_token, std::memory_order_release);
+  }
+
+  // Publishes tasks [first_task, n_tasks) to the workers as a new generation; with
+  // `more_to_come` (overlapped membership) they wait for PublishCandidates() to add more until
+  // FinishTasks().
+  void StartTasks(bool more_to_come) {
     done.store(first_task, std::memory_order_relaxed);
     published_tasks.store(n_tasks, std::memory_order_relaxed);
+    publishing.store(more_to_come, std::memory_order_relaxed);
     ++generation;
     // seq_cst: ordered before the read of `sleepers` (a worker between its check and its wait
     // then sees the new generation).
@@ -1165,6 +1204,40 @@ struct Controller::Impl {
       { std::lock_guard<std::mutex> lock(mu); }
       cv.notify_all();
     }
+  }
+
+  // The task list: the shifted previous sequence first (task 0; set already if solved before
+  // membership), then (AppendCandidates) the candidates in their order, at most `limit` tasks.
+  void BeginTaskList(Prepared* shifted, int limit) {
+    n_tasks = 0;
+    if (shifted) {
+      if (first_task == 0) {
+        task_ws[0] = shifted;
+        task_index[0] = -1;
+        task_bound[0] = shifted->Bound(x_buf);
+      }
+      ++n_tasks;
+    }
+    list_shifted = shifted;
+    list_limit = limit;
+    listed_candidates = 0;
+  }
+  // The candidates found since the last call join the task list (the shifted sequence not twice).
+  void AppendCandidates() {
+    for (; listed_candidates < candidates.size() && n_tasks < list_limit; ++listed_candidates) {
+      const int k = candidates[listed_candidates];
+      Prepared* p = stored_qp[k];
+      if (p == list_shifted) continue;
+      task_ws[n_tasks] = p;
+      task_index[n_tasks] = k;
+      task_bound[n_tasks] = cand_bound[k];
+      ++n_tasks;
+    }
+  }
+
+  // Ends the publishing, runs what is left on the calling thread too and waits for every task.
+  void FinishTasks() {
+    publishing.store(false, std::memory_order_release);
     Drain(generation);
     // Every task is claimed (Drain returned): close the generation so that no late worker can
     // claim against the next step's task count, then wait for the claimed tasks.
@@ -1269,6 +1342,16 @@ struct Controller::Impl {
     }
     const auto membership_start = Clock::now();
 
+    // Overlapped membership: the task list so far (the shifted task) goes to the workers now,
+    // the candidates as the lazy scan finds them (PublishCandidates).
+    BeginTaskList(shifted, limit);
+    overlapping = settings.overlap_membership && Lazy() && !workers.empty() && !interval_order &&
+                  limit - (shifted ? 1 : 0) >= 2;
+    if (overlapping) {
+      NextRunToken();
+      StartTasks(/*more_to_come=*/true);
+    }
+
     // Membership (prefiltered), distinct sequences, candidate order; lazily if it may stop.
     if (Lazy()) {
       bool complete = true;
@@ -1290,28 +1373,14 @@ struct Controller::Impl {
     r.membership_time_s =
         Seconds(Clock::now() - membership_start) + Seconds(lookup_start - step_start);
 
-    // Task list: the shifted previous sequence first (task 0, set above if already solved),
-    // then the candidates in their order.
-    n_tasks = 0;
-    if (shifted) {
-      if (first_task == 0) {
-        task_ws[0] = shifted;
-        task_index[0] = -1;
-        task_bound[0] = shifted->Bound(x_buf);
-      }
-      ++n_tasks;
+    if (overlapping) {
+      PublishCandidates();
+      FinishTasks();
+      overlapping = false;
+    } else {
+      AppendCandidates();
+      RunTasks();
     }
-    for (int k : candidates) {
-      if (n_tasks >= limit) break;
-      Prepared* p = stored_qp[k];
-      if (p == shifted) continue;
-      task_ws[n_tasks] = p;
-      task_index[n_tasks] = k;
-      task_bound[n_tasks] = cand_bound[k];
-      ++n_tasks;
-    }
-    n_tasks = std::min(n_tasks, limit);
-    RunTasks();
 
     // Cheapest solved QP; ties go to the earlier task.
     int best = -1;

@@ -10,7 +10,7 @@ One step at state x:
      sequence stored with several regions counts once, named by the first of them (map order)
      that contains x.
      None: ``uncovered`` (reliability.md item 6). They are ordered by ``order``:
-     "cost": by a lower bound of the QP's cost, L_z(x) = J_z(x) + max(0, max_j a_j'x - b_j):
+     "cost" (default): by a lower bound of the QP's cost, L_z(x) = J_z(x) + max(0, max_j a_j'x - b_j):
        the unconstrained minimum of the candidate's condensed QP,
        J_z(x) = x'S_z x + 2 s_z'x + r_z, S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f,
        raised by the sequence's dual cuts (``dual_cut``, ``dual_cuts``: the multipliers of its
@@ -19,7 +19,7 @@ One step at state x:
        (T_z x <= t_z + MEMBERSHIP_TOL, T_z = -(G H^-1 F + E), t_z = w + G H^-1 f: their J_z(x) is
        their QP cost), ties by map index. In the "cost" and "interval" orders L_z(x) is the
        bound everywhere below (pruning, the shifted-first scan, qp_bounds); in "map" J_z(x);
-     "interval" (default): by a point of the interval [L_z(x), U_z(x)] that holds the QP's cost:
+     "interval": by a point of the interval [L_z(x), U_z(x)] that holds the QP's cost:
        U_z(x) = sum_i w_i J_z(v_i), the QP costs at the entry's stored vertices (solved once)
        weighted by the convex weights w of the membership query of x on them, or, when the
        order decides which QPs run (max_qps set and more candidates other than the shifted
@@ -71,8 +71,8 @@ MEMBERSHIP_TOL = 1e-9
 PRUNE_MARGIN = 1e-9   # ControllerSettings::kPruneMargin
 TERMINAL_TOL = 1e-9
 FALLBACKS = (None, "shifted_plan", "lqr", "safe_default")
-CANDIDATE_ORDERS = ("interval", "cost", "map")
-DEFAULT_ORDER = "interval"   # ControllerSettings::kDefaultCandidateOrder
+CANDIDATE_ORDERS = ("cost", "interval", "map")
+DEFAULT_ORDER = "cost"       # ControllerSettings::kDefaultCandidateOrder
 DUAL_CUT_ANCHOR = 0.3        # kDualCutAnchor (cpp/src/controller.cpp)
 CUT_ORDERS = ("interval", "cost")   # the orders whose bound has the dual cuts
 

@@ -18,7 +18,7 @@
 // was solved, the fallbacks of reliability.md item 5 run in order: the shifted previous plan (its
 // next input), the terminal LQR law u = K x if x is in X_g, the safe default input.
 //
-// Candidate order (CandidateOrder). kInterval (default) sorts by an estimate inside an interval
+// Candidate order (CandidateOrder). kCost is the default (below). kInterval sorts by an estimate inside an interval
 // known to hold the QP's cost: at the bottom L_z(x) = J_z(x) + max(0, max_j a_j'x - b_j),
 // kCost's lower bound J_z(x) (below) raised by the sequence's dual cuts (DualCut, condensing.hpp:
 // weak duality with the multipliers of its QP at one anchor per stored vertex, 30 % of the way
@@ -38,9 +38,11 @@
 // of the vertex costs at x (ConvexEnvelopeAt: a simplex from that corral, at most 8 (n + 1)
 // pivots). Unlike J_z(x), U_z(x) sees the constraints (contact forces, friction), which is what
 // decides the cost of a contact sequence.
-// kCost sorts the candidates by the unconstrained minimum of their condensed QP,
-// J_z(x) = x'S_z x + 2 s_z'x + r_z with S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f,
-// r_z = y0 - f'H^-1 f (a lower bound of the QP's cost, O(n^2)), the candidates whose
+// kCost (the default) sorts the candidates by the lower bound L_z(x): the unconstrained minimum
+// of their condensed QP, J_z(x) = x'S_z x + 2 s_z'x + r_z with S_z = Y - F'H^-1 F,
+// s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f (a lower bound of the QP's cost, O(n^2)), raised by
+// the sequence's dual cuts as above (solved at load; the vertex costs are not needed), the
+// candidates whose
 // unconstrained minimizer -H^-1 (F x + f) is feasible first (T_z x <= t_z + membership_tol,
 // T_z = -(G H^-1 F + E), t_z = w + G H^-1 f, O(rows n): their J_z(x) is their QP cost), ties by
 // map index; all of it precomputed at load. kMap keeps map order.
@@ -118,7 +120,7 @@ struct ControllerSettings {
   static constexpr int kDefaultShiftedCacheSize = 256;
   static constexpr bool kDefaultPrepareShifts = true;
   static constexpr int kLatencyWindow = 4096;
-  static constexpr CandidateOrder kDefaultCandidateOrder = CandidateOrder::kInterval;
+  static constexpr CandidateOrder kDefaultCandidateOrder = CandidateOrder::kCost;
   static constexpr bool kDefaultMembershipPrefilter = true;
   static constexpr double kDefaultWorkerSpinS = 500e-6;
   /// Prewarm()'s default budget (for a lead of 250-300 us).
@@ -126,6 +128,7 @@ struct ControllerSettings {
   static constexpr double kDefaultWorkspaceMemoryMb = 1024.0;
   static constexpr bool kDefaultLazyMembership = true;
   static constexpr bool kDefaultBoundPruning = true;
+  static constexpr bool kDefaultOverlapMembership = true;
   /// Bound pruning skips a task when bound >= best + kPruneMargin * (1 + |best|): rounding of the
   /// bound or of a solver's cost cannot turn a near-tie into a different choice.
   static constexpr double kPruneMargin = 1e-9;
@@ -166,9 +169,15 @@ struct ControllerSettings {
   /// With max_qps > 0: test membership only until the task list is full (see the file
   /// comment). The same QPs in the same order; StepResult::candidates may then be incomplete.
   bool lazy_membership = kDefaultLazyMembership;
-  /// Skip a task whose bound J_z(x) is >= the cost of a finished earlier task (see the file
+  /// Skip a task whose bound (J_z(x), or L_z(x) in the kCost and kInterval orders) is >= the
+  /// cost of a finished earlier task (see the file
   /// comment). The same applied plan.
   bool bound_pruning = kDefaultBoundPruning;
+  /// With threads > 1 and lazy membership in the kCost or kMap order (whose scan finds the
+  /// candidates in their final order): the workers start on the candidates' QPs while the
+  /// calling thread goes on with the scan. The same tasks, prune decisions and result; only
+  /// the timing changes.
+  bool overlap_membership = kDefaultOverlapMembership;
   /// Safe default input (size m); empty = zero.
   Eigen::VectorXd safe_input;
   QpSettings qp;
