@@ -93,7 +93,7 @@ def test_interval_order_bounds_hold_and_lower_the_few_qp_loss(hmap):
     cmap = core.load_map(str(MAP))
     orders = ("interval", "cost", "map")
     ctl = {o: core.Controller(cmap, max_qps=0, candidate_order=o) for o in orders}
-    ref = ReferenceController(hmap)
+    ref = ReferenceController(hmap, order="interval")
     rng = np.random.default_rng(5)
     loss = {(o, q): [] for o in orders for q in (1, 2)}
     checked = raised = 0
