@@ -322,6 +322,17 @@ def test_bench_ab_compares_two_interpreters_and_refuses_bad_arguments(capsys):
             bench_ab.main(args)
         assert e.value.code == 2
         assert what in capsys.readouterr().err
+    # the baseline as this build with a controller setting
+    small = ["--map", path, "--rounds", "1", "--loops", "2", "--steps", "4", "--config", "cost:3:2"]
+    assert bench_ab.main(small + ["--baseline-setting", "overlap_membership=false"]) == 0
+    out = capsys.readouterr().out
+    assert "baseline: this build with overlap_membership=False" in out, out
+    assert sum(ln.startswith("| cost:3:2") for ln in out.splitlines()) == 1, out
+    assert bench_ab.main(small + ["--baseline-setting", "no_such_setting=1"]) == 1
+    assert "no_such_setting" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        bench_ab.main(small + ["--baseline-setting", "overlap_membership"])
+    assert e.value.code == 2 and "NAME=VALUE" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("pair", list(zip(core_maps.pendulum_maps(), core_maps.pendulum_vertex_maps())),

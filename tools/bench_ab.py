@@ -11,7 +11,10 @@ the rounds of the per-QP and per-step p50 / p99 of each build.
         [--map maps/humanoid.modemap] [--rounds 3] [--loops 30] [--steps 60]
 
 The baseline interpreter must import its own ``modemap`` (an editable install of the other
-checkout); a configuration is ORDER:MAX_QPS:THREADS (max_qps 0 = all).
+checkout); a configuration is ORDER:MAX_QPS:THREADS (max_qps 0 = all). With
+``--baseline-setting NAME=VALUE`` (repeatable) the baseline is this build with that controller
+setting instead (``modemap.core.Controller`` keyword, e.g. ``overlap_membership=false``), and
+``--baseline-python`` defaults to this interpreter.
 """
 from __future__ import annotations
 
@@ -46,12 +49,30 @@ def config_arg(text: str) -> str:
     return text
 
 
+def setting_arg(text: str):
+    """(name, value) of NAME=VALUE: true/false, an int, a float or a string."""
+    name, sep, value = text.partition("=")
+    if not sep or not name.isidentifier():
+        raise argparse.ArgumentTypeError(f"setting {text!r} is not NAME=VALUE")
+    low = value.strip().lower()
+    if low in ("true", "false"):
+        return name, low == "true"
+    for kind in (int, float):
+        try:
+            return name, kind(value)
+        except ValueError:
+            pass
+    return name, value
+
+
 def run_one(args) -> dict:
     """The measurement in this interpreter (its modemap), as JSON-able percentiles."""
     sys.path.insert(0, str(ROOT / "tools"))
     import bench_controller  # noqa: E402
     from modemap import core
     from modemap.map_file import read_map
+
+    bench_controller.SETTINGS.update(dict(args.setting))
 
     mmap = read_map(args.map)
     cmap = core.load_map(args.map)
@@ -78,7 +99,11 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--config", nargs="+", type=config_arg, default=list(DEFAULT_CONFIGS),
                     help="ORDER:MAX_QPS:THREADS ... (default: %(default)s)")
+    ap.add_argument("--baseline-setting", action="append", type=setting_arg, default=[],
+                    metavar="NAME=VALUE",
+                    help="the baseline is this build with this controller setting (repeatable)")
     ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--setting", action="append", type=setting_arg, default=[], help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.rounds < 1 or args.loops < 1 or args.steps < 2:
         ap.error("--rounds and --loops must be >= 1, --steps >= 2")
@@ -87,23 +112,30 @@ def main(argv=None) -> int:
     if args.one:
         print(json.dumps(run_one(args)))
         return 0
+    if args.baseline_setting and not args.baseline_python:
+        args.baseline_python = sys.executable
     if not args.baseline_python or not os.access(args.baseline_python, os.X_OK):
         ap.error("--baseline-python must name an executable interpreter")
     builds = {"baseline": args.baseline_python, "this": sys.executable}
+    extra = {"baseline": [a for n, v in args.baseline_setting for a in ("--setting", f"{n}={v}")],
+             "this": []}
     common = ["--one", "--map", args.map, "--loops", str(args.loops), "--steps", str(args.steps),
               "--seed", str(args.seed), "--config", *args.config]
     results = {name: [] for name in builds}
     for rnd in range(args.rounds):
         for name, py in builds.items():
             print(f"round {rnd + 1}/{args.rounds}: {name}", file=sys.stderr, flush=True)
-            run = subprocess.run([py, str(Path(__file__).resolve()), *common], capture_output=True,
-                                 text=True)
+            run = subprocess.run([py, str(Path(__file__).resolve()), *common, *extra[name]],
+                                 capture_output=True, text=True)
             if run.returncode != 0:
                 print(f"{name} ({py}) failed:\n{run.stderr[-2000:]}", file=sys.stderr)
                 return 1
             results[name].append(json.loads(run.stdout.strip().splitlines()[-1]))
+    base = (f"this build with {', '.join(f'{n}={v}' for n, v in args.baseline_setting)}"
+            if args.baseline_setting else args.baseline_python)
     print(f"map {args.map}, {args.loops} closed loops x {args.steps} steps (the steps with a plan), "
-          f"median of {args.rounds} alternating rounds, load average {os.getloadavg()[0]:.1f}")
+          f"median of {args.rounds} alternating rounds, load average {os.getloadavg()[0]:.1f}; "
+          f"baseline: {base}")
     print("| configuration (order:max_qps:threads) | QP p50 baseline / this [us] | QP p99 | "
           "step p50 | step p99 | step p50 ratio |")
     print("|---|---|---|---|---|---|")
