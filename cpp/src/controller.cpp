@@ -873,7 +873,7 @@ struct Controller::Impl {
         surv_stamp[k] = stamp;
         if (seen[o] == stamp) continue;
         seen[o] = stamp;
-        const double lo = stored_qp[k]->Bound(x);
+        const double lo = stored_qp[k]->Bound(x, below);  // (the cuts only where J_z < below)
         if (lo < below) order_buf.push_back(OrderKey{false, lo, o});
       }
       std::sort(order_buf.begin(), order_buf.end());  // by bound (all loose = false here)
