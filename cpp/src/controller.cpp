@@ -1028,14 +1028,16 @@ struct Controller::Impl {
   void Drain(std::uint32_t gen) {
     PruneScan scan;
     std::uint64_t v = claim.load(std::memory_order_acquire);
-    while (true) {
+    for (unsigned waits = 0;;) {
       if (static_cast<std::uint32_t>(v >> 32) != gen) return;
       std::uint32_t idx = static_cast<std::uint32_t>(v);
       if (idx >= static_cast<std::uint32_t>(published_tasks.load(std::memory_order_acquire))) {
         // Overlapped membership: more tasks may come until the scan ends (the caller drains
         // whatever is left after it, so returning early loses nothing).
         if (!publishing.load(std::memory_order_acquire)) return;
+        // Yield now and then: with fewer free cores than threads the scan needs this one.
         MODEMAP_PAUSE();
+        if (++waits % 256 == 0) std::this_thread::yield();
         v = claim.load(std::memory_order_acquire);
         continue;
       }
