@@ -39,7 +39,7 @@ double IntervalMidpoint(double lo, double hi) {
   return std::sqrt(lo) * std::sqrt(std::max(hi, lo));  // (no overflow of lo hi)
 }
 
-// Where the dual cuts of the kInterval order are anchored: each stored vertex moved this share of
+// Where the dual cuts of the kCost and kInterval orders are anchored: each stored vertex moved this share of
 // the way to the mean of its region's vertices (any share in [0, 1) gives valid lower bounds; this
 // one gave the tightest on held-out humanoid states, docs/reproduction.md).
 constexpr double kDualCutAnchor = 0.3;
@@ -173,8 +173,9 @@ struct Controller::Impl {
     std::unique_ptr<QpWorkspace> ws;
     int owner_region = -1;  // a stored sequence's first region in map order; -1: not stored
     // The bound of the QP's cost at x: J_z(x), the unconstrained minimum; with dual cuts (the
-    // kInterval order keeps them: DualCut at the sequence's stored vertices) J_z(x) plus the
-    // largest cut a'x - b above 0 (each is a lower bound, condensing.hpp). `below` only saves
+    // kCost and kInterval orders keep them: DualCut at the anchors of the sequence's stored
+    // vertices, ComputeVertexData) J_z(x) plus the largest cut a'x - b above 0 (each is a lower
+    // bound, condensing.hpp). `below` only saves
     // work: when J_z(x) >= below, the cuts (which only raise it) are not evaluated, so
     // Bound(x, below) < below exactly when Bound(x) < below.
     double Bound(const Eigen::VectorXd& x, double below = kInf) const {
@@ -582,7 +583,7 @@ struct Controller::Impl {
   void ComputeVertexData(bool costs) {
     const int nseq = static_cast<int>(map.sequences.size());
     vertex_cost.assign(nseq, Eigen::VectorXd());
-    cand_upper.assign(nseq, kInf);
+    if (costs) cand_upper.assign(nseq, kInf);
     const int T = settings.threads;
     std::exception_ptr error;
     std::mutex error_mu;
@@ -634,14 +635,11 @@ struct Controller::Impl {
               j = next;
             }
           }
-          Prepared* p = stored_qp[o];
-          const Eigen::Index count = static_cast<Eigen::Index>(cuts.size()) / (n + 1);
-          p->cut_a.resize(count, n);
-          p->cut_b.resize(count);
-          for (Eigen::Index r = 0; r < count; ++r) {
-            for (int i = 0; i < n; ++i) p->cut_a(r, i) = cuts[r * (n + 1) + i];
-            p->cut_b[r] = cuts[r * (n + 1) + n];
-          }
+          const Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic,
+                                               Eigen::RowMajor>>
+              rows(cuts.data(), static_cast<Eigen::Index>(cuts.size()) / (n + 1), n + 1);
+          stored_qp[o]->cut_a = rows.leftCols(n);
+          stored_qp[o]->cut_b = rows.col(n);
         }
       } catch (...) {
         std::lock_guard<std::mutex> lock(error_mu);

@@ -105,16 +105,17 @@ class UnconstrainedBound:
         return bool(np.all(self.T @ x <= self.t + tol))
 
 
-def dual_cut(qp, bound: UnconstrainedBound, lam) -> Optional[tuple]:
+def dual_cut(qp, bound: UnconstrainedBound, chol, lam) -> Optional[tuple]:
     """(a, b) with min_u {q_z(u, x) : G u <= w + E x} >= J_z(x) + a'x - b at every state x, from
     multipliers lam >= 0 of the QP's rows (weak duality: the dual function at lam is
-    J_z(x) - lam'(t - T x) - lam'G H^-1 G'lam / 4), so a = T'lam, b = lam't + lam'G H^-1 G'lam / 4;
-    equality where lam are the QP's multipliers. None when lam is not finite and >= 0 (the C++
-    controller's DualCut, cpp/include/modemap/condensing.hpp)."""
+    J_z(x) - lam'(t - T x) - lam'G H^-1 G'lam / 4), so a = T'lam, b = lam't + lam'G H^-1 G'lam / 4
+    (chol: the Cholesky factor L of H = L L'); equality where lam are the QP's multipliers. None
+    when lam is not finite and >= 0 (the C++ controller's DualCut,
+    cpp/include/modemap/condensing.hpp)."""
     lam = np.asarray(lam, dtype=float).reshape(-1)
     if lam.shape != (qp.G.shape[0],) or not np.all(np.isfinite(lam)) or np.any(lam < 0):
         return None
-    g = np.linalg.solve(np.linalg.cholesky(qp.H), qp.G.T @ lam)
+    g = np.linalg.solve(chol, qp.G.T @ lam)
     a, b = bound.T.T @ lam, float(lam @ bound.t + 0.25 * g @ g)
     return (a, b) if np.all(np.isfinite(a)) and np.isfinite(b) else None
 
@@ -189,7 +190,7 @@ class ReferenceController:
         self._stored_z = {}     # stored sequence -> its entries, map order
         for k, sq in enumerate(mmap.sequences):
             self._stored_z.setdefault(tuple(int(i) for i in sq.z), []).append(k)
-        self._vertex_costs, self._vertex_lams, self._cuts = {}, {}, {}
+        self._vertex_costs, self._anchor_lams, self._cuts = {}, {}, {}
         self.reset()
 
     def _qp(self, z):
@@ -201,8 +202,8 @@ class ReferenceController:
 
     def bound(self, z, x) -> float:
         """The lower bound of sequence z's QP cost at x: J_z(x), the unconstrained minimum of its
-        condensed QP; in the "interval" order, for a stored sequence, J_z(x) plus the largest of
-        its dual cuts above 0 (``dual_cuts``)."""
+        condensed QP; in the CUT_ORDERS ("cost", "interval"), for a stored sequence, J_z(x) plus
+        the largest of its dual cuts above 0 (``dual_cuts``)."""
         z = tuple(int(i) for i in z)
         self._qp(z)
         x = np.asarray(x, dtype=float)
@@ -220,10 +221,11 @@ class ReferenceController:
         z = tuple(int(i) for i in z)
         if z not in self._cuts:
             qp, cuts = self._qp(z), []
+            chol = np.linalg.cholesky(qp.H)
             for k in self._stored_z[z]:
                 for lam in self._anchor_multipliers(k):
                     if lam is not None and lam.max(initial=0.0) > 0.0:
-                        c = dual_cut(qp, self._bounds[z], lam)
+                        c = dual_cut(qp, self._bounds[z], chol, lam)
                         if c is not None:
                             cuts.append(c)
             self._cuts[z] = (np.array([a for a, _ in cuts]).reshape(-1, self.n),
@@ -243,12 +245,12 @@ class ReferenceController:
     def _anchor_multipliers(self, k) -> list:
         """The multipliers (None where not solved) of stored entry k's QP at the anchors
         v + DUAL_CUT_ANCHOR (mean - v) of its vertices v (mean: their mean)."""
-        if k not in self._vertex_lams:
+        if k not in self._anchor_lams:
             qp, V = self.stored_qps[k], self.map.sequences[k].vertices
             mean = V.mean(axis=0) if len(V) else None
-            self._vertex_lams[k] = [solve_condensed(qp, v + DUAL_CUT_ANCHOR * (mean - v)).lam
+            self._anchor_lams[k] = [solve_condensed(qp, v + DUAL_CUT_ANCHOR * (mean - v)).lam
                                     for v in V]
-        return self._vertex_lams[k]
+        return self._anchor_lams[k]
 
     def upper_bound(self, k, x, envelope: bool = True) -> float:
         """An upper bound of stored entry k's QP cost at x from its vertex costs (J_z is convex
