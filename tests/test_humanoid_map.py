@@ -169,3 +169,45 @@ def test_overlapped_membership_changes_no_result(hmap, order):
                 except ValueError:
                     break
     assert overlapped > 20 and several > 10, (overlapped, several)
+
+
+def test_load_separators_prove_outside_exactly_and_spare_queries(hmap):
+    """The load separators (supporting halfspaces of each vertex-form region, found at load from
+    the other regions' vertices in its box): the same candidates as the plain hull queries
+    (membership_prefilter off) at seeded domain states, each region's separators valid for its
+    own vertices (every vertex inside them), and at tau = 0 fewer hull queries than there are
+    regions whose box holds the state and which do not contain it."""
+    from modemap.evaluation import domain_states
+
+    cmap = core.load_map(str(MAP))
+    fast = core.Controller(cmap, max_qps=10)
+    plain = core.Controller(cmap, max_qps=10, membership_prefilter=False)
+    stats = fast.statistics()
+    n_regions = len(hmap.sequences)
+    assert stats["vertex_form_regions"] == n_regions
+    assert n_regions <= stats["load_separators"] <= 48 * n_regions, stats
+    assert plain.statistics()["load_separators"] == 0
+    rng = np.random.default_rng(5)
+    states = domain_states(hmap.problem, 150, rng)
+    covered = 0
+    for x in states:
+        assert fast.candidates(x) == plain.candidates(x), x.tolist()
+        covered += bool(fast.candidates(x))
+    assert covered >= 40, covered
+    # tau = 0 steps with every QP (every region whose box holds x is tested): the queries on
+    # regions that do not hold x, against their count (each needs a query without the
+    # prefilters after the box; the axes box alone spares about a tenth of them)
+    every = core.Controller(cmap, max_qps=0)
+    lo = np.array([s.vertices.min(0) for s in hmap.sequences])
+    hi = np.array([s.vertices.max(0) for s in hmap.sequences])
+    queries = inside = outside = 0
+    for x in [x for x in states if fast.candidates(x)][:40]:
+        every.reset()
+        every.step(x)
+        queries += every.statistics()["hull_queries"]
+        inbox = set(np.flatnonzero(np.all((x >= lo - 1e-6) & (x <= hi + 1e-6), axis=1)).tolist())
+        holding = set(every.candidates(x))
+        inside += len(holding)
+        outside += len(inbox - holding)
+    assert outside > 200, outside
+    assert queries - inside < 0.6 * outside, (queries, inside, outside)

@@ -81,11 +81,12 @@ def run_one(args) -> dict:
     for text in args.config:
         order, max_qps, threads = parse_config(text)
         bench_controller.SETTINGS["candidate_order"] = order
-        qp, step = [], []                      # the steps with a plan
-        bench_controller.run_cpp(core, cmap, mmap.problem, x0s, args.steps, "daqp", threads, max_qps,
-                                 steady=step, steady_qps=qp)
-        out[text] = {"qp": np.percentile(1e6 * np.array(qp), [50, 99]).tolist() if qp else [np.nan] * 2,
-                     "step": np.percentile(1e6 * np.array(step), [50, 99]).tolist()}
+        qp, step, first = [], [], []           # the steps with a plan; the first steps
+        times, _, _, _ = bench_controller.run_cpp(core, cmap, mmap.problem, x0s, args.steps, "daqp",
+                                                  threads, max_qps, steady=step, steady_qps=qp,
+                                                  first=first)
+        pct = lambda v: np.percentile(1e6 * np.array(v), [50, 99]).tolist() if len(v) else [np.nan] * 2
+        out[text] = {"qp": pct(qp), "step": pct(step), "all": pct(times), "first": pct(first)}
     return out
 
 
@@ -133,19 +134,21 @@ def main(argv=None) -> int:
             results[name].append(json.loads(run.stdout.strip().splitlines()[-1]))
     base = (f"this build with {', '.join(f'{n}={v}' for n, v in args.baseline_setting)}"
             if args.baseline_setting else args.baseline_python)
-    print(f"map {args.map}, {args.loops} closed loops x {args.steps} steps (the steps with a plan), "
+    print(f"map {args.map}, {args.loops} closed loops x {args.steps} steps (step: the steps with a "
+          f"plan; all steps: the first ones, tau = 0, too), "
           f"median of {args.rounds} alternating rounds, load average {os.getloadavg()[0]:.1f}; "
           f"baseline: {base}")
     print("| configuration (order:max_qps:threads) | QP p50 baseline / this [us] | QP p99 | "
-          "step p50 | step p99 | step p50 ratio |")
-    print("|---|---|---|---|---|---|")
+          "step p50 | step p99 | step p50 ratio | all steps p99 | tau = 0 p50 |")
+    print("|---|---|---|---|---|---|---|---|")
     for text in args.config:
-        med = {n: {f: np.median([r[text][f] for r in results[n]], axis=0) for f in ("qp", "step")}
-               for n in builds}
+        med = {n: {f: np.median([r[text].get(f, [np.nan] * 2) for r in results[n]], axis=0)
+                   for f in ("qp", "step", "all", "first")} for n in builds}
         b, a = med["baseline"], med["this"]
         print(f"| {text} | {b['qp'][0]:.1f} / {a['qp'][0]:.1f} | {b['qp'][1]:.0f} / {a['qp'][1]:.0f} | "
               f"{b['step'][0]:.1f} / {a['step'][0]:.1f} | {b['step'][1]:.0f} / {a['step'][1]:.0f} | "
-              f"{b['step'][0] / a['step'][0]:.1f}x |")
+              f"{b['step'][0] / a['step'][0]:.1f}x | {b['all'][1]:.0f} / {a['all'][1]:.0f} | "
+              f"{b['first'][0]:.0f} / {a['first'][0]:.0f} |")
     return 0
 
 

@@ -73,13 +73,14 @@ ORDERS = ("map", "cost", "interval")
 
 
 def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0, prewarm_lead=0.0,
-            membership=None, steady=None, steady_qps=None):
+            membership=None, steady=None, steady_qps=None, first=None):
     """Closed loops; with ``period``, one step per period (sleeping in between), and with
     ``prewarm_lead``, ``prewarm()`` that long before each step (then a spin-wait to the step);
     the part of a prewarm() that ran past the state's due time is added to that step's latency.
     ``membership``: a list that receives every step's membership time; ``steady``: one that
     receives the times of the steps after the first of each loop (those with a plan);
-    ``steady_qps``: one that receives those steps' per-QP solve times."""
+    ``steady_qps``: one that receives those steps' per-QP solve times; ``first``: one that
+    receives the first step of each loop (tau = 0, no plan)."""
     ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **SETTINGS)
     times, qps, fallbacks, cost = [], [], 0, 0.0
     for x0 in x0s:
@@ -109,6 +110,8 @@ def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0,
                 membership.append(r["membership_time"])
             if steady is not None and t_step > 0:
                 steady.append(latency)
+            if first is not None and t_step == 0:
+                first.append(latency)
             if steady_qps is not None and t_step > 0:
                 steady_qps.extend(r["qp_times"])
             qps.append(r["qps_solved"])

@@ -347,6 +347,7 @@ PYBIND11_MODULE(core, mod) {
         d["prewarms"] = s.prewarms;
         d["unboxed_regions"] = s.unboxed_regions;
         d["vertex_form_regions"] = s.vertex_form_regions;
+        d["load_separators"] = s.load_separators;
         d["hull_queries"] = s.hull_queries;
         d["hull_separated"] = s.hull_separated;
         d["hull_corral_hits"] = s.hull_corral_hits;

@@ -10,6 +10,7 @@
 #include <exception>
 #include <limits>
 #include <mutex>
+#include <random>
 #include <stdexcept>
 #include <thread>
 #include <unordered_map>
@@ -52,6 +53,10 @@ constexpr double kBoxMargin = 1e-3;
 constexpr double kBoxMarginAbs = 1e-6;
 // QPs solved by Prewarm() at the predicted state: the shifted sequence and one candidate.
 constexpr int kPrewarmQps = 2;
+// Load-time separators (BuildSeparators): per vertex-form region at most this many, from a pool
+// of at most kSeparatorPool points.
+constexpr int kLoadSeparators = 48;
+constexpr std::size_t kSeparatorPool = 1 << 15;
 
 double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
 
@@ -264,6 +269,14 @@ struct Controller::Impl {
   // projections of conv(vertices) on them lie in [axes_lo, axes_hi]). In 8-D it prunes about
   // half of what passes the coordinate box (thin, tilted hulls).
   Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> axes, axes_lo, axes_hi;
+  // Per vertex-form region (with membership_prefilter), up to kLoadSeparators supporting
+  // halfspaces {d.z >= h} of conv(vertices) (unit d, h = min_j d.v_j: exact, as sep_d), found at
+  // load (BuildSeparators): rows sep_start[k] .. sep_start[k + 1] - 1 of load_sep_d / load_sep_h.
+  // They separate it from the other regions' vertices that lie in its box, where the states of
+  // those regions are; in 8-D they prove most of the box survivors outside without a query.
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> load_sep_d;
+  std::vector<double> load_sep_h;
+  std::vector<int> sep_start;
   // kInterval only: per region, the QP cost of its sequence at each stored vertex (+inf where that
   // QP is not solved), computed at load; and, per region found to contain x this step, the corral
   // S and convex weights w of its fresh hull query at x (x = sum_i w_i v_i up to tol) and the
@@ -281,7 +294,8 @@ struct Controller::Impl {
   std::vector<int> candidates;          // distinct candidates (owner indices), then ordered
   std::vector<int> regions_in;          // scratch of Membership()
   std::vector<std::uint32_t> seen;      // per region: stamp of the last step that listed it
-  std::vector<std::uint32_t> surv_stamp;  // per region: stamp when it passed CheapOutside (lazy)
+  std::vector<std::uint32_t> surv_stamp;  // per region: stamp when it passed BoxOutside (lazy)
+  std::vector<std::uint32_t> sep_stamp;   // ... and SeparatedOutside (SeparatedSurvivors)
   std::vector<std::vector<int>> regions_of;  // per owner region: its sequence's regions, map order
   std::uint32_t stamp = 0;
   struct OrderKey {
@@ -522,6 +536,7 @@ struct Controller::Impl {
     }
     sep_d = decltype(sep_d)::Zero(nseq, n);
     sep_h.assign(nseq, -kInf);
+    BuildSeparators();
     corral_V.assign(nseq, Eigen::MatrixXd());
     corral_count.assign(nseq, 0);
     for (int k = 0; k < nseq; ++k)
@@ -531,6 +546,7 @@ struct Controller::Impl {
     prewarm_regions.reserve(nseq);
     seen.assign(nseq, 0);
     surv_stamp.assign(nseq, 0);
+    sep_stamp.assign(nseq, 0);
     regions_of.assign(nseq, {});
     for (int k = 0; k < nseq; ++k) regions_of[owner[k]].push_back(k);
     if (interval_order || settings.candidate_order == CandidateOrder::kCost)
@@ -686,9 +702,9 @@ struct Controller::Impl {
     const int nseq = static_cast<int>(map.sequences.size());
     for (int k = 0; k < nseq; ++k) {
       if (WarmExpired()) break;
-      if (CheapOutside(k, x)) continue;
+      if (BoxOutside(k, x)) continue;
       if (below < kInf && !(stored_qp[k]->Bound(x, below) < below)) continue;
-      if (FullContains(k, x)) out->push_back(k);
+      if (!SeparatedOutside(k, x) && FullContains(k, x)) out->push_back(k);
     }
   }
 
@@ -699,8 +715,8 @@ struct Controller::Impl {
   bool AnyContaining(const Eigen::VectorXd& x, double tested_below) const {
     const int nseq = static_cast<int>(map.sequences.size());
     auto contains = [&](int k) {
-      if (CheapOutside(k, x) || stored_qp[k]->Bound(x, tested_below) < tested_below ||
-          !FullContains(k, x))
+      if (BoxOutside(k, x) || stored_qp[k]->Bound(x, tested_below) < tested_below ||
+          SeparatedOutside(k, x) || !FullContains(k, x))
         return false;
       last_any = k;
       return true;
@@ -717,14 +733,22 @@ struct Controller::Impl {
   Clock::time_point warm_deadline;
   bool WarmExpired() const { return warm_budget && Clock::now() >= warm_deadline; }
 
-  // The cheap exact prefilters of region k: true proves x outside it. The vertex box (with
-  // membership_prefilter); for a vertex-form region also its last separating hyperplane and
-  // the box in the principal axes of its vertices (with membership_prefilter).
+  // The cheap exact prefilters of region k: true proves x outside it. BoxOutside, then
+  // SeparatedOutside (the scans test a sequence's bound in between: it is cheaper).
   bool CheapOutside(int k, const Eigen::VectorXd& x) const {
+    return BoxOutside(k, x) || SeparatedOutside(k, x);
+  }
+  // The vertex box (with membership_prefilter), O(n).
+  bool BoxOutside(int k, const Eigen::VectorXd& x) const {
     if (settings.membership_prefilter) {
       for (int i = 0; i < n; ++i)
         if (!(x[i] >= box_lo(k, i) && x[i] <= box_hi(k, i))) return true;
     }
+    return false;
+  }
+  // For a vertex-form region: its last separating hyperplane; with membership_prefilter also the
+  // box in the principal axes of its vertices and its load separators.
+  bool SeparatedOutside(int k, const Eigen::VectorXd& x) const {
     if (!vertex_form[k]) return false;
     const double tol = settings.membership_tol;
     const double* d = sep_d.data() + static_cast<std::size_t>(k) * n;
@@ -734,7 +758,7 @@ struct Controller::Impl {
       ++hull_separated;
       return true;
     }
-    if (settings.membership_prefilter) {  // the principal-axes box
+    if (settings.membership_prefilter) {  // the principal-axes box, the load-time separators
       const double* u = axes.data() + static_cast<std::size_t>(k) * n * n;
       for (int r = 0; r < n; ++r, u += n) {
         double p = 0.0;
@@ -744,8 +768,92 @@ struct Controller::Impl {
           return true;
         }
       }
+      for (int r = sep_start[k]; r < sep_start[k + 1]; ++r) {
+        const double* dr = load_sep_d.data() + static_cast<std::size_t>(r) * n;
+        double p = 0.0;
+        for (int i = 0; i < n; ++i) p += dr[i] * x[i];
+        if (p < load_sep_h[r] - tol) {
+          ++hull_separated;
+          return true;
+        }
+      }
     }
     return false;
+  }
+
+  // The load-time separators (load_sep_d): for each vertex-form region, the pool points (every
+  // stored vertex of the other vertex-form regions and their means; at most kSeparatorPool,
+  // evenly strided) in its box and outside its hull are separated one by one: a membership
+  // query at the next unseparated one (in a seeded shuffled order) gives a halfspace, which
+  // also separates others; up to kLoadSeparators per region, 2 kLoadSeparators queries.
+  void BuildSeparators() {
+    const int nseq = static_cast<int>(map.sequences.size());
+    sep_start.assign(nseq + 1, 0);
+    if (!settings.membership_prefilter || n_vertex_form == 0) return;
+    std::size_t total = 0;
+    for (int k = 0; k < nseq; ++k)
+      if (vertex_form[k]) total += map.sequences[k].vertices.rows() + 1;
+    const std::size_t stride = (total + kSeparatorPool - 1) / kSeparatorPool;
+    Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> pool(
+        static_cast<Eigen::Index>(std::min<std::size_t>(total, kSeparatorPool)), n);
+    std::vector<int> pool_owner;
+    pool_owner.reserve(pool.rows());
+    std::size_t at = 0;
+    auto take = [&](const Eigen::Ref<const Eigen::RowVectorXd>& v, int k) {
+      if (at++ % stride != 0 || static_cast<Eigen::Index>(pool_owner.size()) >= pool.rows())
+        return;
+      pool.row(static_cast<Eigen::Index>(pool_owner.size())) = v;
+      pool_owner.push_back(k);
+    };
+    for (int k = 0; k < nseq; ++k) {
+      if (!vertex_form[k]) continue;
+      const Eigen::MatrixXd& V = map.sequences[k].vertices;
+      for (Eigen::Index j = 0; j < V.rows(); ++j) take(V.row(j), k);
+      take(V.colwise().mean(), k);
+    }
+    const double tol = settings.membership_tol;
+    std::vector<double> d_rows, h_rows;
+    std::vector<int> alive;
+    Eigen::VectorXd p(n), d(n);
+    for (int k = 0; k < nseq; ++k) {
+      sep_start[k] = static_cast<int>(h_rows.size());
+      if (!vertex_form[k]) continue;
+      const Eigen::MatrixXd& V = map.sequences[k].vertices;
+      alive.clear();
+      for (int i = 0; i < static_cast<int>(pool_owner.size()); ++i) {
+        if (pool_owner[i] == k) continue;
+        bool in_box = true;
+        for (int c = 0; c < n && in_box; ++c)
+          in_box = pool(i, c) >= box_lo(k, c) && pool(i, c) <= box_hi(k, c);
+        if (in_box) alive.push_back(i);
+      }
+      std::mt19937 rng(static_cast<std::uint32_t>(k) + 1u);
+      std::shuffle(alive.begin(), alive.end(), rng);
+      int found = 0, queries = 0;
+      for (std::size_t next = 0; next < alive.size() && found < kLoadSeparators &&
+                                 queries < 2 * kLoadSeparators;) {
+        const int i = alive[next++];
+        if (i < 0) continue;  // separated already
+        p = pool.row(i).transpose();
+        ++queries;
+        if (NearestInHull(V, p, tol, /*nearest=*/true, hull_ws).inside) continue;
+        const double norm = hull_ws.y.norm();
+        if (!(norm > 0.0) || !std::isfinite(norm)) continue;
+        d = hull_ws.y / norm;
+        const double h = (V * d).minCoeff();
+        if (!std::isfinite(h)) continue;
+        for (int c = 0; c < n; ++c) d_rows.push_back(d[c]);
+        h_rows.push_back(h);
+        ++found;
+        for (std::size_t j = next; j < alive.size(); ++j)
+          if (alive[j] >= 0 && pool.row(alive[j]).dot(d) < h - tol) alive[j] = -1;
+      }
+    }
+    sep_start[nseq] = static_cast<int>(h_rows.size());
+    using RowMajorMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+    load_sep_d = Eigen::Map<const RowMajorMatrix>(d_rows.data(),
+                                                  static_cast<Eigen::Index>(h_rows.size()), n);
+    load_sep_h = std::move(h_rows);
   }
 
   // The exact test of region k (after CheapOutside): its rows, or for a vertex-form region
@@ -807,16 +915,28 @@ struct Controller::Impl {
     if (++stamp == 0) {  // wrapped: clear the stamps
       std::fill(seen.begin(), seen.end(), 0u);
       std::fill(surv_stamp.begin(), surv_stamp.end(), 0u);
+      std::fill(sep_stamp.begin(), sep_stamp.end(), 0u);
       stamp = 1;
     }
   }
 
   // The first region (map order) of the sequence owned by region o that contains x, among those
-  // that passed CheapOutside this stamp (surv_stamp); -1 if none.
+  // that passed both prefilters this stamp (sep_stamp: SeparatedSurvivors ran); -1 if none.
   int FirstContaining(int o, const Eigen::VectorXd& x) const {
     for (int k : regions_of[o])
-      if (surv_stamp[k] == stamp && FullContains(k, x)) return k;
+      if (sep_stamp[k] == stamp && FullContains(k, x)) return k;
     return -1;
+  }
+  // Whether a region of the sequence owned by o that passed BoxOutside this stamp also passes
+  // SeparatedOutside (those get sep_stamp).
+  bool SeparatedSurvivors(int o, const Eigen::VectorXd& x) {
+    bool any = false;
+    for (int k : regions_of[o]) {
+      if (surv_stamp[k] != stamp || SeparatedOutside(k, x)) continue;
+      sep_stamp[k] = stamp;
+      any = true;
+    }
+    return any;
   }
   // Same for the shifted sequence (CheapOutside applied here); -1 if not stored or not there.
   int ShiftedContaining(const Prepared* shifted, const Eigen::VectorXd& x) const {
@@ -853,9 +973,9 @@ struct Controller::Impl {
       for (int k = 0; k < nseq && !stopped && !WarmExpired(); ++k) {
         const int o = owner[k];
         if (o == shifted_owner || seen[o] == stamp) continue;
-        if (CheapOutside(k, x)) continue;
+        if (BoxOutside(k, x)) continue;
         const double lo = stored_qp[k]->Bound(x);
-        if (!(lo < below) || !FullContains(k, x)) continue;
+        if (!(lo < below) || SeparatedOutside(k, x) || !FullContains(k, x)) continue;
         seen[o] = stamp;
         candidates.push_back(k);
         cand_bound[k] = lo;
@@ -863,11 +983,12 @@ struct Controller::Impl {
         stopped = static_cast<int>(candidates.size()) >= want;
       }
     } else {
-      // The cheap prefilters of every region; the bound of every sequence with a survivor.
+      // The box of every region; the bound of every sequence with a survivor (the other
+      // prefilters in bound order, SeparatedSurvivors).
       order_buf.clear();
       for (int k = 0; k < nseq; ++k) {
         const int o = owner[k];
-        if (o == shifted_owner || CheapOutside(k, x)) continue;
+        if (o == shifted_owner || BoxOutside(k, x)) continue;
         surv_stamp[k] = stamp;
         if (seen[o] == stamp) continue;
         seen[o] = stamp;
@@ -887,7 +1008,12 @@ struct Controller::Impl {
           const std::size_t group = candidates.size();
           for (std::size_t g = i; g < j; ++g) {
             OrderKey& key = order_buf[g];
-            if (pass == 0) key.loose = !stored_qp[key.index]->Tight(x, tol);
+            if (pass == 0) {
+              // (a sequence whose regions the separators rule out needs no tightness test; it
+              // stays loose = false, so pass 2 skips it too)
+              if (!SeparatedSurvivors(key.index, x)) continue;
+              key.loose = !stored_qp[key.index]->Tight(x, tol);
+            }
             if (key.loose != (pass == 1)) continue;
             const int k = FirstContaining(key.index, x);
             if (k < 0) continue;
@@ -1486,6 +1612,7 @@ ControllerStatistics Controller::Statistics() const {
   s.distinct_sequences = impl_->distinct;
   s.unboxed_regions = impl_->unboxed;
   s.vertex_form_regions = impl_->n_vertex_form;
+  s.load_separators = static_cast<int>(impl_->load_sep_h.size());
   s.hull_queries = impl_->hull_queries;
   s.hull_separated = impl_->hull_separated;
   s.hull_corral_hits = impl_->hull_corral_hits;

@@ -49,10 +49,11 @@
 // python/modemap/controller.py implements the same rules.
 //
 // Lazy membership (lazy_membership, with max_qps > 0): the same QPs in the same order with less
-// membership work. Every region first meets only the cheap exact prefilters (vertex box; for a
-// vertex-form region also its cached separating hyperplane and principal-axes box); with kCost the
-// order key (tight, J_z(x)) of every sequence with a surviving region is computed, once, and
-// sorted, then the expensive tests (rows, corral, hull query) run sequence by sequence in that
+// membership work. Every region first meets only its vertex box; with kCost the order key
+// (tight, J_z(x)) of every sequence with a surviving region is computed, once, and sorted, then
+// sequence by sequence in that order the other exact prefilters of a vertex-form region (its
+// cached separating hyperplane, principal-axes box and load separators) and the expensive tests
+// (rows, corral, hull query) run in that
 // order -- a sequence's surviving regions in map order, the first containing x names it -- a
 // group of sequences with an exactly equal key at once (then sorted by that first region, as the
 // full order does), and stop after the group in which max_qps - 1 (max_qps without a previous
@@ -161,7 +162,9 @@ struct ControllerSettings {
   /// Test a region's rows only when x is in its bounding box (the box of its stored vertices,
   /// enlarged by 1e-3 of its extent: a region is conv(vertices), map-format.md), used only where
   /// DAQP certifies at load that the box contains the region relaxed by membership_tol (the
-  /// others are tested row by row: unboxed_regions). Exactly the same candidates.
+  /// others are tested row by row: unboxed_regions); a vertex-form region is also tested first
+  /// against the box in the principal axes of its vertices and against up to 48 supporting
+  /// halfspaces found at load (load_separators) before a hull query. Exactly the same candidates.
   bool membership_prefilter = kDefaultMembershipPrefilter;
   /// A worker keeps polling for work this long after its last task or a Prewarm() before it
   /// sleeps on a condition variable. [0, 0.1].
@@ -240,12 +243,15 @@ struct ControllerStatistics {
   int unboxed_regions = 0;
   /// Regions stored in vertex form (tested by NearestInHull).
   int vertex_form_regions = 0;
+  /// Supporting halfspaces of the vertex-form regions found at load (with membership_prefilter):
+  /// they separate each from the other regions' vertices in its box.
+  int load_separators = 0;
   /// NearestInHull membership queries run (vertex-form regions whose box contained x and whose
   /// last separating hyperplane did not separate x).
   std::int64_t hull_queries = 0;
   /// Vertex-form regions whose box contained x but which were proved not to contain it without a
   /// query: by their last separating hyperplane (from an earlier query that found a state
-  /// outside) or by the box in the principal axes of their vertices.
+  /// outside), by the box in the principal axes of their vertices or by a load separator.
   std::int64_t hull_separated = 0;
   /// Vertex-form regions proved to contain x by the corral of their last "inside" answer (at
   /// most n + 1 of their vertices), without a query on all their vertices.
