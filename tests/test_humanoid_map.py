@@ -211,3 +211,40 @@ def test_load_separators_prove_outside_exactly_and_spare_queries(hmap):
         outside += len(inbox - holding)
     assert outside > 200, outside
     assert queries - inside < 0.6 * outside, (queries, inside, outside)
+
+
+def test_report_after_command_gives_the_same_steps_sooner(hmap):
+    """report_after_command (modemap-controller's setting): in closed loops from seeded covered
+    states, with 1 and 10 QPs, the same commands, plans and reports step by step as without it;
+    the report-only work (candidate counts with 1 QP, uncovered proofs) is timed apart."""
+    from modemap.evaluation import domain_states
+
+    cmap = core.load_map(str(MAP))
+    rng = np.random.default_rng(3)
+    probe = core.Controller(cmap, max_qps=1)
+    states = [x for x in domain_states(hmap.problem, 60, rng) if probe.candidates(x)][:8]
+    assert len(states) >= 6
+    deferred = uncovered = 0
+    for max_qps, threads in ((1, 1), (10, 2)):
+        plain = core.Controller(cmap, max_qps=max_qps, threads=threads)
+        after = core.Controller(cmap, max_qps=max_qps, threads=threads, report_after_command=True)
+        assert after.report_after_command and not plain.report_after_command
+        for x0 in states:
+            plain.reset()
+            after.reset()
+            x = np.array(x0, float)
+            for t in range(25):
+                a, b = plain.step(x), after.step(x)
+                where = f"max_qps={max_qps} x0={x0.tolist()} t={t}"
+                for key in ("z", "qp_indices", "qps_solved", "qps_pruned", "n_candidates",
+                            "candidates_complete", "chosen_index", "fallback", "uncovered"):
+                    assert a[key] == b[key], (key, where)
+                np.testing.assert_array_equal(a["u"], b["u"], err_msg=where)
+                assert a["report_time"] == 0.0, where
+                deferred += b["report_time"] > 0
+                uncovered += b["uncovered"] and b["report_time"] > 0
+                try:
+                    x, _ = hmap.problem.system.step(x, a["u"])
+                except ValueError:
+                    break
+    assert deferred > 100 and uncovered > 0, (deferred, uncovered)

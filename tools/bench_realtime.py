@@ -40,8 +40,8 @@ def main(argv=None) -> int:
     ap.add_argument("--push", type=float, default=0.6, help="velocity push, rad/s")
     ap.add_argument("--rt-priority", type=int, default=0,
                     help="SCHED_FIFO priority for both programs (root; 0 = normal scheduling)")
-    ap.add_argument("--prewarm-us", type=float, default=None,
-                    help="modemap-controller --prewarm-us (default: the program's, 300; 0: off)")
+    ap.add_argument("--prewarm-us", default=None,
+                    help="modemap-controller --prewarm-us, microseconds or auto (default: the program's, auto; 0: off)")
     ap.add_argument("--x0", default="0.095,0.3", help="initial state (default: the pendulum's)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -96,7 +96,7 @@ def main(argv=None) -> int:
         print(json.dumps(out))
         return 0
     f = lambda v: "n/a" if v is None else f"{v:.1f}"
-    print(f"pendulum, {out['steps']} steps in real time ({args.seconds:g} s at {1e3 / args.period_ms:g} Hz, "
+    print(f"{Path(args.map).stem}, {out['steps']} steps in real time ({args.seconds:g} s at {1e3 / args.period_ms:g} Hz, "
           f"speed {args.speed:g}), {len(pushes)} pushes, {args.threads} threads, max_qps {args.max_qps}, "
           f"{args.backend}, {'SCHED_FIFO ' + str(args.rt_priority) if args.rt_priority else 'normal scheduling'}; "
           f"{out['machine']}")

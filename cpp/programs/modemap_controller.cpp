@@ -16,6 +16,7 @@
 //  - when the state stream stops (no valid state for --state-timeout-ms) the fallback runs once
 //    per period and the status says so (state_fresh = false).
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <memory>
@@ -36,6 +37,9 @@
 namespace mp = modemap_programs;
 
 namespace {
+
+// --prewarm-us auto: the prewarm durations the lead follows.
+constexpr std::size_t kPrewarmWindow = 32;
 
 constexpr const char* kUsage = R"(usage: modemap-controller --map FILE [options]
 
@@ -69,10 +73,11 @@ options:
                            Algorithm 1 starts over (default 1000)
   --state-timeout-ms T     with no valid state for T, run the fallback once per period
                            (default: 3 periods)
-  --prewarm-us T           wake the workers and touch the hot data T us before the next state
+  --prewarm-us T|auto      wake the workers and touch the hot data T us before the next state
                            is due (last state + one period; Controller::Prewarm, for at most
-                           3/4 T), so the step after a sleep is not a cold one (default 300;
-                           0: off)
+                           3/4 T), so the step after a sleep is not a cold one; auto: T adapts
+                           to the prewarm's own duration, twice the longest of the last 32 plus
+                           100 us, within [300 us, period / 4] (default auto; 0: off)
   --safe-input V,V,...     the safe default input; (x = 0, u) must lie in a mode's domain
                            (default: zero)
   --max-steps N            exit after N control steps (default 0 = run until a signal)
@@ -101,7 +106,7 @@ struct Options {
   double max_future_s = 0.1;
   long max_seq_jump = 1000;
   double state_timeout_s = 0.0;
-  double prewarm_s = 300e-6;
+  double prewarm_s = -1.0;  // < 0: auto
   std::vector<double> safe_input;
   long max_steps = 0;
   double inject_delay_s = 0.0;
@@ -164,9 +169,14 @@ Options ParseOptions(int argc, char** argv) {
       if (!(o.state_timeout_s > 0 && o.state_timeout_s <= 3600))
         throw mp::UsageError("--state-timeout-ms must be in (0, 3600000]");
     } else if (name == "--prewarm-us") {
-      o.prewarm_s = mp::ParseDouble(a.Value(), "--prewarm-us") * 1e-6;
-      if (!(o.prewarm_s >= 0 && o.prewarm_s <= 1.0))
-        throw mp::UsageError("--prewarm-us must be in [0, 1000000]");
+      const std::string value = a.Value();
+      if (value == "auto") {
+        o.prewarm_s = -1.0;
+      } else {
+        o.prewarm_s = mp::ParseDouble(value, "--prewarm-us") * 1e-6;
+        if (!(o.prewarm_s >= 0 && o.prewarm_s <= 1.0))
+          throw mp::UsageError("--prewarm-us must be in [0, 1000000] or auto");
+      }
     } else if (name == "--safe-input") {
       o.safe_input = mp::ParseVector(a.Value(), "--safe-input");
     } else if (name == "--inject-step-delay-ms") {
@@ -226,10 +236,19 @@ class ControllerNode {
     const std::int64_t period_ns = static_cast<std::int64_t>(o_.period_s * 1e9);
     const std::int64_t timeout_ns = static_cast<std::int64_t>(o_.state_timeout_s * 1e9);
     std::int64_t next_idle_ns = mp::SteadyNs();  // first safe-default message at once
-    // Prewarm: a lead shorter than half a period (else the warm-up would come right after a step)
-    const std::int64_t prewarm_ns = static_cast<std::int64_t>(o_.prewarm_s * 1e9);
+    // Prewarm: a lead shorter than half a period (else the warm-up would come right after a step);
+    // auto: twice the longest of the last kPrewarmWindow prewarm durations plus 100 us, within
+    // [300 us, period / 4] (a prewarm cut short by its budget counts as long as the budget, so
+    // the lead grows until the warm-up fits).
+    const bool auto_lead = o_.prewarm_s < 0.0;
+    const std::int64_t min_lead_ns = 300000, max_lead_ns = period_ns / 4;
+    std::int64_t prewarm_ns =
+        auto_lead ? min_lead_ns : static_cast<std::int64_t>(o_.prewarm_s * 1e9);
     const bool prewarm = prewarm_ns > 0 && 2 * prewarm_ns < period_ns;
     std::int64_t prewarm_at_ns = -1;  // armed after each processed valid state
+    std::int64_t prewarm_lead_ns = prewarm_ns;  // the lead of the armed prewarm
+    std::array<std::int64_t, kPrewarmWindow> durations{};
+    std::size_t duration_next = 0;
     while (!mp::StopRequested()) {
       if (o_.max_steps > 0 && steps_ >= o_.max_steps) break;
       std::int64_t now = mp::SteadyNs();
@@ -243,9 +262,16 @@ class ControllerNode {
           mp::SteadyNs() >= prewarm_at_ns) {
         // allocation-free; done a quarter of the lead before the state is due (less if this
         // wake-up came late); the workers then spin until the state
-        const std::int64_t due_ns = prewarm_at_ns + prewarm_ns;
-        controller_->Prewarm(1e-9 * static_cast<double>(due_ns - prewarm_ns / 4 - mp::SteadyNs()));
+        const std::int64_t due_ns = prewarm_at_ns + prewarm_lead_ns;
+        const std::int64_t start_ns = mp::SteadyNs();
+        controller_->Prewarm(1e-9 * static_cast<double>(due_ns - prewarm_lead_ns / 4 - start_ns));
         prewarm_at_ns = -1;
+        if (auto_lead) {
+          durations[duration_next++ % kPrewarmWindow] = mp::SteadyNs() - start_ns;
+          const std::int64_t longest = *std::max_element(durations.begin(), durations.end());
+          prewarm_ns = std::clamp<std::int64_t>(2 * longest + 100000, min_lead_ns,
+                                                std::max(min_lead_ns, max_lead_ns));
+        }
       }
       if (pending_valid_ || pending_refused_) {
         // HandleFor drained the queue: only the newest valid state of a burst is used; refused
@@ -253,7 +279,10 @@ class ControllerNode {
         // state came with them.
         if (pending_valid_) {
           Process(*pending_valid_, valid_recv_ns_, nullptr);
-          if (prewarm) prewarm_at_ns = valid_recv_ns_ + period_ns - prewarm_ns;
+          if (prewarm) {
+            prewarm_lead_ns = prewarm_ns;
+            prewarm_at_ns = valid_recv_ns_ + period_ns - prewarm_ns;
+          }
         } else {
           Process(*pending_refused_, refused_recv_ns_, refused_reason_);
         }
@@ -389,6 +418,7 @@ class ControllerNode {
     command_.utime = mp::WallUs();
     lc_->publish(mp::kCommandChannel, &command_);
     std::int64_t done = mp::SteadyNs();
+    controller_->FinishReport();  // the report-only work, after the command (report_after_command)
 
     double latency_us = (done - recv_ns) * 1e-3;
     const bool measured = fresh || state_seq >= 0;  // answered a received message
@@ -513,6 +543,7 @@ int main(int argc, char** argv) {
     s.max_qps = o.max_qps;
     s.lazy_membership = o.lazy_membership;
     s.bound_pruning = o.bound_pruning;
+    s.report_after_command = true;  // Publish() finishes the report after the command is out
     s.candidate_order = o.candidate_order;
     s.backend = modemap::ParseQpBackend(o.backend);
     s.time_budget_s = o.budget_fraction * o.period_s;

@@ -53,6 +53,7 @@ py::dict ResultDict(const StepResult& r) {
   d["status"] = QpStatusMessage(r.status);
   d["total_time"] = r.total_time_s;
   d["membership_time"] = r.membership_time_s;
+  d["report_time"] = r.report_time_s;
   d["qp_times"] = r.qp_times_s;
   d["qp_statuses"] = statuses;
   d["qp_costs"] = r.qp_costs;
@@ -233,7 +234,8 @@ PYBIND11_MODULE(core, mod) {
                        double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter,
                        const std::string& candidate_order, bool membership_prefilter,
                        double worker_spin, double workspace_memory_mb, bool lazy_membership,
-                       bool bound_pruning, bool overlap_membership) {
+                       bool bound_pruning, bool overlap_membership,
+                       bool report_after_command) {
              ControllerSettings s;
              s.max_qps = max_qps;
              s.threads = threads;
@@ -254,6 +256,7 @@ PYBIND11_MODULE(core, mod) {
              s.lazy_membership = lazy_membership;
              s.bound_pruning = bound_pruning;
              s.overlap_membership = overlap_membership;
+             s.report_after_command = report_after_command;
              py::gil_scoped_release release;
              return std::make_unique<Controller>(mp, s);
            }),
@@ -274,7 +277,8 @@ PYBIND11_MODULE(core, mod) {
            py::arg("workspace_memory_mb") = ControllerSettings::kDefaultWorkspaceMemoryMb,
            py::arg("lazy_membership") = ControllerSettings::kDefaultLazyMembership,
            py::arg("bound_pruning") = ControllerSettings::kDefaultBoundPruning,
-           py::arg("overlap_membership") = ControllerSettings::kDefaultOverlapMembership)
+           py::arg("overlap_membership") = ControllerSettings::kDefaultOverlapMembership,
+           py::arg("report_after_command") = ControllerSettings::kDefaultReportAfterCommand)
       .def(
           "step",
           [](Controller& c, py::array_t<double, py::array::c_style | py::array::forcecast> x,
@@ -286,13 +290,15 @@ PYBIND11_MODULE(core, mod) {
             {
               py::gil_scoped_release release;
               r = &c.Step(data, size, utime);
+              c.FinishReport();  // (report_after_command: after the command, as a loop would)
             }
             return ResultDict(*r);
           },
           py::arg("x"), py::arg("utime") = 0,
           "One step of Algorithm 1: dict with u, z, cost, n_candidates (all of them if "
           "candidates_complete, else those lazy membership found), qps_solved, qps_pruned, "
-          "fallback, status, times.")
+          "fallback, status, times (total_time: the step; with report_after_command the report "
+          "is finished after it, report_time).")
       .def("reset", &Controller::Reset)
       .def(
           "prewarm",
@@ -326,6 +332,8 @@ PYBIND11_MODULE(core, mod) {
                              [](const Controller& c) { return c.settings().lazy_membership; })
       .def_property_readonly("overlap_membership",
                              [](const Controller& c) { return c.settings().overlap_membership; })
+      .def_property_readonly("report_after_command",
+                             [](const Controller& c) { return c.settings().report_after_command; })
       .def_property_readonly("bound_pruning",
                              [](const Controller& c) { return c.settings().bound_pruning; })
       .def("statistics", [](const Controller& c) {

@@ -336,6 +336,11 @@ struct Controller::Impl {
   // Overlapped membership (ControllerSettings::overlap_membership) in this step: the lazy scan
   // calls PublishCandidates() whenever its candidate list has grown by final entries.
   bool overlapping = false;
+  // report_after_command: the report work the last step left (FinishReport).
+  enum PendingReport { kNoReport, kReportProof, kReportScan };
+  PendingReport pending_report = kNoReport;
+  const Prepared* report_shifted = nullptr;
+  double report_below = kInf;
   // The task list being built (BeginTaskList, AppendCandidates).
   const Prepared* list_shifted = nullptr;
   int list_limit = 0;
@@ -1216,13 +1221,8 @@ struct Controller::Impl {
   void Prewarm(double budget_s) {
     ++stats.prewarms;
     const auto start = Clock::now();
-    if (!workers.empty()) {
-      wake.fetch_add(1, std::memory_order_seq_cst);
-      if (sleepers.load() > 0) {
-        { std::lock_guard<std::mutex> lock(mu); }
-        cv.notify_all();
-      }
-    }
+    WakeWorkers();
+    FinishReport();  // (before the warm-up: it shares its buffers; its time counts in the budget)
     if (std::isnan(budget_s)) budget_s = ControllerSettings::kDefaultPrewarmBudgetS;
     if (!(budget_s > 0.0)) return;  // too late for any warm-up: the workers are awake
     budget_s = std::min(budget_s, 1.0);
@@ -1231,6 +1231,17 @@ struct Controller::Impl {
     warm_budget = true;
     PrewarmWork();
     warm_budget = false;
+    WakeWorkers();  // again: they spin worker_spin_s from the end of the warm-up
+  }
+
+  // Sleeping workers wake and spinning ones restart their spin (worker_spin_s).
+  void WakeWorkers() {
+    if (workers.empty()) return;
+    wake.fetch_add(1, std::memory_order_seq_cst);
+    if (sleepers.load() > 0) {
+      { std::lock_guard<std::mutex> lock(mu); }
+      cv.notify_all();
+    }
   }
 
   // Prewarm's work, the step's at the predicted state, until warm_deadline.
@@ -1405,6 +1416,7 @@ struct Controller::Impl {
   }
 
   const StepResult& Step(const double* x_raw, int size, std::int64_t utime) {
+    FinishReport();
     step_start = Clock::now();
     budget_s = settings.time_budget_s;
     StepResult& r = result;
@@ -1428,6 +1440,8 @@ struct Controller::Impl {
     r.fallback = Fallback::kNone;
     r.status = QpStatus::kNotSolved;
     r.membership_time_s = 0.0;
+    r.report_pending = false;
+    r.report_time_s = 0.0;
     ++stats.steps;
 
     bool x_valid = size == n && x_raw != nullptr;
@@ -1479,7 +1493,15 @@ struct Controller::Impl {
     }
 
     // Membership (prefiltered), distinct sequences, candidate order; lazily if it may stop.
-    if (Lazy()) {
+    const int need = limit - (shifted ? 1 : 0);
+    if (Lazy() && need == 0 && settings.report_after_command) {
+      // The shifted sequence fills the task list: the scan only reports (FinishReport).
+      r.candidates = 0;
+      r.candidates_complete = false;
+      pending_report = kReportScan;
+      report_shifted = shifted;
+      report_below = below;
+    } else if (Lazy()) {
       bool complete = true;
       r.candidates =
           OrderCandidatesLazy(x_buf, shifted, limit - (shifted ? 1 : 0), &complete, below);
@@ -1493,9 +1515,18 @@ struct Controller::Impl {
       r.candidates = static_cast<int>(candidates.size());
     }
     if (below < kInf) r.candidates_complete = false;  // the sequences above it were not tested
-    // uncovered stays exact: x in no region at all
-    r.uncovered = r.candidates == 0 && !(below < kInf && AnyContaining(x_buf, below));
-    if (r.uncovered) ++stats.uncovered_states;
+    // uncovered stays exact: x in no region at all (after a pruned scan that found none, the
+    // proof changes no command: with report_after_command, FinishReport does it)
+    if (pending_report == kNoReport && r.candidates == 0 && below < kInf &&
+        settings.report_after_command) {
+      pending_report = kReportProof;
+      report_below = below;
+    }
+    if (pending_report == kNoReport) {
+      r.uncovered = r.candidates == 0 && !(below < kInf && AnyContaining(x_buf, below));
+      if (r.uncovered) ++stats.uncovered_states;
+    }
+    r.report_pending = pending_report != kNoReport;
     r.membership_time_s =
         Seconds(Clock::now() - membership_start) + Seconds(lookup_start - step_start);
 
@@ -1558,7 +1589,28 @@ struct Controller::Impl {
     latency_count = std::min(latency_count + 1, ControllerSettings::kLatencyWindow);
   }
 
+  // The report work the last step left (report_after_command), at its state x_buf: the same
+  // calls the step makes without the setting.
+  void FinishReport() {
+    if (pending_report == kNoReport) return;
+    const auto t0 = Clock::now();
+    StepResult& r = result;
+    if (pending_report == kReportScan) {
+      bool complete = true;
+      r.candidates = OrderCandidatesLazy(x_buf, report_shifted, 0, &complete, report_below);
+      r.candidates_complete = complete && !(report_below < kInf);
+      if (!complete) ++stats.lazy_stops;
+    }
+    r.uncovered = r.candidates == 0 && !(report_below < kInf && AnyContaining(x_buf, report_below));
+    if (r.uncovered) ++stats.uncovered_states;
+    pending_report = kNoReport;
+    report_shifted = nullptr;
+    r.report_pending = false;
+    r.report_time_s = Seconds(Clock::now() - t0);
+  }
+
   void Reset() {
+    FinishReport();
     have_plan = false;
     plan_remaining = 0;
     stats = ControllerStatistics();
@@ -1590,6 +1642,8 @@ const StepResult& Controller::Step(const double* x, int size, std::int64_t utime
 }
 
 void Controller::Reset() { impl_->Reset(); }
+
+void Controller::FinishReport() { impl_->FinishReport(); }
 
 void Controller::Prewarm(double budget_s) { impl_->Prewarm(budget_s); }
 

@@ -323,6 +323,67 @@ TEST(ControllerTest, UncoveredStateFallsBackAndIsReported) {
   EXPECT_EQ(c.Statistics().uncovered_states, 1);  // Reset() cleared the first
 }
 
+// report_after_command: Step() returns the same command, with the report-only membership work
+// (the scan that only counts candidates when the shifted sequence fills the task list, the
+// exact uncovered test after a pruned scan found nothing) left pending; FinishReport(), or the
+// Prewarm() or Step() after it, makes the report the one of a step without the setting. Closed
+// loops from the Fig. 6 states, with every third state pushed out (3 x, mostly in no region).
+TEST(ControllerTest, ReportAfterCommandGivesTheSameCommandAndReport) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto map = Map();
+  PwaModel model(map);
+  int pending = 0, proofs = 0, scans = 0;
+  for (int max_qps : {1, 2, 0}) {
+    for (int threads : {1, 2}) {
+      ControllerSettings s, d;
+      s.max_qps = d.max_qps = max_qps;
+      s.threads = d.threads = threads;
+      d.report_after_command = true;
+      Controller inline_report(map, s), after(map, d);
+      for (const auto& x0 : Fig6States()) {
+        inline_report.Reset();
+        after.Reset();
+        Eigen::VectorXd x = x0;
+        for (int t = 0; t < 40; ++t) {
+          const Eigen::VectorXd xs = t % 3 == 2 ? Eigen::VectorXd(3.0 * x) : x;
+          const StepResult& ri = inline_report.Step(xs);
+          const StepResult& ra = after.Step(xs);
+          const std::string where = "max_qps " + std::to_string(max_qps) + " threads " +
+                                    std::to_string(threads) + " t " + std::to_string(t);
+          EXPECT_FALSE(ri.report_pending) << where;
+          ASSERT_EQ(ra.sequence, ri.sequence) << where;
+          ASSERT_EQ(ra.qp_indices, ri.qp_indices) << where;
+          ASSERT_EQ(ra.fallback, ri.fallback) << where;
+          ASSERT_EQ(ra.u[0], ri.u[0]) << where;
+          const bool was_pending = ra.report_pending;
+          const int found_before = ra.candidates;
+          pending += was_pending;
+          if (t % 2 == 0)
+            after.FinishReport();
+          else
+            after.Prewarm(-1.0);  // (no warm-up: it only finishes the report)
+          EXPECT_FALSE(ra.report_pending) << where;
+          EXPECT_EQ(ra.candidates, ri.candidates) << where;
+          EXPECT_EQ(ra.candidates_complete, ri.candidates_complete) << where;
+          EXPECT_EQ(ra.uncovered, ri.uncovered) << where;
+          if (was_pending && ra.uncovered) ++proofs;
+          if (was_pending && found_before == 0 && ra.candidates > 0) ++scans;
+          if (was_pending) EXPECT_GE(ra.report_time_s, 0.0);
+          Eigen::VectorXd u = ri.u;
+          const int mode = model.ActiveMode(xs, u);
+          if (mode < 0) break;
+          x = model.StepMode(mode, xs, u);
+        }
+      }
+      EXPECT_EQ(after.Statistics().uncovered_states, inline_report.Statistics().uncovered_states);
+      EXPECT_EQ(after.Statistics().lazy_stops, inline_report.Statistics().lazy_stops);
+    }
+  }
+  EXPECT_GT(pending, 50);
+  EXPECT_GT(proofs, 0);  // uncovered proved after the command
+  EXPECT_GT(scans, 10);  // candidates counted after the command
+}
+
 TEST(ControllerTest, RefusesNanAndWrongSize) {
   MODEMAP_REQUIRE_MAP(path);
   auto map = Map();

@@ -72,6 +72,15 @@
 // StepResult::candidates then counts the tested ones that contain x and candidates_complete is
 // false; uncovered stays exact (when none is found, every region is tested until one contains x).
 //
+// Report after command (report_after_command): some membership work changes no command, only the
+// report: the exact uncovered test after a scan pruned by the shifted sequence's cost found
+// nothing (the command is the shifted sequence's or a fallback's either way), and, when the
+// shifted sequence alone fills the task list (max_qps = 1 with a plan), the scan that counts the
+// candidates. Step() leaves it for FinishReport() (report_pending), which a real-time loop calls
+// after it has sent the command (modemap-controller does) and Step() or Prewarm() call first if
+// it did not. In closed loops on the humanoid map about 9 % of the steps leave every region, and
+// their proofs were the 1-QP tail.
+//
 // Bound pruning (bound_pruning): J_z(x) is a lower bound of the QP's cost, so once the task list
 // is fixed, task i is skipped (counted in qps_pruned) when its bound is >= the cheapest cost of
 // tasks 0 .. i - threads (plus kPruneMargin relative): such a task can neither win nor tie (ties
@@ -130,6 +139,7 @@ struct ControllerSettings {
   static constexpr bool kDefaultLazyMembership = true;
   static constexpr bool kDefaultBoundPruning = true;
   static constexpr bool kDefaultOverlapMembership = true;
+  static constexpr bool kDefaultReportAfterCommand = false;
   /// Bound pruning skips a task when bound >= best + kPruneMargin * (1 + |best|): rounding of the
   /// bound or of a solver's cost cannot turn a near-tie into a different choice.
   static constexpr double kPruneMargin = 1e-9;
@@ -181,6 +191,11 @@ struct ControllerSettings {
   /// calling thread goes on with the scan. The same tasks, prune decisions and result; only
   /// the timing changes.
   bool overlap_membership = kDefaultOverlapMembership;
+  /// Leave the step's report-only membership work to FinishReport() (see the file comment):
+  /// the exact uncovered test after a pruned scan found nothing, and the scan that only counts
+  /// candidates when the shifted sequence fills the task list. Step() then returns the same
+  /// command sooner, with report_pending set; the report, once finished, is the same.
+  bool report_after_command = kDefaultReportAfterCommand;
   /// Safe default input (size m); empty = zero.
   Eigen::VectorXd safe_input;
   QpSettings qp;
@@ -213,8 +228,12 @@ struct StepResult {
   /// Status of the applied QP; after a fallback, the last failing QP's status (kNotSolved if
   /// no QP ran).
   QpStatus status = QpStatus::kNotSolved;
-  double total_time_s = 0.0;  // whole step
+  double total_time_s = 0.0;  // whole step (FinishReport's work not included)
   double membership_time_s = 0.0;
+  /// report_after_command: candidates, candidates_complete and uncovered are not final until
+  /// Controller::FinishReport() (report_time_s: its time).
+  bool report_pending = false;
+  double report_time_s = 0.0;
   std::vector<double> qp_times_s;     // per QP attempted, in order (shifted first)
   std::vector<QpStatus> qp_statuses;  // per QP attempted
   std::vector<double> qp_costs;       // per QP attempted (+inf unless solved)
@@ -286,8 +305,9 @@ class Controller {
   /// Same, for a raw array of `size` doubles (size != n is refused like a bad state).
   const StepResult& Step(const double* x, int size, std::int64_t utime = 0);
 
-  /// For a paced loop: call shortly before the next state is expected (less than worker_spin_s
-  /// ahead, e.g. 200-300 us). Wakes the workers (they spin until the step), and brings the data of
+  /// For a paced loop: call shortly before the next state is expected (e.g. 0.3-1 ms ahead: long
+  /// enough for the warm-up to end before it). Wakes the workers (they spin worker_spin_s from
+  /// the end of the warm-up, so until the step), finishes a pending report, and brings the data of
   /// the coming step into cache by the step's work at the state the plan predicts: the shifted
   /// sequence's QP (first, as the step does with bound pruning), the membership scan (the lazy
   /// one with lazy membership; the exact uncovered test if it finds nothing) and the QP of one
@@ -295,9 +315,14 @@ class Controller {
   /// starts then fit the coming step). Stops when `budget_s` of wall clock is spent (checked
   /// between regions and QPs; one QP or hull query may run past it), so that it ends before the
   /// state is due: pass what is left of the lead less a margin (<= 0: only wake the workers; NaN:
-  /// kDefaultPrewarmBudgetS; at most 1 s). Changes no plan and no statistics but `prewarms`;
-  /// allocation-free; never throws.
+  /// kDefaultPrewarmBudgetS; at most 1 s). Changes no plan and no statistics but `prewarms`
+  /// (and those of a pending report, which it finishes first); allocation-free; never throws.
   void Prewarm(double budget_s = ControllerSettings::kDefaultPrewarmBudgetS);
+
+  /// Finishes the last step's report (report_after_command; a no-op if none is pending): its
+  /// candidates, candidates_complete and uncovered become final in the StepResult that Step()
+  /// returned. Step(), Prewarm() and Reset() call it first if the caller did not.
+  void FinishReport();
 
   /// Forgets the previous plan (the next step is a tau = 0 step) and the statistics.
   void Reset();
