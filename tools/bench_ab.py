@@ -14,7 +14,8 @@ The baseline interpreter must import its own ``modemap`` (an editable install of
 checkout); a configuration is ORDER:MAX_QPS:THREADS (max_qps 0 = all). With
 ``--baseline-setting NAME=VALUE`` (repeatable) the baseline is this build with that controller
 setting instead (``modemap.core.Controller`` keyword, e.g. ``overlap_membership=false``), and
-``--baseline-python`` defaults to this interpreter.
+``--baseline-python`` defaults to this interpreter; ``--this-setting NAME=VALUE`` sets one for this
+build (for example ``report_after_command=true``, as modemap-controller runs it).
 """
 from __future__ import annotations
 
@@ -91,7 +92,7 @@ def run_one(args) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--baseline-python", help="interpreter of the other checkout (required unless --one)")
     ap.add_argument("--map", default=str(ROOT / "maps" / "humanoid.modemap"))
     ap.add_argument("--rounds", type=int, default=3)
@@ -103,6 +104,9 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline-setting", action="append", type=setting_arg, default=[],
                     metavar="NAME=VALUE",
                     help="the baseline is this build with this controller setting (repeatable)")
+    ap.add_argument("--this-setting", action="append", type=setting_arg, default=[],
+                    metavar="NAME=VALUE",
+                    help="this build runs with this controller setting (repeatable)")
     ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--setting", action="append", type=setting_arg, default=[], help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -118,8 +122,8 @@ def main(argv=None) -> int:
     if not args.baseline_python or not os.access(args.baseline_python, os.X_OK):
         ap.error("--baseline-python must name an executable interpreter")
     builds = {"baseline": args.baseline_python, "this": sys.executable}
-    extra = {"baseline": [a for n, v in args.baseline_setting for a in ("--setting", f"{n}={v}")],
-             "this": []}
+    extra = {name: [a for n, v in settings for a in ("--setting", f"{n}={v}")]
+             for name, settings in (("baseline", args.baseline_setting), ("this", args.this_setting))}
     common = ["--one", "--map", args.map, "--loops", str(args.loops), "--steps", str(args.steps),
               "--seed", str(args.seed), "--config", *args.config]
     results = {name: [] for name in builds}
@@ -134,6 +138,8 @@ def main(argv=None) -> int:
             results[name].append(json.loads(run.stdout.strip().splitlines()[-1]))
     base = (f"this build with {', '.join(f'{n}={v}' for n, v in args.baseline_setting)}"
             if args.baseline_setting else args.baseline_python)
+    if args.this_setting:
+        base += f"; this build with {', '.join(f'{n}={v}' for n, v in args.this_setting)}"
     print(f"map {args.map}, {args.loops} closed loops x {args.steps} steps (step: the steps with a "
           f"plan; all steps: the first ones, tau = 0, too), "
           f"median of {args.rounds} alternating rounds, load average {os.getloadavg()[0]:.1f}; "

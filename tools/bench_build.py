@@ -169,7 +169,7 @@ def facet_sweep(system, budgets, sequence, samples, seed, held_out=1500):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--system", default="pendulum")
     ap.add_argument("--samples", type=int, default=50000)
     ap.add_argument("--seed", type=int, default=0)

@@ -609,9 +609,14 @@ def main(argv=None):
                     help="only the table of the map as stored against its vertex-form copy")
     ap.add_argument("--forms-max-qps", type=int, default=0,
                     help="max_qps of the controllers of --region-forms (0 = all)")
+    ap.add_argument("--report-after-command", action="store_true",
+                    help="the C++ controller with report_after_command (as modemap-controller runs "
+                         "it): the step's time is up to the command, the report after it")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     SETTINGS.clear()
+    if args.report_after_command:
+        SETTINGS["report_after_command"] = True
     if args.order is not None:
         SETTINGS["candidate_order"] = args.order
     if not args.lazy_membership:

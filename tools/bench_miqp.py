@@ -192,7 +192,7 @@ def build_states_bench(args):
 def main():
     if "--worker" in sys.argv:
         return worker()
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--states", type=int, default=30, help="feasible humanoid domain states (30)")
     ap.add_argument("--time-limit", type=float, default=60.0, help="seconds per MIQP (default 60)")
     ap.add_argument("--scip-states", type=int, default=3,

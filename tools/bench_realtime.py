@@ -1,10 +1,14 @@
 #!/usr/bin/env python3
-"""Real-time benchmark of the LCM loop (issue 5): the pendulum for 60 s of simulated time at
-100 Hz, modemap-sim in real time (speed 1) and modemap-controller as two processes over udpm
-(inside a private network namespace when run as root).
+"""Real-time benchmark of the LCM loop (issue 5): a map's system (default the pendulum) for 60 s of
+simulated time at 100 Hz, modemap-sim in real time (speed 1) and modemap-controller as two
+processes over udpm (inside a private network namespace when run as root).
 
-Pushes every 1.5 s, alternately into the wall and away from it, keep the controller busy (the
-pendulum otherwise rests at the origin after 3 s). Reports the controller's step latency (state
+Pushes every 1.5 s on the last state component, alternately up and down (on the pendulum into
+the wall and away from it), keep the controller busy (the pendulum otherwise rests at the
+origin after 3 s). The humanoid from its table-top state of Fig. 7:
+
+    .venv/bin/python tools/bench_realtime.py --map maps/humanoid.modemap \
+        --x0 0,0.15,-0.1,0.15,-0.05,0.1,-1,-0.5 --push 0.3 --max-qps 1 Reports the controller's step latency (state
 receipt -> command publish, and Algorithm 1 alone), deadline misses, skipped periods, and the
 end-to-end latency the simulator sees from publishing a state to receiving its command.
 
@@ -28,7 +32,7 @@ from modemap import lcm_loop  # noqa: E402
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--map", default=str(ROOT / "maps" / "pendulum.modemap"))
     ap.add_argument("--seconds", type=float, default=60.0, help="simulated seconds (default 60)")
     ap.add_argument("--period-ms", type=float, default=10.0, help="sampling period (default 10 = 100 Hz)")

@@ -89,7 +89,7 @@ def motions(map_path, prob, steps, out, time_limit):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--map", default=str(ROOT / "maps" / "humanoid.modemap"))
     ap.add_argument("--states", type=int, default=611)
     ap.add_argument("--seed", type=int, default=0)

@@ -109,7 +109,7 @@ def support_polygons(prob, qps, directions=64):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--map", default=str(ROOT / "maps" / "pendulum.modemap"))
     ap.add_argument("--out", default=str(ROOT / "docs" / "img"))
     ap.add_argument("--grid", default="121,101", help="overlap grid (x1 points, x2 points)")
