@@ -724,7 +724,7 @@ def main(argv=None):
         return 0
     loops = (f"{min(17, len(x0s))} paced closed loops x {args.paced_steps} steps" if args.paced_only
              else f"{meta['initial_states']} closed loops x {args.steps} steps")
-    settings = "".join(f", {k} {v}" if k == "candidate_order" else f", {k} off"
+    settings = "".join(f", {k} {('on' if v else 'off') if isinstance(v, bool) else v}"
                        for k, v in SETTINGS.items())
     print(f"map {meta['map']} ({meta['sequences']} sequences), {loops}, {meta['cpus']} CPUs, "
           f"load average {meta['load_average']:.1f}{', SCHED_FIFO' if args.rt else ''}{settings}")

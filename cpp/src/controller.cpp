@@ -1234,9 +1234,10 @@ struct Controller::Impl {
     WakeWorkers();  // again: they spin worker_spin_s from the end of the warm-up
   }
 
-  // Sleeping workers wake and spinning ones restart their spin (worker_spin_s).
+  // Sleeping workers wake and spinning ones restart their spin (worker_spin_s); not with
+  // max_qps = 1, where every step runs its one task on the calling thread.
   void WakeWorkers() {
-    if (workers.empty()) return;
+    if (workers.empty() || settings.max_qps == 1) return;
     wake.fetch_add(1, std::memory_order_seq_cst);
     if (sleepers.load() > 0) {
       { std::lock_guard<std::mutex> lock(mu); }
@@ -1272,21 +1273,27 @@ struct Controller::Impl {
     }
     const std::int64_t queries = hull_queries, separated = hull_separated,
                        corral_hits = hull_corral_hits;  // no statistics
-    if (Lazy()) {
+    // What the step does before its command: with report_after_command neither the uncovered
+    // proof nor, when the shifted sequence fills the task list, the scan (FinishReport's).
+    const bool proof = !settings.report_after_command;
+    prewarm_regions.clear();
+    if (Lazy() && shifted && settings.max_qps == 1 && settings.report_after_command) {
+      // nothing: the step's scan only reports
+    } else if (Lazy()) {
       // The membership work the step will do there; then the QPs of its task list's head.
       bool complete = true;
       const int found = OrderCandidatesLazy(prewarm_x, shifted, settings.max_qps - (shifted ? 1 : 0),
                                             &complete, below);
       prewarm_regions.assign(candidates.begin(), candidates.end());  // reserved: no allocation
-      if (found == 0 && below < kInf) AnyContaining(prewarm_x, below);
+      if (found == 0 && below < kInf && proof) AnyContaining(prewarm_x, below);
     } else {
       Membership(prewarm_x, &prewarm_regions, below);
-      if (prewarm_regions.empty() && below < kInf) AnyContaining(prewarm_x, below);
+      if (prewarm_regions.empty() && below < kInf && proof) AnyContaining(prewarm_x, below);
     }
     hull_queries = queries;
     hull_separated = separated;
     hull_corral_hits = corral_hits;
-    if (force_failure) return;
+    if (force_failure || (shifted && settings.max_qps == 1)) return;  // (no candidate QP follows)
     for (int k : prewarm_regions) {
       if (solved >= kPrewarmQps || WarmExpired()) break;
       Prepared* p = stored_qp[k];

@@ -307,12 +307,14 @@ class Controller {
 
   /// For a paced loop: call shortly before the next state is expected (e.g. 0.3-1 ms ahead: long
   /// enough for the warm-up to end before it). Wakes the workers (they spin worker_spin_s from
-  /// the end of the warm-up, so until the step), finishes a pending report, and brings the data of
-  /// the coming step into cache by the step's work at the state the plan predicts: the shifted
-  /// sequence's QP (first, as the step does with bound pruning), the membership scan (the lazy
-  /// one with lazy membership; the exact uncovered test if it finds nothing) and the QP of one
-  /// other candidate (the first in the order, if the scan found one; at most 2 QPs; their warm
-  /// starts then fit the coming step). Stops when `budget_s` of wall clock is spent (checked
+  /// the end of the warm-up, so until the step; not with max_qps = 1, which never uses them),
+  /// finishes a pending report, and brings the data of the coming step into cache by the work
+  /// the step does before its command, at the state the plan predicts: the shifted sequence's QP
+  /// (first, as the step does with bound pruning), the membership scan (the lazy one with lazy
+  /// membership; the exact uncovered test if it finds nothing, unless report_after_command; no
+  /// scan when the shifted sequence fills the task list with report_after_command) and the QP of
+  /// one other candidate (the first in the order, if the scan found one and the task list has a
+  /// slot for it; at most 2 QPs; their warm starts then fit the coming step). Stops when `budget_s` of wall clock is spent (checked
   /// between regions and QPs; one QP or hull query may run past it), so that it ends before the
   /// state is due: pass what is left of the lead less a margin (<= 0: only wake the workers; NaN:
   /// kDefaultPrewarmBudgetS; at most 1 s). Changes no plan and no statistics but `prewarms`
