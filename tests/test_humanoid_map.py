@@ -132,6 +132,32 @@ def test_interval_order_bounds_hold_and_lower_the_few_qp_loss(hmap):
             assert mean[(o, q)] < 0.5 * mean[("map", q)], mean
 
 
+SAME_STEP_KEYS = ("z", "qp_indices", "qps_solved", "qps_pruned", "n_candidates",
+                  "candidates_complete", "chosen_index", "fallback", "uncovered")
+
+
+def same_steps(hmap, first, second, states, steps, label):
+    """Steps two C++ controllers side by side in closed loops from ``states`` (driven by the
+    first one's inputs on the PWA model), asserting at every step the same results (tasks,
+    prune decisions, report, cost and input); yields the two step dicts."""
+    for x0 in states:
+        first.reset()
+        second.reset()
+        x = np.array(x0, float)
+        for t in range(steps):
+            a, b = first.step(x), second.step(x)
+            where = f"{label} x0={x0.tolist()} t={t}"
+            for key in SAME_STEP_KEYS:
+                assert a[key] == b[key], (key, where)
+            assert a["cost"] == b["cost"] or not np.isfinite(b["cost"]), where
+            np.testing.assert_array_equal(a["u"], b["u"], err_msg=where)
+            yield a, b
+            try:
+                x, _ = hmap.problem.system.step(x, a["u"])
+            except ValueError:
+                break
+
+
 @pytest.mark.parametrize("order", ["cost", "map"])
 def test_overlapped_membership_changes_no_result(hmap, order):
     """overlap_membership (the workers start on the candidates' QPs while the lazy scan goes
@@ -150,24 +176,9 @@ def test_overlapped_membership_changes_no_result(hmap, order):
         off = core.Controller(cmap, max_qps=max_qps, threads=2, candidate_order=order,
                               overlap_membership=False)
         assert on.overlap_membership and not off.overlap_membership
-        for x0 in states:
-            on.reset()
-            off.reset()
-            x = np.array(x0, float)
-            for t in range(25):
-                a, b = on.step(x), off.step(x)
-                where = f"max_qps={max_qps} x0={x0.tolist()} t={t}"
-                for key in ("z", "qp_indices", "qps_solved", "qps_pruned", "n_candidates",
-                            "candidates_complete", "chosen_index", "fallback", "uncovered"):
-                    assert a[key] == b[key], (key, where)
-                assert a["cost"] == b["cost"] or not np.isfinite(b["cost"]), where
-                np.testing.assert_array_equal(a["u"], b["u"], err_msg=where)
-                overlapped += a["qps_solved"] >= 2
-                several += a["qps_solved"] + a["qps_pruned"] >= 3
-                try:
-                    x, _ = hmap.problem.system.step(x, a["u"])
-                except ValueError:
-                    break
+        for a, _ in same_steps(hmap, on, off, states, 25, f"max_qps={max_qps}"):
+            overlapped += a["qps_solved"] >= 2
+            several += a["qps_solved"] + a["qps_pruned"] >= 3
     assert overlapped > 20 and several > 10, (overlapped, several)
 
 
@@ -229,22 +240,8 @@ def test_report_after_command_gives_the_same_steps_sooner(hmap):
         plain = core.Controller(cmap, max_qps=max_qps, threads=threads)
         after = core.Controller(cmap, max_qps=max_qps, threads=threads, report_after_command=True)
         assert after.report_after_command and not plain.report_after_command
-        for x0 in states:
-            plain.reset()
-            after.reset()
-            x = np.array(x0, float)
-            for t in range(25):
-                a, b = plain.step(x), after.step(x)
-                where = f"max_qps={max_qps} x0={x0.tolist()} t={t}"
-                for key in ("z", "qp_indices", "qps_solved", "qps_pruned", "n_candidates",
-                            "candidates_complete", "chosen_index", "fallback", "uncovered"):
-                    assert a[key] == b[key], (key, where)
-                np.testing.assert_array_equal(a["u"], b["u"], err_msg=where)
-                assert a["report_time"] == 0.0, where
-                deferred += b["report_time"] > 0
-                uncovered += b["uncovered"] and b["report_time"] > 0
-                try:
-                    x, _ = hmap.problem.system.step(x, a["u"])
-                except ValueError:
-                    break
+        for a, b in same_steps(hmap, plain, after, states, 25, f"max_qps={max_qps}"):
+            assert a["report_time"] == 0.0
+            deferred += b["report_time"] > 0
+            uncovered += b["uncovered"] and b["report_time"] > 0
     assert deferred > 100 and uncovered > 0, (deferred, uncovered)
