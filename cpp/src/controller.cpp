@@ -937,8 +937,11 @@ struct Controller::Impl {
   bool SeparatedSurvivors(int o, const Eigen::VectorXd& x) {
     bool any = false;
     for (int k : regions_of[o]) {
-      if (surv_stamp[k] != stamp || SeparatedOutside(k, x)) continue;
-      sep_stamp[k] = stamp;
+      if (surv_stamp[k] != stamp) continue;
+      if (sep_stamp[k] != stamp) {  // (else tested already, before the bound)
+        if (SeparatedOutside(k, x)) continue;
+        sep_stamp[k] = stamp;
+      }
       any = true;
     }
     return any;
@@ -994,7 +997,12 @@ struct Controller::Impl {
       for (int k = 0; k < nseq; ++k) {
         const int o = owner[k];
         if (o == shifted_owner || BoxOutside(k, x)) continue;
+        // Without a bound (tau = 0) every cut of a bound is evaluated: the separators, cheaper,
+        // go first then (with one, the bound's J_z(x) >= below skips the cuts: the bound first).
+        const bool separated_first = !(below < kInf);
+        if (separated_first && SeparatedOutside(k, x)) continue;
         surv_stamp[k] = stamp;
+        if (separated_first) sep_stamp[k] = stamp;
         if (seen[o] == stamp) continue;
         seen[o] = stamp;
         const double lo = stored_qp[k]->Bound(x, below);  // (the cuts only where J_z < below)
