@@ -49,11 +49,12 @@
 // python/modemap/controller.py implements the same rules.
 //
 // Lazy membership (lazy_membership, with max_qps > 0): the same QPs in the same order with less
-// membership work. Every region first meets only its vertex box; with kCost the order key
+// membership work. Every region first meets only its vertex box (without a bound from the
+// shifted sequence also the other exact prefilters of a vertex-form region: its cached
+// separating hyperplane, principal-axes box and load separators); with kCost the order key
 // (tight, J_z(x)) of every sequence with a surviving region is computed, once, and sorted, then
-// sequence by sequence in that order the other exact prefilters of a vertex-form region (its
-// cached separating hyperplane, principal-axes box and load separators) and the expensive tests
-// (rows, corral, hull query) run in that
+// sequence by sequence in that order the other prefilters (with that bound) and the expensive
+// tests (rows, corral, hull query) run in that
 // order -- a sequence's surviving regions in map order, the first containing x names it -- a
 // group of sequences with an exactly equal key at once (then sorted by that first region, as the
 // full order does), and stop after the group in which max_qps - 1 (max_qps without a previous
