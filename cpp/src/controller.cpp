@@ -1509,38 +1509,30 @@ struct Controller::Impl {
 
     // Membership (prefiltered), distinct sequences, candidate order; lazily if it may stop.
     const int need = limit - (shifted ? 1 : 0);
-    if (Lazy() && need == 0 && settings.report_after_command) {
+    if (Lazy() && need == 0) {
       // The shifted sequence fills the task list: the scan only reports (FinishReport).
       r.candidates = 0;
       r.candidates_complete = false;
       pending_report = kReportScan;
-      report_shifted = shifted;
-      report_below = below;
     } else if (Lazy()) {
       bool complete = true;
-      r.candidates =
-          OrderCandidatesLazy(x_buf, shifted, limit - (shifted ? 1 : 0), &complete, below);
+      r.candidates = OrderCandidatesLazy(x_buf, shifted, need, &complete, below);
       r.candidates_complete = complete;
       if (!complete) ++stats.lazy_stops;
     } else {
       OrderCandidates(x_buf, below,
-                      settings.max_qps == 0 ? std::numeric_limits<int>::max()
-                                            : limit - (shifted ? 1 : 0),
-                      shifted);
+                      settings.max_qps == 0 ? std::numeric_limits<int>::max() : need, shifted);
       r.candidates = static_cast<int>(candidates.size());
     }
     if (below < kInf) r.candidates_complete = false;  // the sequences above it were not tested
-    // uncovered stays exact: x in no region at all (after a pruned scan that found none, the
-    // proof changes no command: with report_after_command, FinishReport does it)
-    if (pending_report == kNoReport && r.candidates == 0 && below < kInf &&
-        settings.report_after_command) {
-      pending_report = kReportProof;
-      report_below = below;
-    }
-    if (pending_report == kNoReport) {
-      r.uncovered = r.candidates == 0 && !(below < kInf && AnyContaining(x_buf, below));
-      if (r.uncovered) ++stats.uncovered_states;
-    }
+    // uncovered stays exact: x in no region at all; with no candidate FinishReport decides it
+    // (after a pruned scan, proving that no region holds x changes no command). The report is
+    // finished here unless report_after_command leaves it for after the command.
+    if (pending_report == kNoReport && r.candidates == 0) pending_report = kReportProof;
+    report_shifted = shifted;
+    report_below = below;
+    const bool nothing_to_prove = pending_report == kReportProof && !(below < kInf);
+    if (!settings.report_after_command || nothing_to_prove) FinishReport(/*after_command=*/false);
     r.report_pending = pending_report != kNoReport;
     r.membership_time_s =
         Seconds(Clock::now() - membership_start) + Seconds(lookup_start - step_start);
@@ -1604,9 +1596,11 @@ struct Controller::Impl {
     latency_count = std::min(latency_count + 1, ControllerSettings::kLatencyWindow);
   }
 
-  // The report work the last step left (report_after_command), at its state x_buf: the same
-  // calls the step makes without the setting.
-  void FinishReport() {
+  // The report work of the last step (Step), at its state x_buf: the scan that only counts
+  // candidates (kReportScan), then the uncovered decision. `after_command`: left by Step for
+  // after its command (report_after_command), timed in report_time_s; else part of the step's
+  // membership.
+  void FinishReport(bool after_command = true) {
     if (pending_report == kNoReport) return;
     const auto t0 = Clock::now();
     StepResult& r = result;
@@ -1621,7 +1615,7 @@ struct Controller::Impl {
     pending_report = kNoReport;
     report_shifted = nullptr;
     r.report_pending = false;
-    r.report_time_s = Seconds(Clock::now() - t0);
+    r.report_time_s = after_command ? Seconds(Clock::now() - t0) : 0.0;
   }
 
   void Reset() {
