@@ -158,6 +158,22 @@ def test_an_unknown_candidate_order_is_refused(programs, value):
     assert "--candidate-order" in r.stderr and "'map', 'cost' or 'interval'" in r.stderr, r.stderr
 
 
+@pytest.mark.parametrize("value", ["Auto", "-1", "nan", "2e6", "300us"])
+def test_a_bad_prewarm_lead_is_refused(programs, value):
+    r = _controller_rc(programs, "--map", MAP, "--prewarm-us", value, "--lcm-url", "memq://",
+                       "--max-steps", 1)
+    assert r.returncode == 2, r.stderr
+    assert "--prewarm-us" in r.stderr, r.stderr
+
+
+def test_each_prewarm_lead_is_accepted_and_takes_one_argument(programs):
+    # (the option's value is read once: the argument after it is the next option, not a value)
+    for value in ("auto", "0", "300", "1000000"):
+        r = _controller_rc(programs, "--map", MAP, "--prewarm-us", value, "--lcm-url", "memq://",
+                           "--max-steps", 1)
+        assert r.returncode == 0, (value, r.stderr)
+
+
 def test_each_candidate_order_is_accepted(programs):
     for order in ("interval", "cost", "map"):
         r = _controller_rc(programs, "--map", MAP, "--candidate-order", order, "--lcm-url", "memq://",
