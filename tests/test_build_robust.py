@@ -192,12 +192,38 @@ def test_facet_budget_bounds_every_polytope_and_keeps_the_map_sound(prob, oracle
             assert solve_condensed(condense(prob, mmap.sequences[k].z), x).solved, (x, k)
             checked += 1
     assert checked > 100
-    # resuming keeps the budget and the 'full' marks: the same map as one run
-    first = MapBuilder(prob, seed=0, oracle=oracle, facet_budget=4)
+    # resuming keeps the budget and the 'full' marks: the same map as one run, to the byte
+    # (the working state is canonical: Qhull's row order does not reach it)
+    first = MapBuilder(prob, seed=0, oracle=oracle, facet_budget=4, reproducible=True)
     first.run(1200)
-    resumed = MapBuilder.resume(first.to_map(3000), prob, oracle=oracle)
+    resumed = MapBuilder.resume(first.to_map(3000), prob, oracle=oracle, reproducible=True)
     resumed.run(3000)
     _same_regions(resumed, b)
+    b.reproducible = True
+    assert to_bytes(resumed.to_map()) == to_bytes(b.to_map())
+
+
+def test_facet_budget_map_is_the_same_bytes_resumed_from_a_file_and_with_two_dask_workers(
+        prob, tmp_path):
+    """Three orders of work, one map: a one-run build, a build interrupted at 700 samples and
+    resumed from its file, and a Dask build with two workers (the MIQP oracle, which a Dask build
+    runs ahead of the loop), all with a facet budget so that hulls are refused and rebuilt."""
+    kw = dict(seed=0, facet_budget=4, reproducible=True)
+    one = build_map(prob, 1500, oracle=MiqpOracle(prob), **kw)
+    assert one.stats.oracle_time_limit == 0 and one.stats.oracle_errors == 0
+    assert one.approx_stats.facet_budget_hits > 0
+    want = to_bytes(one.to_map())
+    first = MapBuilder(prob, oracle=MiqpOracle(prob), **kw)
+    first.run(700)
+    from modemap.map_file import write_map
+
+    write_map(first.to_map(1500), tmp_path / "part.modemap")
+    resumed = MapBuilder.resume(read_map(tmp_path / "part.modemap"), prob,
+                                oracle=MiqpOracle(prob), reproducible=True)
+    resumed.run(1500)
+    assert to_bytes(resumed.to_map()) == want
+    par = build_map(prob, 1500, oracle=MiqpOracle(prob), workers=2, **kw)
+    assert to_bytes(par.to_map()) == want
 
 
 # sampling ------------------------------------------------------------------------------------

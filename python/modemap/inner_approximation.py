@@ -9,12 +9,14 @@ The LPs run over C_z tightened by ``margin`` (each row, normalized, moved inward
 an LP solution that violates its constraints by the solver's tolerance (HiGHS: 1e-7) is then still
 a true point of C_z. The approximation is stored as the Qhull hull of its vertices, {x | D x <= d}.
 
-Qhull runs in a child process (``HullServer``): in 8-D it can call exit() (qh_matchdupridge
-during triangulation), which must not take the builder down. A failed hull is retried with
-joggled input (option QJ, offsets then recomputed from the true vertices) and, if that fails too,
-the vertex is refused and the previous hull kept; every failure and child crash is counted.
-The hull is always computed from scratch from the vertex list (interior points are dropped), so
-it is a function of the stored vertices: a build resumed from a map file continues bit for bit.
+Qhull runs in a child process (``convex_hull.HullServer``: in 8-D it can call exit()). A failed
+hull is retried with joggled input (option QJ, offsets then recomputed from the true vertices)
+and, if that fails too, the vertex is refused and the previous hull kept; every failure and child
+crash is counted. The hull is always computed from scratch from the vertex list (interior points
+are dropped) and kept in canonical form (``convex_hull.canonical_hull``: sorted vertices, facets
+recomputed from their incident vertices and sorted by them), so the working state is a function
+of the vertex set: a build resumed from a map file, a Dask build and a one-run build hold the
+same bytes, whatever order Qhull returns its facets in.
 
 Two forms (``form``): "halfspaces" keeps the Qhull hull {x | D x <= d} of the vertices (fast
 membership, cheap in low dimension); "vertices" keeps only the vertex list, the region being
@@ -36,11 +38,6 @@ tolerances), and a hull update that Qhull refuses are all counted in ``Approxima
 """
 from __future__ import annotations
 
-import os
-import selectors
-import struct
-import subprocess
-import sys
 import time
 from dataclasses import dataclass, fields
 from typing import Optional
@@ -48,7 +45,11 @@ from typing import Optional
 import numpy as np
 from scipy.optimize import linprog
 
+from .convex_hull import HullFailure, HullServer, canonical_hull, canonical_vertices, hull_server
 from .polytope import Polytope
+
+__all__ = ["HullFailure", "HullServer", "InnerApproximation", "LiftedPolytope",
+           "ApproximationStats", "DegenerateSetError", "max_lifted_violation"]
 
 #: Each normalized row of C_z is tightened by this much for the LPs (see the module docstring).
 LIFTED_MARGIN = 1e-6
@@ -140,151 +141,6 @@ def _new_highs():
         _HIGHS_QUIET = True
     h.setOptionValue("output_flag", False)
     return h
-
-
-# Qhull in a child process -------------------------------------------------------------------
-#: The child: reads (rows, cols, len(options)), the points (f64) and the options; answers
-#: (0, facets, vertices, 0) + equations (f64) + vertex indices (u32), or (1, 0, 0, len) + message.
-#: The options "exit" make it exit(7) as Qhull's qh_errexit does (the tests' forced failure).
-_HULL_CHILD = r"""
-import resource, struct, sys
-# a hull of crafted input must not eat the machine: 4 GiB of address space at most
-resource.setrlimit(resource.RLIMIT_AS, (4 << 30, 4 << 30))
-import numpy as np
-from scipy.spatial import ConvexHull
-inp, out = sys.stdin.buffer, sys.stdout.buffer
-def read(k):
-    b = inp.read(k)
-    if len(b) < k:
-        sys.exit(0)
-    return b
-while True:
-    rows, cols, olen = struct.unpack("<III", read(12))
-    pts = np.frombuffer(read(8 * rows * cols), dtype="<f8").reshape(rows, cols)
-    opts = read(olen).decode() or None
-    if opts == "exit":   # emulates Qhull's exit() (qh_errexit) for the tests
-        sys.stdout.flush()
-        import os
-        os._exit(7)
-    try:
-        h = ConvexHull(pts, qhull_options=opts)
-        eq = np.ascontiguousarray(h.equations, dtype="<f8")
-        vx = np.ascontiguousarray(h.vertices, dtype="<u4")
-        out.write(struct.pack("<BIII", 0, eq.shape[0], vx.size, 0) + eq.tobytes() + vx.tobytes())
-    except Exception as e:
-        m = str(e).encode("utf-8", "replace")[:4000]
-        out.write(struct.pack("<BIII", 1, 0, 0, len(m)) + m)
-    out.flush()
-"""
-
-
-class HullFailure(RuntimeError):
-    """Qhull refused the points (``crashed`` False) or its process died or hung (True)."""
-
-    def __init__(self, message, crashed):
-        super().__init__(message)
-        self.crashed = crashed
-
-
-class HullServer:
-    """scipy.spatial.ConvexHull in a long-lived child process, restarted after a crash.
-
-    Qhull calls exit() on some topology errors in high dimension; in the child that only ends
-    the child. A request that takes longer than ``timeout_s`` kills the child (a hang is a crash);
-    the child's address space is limited to 4 GiB (a crafted map cannot make it eat the machine).
-    """
-
-    timeout_s = 120.0
-
-    def __init__(self):
-        self._proc = None
-        self.starts = 0
-        self.crashes = 0
-
-    @property
-    def pid(self):
-        return None if self._proc is None else self._proc.pid
-
-    def _ensure(self):
-        if self._proc is None or self._proc.poll() is not None:
-            env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
-                       MKL_NUM_THREADS="1")
-            self._proc = subprocess.Popen([sys.executable, "-c", _HULL_CHILD], stdin=subprocess.PIPE,
-                                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
-                                          close_fds=True, env=env)
-            self.starts += 1
-        return self._proc
-
-    def close(self):
-        p, self._proc = self._proc, None
-        if p is not None and p.poll() is None:
-            try:
-                p.stdin.close()
-                p.wait(timeout=2)
-            except Exception:
-                p.kill()
-                p.wait()
-
-    def _kill(self):
-        p, self._proc = self._proc, None
-        if p is not None:
-            if p.poll() is None:
-                p.kill()
-            p.wait()
-        self.crashes += 1
-
-    def _read(self, p, nbytes, deadline):
-        fd = p.stdout.fileno()
-        chunks, got = [], 0
-        with selectors.DefaultSelector() as sel:
-            sel.register(fd, selectors.EVENT_READ)
-            while got < nbytes:
-                left = deadline - time.monotonic()
-                if left <= 0 or not sel.select(left):
-                    raise HullFailure(f"Qhull did not answer within {self.timeout_s:g} s", True)
-                b = os.read(fd, nbytes - got)
-                if not b:
-                    raise HullFailure(f"the Qhull process died (exit status {p.wait()})", True)
-                chunks.append(b)
-                got += len(b)
-        return b"".join(chunks)
-
-    def hull(self, points: np.ndarray, options: Optional[str] = None):
-        """(equations, vertex indices) of ConvexHull(points, qhull_options=options)."""
-        pts = np.ascontiguousarray(points, dtype="<f8")
-        opts = (options or "").encode()
-        p = self._ensure()
-        try:
-            p.stdin.write(struct.pack("<III", pts.shape[0], pts.shape[1], len(opts))
-                          + pts.tobytes() + opts)
-            p.stdin.flush()
-            deadline = time.monotonic() + self.timeout_s
-            status, rows, nv, mlen = struct.unpack("<BIII", self._read(p, 13, deadline))
-            if status != 0:
-                raise HullFailure(self._read(p, mlen, deadline).decode("utf-8", "replace"), False)
-            cols = pts.shape[1] + 1
-            eq = np.frombuffer(self._read(p, 8 * rows * cols, deadline), dtype="<f8")
-            vx = np.frombuffer(self._read(p, 4 * nv, deadline), dtype="<u4")
-        except (BrokenPipeError, HullFailure) as e:
-            crashed = not isinstance(e, HullFailure) or e.crashed
-            if crashed:
-                self._kill()
-            raise HullFailure(str(e) or "the Qhull process died", crashed) from None
-        return eq.reshape(rows, cols).copy(), vx.astype(np.int64)
-
-
-_SERVER: Optional[HullServer] = None
-
-
-def hull_server() -> HullServer:
-    """The process's HullServer (started on first use)."""
-    global _SERVER
-    if _SERVER is None:
-        import atexit
-
-        _SERVER = HullServer()
-        atexit.register(_SERVER.close)
-    return _SERVER
 
 
 class LiftedPolytope:
@@ -458,7 +314,7 @@ class InnerApproximation:
         self.facet_budget = facet_budget if form == "halfspaces" else None
         points = np.array(vertices, dtype=float).reshape(-1, self.n)
         if form == "vertices":
-            self._points, self.D, self.d = points, None, None
+            self._points, self.D, self.d = canonical_vertices(points), None, None
             return
         t0 = time.perf_counter()
         self.stats.hull_rebuilds += 1
@@ -550,15 +406,15 @@ class InnerApproximation:
     _last_hull_error = ""
 
     def _hull_of(self, points):
-        """(extreme points in input order, D, d) of conv(points), or None (failure counted).
+        """(extreme points, D, d) of conv(points) in canonical form (convex_hull.canonical_hull:
+        a function of the vertex set, not of the order of work), or None (failure counted).
 
         Qhull's default options first (again once after a crash of the child, which may be
-        transient), then joggled input (QJ); with QJ the offsets are recomputed from the true
-        points, so every point satisfies D x <= d exactly."""
+        transient), then joggled input (QJ); the offsets are always recomputed from the true
+        points, so every vertex satisfies D x <= d exactly."""
         if self.n == 1:
-            lo, hi = int(points.argmin()), int(points.argmax())
-            keep = np.unique([lo, hi])
-            return points[keep], np.array([[1.0], [-1.0]]), np.array([points[hi, 0], -points[lo, 0]])
+            V = canonical_vertices(points[[int(points.argmin()), int(points.argmax())]])
+            return V, np.array([[-1.0], [1.0]]), np.array([-V[0, 0], V[-1, 0]])
         server = hull_server()
         attempts = [None, "QJ"]
         for options in attempts:
@@ -577,21 +433,15 @@ class InnerApproximation:
                 continue
             if options is not None:
                 self.stats.hull_joggled += 1
-            D, d = eq[:, :-1], -eq[:, -1]
-            # Qhull triangulates: coplanar simplices repeat a hyperplane; keep one row per hyperplane
-            _, first = np.unique(np.round(np.c_[D, d], 10), axis=0, return_index=True)
-            first = np.sort(first)
-            D, d = D[first], d[first]
-            if options is not None:
-                d = np.max(points @ D.T, axis=0)
-            keep = np.sort(vx)
-            return points[keep], D, d
+            V = canonical_vertices(points[vx])
+            D, d = canonical_hull(V, eq)
+            return V, D, d
         return None
 
     def _add_vertex(self, y) -> str:
         """"added", "facet_budget" (hull refused: too many facets) or "hull_failure"."""
         if self.form == "vertices":
-            self._points = np.vstack([self._points, y])
+            self._points = canonical_vertices(np.vstack([self._points, y]))
             return "added"
         t0 = time.perf_counter()
         try:
@@ -611,7 +461,8 @@ class InnerApproximation:
     # queries ----------------------------------------------------------------------------
     @property
     def vertices(self) -> np.ndarray:
-        """The extreme points of the approximation, in the order they were found."""
+        """The vertices (halfspace form: the extreme points), sorted lexicographically: the order
+        depends on the set alone (convex_hull.canonical_vertices), never on the order of work."""
         return self._points
 
     @property
