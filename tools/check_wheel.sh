@@ -9,12 +9,20 @@
 # their bindings and the default map, and the demo writes nothing inside the installed package.
 # Slow (a full C++ build): tests/test_packaging.py runs it only with MODEMAP_TEST_WHEEL=1.
 #   tools/check_wheel.sh [WORK_DIR]      (default: a new directory under /tmp; kept for inspection)
+# The build environment and the dependencies are the tested set (tools/constraints.txt, through
+# PIP_CONSTRAINT); MODEMAP_UNPINNED=1 checks the route of a library user instead, who gets the
+# newest releases that pyproject.toml's ranges admit.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 PY=${PYTHON:-python3}
 WORK=${1:-$(mktemp -d /tmp/modemap-wheel-XXXXXX)}
 log() { echo "[check_wheel] $*" >&2; }
+if [ "${MODEMAP_UNPINNED:-0}" = 1 ]; then
+  export PIP_CONSTRAINT=
+else
+  export PIP_CONSTRAINT=$ROOT/tools/constraints.txt
+fi
 fail() { echo "[check_wheel] FAILED: $*" >&2; exit 1; }
 
 mkdir -p "$WORK"

@@ -2,6 +2,7 @@
 # Install everything modemap needs on a fresh Debian 12 machine (as root), idempotently:
 # Debian packages, the virtual environment .venv with the project installed (editable), and the
 # C dependencies built from their PyPI sdists (tools/build_deps.sh). Fast when already done.
+#   tools/setup.sh [--tests]     (--tests: also build the C++ tests, tools/build_cpp_tests.sh)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
@@ -30,20 +31,35 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 VPY=$ROOT/.venv/bin/python
+# Exactly the versions the suite was run with (tools/constraints.txt; refresh: tools/refresh_pins.sh),
+# also in any isolated build environment pip makes from here on.
+PINS=$ROOT/tools/constraints.txt
+export PIP_CONSTRAINT=$PINS
 stamp=.venv/.modemap-deps
-want=$(sha256sum pyproject.toml | cut -c1-16)
+want=$(cat pyproject.toml tools/requirements-dev.txt "$PINS" | sha256sum | cut -c1-16)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
-  log "installing Python dependencies"
-  "$VPY" -m pip install -q --upgrade pip >/dev/null
-  "$VPY" -m pip install -q numpy scipy cvxpy clarabel highspy PySCIPOpt daqp matplotlib pillow tqdm pytest lcm \
-      "dask>=2024.1" "distributed>=2024.1" \
-      "scikit-build-core>=0.10" "pybind11>=2.10"
+  log "installing the pinned Python dependencies (tools/constraints.txt)"
+  "$VPY" -m pip install -q -c "$PINS" --upgrade pip >/dev/null
+  "$VPY" -m pip install -q -c "$PINS" -r tools/requirements-dev.txt
+  # atheris (the Python fuzz target, tools/fuzz.py): optional, a wheel from PyPI.
+  "$VPY" -m pip install -q -c "$PINS" atheris >/dev/null 2>&1 \
+    || log "atheris not installable: tools/fuzz.py python is unavailable"
+  bad=$("$VPY" - "$PINS" <<'PYEOF'
+import sys
+from importlib import metadata
+want = {}
+for line in open(sys.argv[1]):
+    line = line.split("#")[0].strip()
+    if "==" in line:
+        name, version = line.split("==", 1)
+        want[name.strip().lower().replace("_", "-")] = version.strip()
+have = {d.metadata["Name"].lower().replace("_", "-"): d.version for d in metadata.distributions()}
+print(" ".join(f"{n}=={v} (installed: {have[n]})" for n, v in sorted(want.items())
+               if n in have and have[n] != v and n != "atheris"))
+PYEOF
+)
+  if [ -n "$bad" ]; then log "installed versions differ from tools/constraints.txt: $bad"; exit 1; fi
   echo "$want" > "$stamp"
-fi
-
-# atheris (the Python fuzz target, tools/fuzz.py): optional, a wheel from PyPI.
-if ! "$VPY" -c "import atheris" 2>/dev/null; then
-  "$VPY" -m pip install -q atheris >/dev/null 2>&1 || log "atheris not installable: tools/fuzz.py python is unavailable"
 fi
 
 if [ -x tools/build_deps.sh ]; then
@@ -58,5 +74,12 @@ if [ "$(cat "$istamp" 2>/dev/null)" != "$src_hash" ] || ! "$VPY" -c "import mode
   log "building and installing modemap (editable)"
   "$VPY" -m pip install -q --no-build-isolation --no-deps -e . >/dev/null
   echo "$src_hash" > "$istamp"
+fi
+# --tests (tools/test.sh): the C++ tests' build too, so that the suite's time is the tests' own
+if [ "${1:-}" = "--tests" ]; then
+  log "building the C++ tests (build/ctest)"
+  mkdir -p build
+  MODEMAP_JOBS=${MODEMAP_JOBS:-2} tools/build_cpp_tests.sh > build/ctest.build.log 2>&1 \
+    || { tail -40 build/ctest.build.log >&2; log "the C++ tests do not build"; exit 1; }
 fi
 log "ready: $ROOT/.venv/bin/modemap"
