@@ -121,7 +121,11 @@ def pendulum_vertex_maps() -> list:
     maps = cached_test_maps()
     out = [maps["pendulum_vertex"]]
     if COMMITTED_PENDULUM_MAP.is_file():
-        path = maps["pendulum_vertex"].parent / "pendulum_committed_vertex.modemap"
+        import hashlib
+
+        # named by the committed map's bytes: a new committed map is converted again
+        digest = hashlib.sha256(COMMITTED_PENDULUM_MAP.read_bytes()).hexdigest()[:12]
+        path = maps["pendulum_vertex"].parent / f"pendulum_committed_vertex_{digest}.modemap"
         if not path.is_file():
             write_map(with_vertex_form(read_map(COMMITTED_PENDULUM_MAP)), path)
         out.append(path)

@@ -17,11 +17,14 @@ ROOT = Path(__file__).resolve().parents[1]
 from modemap.refinement import refine
 
 PENDULUM_MAP = Path(__file__).resolve().parents[1] / "maps" / "pendulum.modemap"
+#: an unrefined build (1500 samples; tests/test_map_equality.py has its command); the shipped
+#: pendulum map is refined already (maps/README.md)
+UNREFINED_MAP = Path(__file__).resolve().parent / "data" / "pendulum_reference_halfspaces.modemap"
 
 
 @pytest.fixture(scope="module")
 def refined():
-    mmap = read_map(PENDULUM_MAP)
+    mmap = read_map(UNREFINED_MAP)
     out, stats = refine(mmap, 4000, threshold=0.01, seed=1)
     return mmap, out, stats
 
@@ -52,6 +55,19 @@ def test_refinement_lowers_the_loss_on_a_seeded_pendulum_set(refined):
     # and the 1-QP loss falls too
     assert after["loss_mean_pct"]["1"] < before["loss_mean_pct"]["1"]
     assert out.metadata["refinement"]["refined"] == stats.refined
+
+
+def test_the_shipped_pendulum_map_is_refined_and_near_optimal_on_unseen_states():
+    """maps/pendulum.modemap is the refined map of maps/README.md: at 1000 seeded feasible states
+    from a seed neither the build (0), the refinement (1) nor its test states (1001) used, its
+    loss with all QPs is below 0.1 % on average, and every state is covered."""
+    mmap = read_map(PENDULUM_MAP)
+    assert mmap.metadata["refinement"]["threshold"] == 0.01
+    X, exact, _ = feasible_states(mmap.problem, 1000, seed=20261218)
+    t = loss_table(mmap, X, exact)
+    assert t["not_covered"] == 0
+    assert t["loss_mean_pct"]["all"] < 0.1 and t["loss_mean_pct"]["1"] < 0.1
+    assert t["loss_max_pct"]["all"] < 10
 
 
 def test_refined_map_stays_sound(refined):

@@ -232,7 +232,8 @@ def cmd_refine(args):
             ph.update(k, f"{st.refined} refined, {st.feasible} feasible")
 
         refined, st = refine(mmap, args.samples, threshold=args.threshold, seed=args.seed,
-                             time_limit=args.time_limit, progress=progress, states=states)
+                             time_limit=args.time_limit, progress=progress, states=states,
+                             reproducible=args.reproducible)
     with phases.phase("writing the map"):
         write_map(refined, out)
     if args.test_states:
@@ -641,6 +642,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "measured before and after (default 200; 0: skip)")
     s.add_argument("--time-limit", type=positive_seconds, default=None, metavar="S",
                    help="per exact MIQP (an unproven answer is never acted on)")
+    s.add_argument("--reproducible", action="store_true",
+                   help="no timings or timestamps in the metadata: the same input and arguments "
+                        "give the same bytes (on the same machine and pinned libraries)")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_refine)
 

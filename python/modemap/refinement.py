@@ -56,10 +56,12 @@ def best_candidate_cost(builder, x, qp_cache: dict) -> float:
 
 
 def refine(mmap, samples: int, threshold: float = DEFAULT_THRESHOLD, seed: int = 1,
-           time_limit: Optional[float] = None, progress=None, states=None):
+           time_limit: Optional[float] = None, progress=None, states=None,
+           reproducible: bool = False):
     """Refine ``mmap`` (a ModeSequenceMap written by ``modemap build``) on ``samples`` seeded
     domain states, after the given ``states`` (rows; e.g. states a user needs covered: each is
-    treated like a sample). Returns (refined map, RefineStats)."""
+    treated like a sample). ``reproducible``: no timings or timestamps in the metadata, so that
+    the same input and arguments give the same bytes. Returns (refined map, RefineStats)."""
     from .coverage import MapBuilder, MiqpOracle, OracleResult
     from .evaluation import domain_states
     from .hybrid_mpc import solve_miqp
@@ -74,7 +76,8 @@ def refine(mmap, samples: int, threshold: float = DEFAULT_THRESHOLD, seed: int =
         raise ValueError(f"nothing to refine on: samples = {samples} and no states given")
     t0 = time.perf_counter()
     problem = mmap.problem
-    builder = MapBuilder.resume(mmap, problem, oracle=MiqpOracle(problem), lp_prefilter=False)
+    builder = MapBuilder.resume(mmap, problem, oracle=MiqpOracle(problem), lp_prefilter=False,
+                                reproducible=reproducible)
     n_before = len({e.z for e in builder.entries})
     stats = RefineStats()
     qp_cache = {}
@@ -103,8 +106,10 @@ def refine(mmap, samples: int, threshold: float = DEFAULT_THRESHOLD, seed: int =
         stats.grown += outcome == "grown"
     stats.new_sequences = len({e.z for e in builder.entries}) - n_before
     out = builder.to_map()
-    out.metadata["refinement"] = {"samples": int(samples), "threshold": float(threshold),
-                                  "seed": int(seed), **stats.to_json()}
     stats.time_s = time.perf_counter() - t0
-    out.metadata["refinement"]["time_s"] = stats.time_s
+    record = {"samples": int(samples), "threshold": float(threshold), "seed": int(seed),
+              **stats.to_json()}
+    if reproducible:
+        record = {k: v for k, v in record.items() if not k.endswith("time_s")}
+    out.metadata["refinement"] = record
     return out, stats
