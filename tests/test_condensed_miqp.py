@@ -88,12 +88,17 @@ def test_humanoid_fig7_states_proven_optimal(humanoid, name):
     assert r.bound == pytest.approx(r.cost, rel=1e-9)
 
 
-def test_humanoid_state_agrees_with_scip(humanoid):
+@pytest.mark.parametrize("state", ["wall", "table_side"])
+def test_humanoid_state_agrees_with_scip(state):
+    """SCIP on the convex-hull formulation, an independent model and solver, on the humanoid with
+    a 4-step horizon (the same system, costs and terminal set; SCIP needs 1.5 min at N = 10)."""
     pytest.importorskip("pyscipopt", reason="SCIP (PySCIPOpt) is the cross-check solver")
-    x = humanoid_mod.FIG7_STATES["wall"]
-    scip = solve_miqp(humanoid, x, formulation="convex-hull", solver="scip", time_limit=600)
-    ours = solve_miqp(humanoid, x)
+    short = humanoid_mod.problem(N=4)
+    x = humanoid_mod.FIG7_STATES[state]
+    scip = solve_miqp(short, x, formulation="convex-hull", solver="scip", time_limit=600)
+    ours = solve_miqp(short, x)
     assert scip.status == "optimal", scip.message
+    assert ours.status == "optimal" and len(ours.z) == 4
     assert ours.cost == pytest.approx(scip.cost, rel=1e-6)
     assert ours.z == scip.z
 

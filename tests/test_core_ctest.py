@@ -20,11 +20,10 @@ def test_cpp_tests_pass_under_ctest():
         pytest.fail("cmake/ctest not installed: run tools/setup.sh")
     maps = core_maps.cached_test_maps()
     jobs = os.environ.get("MODEMAP_JOBS", "2")
-    cfg = subprocess.run(["cmake", "-S", str(ROOT), "-B", str(BUILD), "-DMODEMAP_BUILD_TESTS=ON",
-                          "-DMODEMAP_BUILD_PYTHON=OFF", "-DCMAKE_BUILD_TYPE=Release"],
-                         capture_output=True, text=True)
-    assert cfg.returncode == 0, cfg.stdout[-3000:] + cfg.stderr[-3000:]
-    build = subprocess.run(["cmake", "--build", str(BUILD), "-j", jobs], capture_output=True, text=True)
+    # configured and built by the set-up (tools/setup.sh --tests); again here after a C++ edit
+    build = subprocess.run(["bash", str(ROOT / "tools" / "build_cpp_tests.sh")],
+                           env=dict(os.environ, MODEMAP_CTEST_BUILD=str(BUILD)),
+                           capture_output=True, text=True)
     assert build.returncode == 0, build.stdout[-5000:] + build.stderr[-3000:]
     env = dict(os.environ, MODEMAP_TEST_MAP_DIR=str(maps["pendulum"].parent))
     # -V: every test's own output, so that a gtest case that skipped (GTEST_SKIP, e.g. without

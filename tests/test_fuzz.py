@@ -33,3 +33,5 @@ def test_fuzz_target_runs_clean(target):
     assert line and line[0].split()[-1] == "ok", r.stdout
     runs = int(line[0].split()[1])
     assert runs >= 100, r.stdout     # it really ran inputs, not only started
+    cov = int(line[0].split()[4])
+    assert cov > 10, r.stdout        # with coverage feedback (instrumented), not blind

@@ -134,8 +134,10 @@ def run(target: str, seconds: float, rss_mb: int) -> dict:
     out = r.stdout + r.stderr
     m = re.search(r"Done (\d+) runs in (\d+) second", out)
     runs = int(m.group(1)) if m else 0
+    covs = re.findall(r"\bcov: (\d+)", out)
+    cov = int(covs[-1]) if covs else 0
     crash = re.search(r"(Test unit written to|artifact_prefix.*?)(\S+)", out)
-    res = {"target": target, "rc": r.returncode, "runs": runs, "seconds": seconds,
+    res = {"target": target, "rc": r.returncode, "runs": runs, "seconds": seconds, "cov": cov,
            "corpus": len(list(corpus.iterdir())), "tail": out[-3000:]}
     if r.returncode != 0:
         res["artifact"] = crash.group(2) if crash else None
@@ -159,13 +161,16 @@ def main(argv=None) -> int:
     if not args.seconds > 0:
         p.error("--seconds must be > 0")
     bad = 0
-    print(f"{'target':8s} {'runs':>10s} {'seconds':>8s} {'corpus':>7s}  result")
+    print(f"{'target':8s} {'runs':>10s} {'seconds':>8s} {'corpus':>7s} {'cov':>6s}  result")
     for t in args.targets or list(TARGETS):
         r = run(t, args.seconds, args.rss_limit_mb)
-        ok = r["rc"] == 0
+        # a target with no coverage feedback fuzzes blind (uninstrumented code): a defect too
+        ok = r["rc"] == 0 and r["cov"] > 0
         bad += not ok
-        print(f"{t:8s} {r['runs']:>10d} {r['seconds']:>8g} {r['corpus']:>7d}  "
-              f"{'ok' if ok else 'BUG: ' + str(r.get('artifact'))}", flush=True)
+        verdict = ("ok" if ok else "BLIND: no coverage feedback (is the target instrumented?)"
+                   if r["rc"] == 0 else "BUG: " + str(r.get("artifact")))
+        print(f"{t:8s} {r['runs']:>10d} {r['seconds']:>8g} {r['corpus']:>7d} {r['cov']:>6d}  "
+              f"{verdict}", flush=True)
         if not ok:
             sys.stderr.write(r["tail"])
     return 1 if bad else 0

@@ -8,8 +8,30 @@ import zlib
 
 import atheris
 
-with atheris.instrument_imports():
-    from modemap import map_file
+# Only modemap's reader is instrumented, function by function: atheris.instrument_imports cannot
+# instrument what the editable install's redirecting loader imports (it warns, and the fuzzer ran
+# blind: no coverage feedback), and instrumenting numpy and scipy with it costs a minute at start.
+import inspect  # noqa: E402
+
+from modemap import map_file  # noqa: E402
+
+
+def _instrument_module(mod):
+    count = 0
+    for obj in list(vars(mod).values()):
+        if inspect.isfunction(obj) and obj.__module__ == mod.__name__:
+            atheris.instrument_func(obj)
+            count += 1
+        elif inspect.isclass(obj) and obj.__module__ == mod.__name__:
+            for attr in vars(obj).values():
+                fn = getattr(attr, "__func__", attr)
+                if inspect.isfunction(fn):
+                    atheris.instrument_func(fn)
+                    count += 1
+    return count
+
+
+INSTRUMENTED = _instrument_module(map_file)
 
 from modemap import core
 

@@ -158,10 +158,12 @@ def _cost_matrix():
     return M.T @ M
 
 
-def problem() -> MpcProblem:
+def problem(N: int = 10) -> MpcProblem:
+    """The paper's problem (horizon N = 10); a shorter ``N`` gives the same system, costs and
+    terminal ingredients with a smaller MIQP (the tests' SCIP cross-check)."""
     lower = [-0.3, -0.3, -0.3, -0.3, -0.2, -0.1, -1.0, -1.0]
     upper = [0.25, 0.3, 0.3, 0.3, 0.2, 0.1, 1.0, 1.0]
-    return MpcProblem.from_system(system(), N=10, Q=_cost_matrix(), R=np.eye(N_U),
+    return MpcProblem.from_system(system(), N=N, Q=_cost_matrix(), R=np.eye(N_U),
                                   sample_box=(lower, upper), name="humanoid")
 
 
