@@ -8,9 +8,17 @@
 namespace modemap {
 namespace {
 
+// Every tolerance is relative to the corral (the points that hold the nearest point), never to
+// the farthest point of the set: one vertex far away (a legal, ill-conditioned region: 1e5 from
+// the others) must not make the nearest point "optimal" or an edge "dependent" at a distance
+// that is large next to the region itself.
 constexpr double kWeightTol = 1e-12;     // a corral weight at or below this leaves the corral
-constexpr double kOptimalityTol = 1e-12; // |y|^2 - min <y, p_j> <= this * max |p_j|^2: optimal
+constexpr double kOptimalityTol = 1e-12; // |y|^2 - min <y, p_j> <= this * |y| max_S |p_j|: optimal
 constexpr double kDependentTol = 1e-10;  // an edge whose residual is below this (relative) is dependent
+// Rounding, relative to the points' own magnitude: y = sum w_i p_i and <y, p_j> carry an error of
+// a few eps |p|. Inside is |y| <= tol or within this of the corral's scale (a map scaled by 1e11
+// stays answerable); outside needs <y, p_j> > (tol + this max_j |p_j|) |y| for every j.
+constexpr double kRoundingTol = 1e-14;
 
 }  // namespace
 
@@ -43,18 +51,25 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
   auto P = [&](int j) { return V.row(j).transpose() - x; };
 
   // the point nearest to x starts the corral
-  double scale2 = 0, best = std::numeric_limits<double>::infinity();
+  double best = std::numeric_limits<double>::infinity(), far2 = 0;
   int j0 = 0;
   for (int j = 0; j < k; ++j) {
     const double d2 = (V.row(j).transpose() - x).squaredNorm();
-    scale2 = std::max(scale2, d2);
+    far2 = std::max(far2, d2);
     if (d2 < best) best = d2, j0 = j;
   }
+  // the separation certificate must beat the rounding of every <y, p_j>
+  const double separation_tol = tol + kRoundingTol * std::sqrt(far2);
   std::vector<int>& S = ws.S_;
   S.assign(1, j0);
   ws.w_(0) = 1.0;
   ws.y = P(j0);
-  const double opt_tol = kOptimalityTol * std::max(scale2, 1e-300);
+  // max over the corral of |p_j|^2: the scale of the optimality and dependence tests
+  auto corral_scale2 = [&]() {
+    double m = 0;
+    for (int i : S) m = std::max(m, P(i).squaredNorm());
+    return std::max(m, 1e-300);
+  };
   const int max_major = 10 * (k + n) + 100;
 
   // Affine minimum-norm point of the corral: alpha (sum 1) minimizing |sum alpha_i p_Si|.
@@ -74,7 +89,7 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
           if (pass == 0) ws.R_(c, r) = h; else ws.R_(c, r) += h;
         }
       const double res = q.norm();
-      if (res <= kDependentTol * std::max(dnorm, std::sqrt(scale2))) return false;
+      if (res <= kDependentTol * dnorm) return false;
       q /= res;
       ws.R_(r, r) = res;
       ++r;
@@ -94,7 +109,7 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
 
   for (int it = 0; it < max_major; ++it) {
     const double ynorm = ws.y.norm();
-    if (ynorm <= tol) {
+    if (ynorm <= tol || ynorm <= kRoundingTol * std::sqrt(corral_scale2())) {
       out.inside = true;
       out.distance = ynorm;
       return out;
@@ -103,11 +118,14 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
     ws.g.head(k).array() -= x.dot(ws.y);
     int jmin = 0;
     const double gmin = ws.g.head(k).minCoeff(&jmin);
-    if (!nearest && gmin > tol * ynorm) {    // separated by more than tol
+    if (!nearest && gmin > separation_tol * ynorm) {    // separated by more than tol
       out.distance = gmin / ynorm;
       return out;
     }
-    if (ynorm * ynorm - gmin <= opt_tol || std::find(S.begin(), S.end(), jmin) != S.end() ||
+    // the rounding of <y, p_j> is about eps |y| |p_j|: the optimality gap is measured against
+    // |y| max_S |p_j| (against max |p_j|^2 a far corral point would stop it early, far from x)
+    if (ynorm * ynorm - gmin <= kOptimalityTol * ynorm * std::sqrt(corral_scale2()) ||
+        std::find(S.begin(), S.end(), jmin) != S.end() ||
         static_cast<int>(S.size()) > n) {
       out.distance = ynorm;                  // y is the nearest point (up to rounding)
       return out;
