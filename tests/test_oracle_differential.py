@@ -42,3 +42,49 @@ def test_the_random_systems_make_and_break_contact():
     if len(CONTACT) < len(SEEDS):
         pytest.skip("needs every test_default_oracle_finds_the_enumerated_optimum case first")
     assert sum(c > 0 for c in CONTACT.values()) >= len(SEEDS) // 2, CONTACT
+
+
+def test_a_failed_route_is_retried_by_another_and_named(monkeypatch):
+    """DAQP's branch and bound can stop with its cycling flag (-2) on a well-posed problem (seen
+    on a cart-pole between two walls): the oracle then asks the lifted model under modemap's own
+    branch and bound, and the answer says which route failed and why."""
+    import dataclasses
+
+    from modemap import condensed_miqp
+
+    problem = random_problem(9)
+    x = np.array(0.5 * problem.sample_box[1])
+    cost, z = enumerate_optimum(problem, x)
+    assert np.isfinite(cost)
+    real = condensed_miqp.solve
+
+    def cycling(*args, **kwargs):
+        r = real(*args, **kwargs)
+        return dataclasses.replace(r, status="error", z=None, cost=np.inf,
+                                   message="DAQP branch and bound failed (exit flag -2)")
+
+    monkeypatch.setattr(condensed_miqp, "solve", cycling)
+    r = solve_miqp(problem, x)
+    assert r.status == "optimal" and r.cost == pytest.approx(cost, rel=1e-6)
+    assert (r.formulation, r.solver) == ("convex-hull", "bnb")
+    assert r.failed_routes == ("condensed/daqp: error (DAQP branch and bound failed (exit flag -2))",)
+    assert "answered by convex-hull/bnb after condensed/daqp" in r.message
+    assert r.to_json()["failed_routes"] == list(r.failed_routes)
+    # retry=False: the failure itself, as before
+    assert solve_miqp(problem, x, retry=False).status == "error"
+
+
+def test_error_only_when_every_route_failed_and_each_reason_is_named(monkeypatch):
+    from modemap import hybrid_mpc
+
+    def failing(problem, x0, formulation, solver, *rest):
+        return hybrid_mpc.MiqpResult("error", np.inf, None, None, None, 0.0,
+                                     f"{solver} broke", formulation, solver)
+
+    monkeypatch.setattr(hybrid_mpc, "_solve_route", failing)
+    problem = random_problem(11)
+    r = solve_miqp(problem, np.zeros(problem.n))
+    assert r.status == "error" and r.message.startswith("every route failed: ")
+    tried = [f.split(":")[0] for f in r.failed_routes]
+    assert tried[:3] == ["condensed/daqp", "convex-hull/bnb", "bigm/bnb"]
+    assert all(f"{t.split('/')[1]} broke" in r.message for t in tried)

@@ -33,6 +33,8 @@ the solver's own objective is kept as ``solver_cost``.
 """
 from __future__ import annotations
 
+import dataclasses
+import importlib.util
 import time
 import warnings
 from dataclasses import dataclass
@@ -85,6 +87,9 @@ class MiqpResult:
     solver_cost: float = np.inf  # the MIQP solver's own objective value
     nodes: int = 0               # branch-and-bound nodes (bnb and daqp)
     bound: float = -np.inf       # proven lower bound on the optimal cost (= cost when optimal)
+    #: routes tried before this answer, each "formulation/solver: status (message)" (empty when
+    #: the first route answered; see RETRY_ROUTES)
+    failed_routes: tuple = ()
 
     @property
     def has_solution(self) -> bool:
@@ -105,6 +110,7 @@ class MiqpResult:
             "nodes": self.nodes,
             "bound": fin(self.bound),
             "message": self.message,
+            "failed_routes": list(self.failed_routes),
         }
 
 
@@ -523,16 +529,27 @@ def _gurobi_message(err) -> str:
 
 
 # entry point ---------------------------------------------------------------------------------
+#: When a route fails (status "error": a solver's own failure, e.g. DAQP's branch and bound
+#: cycling, exit flag -2), solve_miqp asks the next of these that differs from it; SCIP only when
+#: PySCIPOpt is installed. Every route solves the same problem (2) exactly.
+RETRY_ROUTES = (("condensed", "daqp"), ("convex-hull", "bnb"), ("bigm", "bnb"),
+                ("convex-hull", "scip"))
+
+
 def solve_miqp(problem, x0, formulation: Optional[str] = None, solver: Optional[str] = None,
                time_limit: Optional[float] = None, verbose: bool = False,
-               incumbents=()) -> MiqpResult:
+               incumbents=(), retry: bool = True) -> MiqpResult:
     """Solve (2) at x0. Never raises for solver trouble: the status says what happened.
 
     ``formulation`` / ``solver``: None picks the defaults (condensed / daqp; see resolve_choice).
     ``time_limit`` (seconds): on expiry the best incumbent, if any, is returned with status
-    "time_limit" and ``bound`` the proven lower bound; never reported as optimal.
+    "time_limit" and ``bound`` the proven lower bound; never reported as optimal. With retries the
+    limit covers all routes together.
     ``incumbents``: mode sequences (0-based) known to be good, e.g. the previous step's shifted
     sequence or a map's candidates (daqp only; each is checked by its QP, so any list is safe).
+    ``retry``: when the route fails (status "error"), the other routes of RETRY_ROUTES are tried
+    in order; the answer names the failed ones (``failed_routes``, and its message). "error" is
+    returned only when every route failed, with each one's reason.
     """
     formulation, solver = resolve_choice(formulation, solver)
     if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
@@ -542,6 +559,37 @@ def solve_miqp(problem, x0, formulation: Optional[str] = None, solver: Optional[
         raise ValueError(f"x0 has {x0.size} entries, the system has state dimension {problem.n}")
     if not np.all(np.isfinite(x0)):
         raise ValueError("x0 contains NaN or Inf")
+    t0 = time.perf_counter()
+    r = _solve_route(problem, x0, formulation, solver, time_limit, verbose, incumbents)
+    if r.status != "error" or not retry:
+        return r
+    failed = [r]
+    for form, sol in RETRY_ROUTES:
+        if (form, sol) in [(f.formulation, f.solver) for f in failed]:
+            continue
+        if sol == "scip" and importlib.util.find_spec("pyscipopt") is None:
+            continue
+        left = None
+        if time_limit is not None:
+            left = time_limit - (time.perf_counter() - t0)
+            if left <= 0:
+                break
+        r = _solve_route(problem, x0, form, sol, left, verbose, incumbents)
+        if r.status != "error":
+            break
+        failed.append(r)
+    routes = tuple(f"{f.formulation}/{f.solver}: {f.status} ({f.message})" for f in failed)
+    if r.status == "error":
+        return dataclasses.replace(
+            failed[0], solve_time_s=time.perf_counter() - t0, failed_routes=routes,
+            message="every route failed: " + "; ".join(routes))
+    note = f"answered by {r.formulation}/{r.solver} after " + "; ".join(routes)
+    return dataclasses.replace(r, solve_time_s=time.perf_counter() - t0, failed_routes=routes,
+                               message=(r.message + "; " if r.message else "") + note)
+
+
+def _solve_route(problem, x0, formulation, solver, time_limit, verbose, incumbents) -> MiqpResult:
+    """One route of solve_miqp (arguments checked by it)."""
     t0 = time.perf_counter()
     nodes = 0
     failed = 0
