@@ -148,3 +148,24 @@ def test_log_plot_and_animation(pmap, tmp_path):
     assert info["stride"] == 8 and info["frames"] == 9
     with pytest.raises(ValueError, match="two different coordinates"):
         plotting.animate_log(log, tmp_path / "x.gif", mmap=pmap, dims=(0, 0))
+
+
+def test_a_slice_that_highs_cannot_decide_is_not_drawn_and_not_a_traceback(monkeypatch):
+    """`plot coverage maps/humanoid.modemap` ended in an LpError traceback: a slice at the edge of
+    a vertex-form region's range where HiGHS answers "unknown". Such a slice is not drawn."""
+    from modemap import polytope
+    from modemap.map_file import StoredSequence
+    from modemap.plotting import region_halfspaces
+
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+    seq = StoredSequence((0,), None, V)
+    D, d = region_halfspaces(seq, (0, 1), at=np.array([0, 0, 0.5]))
+    assert D.shape[1] == 3 and np.all(D[:, 2] == 0)
+    assert np.all(D @ np.array([0.1, 0.1, 0.5]) <= d + 1e-12)        # a point of the slice
+    assert np.any(D @ np.array([0.6, 0.1, 0.5]) > d)                 # beyond x1 + x2 = 0.5
+
+    def unknown(*args, **kwargs):
+        raise polytope.LpError("HiGHS failed (status 4): model_status is Unknown")
+
+    monkeypatch.setattr(polytope, "solve_lp", unknown)
+    assert region_halfspaces(seq, (0, 1), at=np.array([0, 0, 0.5])) is None

@@ -175,10 +175,11 @@ def region_halfspaces(seq, dims=(0, 1), at=None):
     plane ``dims`` as inequalities on those two coordinates (the other columns 0). n = 2: the hull
     of the vertices (exact). n > 2: the hull of the slice's support points in 72 directions (one
     LP each; the slice itself when it has at most 72 vertices, else inside it). None when the
-    slice is empty or flat."""
+    slice is empty or flat, or so thin that HiGHS cannot decide an LP on it (a slice at the edge
+    of the region's range: nothing to draw)."""
     from scipy.spatial import ConvexHull, QhullError
 
-    from .polytope import solve_lp
+    from .polytope import LpError, solve_lp
 
     if seq.region is not None:
         return seq.region.A, seq.region.b
@@ -197,8 +198,11 @@ def region_halfspaces(seq, dims=(0, 1), at=None):
         pts = []
         for t in np.linspace(0.0, 2 * np.pi, _SLICE_DIRECTIONS, endpoint=False):
             c = np.array([np.cos(t), np.sin(t)])
-            status, lam, _ = solve_lp(-(V[:, dims] @ c), A_eq=A_eq, b_eq=b_eq,
-                                      bounds=[(0, None)] * k)
+            try:
+                status, lam, _ = solve_lp(-(V[:, dims] @ c), A_eq=A_eq, b_eq=b_eq,
+                                          bounds=[(0, None)] * k)
+            except LpError:
+                return None
             if status != "optimal":
                 return None
             pts.append(V[:, dims].T @ lam)
