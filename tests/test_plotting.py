@@ -169,3 +169,41 @@ def test_a_slice_that_highs_cannot_decide_is_not_drawn_and_not_a_traceback(monke
 
     monkeypatch.setattr(polytope, "solve_lp", unknown)
     assert region_halfspaces(seq, (0, 1), at=np.array([0, 0, 0.5])) is None
+
+
+def test_a_figure_that_cannot_be_written_leaves_no_truncated_file(tmp_path, monkeypatch):
+    """A full disk while the PNG is written (ENOSPC) leaves the previous file as it was, no
+    0-byte PNG and no temporary file; the error names the path and the reason."""
+    import errno
+
+    import matplotlib.figure
+
+    from modemap import plotting
+
+    out = tmp_path / "coverage.png"
+    plotting.plot_coverage(read_map(PENDULUM_MAP), out)
+    before = out.read_bytes()
+    assert before[:8] == b"\x89PNG\r\n\x1a\n"
+    real = matplotlib.figure.Figure.savefig
+
+    def full(self, fname, *args, **kwargs):
+        fname.write(b"\x89PNG partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", full)
+    with pytest.raises(OSError) as e:
+        plotting.plot_coverage(read_map(PENDULUM_MAP), out)
+    assert str(out) in str(e.value) and "No space left" in str(e.value)
+    assert out.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["coverage.png"]
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", real)
+    fresh = tmp_path / "new.png"
+    plotting.plot_coverage(read_map(PENDULUM_MAP), fresh)
+    assert fresh.stat().st_mode & 0o777 == 0o666 & ~_umask()
+
+
+def _umask() -> int:
+    import os
+
+    m = os.umask(0)
+    os.umask(m)
+    return m

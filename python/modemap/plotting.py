@@ -7,6 +7,8 @@ by support LPs for n > 2.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 
@@ -163,6 +165,35 @@ def _overlap_box(gx, gy, count):
     x0, x1, y0, y1 = gx[ix.min()], gx[ix.max()], gy[iy.min()], gy[iy.max()]
     px, py = 0.15 * (x1 - x0) + 0.02 * (gx[-1] - gx[0]), 0.15 * (y1 - y0) + 0.02 * (gy[-1] - gy[0])
     return (max(gx[0], x0 - px), min(gx[-1], x1 + px), max(gy[0], y0 - py), min(gy[-1], y1 + py))
+
+
+def save_figure(fig, path, dpi: int):
+    """fig as a PNG at ``path``, atomically: written to a temporary file beside it and renamed, so
+    that a full disk or a failed draw leaves the previous file (or none), never a truncated one.
+    Refuses a path that exists and is not a regular file (a device, a directory). Raises OSError
+    naming the path and the reason; closes nothing (the caller owns fig)."""
+    import os
+    import secrets
+
+    path = Path(path)
+    if path.exists() and not path.is_file():
+        raise OSError(f"cannot write the figure to {path}: it exists and is not a regular file")
+    tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)   # the umask applies
+    try:
+        with os.fdopen(fd, "wb") as f:
+            fig.savefig(f, dpi=dpi, format="png")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException as e:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        if isinstance(e, OSError):
+            raise OSError(e.errno, f"cannot write the figure to {path}: {e.strerror or e}") from e
+        raise
 
 
 # Directions of the support LPs that trace a vertex-form region's slice for n > 2.
@@ -339,7 +370,7 @@ def plot_coverage(mmap, path, dims=(0, 1), at=None, title=None, label_sequences=
     caption += ". Dashed: the domains of the modes (state-space shadows; contacts where they meet)."
     fig.text(0.5, 0.01, caption, ha="center", va="bottom", fontsize=8, wrap=True)
     fig.tight_layout(rect=(0, 0.08 + 0.028 * (rows + 1), 1, 1))
-    fig.savefig(path, dpi=130)
+    save_figure(fig, path, dpi=130)
     plt.close(fig)
     return {"path": str(path), "sequences": len(mmap.sequences), "drawn": drawn,
             "dims": [i + 1 for i in dims], "overlap_box": None if box is None else [float(v) for v in box],
@@ -361,7 +392,7 @@ def plot_phase_trajectories(path, runs, title="", xlabel="x1", ylabel="x2", regi
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=150)
+    save_figure(fig, path, dpi=150)
     plt.close(fig)
 
 
@@ -429,7 +460,7 @@ def plot_log(log, png, title: str = "", period_s: float = 0.01, mode_names=None,
                      borderaxespad=0)
     if title:
         ax[0].set_title(title)
-    fig.savefig(png, dpi=110)
+    save_figure(fig, png, dpi=110)
     plt.close(fig)
     return str(png)
 
@@ -556,6 +587,6 @@ def plot_frames(path, runs, draw, taus=(0, 1, 2, 4, 8, 16, 100), period_s: float
                 ax.set_ylabel(label, fontsize=9)
     fig.suptitle(title or "closed loop", fontsize=10)
     fig.tight_layout()
-    fig.savefig(str(path), dpi=120)
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
     return {"path": str(path), "runs": len(runs), "taus": taus}
