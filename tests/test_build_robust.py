@@ -15,8 +15,8 @@ import pytest
 
 from modemap import inner_approximation as ia_mod
 from modemap.condensing import condense
-from modemap.coverage import (DomainSampler, EnumerationOracle, MapBuilder, MiqpOracle, OracleResult,
-                              build_map)
+from modemap.coverage import (DomainSampler, EnumerationOracle, FunctionOracle, MapBuilder, MiqpOracle,
+                              OracleResult, build_map)
 from modemap.inner_approximation import HullFailure, HullServer, max_lifted_violation
 from modemap.map_file import read_map, to_bytes
 from modemap.qp import solve_condensed
@@ -232,8 +232,8 @@ def test_time_limited_incumbents_are_counted_and_marked_not_proven(prob, oracle)
             return OracleResult("time_limit", r.z, r.cost, r.solve_time_s, "time limit")
         return r
 
-    limited.describe, limited.cheap = oracle.describe, True
-    b = build_map(prob, 3000, seed=0, oracle=limited)
+    b = build_map(prob, 3000, seed=0,
+                  oracle=FunctionOracle(limited, cheap=True, description=oracle.describe))
     unproven = [k for k, e in enumerate(b.entries) if not e.proven]
     assert b.stats.oracle_time_limit > 0 and unproven
     assert all(b.entries[k].z[0] == 1 for k in unproven)

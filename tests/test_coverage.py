@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from modemap.condensing import condense
-from modemap.coverage import (EnumerationOracle, FeasibilityFilter, MapBuilder, MiqpOracle,
-                              build_map, make_oracle)
+from modemap.coverage import (EnumerationOracle, FeasibilityFilter, FunctionOracle, MapBuilder,
+                              MiqpOracle, build_map, make_oracle)
 from modemap.inner_approximation import max_lifted_violation
 from modemap.map_file import from_bytes, read_map, to_bytes
 from modemap.systems import pendulum
@@ -108,9 +108,8 @@ def test_interrupt_leaves_a_complete_map(prob, oracle, tmp_path):
             raise KeyboardInterrupt
         return oracle(x)
 
-    flaky.describe, flaky.cheap = oracle.describe, True
     ckpt = tmp_path / "interrupted.modemap"
-    b = MapBuilder(prob, seed=0, oracle=flaky)
+    b = MapBuilder(prob, seed=0, oracle=FunctionOracle(flaky, cheap=True, description=oracle.describe))
     with pytest.raises(KeyboardInterrupt):
         b.run(SAMPLES, checkpoint=str(ckpt))
     mmap = read_map(ckpt)                       # complete and valid
