@@ -121,7 +121,7 @@ def facet_sweep(system, budgets, sequence, samples, seed, held_out=1500):
     sequence's feasible set on seeded domain states where its QP is feasible."""
     sys.path.insert(0, str(ROOT / "python"))
     from modemap.condensing import condense
-    from modemap.coverage import DomainSampler, MapBuilder, OracleResult
+    from modemap.coverage import DomainSampler, FunctionOracle, MapBuilder, OracleResult
     from modemap.map_file import to_bytes
     from modemap.qp import solve_condensed
     from modemap.systems import load_problem
@@ -138,8 +138,7 @@ def facet_sweep(system, budgets, sequence, samples, seed, held_out=1500):
             return OracleResult("infeasible", None, np.inf, time.perf_counter() - t0)
         return OracleResult("optimal", z, sol.cost, time.perf_counter() - t0)
 
-    oracle.cheap = True
-    oracle.describe = lambda: {"oracle": f"restricted to {sequence}"}
+    restricted = FunctionOracle(oracle, cheap=True, description={"oracle": f"restricted to {sequence}"})
     rng = np.random.default_rng(99)
     ds = DomainSampler(prob, np.random.default_rng(5))
     X = np.zeros((0, prob.n))
@@ -154,7 +153,7 @@ def facet_sweep(system, budgets, sequence, samples, seed, held_out=1500):
           "LPs | file MB | coverage of the feasible states |\n|---|---|---|---|---|---|---|---|---|")
     for bud in budgets:
         t0 = time.perf_counter()
-        b = MapBuilder(prob, seed=seed, oracle=oracle, facet_budget=bud)
+        b = MapBuilder(prob, seed=seed, oracle=restricted, facet_budget=bud)
         b.run(samples)
         wall = time.perf_counter() - t0
         s = b.summary()

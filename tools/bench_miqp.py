@@ -30,27 +30,9 @@ import time
 import numpy as np
 
 from modemap import condensed_miqp
+from modemap.evaluation import domain_states
 from modemap.hybrid_mpc import MiqpResult, solve_miqp
 from modemap.systems import humanoid, pendulum
-
-
-def domain_states(problem, count, rng, max_draws=10 ** 6):
-    """States x for which some domain admits an input: a mode at random, then (x, u) uniform in
-    its domain's bounding box until inside the domain."""
-    from modemap.hybrid_mpc import _domain_boxes
-
-    boxes = _domain_boxes(problem)
-    modes = problem.system.modes
-    out = []
-    for _ in range(max_draws):
-        if len(out) == count:
-            break
-        i = rng.integers(len(modes))
-        lo, hi = boxes[i]
-        v = rng.uniform(lo, hi)
-        if modes[i].domain.contains(v, tol=0.0):
-            out.append(v[:problem.n])
-    return out
 
 
 def solve_case(problem, x0, case, time_limit):

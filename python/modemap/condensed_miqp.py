@@ -132,10 +132,8 @@ class CondensedMiqp:
         self.Hz = 0.5 * (Hz + Hz.T)
         self.Fz, self.fz, self.Y, self.y, self.y0 = Fz, fz, Y, y, y0
         self.eps = BINARY_REG * max(1e-12, float(np.mean(np.diag(self.Hz))))
-        # domains: rows normalized; boxes of each domain (LPs, cached on the problem)
-        from .hybrid_mpc import _domain_boxes
-
-        boxes = _domain_boxes(problem)
+        # domains: rows normalized; boxes of each domain (LPs, cached on the system)
+        boxes = problem.system.domain_boxes()
         self.box_lo = np.array([b[0] for b in boxes])      # (s, n+m)
         self.box_hi = np.array([b[1] for b in boxes])
         self.dom_A, self.dom_b = [], []

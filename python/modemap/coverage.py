@@ -300,6 +300,13 @@ class MapBuilder:
             st.oracle_time_limit += 1
         return self._grow(tuple(int(i) for i in res.z), x, proven, dirty)
 
+    def apply_answer(self, x, result: OracleResult) -> str:
+        """Steps 1 and 5 at x with a known oracle answer (``modemap refine``: the exact MIQP's):
+        counted like a sample's outcome, but not as a sample; the label of the outcome."""
+        label = self._process(np.asarray(x, dtype=float), set(), decided=(result, 0, 0.0))
+        self.stats.count(label)
+        return label
+
     def _grow(self, z, x, proven: bool, dirty: set) -> str:
         """Step 5: grow a polytope of z until it contains x (Algorithm 3), the first one of a new
         z (Algorithm 4), or another polytope of z around x when those have no room."""

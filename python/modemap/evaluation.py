@@ -12,29 +12,10 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from .feasibility import domain_states  # noqa: F401  (seeded test states, re-exported)
+
 #: QP budgets of the paper's table (0: all candidates)
 PAPER_BUDGETS = (1, 2, 5, 10, 0)
-
-
-def domain_states(problem, count: int, rng: np.random.Generator, max_draws: int = 10 ** 7):
-    """``count`` states uniform in the problem's sample box among those some domain admits
-    (exists i, u with (x, u) in D_i; exact, modemap.coverage.DomainSampler)."""
-    from .coverage import DomainSampler
-
-    if problem.sample_box is None:
-        raise ValueError("the problem has no sample_box to draw test states from")
-    lo, hi = problem.sample_box
-    sampler = DomainSampler(problem, np.random.default_rng(rng.integers(2 ** 32)))
-    out, drawn = [], 0
-    while len(out) < count:
-        if drawn >= max_draws:
-            raise RuntimeError(f"only {len(out)} of {count} states admitted by a domain in "
-                               f"{drawn} draws of the sample box")
-        X = rng.uniform(lo, hi, size=(max(64, 4 * (count - len(out))), problem.n))
-        drawn += len(X)
-        ok, _, _ = sampler.admitted(X)
-        out.extend(X[ok][:count - len(out)])
-    return np.array(out)
 
 
 def feasible_states(problem, count: int, seed: int = 0, time_limit: Optional[float] = None,

@@ -167,14 +167,6 @@ class _Rows:
         return A, np.array(self.rhs), X
 
 
-def _domain_boxes(problem):
-    cache = problem.info.setdefault("_domain_boxes", [])
-    if not cache:
-        for md in problem.system.modes:
-            cache.append(md.domain.bounding_box())
-    return cache
-
-
 def _sqrt_psd(M):
     """L with L'L = M for a symmetric PSD M (rows of zero eigenvalues dropped)."""
     w, V = np.linalg.eigh(0.5 * (M + M.T))
@@ -197,7 +189,7 @@ def formulate(problem, formulation: str = DEFAULT_FORMULATION) -> MiqpData:
         return cache[formulation]
     sys_ = problem.system
     n, m, N, s = sys_.n, sys_.m, problem.N, sys_.n_modes
-    boxes = _domain_boxes(problem)
+    boxes = problem.system.domain_boxes()
     xlo = np.min([b[0][:n] for b in boxes], axis=0)
     xhi = np.max([b[1][:n] for b in boxes], axis=0)
     ulo = np.min([b[0][n:] for b in boxes], axis=0)

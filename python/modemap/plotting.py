@@ -379,13 +379,12 @@ def plot_log(log, png, title: str = "", period_s: float = 0.01, mode_names=None,
              metadata=None) -> str:
     """PNG of state, input and mode (1-based, with names) against time: pushes as dashed lines
     and fallback steps as crosses, both in the legends, which sit right of the data. Names and
-    units from ``system`` (the map's) when given."""
+    units from ``system`` (the map's) when given. ``log``: anything with ``trajectory()`` giving a
+    modemap.simulation.Trajectory (an lcm_loop.LoopLog, or a Trajectory)."""
     from matplotlib.lines import Line2D
 
-    from .lcm_loop.logs import trajectory
-
     plt = _pyplot()
-    steps, X, U, modes, pushed, sources, _ = trajectory(log)
+    steps, X, U, modes, pushed, sources, _ = log.trajectory()
     t = steps * period_s
     if system is not None and system.n == X.shape[1]:
         xnames, unames = coordinate_names(system, metadata)
@@ -435,13 +434,12 @@ def animate_log(log, path, period_s: float = 0.01, mmap=None, dims=(0, 1), fps: 
     """An animated GIF of a recorded closed loop (matplotlib's Pillow writer): the state moving
     through the plane ``dims`` over the map's regions and mode domains, coloured by its mode, and
     beside it the system itself if its module defines ``draw(ax, x, u)`` (the pendulum does),
-    else the state against time. At most ``max_frames`` frames (every k-th step)."""
+    else the state against time. At most ``max_frames`` frames (every k-th step). ``log`` as for
+    ``plot_log``."""
     plt = _pyplot()
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    from .lcm_loop.logs import trajectory
-
-    steps, X, U, modes, pushed, sources, _ = trajectory(log)
+    steps, X, U, modes, pushed, sources, _ = log.trajectory()
     if len(X) < 2:
         raise ValueError("the log holds fewer than two states: nothing to animate")
     n = X.shape[1]

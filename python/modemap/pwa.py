@@ -68,6 +68,8 @@ class PwaSystem:
     #: ("q [rad]", "qdot [rad/s]"): axis labels of the plots (default x1.., u1..).
     state_names: Optional[Sequence[str]] = field(default=None, repr=False)
     input_names: Optional[Sequence[str]] = field(default=None, repr=False)
+    #: domain_box(i) once computed, by mode (the domains do not change after construction)
+    _domain_boxes: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if not self.modes:
@@ -85,6 +87,9 @@ class PwaSystem:
         if self.simplify_domains:
             for md in self.modes:
                 md.domain = md.domain.remove_redundancy()
+            # the boxes of the simplified rows: the same sets, but the LPs may round differently
+            # and the MIQP's big-M constants are computed from them
+            self._domain_boxes = {}
 
     # construction -----------------------------------------------------------------------
     @classmethod
@@ -131,7 +136,7 @@ class PwaSystem:
             if not r > tol:
                 raise IllPosedSystemError(
                     f"mode {i} ({md.name}): domain D_{i} is empty or has no interior")
-            lo, hi = md.domain.bounding_box()
+            lo, hi = self.domain_box(i - 1)
             if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
                 k = int(np.where(~(np.isfinite(lo) & np.isfinite(hi)))[0][0])
                 var = f"x{k + 1}" if k < n else f"u{k - n + 1}"
@@ -206,12 +211,24 @@ class PwaSystem:
         i = modes[0]
         return self.modes[i].step(np.asarray(x, float), np.asarray(u, float)), i
 
+    def domain_box(self, i: int) -> tuple:
+        """The bounding box (lower, upper) of the domain D_i of mode i (0-based) in (x, u):
+        2 (n + m) LPs, computed once. ValueError when D_i is empty."""
+        box = self._domain_boxes.get(i)
+        if box is None:
+            box = self._domain_boxes[i] = self.modes[i].domain.bounding_box()
+        return box
+
+    def domain_boxes(self) -> list:
+        """``domain_box(i)`` of every mode: the big-M constants and interval bounds of
+        modemap.hybrid_mpc and modemap.condensed_miqp, and ``state_domain_box``."""
+        return [self.domain_box(i) for i in range(self.n_modes)]
+
     def state_domain_box(self):
-        """Bounding box of the union of the domains' projections on x (2 n LPs per mode)."""
+        """Bounding box of the union of the domains' projections on x."""
         lo = np.full(self.n, np.inf)
         hi = np.full(self.n, -np.inf)
-        for md in self.modes:
-            l, h = md.domain.bounding_box()
+        for l, h in self.domain_boxes():
             lo = np.minimum(lo, l[: self.n])
             hi = np.maximum(hi, h[: self.n])
         return lo, hi

@@ -60,8 +60,9 @@ def refine(mmap, samples: int, threshold: float = DEFAULT_THRESHOLD, seed: int =
     """Refine ``mmap`` (a ModeSequenceMap written by ``modemap build``) on ``samples`` seeded
     domain states, after the given ``states`` (rows; e.g. states a user needs covered: each is
     treated like a sample). Returns (refined map, RefineStats)."""
-    from .coverage import MapBuilder, MiqpOracle, OracleResult
-    from .evaluation import domain_states
+    from .coverage import MapBuilder
+    from .feasibility import domain_states
+    from .oracles import MiqpOracle, OracleResult
     from .hybrid_mpc import solve_miqp
 
     if not (np.isfinite(threshold) and threshold >= 0):
@@ -98,8 +99,8 @@ def refine(mmap, samples: int, threshold: float = DEFAULT_THRESHOLD, seed: int =
         else:
             stats.uncovered += 1
         stats.refined += 1
-        outcome = builder._process(
-            x, set(), decided=(OracleResult("optimal", tuple(r.z), r.cost, r.solve_time_s), 0, 0.0))
+        outcome = builder.apply_answer(x, OracleResult("optimal", tuple(r.z), r.cost,
+                                                       r.solve_time_s))
         stats.grown += outcome == "grown"
     stats.new_sequences = len({e.z for e in builder.entries}) - n_before
     out = builder.to_map()

@@ -3,10 +3,27 @@ hybrid MPC (``exact_mpc_policy``) or the reference Algorithm 1 (modemap.controll
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
-from .hybrid_mpc import solve_miqp
+
+class Trajectory(NamedTuple):
+    """A run of the closed loop, one row per state, as the plots take it (modemap.plotting). A
+    recorded LCM run gives one (``lcm_loop.LoopLog.trajectory()``). Mode indices are 0-based,
+    -1 for none; a tuple, so ``steps, X, U, modes, pushed, sources, lat = traj`` works."""
+
+    steps: np.ndarray          # (T,) step index of each state
+    states: np.ndarray         # (T, n)
+    inputs: np.ndarray         # (T, m), NaN where no command answered the state
+    modes: np.ndarray          # (T,) mode used at step k (-1: none)
+    pushed: np.ndarray         # (T,) bool: a push was applied at this state
+    sources: np.ndarray        # (T,) command source of the answer (0 map, > 0 fallback, -1 none)
+    latencies_us: np.ndarray   # (T,) latency of the answering step, NaN when unknown
+
+    def trajectory(self) -> "Trajectory":
+        """Itself: the plots take anything with ``trajectory()`` (this, or a recorded run)."""
+        return self
 
 
 @dataclass
@@ -36,6 +53,8 @@ def exact_mpc_policy(problem, formulation=None, solver=None, time_limit=None):
 
     The previous step's sequence, shifted and ended in mode 1 (feasible on the nominal system,
     Theorem 1), is handed to the solver as an incumbent."""
+    from .hybrid_mpc import solve_miqp   # here: the log readers import this module, not the MIQP
+
     last = {"z": None}
 
     def policy(x):

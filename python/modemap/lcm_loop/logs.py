@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..simulation import Trajectory
 from .bindings import (COMMAND_CHANNEL, PUSH_CHANNEL, STATE_CHANNEL, STATUS_CHANNEL, decode_strict,
                        lcm_module, lcm_types)
 
@@ -26,6 +27,10 @@ class LoopLog:
     pushes: list = field(default_factory=list)
     times: dict = field(default_factory=lambda: {"state": [], "command": [], "status": [], "push": []})
     undecodable: dict = field(default_factory=dict)
+
+    def trajectory(self) -> Trajectory:
+        """``trajectory(self)``: what the plots take."""
+        return trajectory(self)
 
     def answered_commands(self) -> dict:
         """state seq -> the first command answering it."""
@@ -69,10 +74,8 @@ def read_log(path: str | os.PathLike) -> LoopLog:
     return decode_events(events)
 
 
-def trajectory(log: LoopLog):
-    """The simulated trajectory of a log, one row per state published by the simulator:
-    (steps, X (T x n), U (T x m, NaN where no command answered), modes (T,), pushed (T,),
-    sources (T,), latencies_us (T,) of the answering step)."""
+def trajectory(log: LoopLog) -> Trajectory:
+    """The simulated trajectory of a log, one row per state published by the simulator."""
     states = [s for s in log.states if s.n == len(s.x)]
     # The simulator's own stream: keep the first state of each seq (injected ones are extra).
     seen, rows = set(), []
@@ -103,7 +106,7 @@ def trajectory(log: LoopLog):
     # state_t.mode is the mode of the step *into* the state; shift to "mode used at step k".
     modes = np.array([s.mode for s in rows[1:]] + [-1]) if rows else np.array([])
     pushed = np.array([s.pushed for s in rows], dtype=bool)
-    return steps, X, U, modes, pushed, sources, lat
+    return Trajectory(steps, X, U, modes, pushed, sources, lat)
 
 
 def summarize(log: LoopLog, mode_names=None) -> dict:
