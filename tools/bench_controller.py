@@ -28,105 +28,107 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "python"))
+from modemap import evaluation  # noqa: E402
 
 
 def is_pendulum(mmap_py):
     return mmap_py.metadata.get("system") == "pendulum" and mmap_py.problem.n == 2
 
 
-def sample_box(mmap_py):
-    box = mmap_py.problem.sample_box
-    if box is not None:
-        return box
-    V = np.vstack([s.vertices for s in mmap_py.sequences])
-    return V.min(axis=0), V.max(axis=0)
-
-
-def closed_loop_states(mmap_py, n_random, steps, seed, fig6=True):
-    """Initial states: the 17 Fig. 6 states (pendulum maps, if ``fig6``), then ``n_random`` seeded
-    random states that the map covers: uniform in the sample box, or, when the map covers too
-    little of it (an 8-D map), random convex combinations of a random region's vertices."""
+def closed_loop_states(mmap_py, n_random, seed, fig6=True):
+    """The 17 Fig. 6 states (pendulum maps, if ``fig6``), then ``n_random`` seeded covered
+    states (modemap.evaluation.covered_states)."""
     from modemap.systems import pendulum
 
-    rng = np.random.default_rng(seed)
-    x0s = [np.asarray(x, float) for x in pendulum.FIG6_STATES] if fig6 and is_pendulum(mmap_py) else []
-    first = len(x0s)
-    lo, hi = sample_box(mmap_py)
-    tries = 0
-    while len(x0s) < first + n_random and tries < 50 * n_random:
-        tries += 1
-        x = rng.uniform(lo, hi)
-        if mmap_py.candidates(x):
-            x0s.append(x)
-    while len(x0s) < first + n_random and mmap_py.sequences:
-        V = mmap_py.sequences[rng.integers(len(mmap_py.sequences))].vertices
-        x = rng.dirichlet(np.ones(len(V))) @ V
-        if mmap_py.candidates(x):
-            x0s.append(x)
-    return x0s
+    first = pendulum.FIG6_STATES if fig6 and is_pendulum(mmap_py) else ()
+    return evaluation.covered_states(mmap_py, n_random, seed, first=first)
 
 
-#: Controller settings of the latency rows (--order, --no-lazy-membership, --no-bound-pruning)
-SETTINGS = {}
+def controller_settings(args) -> dict:
+    """The C++ controller's settings of the latency rows (--order, --no-lazy-membership,
+    --no-bound-pruning, --report-after-command); only those that differ from its defaults."""
+    out = {}
+    if args.report_after_command:
+        out["report_after_command"] = True
+    if args.order is not None:
+        out["candidate_order"] = args.order
+    if not args.lazy_membership:
+        out["lazy_membership"] = False
+    if not args.bound_pruning:
+        out["bound_pruning"] = False
+    return out
+
+
 #: The C++ controller's candidate orders (controller.hpp), the rows of --loss
 ORDERS = ("map", "cost", "interval")
 
 
-def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, period=0.0, prewarm_lead=0.0,
-            membership=None, steady=None, steady_qps=None, first=None):
-    """Closed loops; with ``period``, one step per period (sleeping in between), and with
-    ``prewarm_lead``, ``prewarm()`` that long before each step (then a spin-wait to the step);
-    the part of a prewarm() that ran past the state's due time is added to that step's latency.
-    ``membership``: a list that receives every step's membership time; ``steady``: one that
-    receives the times of the steps after the first of each loop (those with a plan);
-    ``steady_qps``: one that receives those steps' per-QP solve times; ``first``: one that
-    receives the first step of each loop (tau = 0, no plan)."""
-    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **SETTINGS)
-    times, qps, fallbacks, cost = [], [], 0, 0.0
-    for x0 in x0s:
+class Pacer:
+    """With ``period``, one step per period (sleeping in between), and with ``prewarm_lead``,
+    ``ctrl.prewarm()`` that long before each step (then a spin-wait to the step). ``wait()``
+    returns the part of a prewarm() that ran past the state's due time (it delays the step)."""
+
+    def __init__(self, ctrl, period=0.0, prewarm_lead=0.0):
+        self.ctrl, self.period, self.lead = ctrl, period, prewarm_lead
+        self.next_t = time.perf_counter()
+
+    def restart(self):
+        self.next_t = time.perf_counter()
+
+    def wait(self) -> float:
+        if not self.period:
+            return 0.0
+        self.next_t += self.period
+        if not self.lead:
+            time.sleep(max(0.0, self.next_t - time.perf_counter()))
+            return 0.0
+        time.sleep(max(0.0, self.next_t - self.lead - time.perf_counter()))
+        t0 = time.perf_counter()
+        # done a quarter of the lead before the due time, less if the sleep overran
+        self.ctrl.prewarm(self.next_t - 0.25 * self.lead - t0)
+        overrun = max(0.0, time.perf_counter() - max(t0, self.next_t))
+        while time.perf_counter() < self.next_t:
+            pass
+        return overrun
+
+
+def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, settings, period=0.0,
+            prewarm_lead=0.0):
+    """Closed loops (modemap.evaluation.closed_loops), paced by ``Pacer``. Returns the step
+    latencies (with a prewarm's overrun), those of the steps after the first of each loop (with
+    a plan), the membership times, QPs per step, fallbacks and the closed loops' cost."""
+    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **settings)
+    pacer = Pacer(ctrl, period, prewarm_lead)
+    times, steady, membership, qps, fallbacks = [], [], [], [], [0]
+    first = [True]
+
+    def policy(x):
+        overrun = pacer.wait()
+        r = ctrl.step(x)
+        times.append(r["total_time"] + overrun)
+        if not first[0]:
+            steady.append(times[-1])
+        first[0] = False
+        membership.append(r["membership_time"])
+        qps.append(r["qps_solved"])
+        fallbacks[0] += r["fallback"] is not None
+        return r["u"], r
+
+    def reset():
         ctrl.reset()
-        x = np.array(x0, float)
-        next_t = time.perf_counter()
-        for t_step in range(steps):
-            overrun = 0.0
-            if period:
-                next_t += period
-                if prewarm_lead:
-                    time.sleep(max(0.0, next_t - prewarm_lead - time.perf_counter()))
-                    t0 = time.perf_counter()
-                    # done a quarter of the lead before the due time, less if the sleep overran
-                    ctrl.prewarm(next_t - 0.25 * prewarm_lead - t0)
-                    t1 = time.perf_counter()
-                    overrun = max(0.0, t1 - max(t0, next_t))
-                    while time.perf_counter() < next_t:
-                        pass
-                else:
-                    time.sleep(max(0.0, next_t - time.perf_counter()))
-            r = ctrl.step(x)
-            # a prewarm() that ran past the state's due time delays the step: counted
-            latency = r["total_time"] + overrun
-            times.append(latency)
-            if membership is not None:
-                membership.append(r["membership_time"])
-            if steady is not None and t_step > 0:
-                steady.append(latency)
-            if first is not None and t_step == 0:
-                first.append(latency)
-            if steady_qps is not None and t_step > 0:
-                steady_qps.extend(r["qp_times"])
-            qps.append(r["qps_solved"])
-            fallbacks += r["fallback"] is not None
-            cost += float(x @ prob.Q @ x + r["u"] @ prob.R @ r["u"])
-            try:
-                x, _ = prob.system.step(x, r["u"])
-            except ValueError:
-                break
-    return np.array(times), float(np.mean(qps)), fallbacks, cost
+        pacer.restart()
+        first[0] = True
+
+    loops = evaluation.closed_loops(prob, policy, reset, x0s, steps)
+    cost = sum(r.stage_cost(prob.Q, prob.R) for r in loops)
+    return dict(times=np.array(times), steady=steady, membership=membership,
+                mean_qps=float(np.mean(qps)), fallbacks=fallbacks[0], cost=cost)
 
 
-def run_fresh(core, cmap, states, backend, threads, max_qps, repeats=5, membership=None):
+def run_fresh(core, cmap, states, backend, threads, max_qps, settings, repeats=5, membership=None):
     """tau = 0 steps (reset before each): every candidate of Z_f(x), no shifted sequence."""
-    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **SETTINGS)
+    ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **settings)
     times, qps, fallbacks = [], [], 0
     for _ in range(repeats):
         for x in states:
@@ -143,7 +145,7 @@ def run_fresh(core, cmap, states, backend, threads, max_qps, repeats=5, membersh
 def run_membership(core, cmap, states, prefilter, repeats=3):
     """Membership time of tau = 0 steps (StepResult.membership_time) with or without the
     bounding-box prefilter, testing every region (no lazy membership: n_candidates is all of
-    Z_f(x)); also checks that both find the same candidates."""
+    Z_f(x))."""
     ctrl = core.Controller(cmap, max_qps=1, membership_prefilter=prefilter, lazy_membership=False)
     times, cands = [], []
     for _ in range(repeats):
@@ -155,26 +157,24 @@ def run_membership(core, cmap, states, prefilter, repeats=3):
     return np.array(times), float(np.mean(cands)), ctrl.statistics()["unboxed_regions"]
 
 
-def run_python(mmap_py, prob, x0s, steps, max_qps):
+def run_python(mmap_py, prob, x0s, steps, max_qps, settings):
+    """The Python reference controller's closed loops, each step timed from Python."""
     from modemap.controller import ReferenceController
 
-    ctrl = ReferenceController(mmap_py, max_qps=max_qps, lazy_membership=SETTINGS.get("lazy_membership", True),
-                               bound_pruning=SETTINGS.get("bound_pruning", True))
-    times, qps, cost = [], [], 0.0
-    for x0 in x0s:
-        ctrl.reset()
-        x = np.array(x0, float)
-        for _ in range(steps):
-            t0 = time.perf_counter()
-            r = ctrl.step(x)
-            times.append(time.perf_counter() - t0)
-            qps.append(r.qps_solved)
-            cost += float(x @ prob.Q @ x + r.u @ prob.R @ r.u)
-            try:
-                x, _ = prob.system.step(x, r.u)
-            except ValueError:
-                break
-    return np.array(times), float(np.mean(qps)), cost
+    ctrl = ReferenceController(mmap_py, max_qps=max_qps,
+                               lazy_membership=settings.get("lazy_membership", True),
+                               bound_pruning=settings.get("bound_pruning", True))
+    times, qps = [], []
+
+    def policy(x):
+        t0 = time.perf_counter()
+        r = ctrl.step(x)
+        times.append(time.perf_counter() - t0)
+        qps.append(r.qps_solved)
+        return r.u, {}
+
+    evaluation.closed_loops(prob, policy, ctrl.reset, x0s, steps)
+    return np.array(times), float(np.mean(qps))
 
 
 def run_miqp(prob, x0s, n_states, time_limit):
@@ -189,136 +189,56 @@ def run_miqp(prob, x0s, n_states, time_limit):
     return np.array(times), statuses, label
 
 
-def exact_reference(mmap_py, folder):
-    """Exact hybrid MPC through the C++ core when s^N is small: a map of every mode sequence with
-    a box around the sample box as region (the controller with all QPs is then (2) by
-    enumeration); None otherwise."""
-    import itertools
-
-    import modemap.core as core
-    from modemap.map_file import ModeSequenceMap, StoredSequence, write_map
-    from modemap.polytope import Polytope
-
-    prob = mmap_py.problem
-    s, N = prob.system.n_modes, prob.N
-    if s ** N > 4096:
-        return None
-    lo, hi = sample_box(mmap_py)
-    pad = 0.5 * (hi - lo)
-    box = Polytope.from_box(lo - pad, hi + pad)
-    V = np.array(list(itertools.product(*zip(lo - pad, hi + pad))))
-    seqs = [StoredSequence(z, box, V) for z in itertools.product(range(s), repeat=N)]
-    path = Path(folder) / "enumeration.modemap"
-    write_map(ModeSequenceMap(prob, seqs, {"note": "every mode sequence"}), path)
-    return core.Controller(core.load_map(str(path)), max_qps=0, prepare_shifts=False)
-
-
-def feasible_states(mmap_py, count, seed, exact_cpp, oracle):
-    """Seeded random states of the sample box at which exact hybrid MPC is feasible, with the
-    optimal cost."""
-    rng = np.random.default_rng(seed)
-    lo, hi = sample_box(mmap_py)
-    out, tries = [], 0
-    while len(out) < count and tries < 200 * count:
-        tries += 1
-        x = rng.uniform(lo, hi)
-        if exact_cpp is not None:
-            exact_cpp.reset()
-            r = exact_cpp.step(x)
-            opt = r["cost"] if r["fallback"] is None else np.inf
-        else:
-            res = oracle(x)
-            opt = res.cost if res.z is not None else np.inf
-        if np.isfinite(opt):
-            out.append((x, opt))
-    return out, tries
-
-
-def loss_table(args, mmap_py, cmap):
-    """Loss of optimality of a tau = 0 step (the paper's table: every state is a first step) and
-    of closed loops, against exact hybrid MPC, for every candidate order and 1, 2, 5, 10, all
-    QPs."""
+def loss_table(args, mmap_py):
+    """The paper's table (modemap.evaluation.loss_table: tau = 0 steps at seeded feasible domain
+    states against exact hybrid MPC) for every candidate order and 1, 2, 5, 10, all QPs; with
+    s^N <= 4096 also closed loops against those of exact hybrid MPC (by enumeration)."""
     import tempfile
 
     import modemap.core as core
 
     prob = mmap_py.problem
+    budgets = (1, 2, 5, 10, 0)
+    states, exact, infeasible = evaluation.feasible_states(prob, args.loss_states, seed=args.seed + 2,
+                                                           time_limit=args.miqp_time_limit)
+    x0s = closed_loop_states(mmap_py, args.random_states, args.seed)
+    exact_cl = None
     with tempfile.TemporaryDirectory() as tmp:
-        exact = exact_reference(mmap_py, tmp)
-        oracle = None
-        if exact is None:
-            from modemap.coverage import make_oracle
-
-            oracle = make_oracle(prob, time_limit=args.miqp_time_limit)
-        states, tries = feasible_states(mmap_py, args.loss_states, args.seed + 2, exact, oracle)
-        x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
-        exact_cl = None
-        if exact is not None:
-            costs = []
-            for x0 in x0s:
-                costs.append(closed_loop_cost(exact, prob, x0, args.steps))
-            exact_cl = np.array(costs)
-    rows = []
-    for order in ORDERS:
-        for max_qps in (1, 2, 5, 10, 0):
-            # candidates per state: all of them (no lazy membership; the same QPs either way)
-            ctrl = core.Controller(cmap, max_qps=max_qps, candidate_order=order, lazy_membership=False)
-            losses, uncovered, cands, fallbacks = [], 0, [], 0
-            for x, opt in states:
-                ctrl.reset()
-                r = ctrl.step(x)
-                if r["uncovered"]:
-                    uncovered += 1
-                    continue
-                cands.append(r["n_candidates"])
-                if r["fallback"] is not None:
-                    fallbacks += 1
-                    continue
-                losses.append(max(0.0, r["cost"] / opt - 1.0))
-            row = dict(order=order, max_qps=max_qps or "all", states=len(states), uncovered=uncovered,
-                       fallbacks=fallbacks, mean_candidates=float(np.mean(cands)) if cands else 0.0,
-                       max_candidates=int(max(cands)) if cands else 0,
-                       loss_mean_pct=100 * float(np.mean(losses)) if losses else None,
-                       loss_max_pct=100 * float(np.max(losses)) if losses else None)
-            if exact_cl is not None:
-                cl = np.array([closed_loop_cost(ctrl, prob, x0, args.steps) for x0 in x0s])
-                ratio = cl / exact_cl
-                row.update(cl_loss_mean_pct=100 * float(np.mean(ratio - 1)),
-                           cl_ratio_max=float(np.max(ratio)))
-            rows.append(row)
+        enum = evaluation.enumeration_controller(mmap_py, tmp)
+        if enum is not None:
+            exact_cl = evaluation.closed_loop_costs(prob, enum, x0s, args.steps)
+    cmap = evaluation.core_map(args.map)
+    tables = {order: evaluation.loss_table(args.map, states, exact, budgets, order) for order in ORDERS}
+    ratios = {}
+    if exact_cl is not None:
+        for order in ORDERS:
+            for k in budgets:
+                ctrl = core.Controller(cmap, max_qps=k, candidate_order=order, lazy_membership=False)
+                ratios[order, k] = evaluation.closed_loop_costs(prob, ctrl, x0s, args.steps) / exact_cl
     meta = {"map": str(args.map), "sequences": cmap.n_sequences, "states": len(states),
-            "sampled": tries, "closed_loops": len(x0s), "steps": args.steps,
-            "exact": "C++ enumeration of all s^N sequences" if oracle is None else "MIQP oracle"}
+            "infeasible_drawn": infeasible, "closed_loops": len(x0s), "steps": args.steps,
+            "closed_loop_exact": "C++ enumeration of all s^N sequences" if exact_cl is not None else None}
     if args.json:
-        print(json.dumps({"meta": meta, "rows": rows}))
+        print(json.dumps({"meta": meta, "tables": tables,
+                          "closed_loop_ratio": {f"{o} {k or 'all'}": r.tolist() for (o, k), r in ratios.items()}}))
         return 0
-    print(f"map {meta['map']} ({meta['sequences']} sequences); {meta['states']} seeded feasible states "
-          f"(of {tries} sampled), tau = 0 steps; {len(x0s)} closed loops x {args.steps} steps; exact: "
-          f"{meta['exact']}")
-    print("| order | max_qps | uncovered | candidates mean / max | loss mean [%] | loss max [%] | "
+    print(f"map {meta['map']} ({meta['sequences']} sequences); {meta['states']} seeded feasible domain "
+          f"states (exact MIQP; {infeasible} infeasible ones drawn), tau = 0 steps; {len(x0s)} closed "
+          f"loops x {args.steps} steps against exact hybrid MPC by enumeration"
+          f"{'' if exact_cl is not None else ' (skipped: s^N > 4096)'}")
+    print("| order | max_qps | not covered | candidates mean / max | loss mean [%] | loss max [%] | "
           "fallbacks | closed-loop loss mean [%] | closed-loop cost / exact, max |")
     print("|---|---|---|---|---|---|---|---|---|")
-    f = lambda v, d=2: "-" if v is None else f"{v:.{d}f}"
-    for r in rows:
-        print(f"| {r['order']} | {r['max_qps']} | {r['uncovered']} | {r['mean_candidates']:.2f} / "
-              f"{r['max_candidates']} | {f(r['loss_mean_pct'])} | {f(r['loss_max_pct'])} | {r['fallbacks']} | "
-              f"{f(r.get('cl_loss_mean_pct'))} | {f(r.get('cl_ratio_max'))} |")
+    f = lambda v, d=2: "-" if v is None else f"{v:.{d}f}"  # noqa: E731
+    for order, t in tables.items():
+        for k in budgets:
+            key = "all" if k == 0 else str(k)
+            r = ratios.get((order, k))
+            print(f"| {order} | {key} | {t['not_covered']} | {t['candidates_mean']:.2f} / "
+                  f"{t['candidates_max']} | {f(t['loss_mean_pct'][key])} | {f(t['loss_max_pct'][key])} | "
+                  f"{t['fallbacks'][key]} | {f(None if r is None else 100 * float(np.mean(r - 1)))} | "
+                  f"{f(None if r is None else float(np.max(r)))} |")
     return 0
-
-
-def closed_loop_cost(ctrl, prob, x0, steps):
-    """Sum of x'Qx + u'Ru along the nominal closed loop (stops where (x, u) leaves the domains)."""
-    ctrl.reset()
-    x = np.array(x0, float)
-    cost = 0.0
-    for _ in range(steps):
-        r = ctrl.step(x)
-        cost += float(x @ prob.Q @ x + r["u"] @ prob.R @ r["u"])
-        try:
-            x, _ = prob.system.step(x, r["u"])
-        except ValueError:
-            break
-    return cost
 
 
 _MEMORY_CHILD = r"""
@@ -380,8 +300,8 @@ def region_forms_table(args, mmap_py):
     from modemap.map_file import read_map, with_vertex_form, write_map
 
     prob = mmap_py.problem
-    x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
-    fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
+    x0s = closed_loop_states(mmap_py, args.random_states, args.seed)
+    fresh = closed_loop_states(mmap_py, args.fresh_states, args.seed + 1, fig6=False)
     n_vertex = sum(q.region is None for q in mmap_py.sequences)
     stored = ("halfspaces" if n_vertex == 0 else "vertices" if n_vertex == len(mmap_py.sequences)
               else f"{n_vertex} of {len(mmap_py.sequences)} in vertex form")
@@ -414,19 +334,17 @@ def region_forms_table(args, mmap_py):
                 acc[form]["queries"] += st["hull_queries"]
                 acc[form]["separated"] += st["hull_separated"]
 
+            def recorded(form):
+                def policy(x):
+                    r = ctrls[form].step(x)
+                    record(form, r)
+                    return r["u"], r
+                return policy
+
             if kind == "closed loops":
-                for x0 in x0s:
+                for x0 in x0s:       # each loop on one form, then on the other
                     for form in forms:
-                        ctrl = ctrls[form]
-                        ctrl.reset()
-                        x = np.array(x0, float)
-                        for _ in range(args.steps):
-                            r = ctrl.step(x)
-                            record(form, r)
-                            try:
-                                x, _ = prob.system.step(x, r["u"])
-                            except ValueError:
-                                break
+                        evaluation.closed_loops(prob, recorded(form), ctrls[form].reset, [x0], args.steps)
                         count(form)
             else:
                 for _ in range(3):
@@ -488,8 +406,8 @@ def lazy_compare_table(args, mmap_py, cmap):
     import modemap.core as core
 
     prob = mmap_py.problem
-    x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
-    fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
+    x0s = closed_loop_states(mmap_py, args.random_states, args.seed)
+    fresh = closed_loop_states(mmap_py, args.fresh_states, args.seed + 1, fig6=False)
     variants = {"full (before)": dict(lazy_membership=False, bound_pruning=False),
                 "lazy membership": dict(bound_pruning=False),
                 "lazy + bound pruning": {}}
@@ -517,17 +435,13 @@ def lazy_compare_table(args, mmap_py, cmap):
                         differ += any(r["z"] != ref["z"] for r in out.values())
                         return ref
 
-                    if kind == "closed loops":
-                        for x0 in x0s:
-                            for c in ctrls.values():
-                                c.reset()
-                            x = np.array(x0, float)
-                            for _ in range(args.steps):
-                                r = step_all(x)
-                                try:
-                                    x, _ = prob.system.step(x, r["u"])
-                                except ValueError:
-                                    break
+                    def reset_all():
+                        for c in ctrls.values():
+                            c.reset()
+
+                    if kind == "closed loops":   # driven by the full controller's inputs
+                        evaluation.closed_loops(prob, lambda x: (step_all(x)["u"], {}), reset_all,
+                                                x0s, args.steps)
                     else:
                         for x in fresh:
                             for c in ctrls.values():
@@ -614,15 +528,7 @@ def main(argv=None):
                          "it): the step's time is up to the command, the report after it")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    SETTINGS.clear()
-    if args.report_after_command:
-        SETTINGS["report_after_command"] = True
-    if args.order is not None:
-        SETTINGS["candidate_order"] = args.order
-    if not args.lazy_membership:
-        SETTINGS["lazy_membership"] = False
-    if not args.bound_pruning:
-        SETTINGS["bound_pruning"] = False
+    settings = controller_settings(args)
     if args.memory is not None:
         return memory_table(args.memory or [args.map], args.workspace_memory_mb)
     if args.rt:
@@ -637,12 +543,12 @@ def main(argv=None):
     prob = mmap_py.problem
     cmap = core.load_map(args.map)
     if args.loss:
-        return loss_table(args, mmap_py, cmap)
+        return loss_table(args, mmap_py)
     if args.region_forms:
         return region_forms_table(args, mmap_py)
     if args.lazy_compare:
         return lazy_compare_table(args, mmap_py, cmap)
-    x0s = closed_loop_states(mmap_py, args.random_states, args.steps, args.seed)
+    x0s = closed_loop_states(mmap_py, args.random_states, args.seed)
     if not x0s:
         print(f"bench_controller: the map {args.map} covers none of the sampled states", file=sys.stderr)
         return 1
@@ -650,21 +556,22 @@ def main(argv=None):
     for backend in (() if args.paced_only else args.backends):
         for threads in (1, 2):
             for max_qps in (1, 2, 5, 10, 0):
-                memb, steady = [], []
-                t, q, fb, cost = run_cpp(core, cmap, prob, x0s, args.steps, backend, threads, max_qps,
-                                         membership=memb, steady=steady)
+                r = run_cpp(core, cmap, prob, x0s, args.steps, backend, threads, max_qps, settings)
                 rows.append(dict(controller=f"C++ {backend}", threads=threads,
-                                 max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
-                                 closed_loop_cost=cost, membership_p50_us=1e6 * float(np.median(memb)),
-                                 p99_with_plan_us=1e6 * float(np.percentile(steady, 99)) if steady else None,
-                                 **stats(t)))
+                                 max_qps=max_qps or "all", mean_qps=r["mean_qps"],
+                                 fallbacks=r["fallbacks"], closed_loop_cost=r["cost"],
+                                 membership_p50_us=1e6 * float(np.median(r["membership"])),
+                                 p99_with_plan_us=(1e6 * float(np.percentile(r["steady"], 99))
+                                                   if r["steady"] else None),
+                                 **stats(r["times"])))
     # tau = 0 steps at random covered states: several candidate QPs per step
-    fresh = closed_loop_states(mmap_py, args.fresh_states, 1, args.seed + 1, fig6=False)
+    fresh = closed_loop_states(mmap_py, args.fresh_states, args.seed + 1, fig6=False)
     for backend in (() if args.paced_only or not fresh else args.backends):
         for threads in (1, 2):
             for max_qps in (1, 2, 5, 10, 0):
                 memb = []
-                t, q, fb = run_fresh(core, cmap, fresh, backend, threads, max_qps, membership=memb)
+                t, q, fb = run_fresh(core, cmap, fresh, backend, threads, max_qps, settings,
+                                     membership=memb)
                 rows.append(dict(controller=f"C++ {backend}, tau = 0 steps", threads=threads,
                                  max_qps=max_qps or "all", mean_qps=q, fallbacks=fb,
                                  closed_loop_cost=None, membership_p50_us=1e6 * float(np.median(memb)),
@@ -687,7 +594,8 @@ def main(argv=None):
             emap = core.load_map(str(core_maps.enumeration_map(tmp)))
         for threads in (1, 2):
             for max_qps in (5, 0):
-                t, q, fb = run_fresh(core, emap, fresh[:50], "daqp", threads, max_qps, repeats=2)
+                t, q, fb = run_fresh(core, emap, fresh[:50], "daqp", threads, max_qps, settings,
+                                     repeats=2)
                 rows.append(dict(controller=f"C++ daqp, all {emap.n_sequences} sequences, tau = 0",
                                  threads=threads, max_qps=max_qps or "all", mean_qps=q,
                                  fallbacks=fb, closed_loop_cost=None, **stats(t)))
@@ -696,16 +604,17 @@ def main(argv=None):
         for threads in (1, 2):
             for max_qps in (1, 0):
                 for pre in (0.0, lead):
-                    steady = []
-                    t, q, fb, cost = run_cpp(core, cmap, prob, x0s[:17], args.paced_steps, "daqp", threads,
-                                             max_qps, period=0.01, prewarm_lead=pre, steady=steady)
+                    r = run_cpp(core, cmap, prob, x0s[:17], args.paced_steps, "daqp", threads,
+                                max_qps, settings, period=0.01, prewarm_lead=pre)
                     label = "C++ daqp, 10 ms period" + (f", prewarm() {pre * 1e6:.0f} us ahead" if pre else "")
                     rows.append(dict(controller=label, threads=threads, max_qps=max_qps or "all",
-                                     mean_qps=q, fallbacks=fb, closed_loop_cost=cost,
-                                     p99_with_plan_us=1e6 * float(np.percentile(steady, 99)) if steady else None,
-                                     **stats(t)))
+                                     mean_qps=r["mean_qps"], fallbacks=r["fallbacks"],
+                                     closed_loop_cost=r["cost"],
+                                     p99_with_plan_us=(1e6 * float(np.percentile(r["steady"], 99))
+                                                       if r["steady"] else None),
+                                     **stats(r["times"])))
     for max_qps in (() if args.paced_only or args.python_steps < 1 else (1, None)):
-        t, q, cost = run_python(mmap_py, prob, x0s[:17], args.python_steps, max_qps)
+        t, q = run_python(mmap_py, prob, x0s[:17], args.python_steps, max_qps, settings)
         rows.append(dict(controller="Python reference (DAQP)", threads=1, max_qps=max_qps or "all",
                          mean_qps=q, fallbacks=None, closed_loop_cost=None, **stats(t)))
     miqp = None
@@ -718,14 +627,14 @@ def main(argv=None):
     meta = {"map": str(args.map), "sequences": cmap.n_sequences, "initial_states": len(x0s),
             "steps_per_state": args.steps, "machine": platform.processor() or platform.machine(),
             "cpus": __import__("os").cpu_count(), "load_average": __import__("os").getloadavg()[0],
-            "sched_fifo": bool(args.rt), "settings": dict(SETTINGS)}
+            "sched_fifo": bool(args.rt), "settings": settings}
     if args.json:
         print(json.dumps({"meta": meta, "rows": rows}))
         return 0
     loops = (f"{min(17, len(x0s))} paced closed loops x {args.paced_steps} steps" if args.paced_only
              else f"{meta['initial_states']} closed loops x {args.steps} steps")
     settings = "".join(f", {k} {('on' if v else 'off') if isinstance(v, bool) else v}"
-                       for k, v in SETTINGS.items())
+                       for k, v in settings.items())
     print(f"map {meta['map']} ({meta['sequences']} sequences), {loops}, {meta['cpus']} CPUs, "
           f"load average {meta['load_average']:.1f}{', SCHED_FIFO' if args.rt else ''}{settings}")
     print("| controller | threads | max_qps | QPs/step | membership p50 [us] | p50 [us] | p99 [us] | "

@@ -48,6 +48,14 @@ from .polytope import Polytope
 
 BATCH_SIZE = 1024
 
+# the names of the builder's parts that callers import from here
+__all__ = ["BATCH_SIZE", "DEFAULT_FACET_BUDGET", "DEFAULT_INCUMBENTS", "GROW_TRIES",
+           "SUPPORT_POINTS_PER_DIM", "MapBuilder", "build_map", "default_facet_budget",
+           "LABELS", "BuildRecord", "BuildStats", "BuildInterrupted", "DaskPool", "SchedulerError",
+           "DomainSampler", "FeasibilityFilter", "TimedLp", "ENUMERATION_LIMIT",
+           "EnumerationOracle", "FunctionOracle", "MiqpOracle", "Oracle", "OracleResult",
+           "make_oracle"]
+
 #: Default facet budget per polytope. Measured on the humanoid (docs/benchmarks.md): the map's
 #: total facets (its size, and the online membership cost) hardly depend on the budget from 1024
 #: on, while coverage rises with it; the budget caps the size of one polytope and the cost of

@@ -1,5 +1,6 @@
 """Measuring a map against exact hybrid MPC: seeded feasible test states and the paper's table
-(states not covered, candidates per state, loss of optimality with a QP budget).
+(states not covered, candidates per state, loss of optimality with a QP budget), and closed loops
+of a controller on the nominal system (``closed_loops``, on modemap.simulation's stepper).
 
 The loss is measured with the C++ controller (modemap.core, the code the real-time program runs)
 at tau = 0, i.e. from the map's candidates alone: loss = J / J* - 1 with J the cost of the
@@ -8,6 +9,7 @@ tools/reproduce_humanoid.py and the benchmarks.
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Optional, Sequence
 
 import numpy as np
@@ -66,7 +68,7 @@ def loss_table(mmap_or_path, states, exact, budgets: Sequence[int] = PAPER_BUDGE
     seqs = [tuple(z) for z in cmap.sequences]
     ctls = {k: controller(cmap, k, order) for k in budgets}
     probe = ctls[budgets[-1]]
-    n_cand, loss = [], {k: [] for k in budgets}
+    n_cand, loss, fallbacks = [], {k: [] for k in budgets}, {k: 0 for k in budgets}
     for x, r in zip(states, exact):
         x = np.asarray(x, dtype=float)
         distinct = {seqs[j] for j in probe.candidates(x)}   # a sequence may own several polytopes
@@ -76,6 +78,7 @@ def loss_table(mmap_or_path, states, exact, budgets: Sequence[int] = PAPER_BUDGE
         for k, c in ctls.items():
             c.reset()
             step = c.step(x)
+            fallbacks[k] += step["fallback"] is not None
             loss[k].append(step["cost"] / r.cost - 1.0 if np.isfinite(step["cost"]) else np.inf)
     n_cand = np.array(n_cand, dtype=int)
     covered = int(np.sum(n_cand > 0))
@@ -83,9 +86,96 @@ def loss_table(mmap_or_path, states, exact, budgets: Sequence[int] = PAPER_BUDGE
     def stat(v, f):
         return float(100 * f(v)) if len(v) else None
 
+    def key(k):
+        return "all" if k == 0 else str(k)
+
     return {"states": len(states), "not_covered": len(states) - covered,
             "candidates_mean": float(n_cand.mean()) if len(n_cand) else 0.0,
             "candidates_max": int(n_cand.max()) if len(n_cand) else 0,
-            "loss_mean_pct": {("all" if k == 0 else str(k)): stat(loss[k], np.mean) for k in budgets},
-            "loss_max_pct": {("all" if k == 0 else str(k)): stat(loss[k], np.max) for k in budgets},
+            "loss_mean_pct": {key(k): stat(loss[k], np.mean) for k in budgets},
+            "loss_max_pct": {key(k): stat(loss[k], np.max) for k in budgets},
+            "fallbacks": {key(k): fallbacks[k] for k in budgets},
             "order": order or "default"}
+
+
+# closed loops -----------------------------------------------------------------------------
+def core_policy(ctrl):
+    """A modemap.core.Controller as a modemap.simulation policy: x -> (u, the step's report)."""
+    def policy(x):
+        r = ctrl.step(x)
+        return r["u"], r
+
+    return policy
+
+
+def closed_loops(problem, policy, reset, x0s, steps: int) -> list:
+    """simulation.closed_loop of ``policy`` from each initial state on the nominal system,
+    ``reset()`` (the controller's plan) before each; a list of ClosedLoopResult."""
+    from .simulation import closed_loop
+
+    out = []
+    for x0 in x0s:
+        reset()
+        out.append(closed_loop(problem, policy, x0, steps))
+    return out
+
+
+def closed_loop_costs(problem, ctrl, x0s, steps: int) -> np.ndarray:
+    """The stage cost sum_t |x_t|_Q^2 + |u_t|_R^2 of the C++ controller's closed loop from each
+    initial state."""
+    loops = closed_loops(problem, core_policy(ctrl), ctrl.reset, x0s, steps)
+    return np.array([r.stage_cost(problem.Q, problem.R) for r in loops])
+
+
+def covered_states(mmap, count: int, seed: int, first=()) -> list:
+    """``first``, then ``count`` seeded states that the map covers: uniform in the sample box (the
+    vertices' box when it has none), or, when the map covers too little of it (an 8-D map),
+    random convex combinations of a random region's vertices."""
+    rng = np.random.default_rng(seed)
+    out = [np.asarray(x, float) for x in first]
+    lo, hi = sample_box(mmap)
+    target, tries = len(out) + count, 0
+    while len(out) < target and tries < 50 * count:
+        tries += 1
+        x = rng.uniform(lo, hi)
+        if mmap.candidates(x):
+            out.append(x)
+    while len(out) < target and mmap.sequences:
+        V = mmap.sequences[rng.integers(len(mmap.sequences))].vertices
+        x = rng.dirichlet(np.ones(len(V))) @ V
+        if mmap.candidates(x):
+            out.append(x)
+    return out
+
+
+def sample_box(mmap) -> tuple:
+    """The problem's sample box, or the bounding box of the map's vertices when it has none."""
+    box = mmap.problem.sample_box
+    if box is not None:
+        return box
+    V = np.vstack([s.vertices for s in mmap.sequences])
+    return V.min(axis=0), V.max(axis=0)
+
+
+def enumeration_controller(mmap, folder, limit: int = 4096):
+    """Exact hybrid MPC (2) through the C++ core when s^N <= ``limit``: a map of every mode
+    sequence with a box around the sample box as region, written in ``folder``, and a controller
+    on it with every QP (the cheapest feasible QP is the MIQP's optimum); None above the limit."""
+    import itertools
+
+    from . import core
+    from .map_file import ModeSequenceMap, StoredSequence, write_map
+    from .polytope import Polytope
+
+    prob = mmap.problem
+    s, N = prob.system.n_modes, prob.N
+    if s ** N > limit:
+        return None
+    lo, hi = sample_box(mmap)
+    pad = 0.5 * (hi - lo)
+    box = Polytope.from_box(lo - pad, hi + pad)
+    V = np.array(list(itertools.product(*zip(lo - pad, hi + pad))))
+    seqs = [StoredSequence(z, box, V) for z in itertools.product(range(s), repeat=N)]
+    path = Path(folder) / "enumeration.modemap"
+    write_map(ModeSequenceMap(prob, seqs, {"note": "every mode sequence"}), path)
+    return core.Controller(core.load_map(str(path)), max_qps=0, prepare_shifts=False)

@@ -110,7 +110,7 @@ class EnumerationOracle:
 
     def __init__(self, problem, limit: int = ENUMERATION_LIMIT, progress=None):
         sys_ = problem.system
-        s, N, n = sys_.n_modes, problem.N, sys_.n
+        s, N = sys_.n_modes, problem.N
         if s ** N > limit:
             raise ValueError(f"enumeration oracle: {s}^{N} = {s ** N} mode sequences exceed the "
                              f"limit {limit}; use the MIQP oracle")
