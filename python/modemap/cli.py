@@ -4,100 +4,18 @@ exactly one JSON object (or list) on stdout and nothing else. Errors go to stder
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import re
-import stat
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from .cli_args import (MAX_SAMPLES, MAX_SIMULATE_STEPS, MAX_TIME_LIMIT,  # noqa: F401
+                       MAX_X0_FILE_BYTES, UsageError, check_map_output, check_output_path, emit,
+                       parse_vector, positive_seconds, seconds_or_none)
 from .coverage import SUPPORT_POINTS_PER_DIM
 from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER, FORMULATIONS, SOLVERS
-
-
-class UsageError(Exception):
-    """Bad input on the command line: printed as 'modemap: error: ...' with exit code 2."""
-
-
-# Bounds of what a command keeps in memory or works on (docs/reliability.md).
-MAX_SIMULATE_STEPS = 100_000     # simulate keeps every state, input and step record
-MAX_SAMPLES = 1_000_000_000      # build: far above any useful map, refuses typos like 1e20
-MAX_TIME_LIMIT = 1e7             # seconds
-MAX_X0_FILE_BYTES = 64 << 20     # query --x0-file
-
-
-def parse_vector(text: str, n: int | None = None, what: str = "--x0") -> np.ndarray:
-    if not isinstance(text, str):   # argparse gives a list for "--x0=--"
-        raise UsageError(f"{what} needs comma-separated numbers, e.g. {what}=0.1,-0.2")
-    try:
-        v = np.array([float(t) for t in text.replace(" ", "").split(",") if t != ""])
-    except ValueError:
-        raise UsageError(f"{what} must be comma-separated numbers, got {text!r}") from None
-    if not np.all(np.isfinite(v)):
-        raise UsageError(f"{what} contains NaN or Inf: {text!r}")
-    if n is not None and v.size != n:
-        raise UsageError(f"{what} has {v.size} entries, the system has state dimension {n}")
-    return v
-
-
-def positive_seconds(text: str) -> float:
-    """argparse type of --time-limit: a finite number of seconds > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
-    if not (math.isfinite(v) and 0 < v <= MAX_TIME_LIMIT):
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds in (0, "
-                                         f"{MAX_TIME_LIMIT:g}], got {text!r}")
-    return v
-
-
-def seconds_or_none(text: str) -> float:
-    """argparse type of build --time-limit: "none" (no limit, returned as 0.0) or a positive
-    finite number of seconds."""
-    if text.strip().lower() == "none":
-        return 0.0
-    return positive_seconds(text)
-
-
-def check_output_path(path, what: str = "output") -> None:
-    """Refuse, before any work, an output path that exists and is not a regular file (a device,
-    FIFO, socket or directory): writing it (temporary file + rename) would replace it."""
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        return
-    except OSError as e:
-        raise UsageError(f"cannot use {path} as the {what}: {e.strerror}") from None
-    if not stat.S_ISREG(st.st_mode):
-        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else
-                "a character device" if stat.S_ISCHR(st.st_mode) else
-                "a block device" if stat.S_ISBLK(st.st_mode) else
-                "a FIFO" if stat.S_ISFIFO(st.st_mode) else
-                "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
-        raise UsageError(f"{what} {path} exists and is {kind}; refusing to replace it "
-                         f"(give the path of a regular file)")
-
-
-def emit(args, obj, text: str):
-    """Print ``obj`` as JSON with --json, else the human-readable ``text``."""
-    if getattr(args, "json", False):
-        print(json.dumps(obj, default=_to_json))
-    else:
-        print(text)
-
-
-def _to_json(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, tuple):
-        return list(o)
-    raise TypeError(type(o).__name__)
 
 
 def _fmt_matrix(M) -> str:
@@ -169,22 +87,6 @@ def cmd_solve(args):
 
 
 # modemap build / inspect / query / plot coverage / simulate (issue 3) ------------------------
-def check_map_output(path) -> Path:
-    """A map file path we may write (atomically, by write_map): refused up front when it names
-    something that is not a regular file (a device, FIFO, socket or folder) or cannot be
-    written."""
-    out = Path(path)
-    parent = out.resolve().parent
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UsageError(f"cannot create the folder of {path}: {e.strerror}") from None
-    check_output_path(path, "map file")
-    if not os.access(parent, os.W_OK):
-        raise UsageError(f"cannot write the map file {path}: its folder is not writable")
-    return out
-
-
 # modemap refine ---------------------------------------------------------------------------
 def cmd_refine(args):
     from .evaluation import feasible_states, loss_table
@@ -556,12 +458,30 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Every command that reports numbers takes --json and then prints one JSON object. "
                "SYSTEM is a built-in name (pendulum, humanoid) or a Python file defining problem().")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_system_command(sub)
+    _add_solve_command(sub)
+    _add_build_command(sub)
+    _add_inspect_command(sub)
+    _add_refine_command(sub)
+    _add_query_command(sub)
+    _add_plot_command(sub)
+    _add_simulate_command(sub)
+    # `demo` and `plot log` (LCM loop, python/modemap/demo.py); after the `plot` group exists.
+    from .demo import register as register_demo
+    register_demo(sub)
+    return p
 
+
+def _add_system_command(sub):
+    """modemap system."""
     s = sub.add_parser("system", help="describe a system: dims, modes, facets, P, K")
     s.add_argument("system", help="built-in name (pendulum, humanoid) or a Python file defining problem()")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_system)
 
+
+def _add_solve_command(sub):
+    """modemap solve."""
     s = sub.add_parser("solve", help="exact hybrid MPC (MIQP, problem (2)) at one state")
     s.add_argument("system", help="built-in name or a Python file defining problem()")
     s.add_argument("--x0", required=True, help="initial state, comma separated")
@@ -569,7 +489,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_solve)
 
-    # further commands register here
+
+def _add_build_command(sub):
+    """modemap build."""
     s = sub.add_parser("build", help="build a mode-sequence map (Algorithm 2) and write it")
     s.add_argument("system", help="built-in name or a Python file defining problem()")
     s.add_argument("-o", "--output", required=True, help="map file to write (maps/NAME.modemap)")
@@ -619,11 +541,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object (the build summary)")
     s.set_defaults(func=cmd_build)
 
+
+def _add_inspect_command(sub):
+    """modemap inspect."""
     s = sub.add_parser("inspect", help="describe a map file: dims, sequences, facets, metadata")
     s.add_argument("map", help="map file")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_inspect)
 
+
+def _add_refine_command(sub):
+    """modemap refine."""
     s = sub.add_parser("refine", help="optimality-aware refinement: add the optimal sequence "
                        "where the map's best candidate is far from exact MPC")
     s.add_argument("map", help="map file written by modemap build")
@@ -644,6 +572,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_refine)
 
+
+def _add_query_command(sub):
+    """modemap query."""
     s = sub.add_parser("query", help="candidate mode sequences (1-based) of the map at states")
     s.add_argument("map", help="map file")
     s.add_argument("--x0", help="state, comma separated")
@@ -651,6 +582,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_query)
 
+
+def _add_plot_command(sub):
+    """modemap plot."""
     plot = sub.add_parser("plot", help="figures")
     plot_sub = plot.add_subparsers(dest="plot_kind", required=True, metavar="KIND")
     s = plot_sub.add_parser("coverage", help="the map's inner approximations (paper Fig. 5 top)")
@@ -662,6 +596,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_plot_coverage)
 
+
+def _add_simulate_command(sub):
+    """modemap simulate."""
     s = sub.add_parser("simulate", help="closed loop of the nominal system with Algorithm 1")
     s.add_argument("map", help="map file")
     s.add_argument("--x0", required=True, help="initial state, comma separated")
@@ -674,11 +611,6 @@ def build_parser() -> argparse.ArgumentParser:
     add_miqp_options(s, "for --controller exact with the miqp oracle; ")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_simulate)
-
-    # `demo` and `plot log` (LCM loop, python/modemap/demo.py); after the `plot` group exists.
-    from .demo import register as register_demo
-    register_demo(sub)
-    return p
 
 
 # Options whose value is a comma-separated vector that may start with '-': "--x0 -0.05,0.1" is

@@ -187,95 +187,130 @@ def formulate(problem, formulation: str = DEFAULT_FORMULATION) -> MiqpData:
     cache = problem.info.setdefault("_miqp_data", {})
     if formulation in cache:
         return cache[formulation]
-    sys_ = problem.system
-    n, m, N, s = sys_.n, sys_.m, problem.N, sys_.n_modes
-    boxes = problem.system.domain_boxes()
-    xlo = np.min([b[0][:n] for b in boxes], axis=0)
-    xhi = np.max([b[1][:n] for b in boxes], axis=0)
-    ulo = np.min([b[0][n:] for b in boxes], axis=0)
-    uhi = np.max([b[1][n:] for b in boxes], axis=0)
-    Xg = problem.terminal_set
     b = _Builder()
     eq, ineq = _Rows(), _Rows()
-    lam = np.zeros((N, s), dtype=int)
-    # index arrays of x_t and u_t as linear combinations: list of (indices, coefficient matrix)
     if formulation in ("convex-hull", "perspective"):
-        xs = np.zeros((N, s, n), dtype=int)
-        us = np.zeros((N, s, m), dtype=int)
-        for t in range(N):
-            for i in range(s):
-                lo, hi = boxes[i]
-                xs[t, i] = b.var(n, np.minimum(lo[:n], 0), np.maximum(hi[:n], 0))
-                us[t, i] = b.var(m, np.minimum(lo[n:], 0), np.maximum(hi[n:], 0))
-                lam[t, i] = b.var(1, 0.0, 1.0)[0]
-        xN = b.var(n, xlo, xhi)
-        for t in range(N):
-            ineq_rows = []
-            for i, md in enumerate(sys_.modes):
-                D = md.domain
-                for a, bb in zip(D.A, D.b):
-                    ineq.add([(xs[t, i], a[:n]), (us[t, i], a[n:]), (lam[t, i], -bb)], 0.0)
-            eq.add([(lam[t], 1.0)], 1.0)
-        for k in range(n):  # x_0 = sum_i x^i_0 = x0
-            e = np.zeros(n)
-            e[k] = 1.0
-            eq.add([(xs[0, :, k], 1.0)], 0.0, e)
-        for t in range(N):
-            for k in range(n):
-                terms = []
-                for i, md in enumerate(sys_.modes):
-                    terms += [(xs[t, i], -md.A[k]), (us[t, i], -md.B[k]), (lam[t, i], -md.c[k])]
-                nxt = [(xs[t + 1, :, k], 1.0)] if t + 1 < N else [(xN[k], 1.0)]
-                eq.add(nxt + terms, 0.0)
-        # x_t = sum_i xs[t, i], u_t = sum_i us[t, i]
-        x_of = [xs[t] for t in range(N)] + [xN[None, :]]
-        copies = ([(xs[t, i], us[t, i], lam[t, i]) for t in range(N) for i in range(s)]
-                  if formulation == "perspective" else None)
-        u_of = [us[t] for t in range(N)]
+        x_of, u_of, lam, xN, copies = _convex_hull_rows(problem, formulation, b, eq, ineq)
     else:
-        x = np.array([b.var(n, xlo, xhi) for _ in range(N + 1)])
-        u = np.array([b.var(m, ulo, uhi) for _ in range(N)])
-        for t in range(N):
-            lam[t] = b.var(s, 0.0, 1.0)
-        for k in range(n):
-            e = np.zeros(n)
-            e[k] = 1.0
-            eq.add([(x[0, k], 1.0)], 0.0, e)
-        Xlo, Xhi = Xg.bounding_box()
-        for t in range(N):
-            eq.add([(lam[t], 1.0)], 1.0)
-            for i, md in enumerate(sys_.modes):
-                D = md.domain
-                for a, bb in zip(D.A, D.b):
-                    # big-M of a domain row: its largest violation over all the domains' boxes
-                    M = max(0.0, max(_interval_max(a, lo, hi) for lo, hi in boxes) - bb)
-                    ineq.add([(x[t], a[:n]), (u[t], a[n:]), (lam[t, i], M)], bb + M)
-                AB = np.hstack([md.A, md.B])
-                nlo, nhi = (xlo, xhi) if t + 1 < N else (Xlo, Xhi)
-                for k in range(n):
-                    # x_{t+1,k} - (A_i x + B_i u + c_i)_k <= M_up (1 - lam)
-                    M_up = max(0.0, nhi[k] + max(_interval_max(-AB[k], lo, hi) for lo, hi in boxes)
-                               - md.c[k])
-                    M_dn = max(0.0, -nlo[k] + max(_interval_max(AB[k], lo, hi) for lo, hi in boxes)
-                               + md.c[k])
-                    ineq.add([(x[t + 1, k], 1.0), (x[t], -md.A[k]), (u[t], -md.B[k]),
-                              (lam[t, i], M_up)], md.c[k] + M_up)
-                    ineq.add([(x[t + 1, k], -1.0), (x[t], md.A[k]), (u[t], md.B[k]),
-                              (lam[t, i], M_dn)], -md.c[k] + M_dn)
-        copies = None
-        x_of = [x[t][None, :] for t in range(N + 1)]
-        u_of = [u[t][None, :] for t in range(N)]
-        xN = x[N]
+        x_of, u_of, lam, xN, copies = _big_m_rows(problem, b, eq, ineq)
+    Xg = problem.terminal_set
     for a, bb in zip(Xg.A, Xg.b):
         ineq.add([(xN, a)], bb)
     nv = b.n
-    # objective: sum_t |x_t|_Q^2 + |u_t|_R^2 + |x_N|_P^2 with x_t = sum of its copies
+    H = _stage_cost_hessian(problem, x_of, u_of, nv)
+    A_eq, b_eq, B_eq = eq.matrix(nv, problem.n)
+    A_in, b_in, _ = ineq.matrix(nv, problem.n)
+    data = MiqpData(sp.csc_matrix(H), np.zeros(nv), 0.0, A_eq, b_eq, B_eq, A_in, b_in, lam,
+                    np.array(b.lower), np.array(b.upper), nv, formulation, copies, np.asarray(xN))
+    cache[formulation] = data
+    return data
+
+
+def _state_input_bounds(boxes, n):
+    """(xlo, xhi, ulo, uhi): the box of every x and every u of some domain."""
+    return (np.min([b[0][:n] for b in boxes], axis=0), np.max([b[1][:n] for b in boxes], axis=0),
+            np.min([b[0][n:] for b in boxes], axis=0), np.max([b[1][n:] for b in boxes], axis=0))
+
+
+def _convex_hull_rows(problem, formulation, b, eq, ineq):
+    """Variables and rows of the convex-hull (and perspective) formulation: per step a copy
+    (x^i_t, u^i_t, lam^i_t) per mode with lam^i_t D_i's rows, x_t and u_t their sums. Returns
+    (x_of, u_of, lam, xN, copies): x_t and u_t as groups of variable indices, the binaries, x_N
+    and (perspective) the copies per (t, i)."""
+    sys_ = problem.system
+    n, m, N, s = sys_.n, sys_.m, problem.N, sys_.n_modes
+    boxes = sys_.domain_boxes()
+    xlo, xhi, _, _ = _state_input_bounds(boxes, n)
+    lam = np.zeros((N, s), dtype=int)
+    xs = np.zeros((N, s, n), dtype=int)
+    us = np.zeros((N, s, m), dtype=int)
+    for t in range(N):
+        for i in range(s):
+            lo, hi = boxes[i]
+            xs[t, i] = b.var(n, np.minimum(lo[:n], 0), np.maximum(hi[:n], 0))
+            us[t, i] = b.var(m, np.minimum(lo[n:], 0), np.maximum(hi[n:], 0))
+            lam[t, i] = b.var(1, 0.0, 1.0)[0]
+    xN = b.var(n, xlo, xhi)
+    for t in range(N):
+        for i, md in enumerate(sys_.modes):
+            D = md.domain
+            for a, bb in zip(D.A, D.b):
+                ineq.add([(xs[t, i], a[:n]), (us[t, i], a[n:]), (lam[t, i], -bb)], 0.0)
+        eq.add([(lam[t], 1.0)], 1.0)
+    for k in range(n):  # x_0 = sum_i x^i_0 = x0
+        e = np.zeros(n)
+        e[k] = 1.0
+        eq.add([(xs[0, :, k], 1.0)], 0.0, e)
+    for t in range(N):
+        for k in range(n):
+            terms = []
+            for i, md in enumerate(sys_.modes):
+                terms += [(xs[t, i], -md.A[k]), (us[t, i], -md.B[k]), (lam[t, i], -md.c[k])]
+            nxt = [(xs[t + 1, :, k], 1.0)] if t + 1 < N else [(xN[k], 1.0)]
+            eq.add(nxt + terms, 0.0)
+    # x_t = sum_i xs[t, i], u_t = sum_i us[t, i]
+    x_of = [xs[t] for t in range(N)] + [xN[None, :]]
+    copies = ([(xs[t, i], us[t, i], lam[t, i]) for t in range(N) for i in range(s)]
+              if formulation == "perspective" else None)
+    u_of = [us[t] for t in range(N)]
+    return x_of, u_of, lam, xN, copies
+
+
+def _big_m_rows(problem, b, eq, ineq):
+    """Variables and rows of the big-M formulation: one x_t, u_t per step, D_i's rows and the
+    dynamics of mode i relaxed by M (1 - lam^i_t), M from the domains' boxes. Returns
+    (x_of, u_of, lam, xN, None) as ``_convex_hull_rows``."""
+    sys_ = problem.system
+    n, m, N, s = sys_.n, sys_.m, problem.N, sys_.n_modes
+    boxes = sys_.domain_boxes()
+    xlo, xhi, ulo, uhi = _state_input_bounds(boxes, n)
+    lam = np.zeros((N, s), dtype=int)
+    x = np.array([b.var(n, xlo, xhi) for _ in range(N + 1)])
+    u = np.array([b.var(m, ulo, uhi) for _ in range(N)])
+    for t in range(N):
+        lam[t] = b.var(s, 0.0, 1.0)
+    for k in range(n):
+        e = np.zeros(n)
+        e[k] = 1.0
+        eq.add([(x[0, k], 1.0)], 0.0, e)
+    Xlo, Xhi = problem.terminal_set.bounding_box()
+    for t in range(N):
+        eq.add([(lam[t], 1.0)], 1.0)
+        for i, md in enumerate(sys_.modes):
+            D = md.domain
+            for a, bb in zip(D.A, D.b):
+                # big-M of a domain row: its largest violation over all the domains' boxes
+                M = max(0.0, max(_interval_max(a, lo, hi) for lo, hi in boxes) - bb)
+                ineq.add([(x[t], a[:n]), (u[t], a[n:]), (lam[t, i], M)], bb + M)
+            AB = np.hstack([md.A, md.B])
+            nlo, nhi = (xlo, xhi) if t + 1 < N else (Xlo, Xhi)
+            for k in range(n):
+                # x_{t+1,k} - (A_i x + B_i u + c_i)_k <= M_up (1 - lam)
+                M_up = max(0.0, nhi[k] + max(_interval_max(-AB[k], lo, hi) for lo, hi in boxes)
+                           - md.c[k])
+                M_dn = max(0.0, -nlo[k] + max(_interval_max(AB[k], lo, hi) for lo, hi in boxes)
+                           + md.c[k])
+                ineq.add([(x[t + 1, k], 1.0), (x[t], -md.A[k]), (u[t], -md.B[k]),
+                          (lam[t, i], M_up)], md.c[k] + M_up)
+                ineq.add([(x[t + 1, k], -1.0), (x[t], md.A[k]), (u[t], md.B[k]),
+                          (lam[t, i], M_dn)], -md.c[k] + M_dn)
+    x_of = [x[t][None, :] for t in range(N + 1)]
+    u_of = [u[t][None, :] for t in range(N)]
+    return x_of, u_of, lam, x[N], None
+
+
+def _stage_cost_hessian(problem, x_of, u_of, nv):
+    """H of the objective sum_t |x_t|_Q^2 + |u_t|_R^2 + |x_N|_P^2, with x_t (u_t) the sum of the
+    variable groups ``x_of[t]`` (``u_of[t]``)."""
+    n, m, N = problem.n, problem.system.m, problem.N
+
     def selector(groups, dim):
         S = sp.lil_matrix((dim, nv))
         for g in groups:
             for k in range(dim):
                 S[k, g[k]] = 1.0
         return S.tocsr()
+
     H = sp.csr_matrix((nv, nv))
     for t in range(N + 1):
         Sx = selector(x_of[t], n)
@@ -284,12 +319,7 @@ def formulate(problem, formulation: str = DEFAULT_FORMULATION) -> MiqpData:
     for t in range(N):
         Su = selector(u_of[t], m)
         H = H + Su.T @ sp.csr_matrix(problem.R) @ Su
-    A_eq, b_eq, B_eq = eq.matrix(nv, n)
-    A_in, b_in, _ = ineq.matrix(nv, n)
-    data = MiqpData(sp.csc_matrix(H), np.zeros(nv), 0.0, A_eq, b_eq, B_eq, A_in, b_in, lam,
-                    np.array(b.lower), np.array(b.upper), nv, formulation, copies, np.asarray(xN))
-    cache[formulation] = data
-    return data
+    return H
 
 
 # branch and bound ----------------------------------------------------------------------------

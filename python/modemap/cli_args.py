@@ -1,0 +1,112 @@
+"""The command line's argument types, checks and output (modemap.cli and its command modules):
+``UsageError`` (exit code 2), the bounds of what a command accepts, vectors and seconds parsed
+with messages that name the option, output paths refused before any work, and ``emit`` (--json).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import stat
+from pathlib import Path
+
+import numpy as np
+
+
+class UsageError(Exception):
+    """Bad input on the command line: printed as 'modemap: error: ...' with exit code 2."""
+
+
+# Bounds of what a command keeps in memory or works on (docs/reliability.md).
+MAX_SIMULATE_STEPS = 100_000     # simulate keeps every state, input and step record
+MAX_SAMPLES = 1_000_000_000      # build: far above any useful map, refuses typos like 1e20
+MAX_TIME_LIMIT = 1e7             # seconds
+MAX_X0_FILE_BYTES = 64 << 20     # query --x0-file
+
+
+def parse_vector(text: str, n: int | None = None, what: str = "--x0") -> np.ndarray:
+    if not isinstance(text, str):   # argparse gives a list for "--x0=--"
+        raise UsageError(f"{what} needs comma-separated numbers, e.g. {what}=0.1,-0.2")
+    try:
+        v = np.array([float(t) for t in text.replace(" ", "").split(",") if t != ""])
+    except ValueError:
+        raise UsageError(f"{what} must be comma-separated numbers, got {text!r}") from None
+    if not np.all(np.isfinite(v)):
+        raise UsageError(f"{what} contains NaN or Inf: {text!r}")
+    if n is not None and v.size != n:
+        raise UsageError(f"{what} has {v.size} entries, the system has state dimension {n}")
+    return v
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type of --time-limit: a finite number of seconds > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, got {text!r}") from None
+    if not (math.isfinite(v) and 0 < v <= MAX_TIME_LIMIT):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds in (0, "
+                                         f"{MAX_TIME_LIMIT:g}], got {text!r}")
+    return v
+
+
+def seconds_or_none(text: str) -> float:
+    """argparse type of build --time-limit: "none" (no limit, returned as 0.0) or a positive
+    finite number of seconds."""
+    if text.strip().lower() == "none":
+        return 0.0
+    return positive_seconds(text)
+
+
+def check_output_path(path, what: str = "output") -> None:
+    """Refuse, before any work, an output path that exists and is not a regular file (a device,
+    FIFO, socket or directory): writing it (temporary file + rename) would replace it."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        return
+    except OSError as e:
+        raise UsageError(f"cannot use {path} as the {what}: {e.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else
+                "a character device" if stat.S_ISCHR(st.st_mode) else
+                "a block device" if stat.S_ISBLK(st.st_mode) else
+                "a FIFO" if stat.S_ISFIFO(st.st_mode) else
+                "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        raise UsageError(f"{what} {path} exists and is {kind}; refusing to replace it "
+                         f"(give the path of a regular file)")
+
+
+def emit(args, obj, text: str):
+    """Print ``obj`` as JSON with --json, else the human-readable ``text``."""
+    if getattr(args, "json", False):
+        print(json.dumps(obj, default=_to_json))
+    else:
+        print(text)
+
+
+def _to_json(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(type(o).__name__)
+
+
+def check_map_output(path) -> Path:
+    """A map file path we may write (atomically, by write_map): refused up front when it names
+    something that is not a regular file (a device, FIFO, socket or folder) or cannot be
+    written."""
+    out = Path(path)
+    parent = out.resolve().parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"cannot create the folder of {path}: {e.strerror}") from None
+    check_output_path(path, "map file")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"cannot write the map file {path}: its folder is not writable")
+    return out
