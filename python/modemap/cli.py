@@ -514,7 +514,7 @@ def _add_build_command(sub):
                         "samples ahead of the loop (oracle miqp; same map as 1 worker)")
     s.add_argument("--scheduler", metavar="tcp://HOST:PORT", default=None,
                    help="use the Dask cluster of this scheduler instead of local workers "
-                        "(docs/benchmarks.md: how to start one)")
+                        "(docs/building-maps.md: how to start one)")
     s.add_argument("--sampling", choices=["domains", "box"], default="domains",
                    help="domains: samples are the box draws some domain admits (default); "
                         "box: every draw of the sample box is a sample")
