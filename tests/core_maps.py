@@ -129,17 +129,15 @@ def pendulum_vertex_maps() -> list:
 
 
 def enumeration_map(folder) -> Path:
-    """A map holding every one of the 2^N pendulum mode sequences with the whole sample box as
-    its region: the C++ controller on it with max_qps = all solves the QP of every sequence, i.e.
-    it is exact hybrid MPC (2) by enumeration (the MIQP's optimum is the cheapest feasible QP)."""
-    import itertools
+    """modemap.evaluation.enumeration_map of the pendulum: every one of the 2^N mode sequences
+    with a box 1 beyond the sample box as region (the sample box's corners as vertices)."""
+    from modemap.evaluation import enumeration_map as write_enumeration_map
 
     prob = pendulum.problem()
     lo, hi = prob.sample_box
-    box = Polytope.from_box(lo - 1.0, hi + 1.0)
     V = np.array([[a, b] for a in (lo[0], hi[0]) for b in (lo[1], hi[1])])
-    seqs = [StoredSequence(z, box, V) for z in itertools.product((0, 1), repeat=prob.N)]
     path = Path(folder) / "pendulum_enumeration.modemap"
     if not path.is_file():
-        write_map(ModeSequenceMap(prob, seqs, {"system": "pendulum", "note": "all sequences"}), path)
+        write_enumeration_map(prob, path, lo - 1.0, hi + 1.0, V,
+                              {"system": "pendulum", "note": "all sequences"})
     return path

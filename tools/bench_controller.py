@@ -376,6 +376,11 @@ def region_forms_table(args, mmap_py):
             "closed_loops": len(x0s), "steps": args.steps, "fresh_states": len(fresh),
             "max_qps": args.forms_max_qps or "all", "candidate_sets_differing": differ,
             "cpus": os.cpu_count(), "load_average": os.getloadavg()[0]}
+    return print_region_forms(args, meta, rows)
+
+
+def print_region_forms(args, meta, rows):
+    """The --region-forms table (or its JSON)."""
     if args.json:
         print(json.dumps({"meta": meta, "rows": rows}))
         return 0
@@ -393,7 +398,7 @@ def region_forms_table(args, mmap_py):
               f"{r['candidates']:.2f} | {r['hull_queries_per_step']:.1f} | "
               f"{r['hull_separated_per_step']:.1f} | {r['membership_p50_us']:.1f} | "
               f"{r['membership_p99_us']:.1f} | {r['step_p50_us']:.1f} | {r['step_p99_us']:.1f} |")
-    print(f"candidate sets differing between the forms at the {len(fresh)} tau = 0 states: {differ}")
+    print(f"candidate sets differing between the forms at the {meta['fresh_states']} tau = 0 states: {meta['candidate_sets_differing']}")
     return 0
 
 
@@ -478,7 +483,7 @@ def stats(t):
             "max_us": 1e6 * float(np.max(t)), "steps": int(t.size)}
 
 
-def main(argv=None):
+def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--map", default=str(ROOT / "maps" / "pendulum.modemap"))
     ap.add_argument("--steps", type=int, default=100, help="closed-loop steps per initial state")
@@ -527,31 +532,13 @@ def main(argv=None):
                     help="the C++ controller with report_after_command (as modemap-controller runs "
                          "it): the step's time is up to the command, the report after it")
     ap.add_argument("--json", action="store_true")
-    args = ap.parse_args(argv)
-    settings = controller_settings(args)
-    if args.memory is not None:
-        return memory_table(args.memory or [args.map], args.workspace_memory_mb)
-    if args.rt:
-        import os
+    return ap.parse_args(argv)
 
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
 
-    import modemap.core as core
-    from modemap.map_file import read_map
-
-    mmap_py = read_map(args.map)
+def latency_rows(args, core, cmap, mmap_py, x0s, settings):
+    """The rows of the latency table: closed loops, tau = 0 steps, membership, the enumeration
+    map, the paced loop, the Python reference and the exact MIQP."""
     prob = mmap_py.problem
-    cmap = core.load_map(args.map)
-    if args.loss:
-        return loss_table(args, mmap_py)
-    if args.region_forms:
-        return region_forms_table(args, mmap_py)
-    if args.lazy_compare:
-        return lazy_compare_table(args, mmap_py, cmap)
-    x0s = closed_loop_states(mmap_py, args.random_states, args.seed)
-    if not x0s:
-        print(f"bench_controller: the map {args.map} covers none of the sampled states", file=sys.stderr)
-        return 1
     rows = []
     for backend in (() if args.paced_only else args.backends):
         for threads in (1, 2):
@@ -624,6 +611,35 @@ def main(argv=None):
                     threads=1, max_qps="-", mean_qps=None, fallbacks=None, closed_loop_cost=None,
                     statuses=st, **stats(t))
         rows.append(miqp)
+    return rows, miqp
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    settings = controller_settings(args)
+    if args.memory is not None:
+        return memory_table(args.memory or [args.map], args.workspace_memory_mb)
+    if args.rt:
+        import os
+
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+
+    import modemap.core as core
+    from modemap.map_file import read_map
+
+    mmap_py = read_map(args.map)
+    cmap = core.load_map(args.map)
+    if args.loss:
+        return loss_table(args, mmap_py)
+    if args.region_forms:
+        return region_forms_table(args, mmap_py)
+    if args.lazy_compare:
+        return lazy_compare_table(args, mmap_py, cmap)
+    x0s = closed_loop_states(mmap_py, args.random_states, args.seed)
+    if not x0s:
+        print(f"bench_controller: the map {args.map} covers none of the sampled states", file=sys.stderr)
+        return 1
+    rows, miqp = latency_rows(args, core, cmap, mmap_py, x0s, settings)
     meta = {"map": str(args.map), "sequences": cmap.n_sequences, "initial_states": len(x0s),
             "steps_per_state": args.steps, "machine": platform.processor() or platform.machine(),
             "cpus": __import__("os").cpu_count(), "load_average": __import__("os").getloadavg()[0],

@@ -157,25 +157,36 @@ def sample_box(mmap) -> tuple:
     return V.min(axis=0), V.max(axis=0)
 
 
-def enumeration_controller(mmap, folder, limit: int = 4096):
-    """Exact hybrid MPC (2) through the C++ core when s^N <= ``limit``: a map of every mode
-    sequence with a box around the sample box as region, written in ``folder``, and a controller
-    on it with every QP (the cheapest feasible QP is the MIQP's optimum); None above the limit."""
+def enumeration_map(problem, path, lo, hi, vertices=None, metadata=None):
+    """Write a map holding every one of the s^N mode sequences with the box [lo, hi] as region
+    (``vertices``: the stored vertices, default the box's corners): the C++ controller on it with
+    every QP solves the QP of each sequence, i.e. it is exact hybrid MPC (2) by enumeration (the
+    MIQP's optimum is the cheapest feasible QP) wherever the box holds x. Returns ``path``."""
     import itertools
 
-    from . import core
     from .map_file import ModeSequenceMap, StoredSequence, write_map
     from .polytope import Polytope
 
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    V = (np.array(list(itertools.product(*zip(lo, hi)))) if vertices is None
+         else np.asarray(vertices, dtype=float))
+    box = Polytope.from_box(lo, hi)
+    s, N = problem.system.n_modes, problem.N
+    seqs = [StoredSequence(z, box, V) for z in itertools.product(range(s), repeat=N)]
+    write_map(ModeSequenceMap(problem, seqs, dict(metadata or {"note": "every mode sequence"})), path)
+    return Path(path)
+
+
+def enumeration_controller(mmap, folder, limit: int = 4096):
+    """Exact hybrid MPC (2) through the C++ core when s^N <= ``limit``: the controller with every
+    QP on ``enumeration_map`` of a box around the sample box (half its width on each side),
+    written in ``folder``; None above the limit."""
+    from . import core
+
     prob = mmap.problem
-    s, N = prob.system.n_modes, prob.N
-    if s ** N > limit:
+    if prob.system.n_modes ** prob.N > limit:
         return None
     lo, hi = sample_box(mmap)
     pad = 0.5 * (hi - lo)
-    box = Polytope.from_box(lo - pad, hi + pad)
-    V = np.array(list(itertools.product(*zip(lo - pad, hi + pad))))
-    seqs = [StoredSequence(z, box, V) for z in itertools.product(range(s), repeat=N)]
-    path = Path(folder) / "enumeration.modemap"
-    write_map(ModeSequenceMap(prob, seqs, {"note": "every mode sequence"}), path)
+    path = enumeration_map(prob, Path(folder) / "enumeration.modemap", lo - pad, hi + pad)
     return core.Controller(core.load_map(str(path)), max_qps=0, prepare_shifts=False)
