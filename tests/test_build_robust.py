@@ -233,7 +233,7 @@ def test_time_limited_incumbents_are_counted_and_marked_not_proven(prob, oracle)
         return r
 
     b = build_map(prob, 3000, seed=0,
-                  oracle=FunctionOracle(limited, cheap=True, description=oracle.describe))
+                  oracle=FunctionOracle(limited, cheap=True, description=oracle.describe()))
     unproven = [k for k, e in enumerate(b.entries) if not e.proven]
     assert b.stats.oracle_time_limit > 0 and unproven
     assert all(b.entries[k].z[0] == 1 for k in unproven)

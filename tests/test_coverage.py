@@ -109,7 +109,7 @@ def test_interrupt_leaves_a_complete_map(prob, oracle, tmp_path):
         return oracle(x)
 
     ckpt = tmp_path / "interrupted.modemap"
-    b = MapBuilder(prob, seed=0, oracle=FunctionOracle(flaky, cheap=True, description=oracle.describe))
+    b = MapBuilder(prob, seed=0, oracle=FunctionOracle(flaky, cheap=True, description=oracle.describe()))
     with pytest.raises(KeyboardInterrupt):
         b.run(SAMPLES, checkpoint=str(ckpt))
     mmap = read_map(ckpt)                       # complete and valid

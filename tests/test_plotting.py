@@ -148,3 +148,24 @@ def test_log_plot_and_animation(pmap, tmp_path):
     assert info["stride"] == 8 and info["frames"] == 9
     with pytest.raises(ValueError, match="two different coordinates"):
         plotting.animate_log(log, tmp_path / "x.gif", mmap=pmap, dims=(0, 0))
+
+
+def test_a_trajectory_of_the_simulation_layer_plots_without_lcm(pmap, tmp_path):
+    """modemap.simulation.Trajectory is what the plots take (a recorded LCM run gives one through
+    LoopLog.trajectory()): a closed loop stepped in Python plots and animates the same way."""
+    from PIL import Image
+
+    from modemap.simulation import Trajectory
+
+    T = 12
+    X = np.column_stack([np.linspace(0.09, 0.0, T), np.linspace(0.3, 0.0, T)])
+    traj = Trajectory(steps=np.arange(T), states=X, inputs=np.zeros((T, 1)),
+                      modes=np.r_[np.zeros(T - 1, int), -1], pushed=np.zeros(T, bool),
+                      sources=np.zeros(T, int), latencies_us=np.full(T, np.nan))
+    steps, X2, *_ = traj                                  # still a tuple
+    assert np.array_equal(steps, np.arange(T)) and X2 is X and traj.trajectory() is traj
+    png = plotting.plot_log(traj, tmp_path / "traj.png", system=pmap.problem.system)
+    with Image.open(png) as im:
+        assert im.size == (1045, 770)                     # 9.5 x 7 in at 110 dpi
+    info = plotting.animate_log(traj, tmp_path / "traj.gif", mmap=pmap, max_frames=4, fps=10)
+    assert info["frames"] == 5 and info["stride"] == 3   # 12 states, every 3rd, plus the last

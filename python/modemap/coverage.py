@@ -38,7 +38,7 @@ from .build_record import (LABELS, RESUMED_SETTINGS, BuildRecord, BuildStats,  #
 from .build_signals import BuildInterrupted, SignalGuard, signals_deferred  # noqa: F401
 from .condensing import condense
 from .dask_pool import DaskPool, SchedulerError  # noqa: F401
-from .feasibility import DomainSampler, FeasibilityFilter, TimedLp, decide  # noqa: F401
+from .feasibility import Decision, DomainSampler, FeasibilityFilter, TimedLp, decide  # noqa: F401
 from .inner_approximation import (ApproximationStats, DegenerateSetError, InnerApproximation,
                                   LiftedPolytope, CONTAINS_TOL, resolve_form)
 from .map_file import ModeSequenceMap, RegionStack, StoredSequence, write_map
@@ -52,7 +52,7 @@ BATCH_SIZE = 1024
 __all__ = ["BATCH_SIZE", "DEFAULT_FACET_BUDGET", "DEFAULT_INCUMBENTS", "GROW_TRIES",
            "SUPPORT_POINTS_PER_DIM", "MapBuilder", "build_map", "default_facet_budget",
            "LABELS", "BuildRecord", "BuildStats", "BuildInterrupted", "DaskPool", "SchedulerError",
-           "DomainSampler", "FeasibilityFilter", "TimedLp", "ENUMERATION_LIMIT",
+           "Decision", "DomainSampler", "FeasibilityFilter", "TimedLp", "ENUMERATION_LIMIT",
            "EnumerationOracle", "FunctionOracle", "MiqpOracle", "Oracle", "OracleResult",
            "make_oracle"]
 
@@ -279,22 +279,23 @@ class MapBuilder:
     def _dirty_contains(self, x, dirty: set) -> bool:
         return any(self.entries[k].approx.contains(x) for k in dirty)
 
-    def _decide(self, x, incumbents=()):
-        """Steps 2-4 at an uncovered sample: (label or OracleResult, LPs, seconds)."""
+    def _decide(self, x, incumbents=()) -> Decision:
+        """Steps 2-4 at an uncovered sample, here."""
         return decide(self.filter, self.oracle, self.lp_prefilter, x,
                       check_domains=self.sampler is None, incumbents=incumbents)
 
-    def _process(self, x, dirty: set, decided=None, incumbents=()) -> str:
+    def _process(self, x, dirty: set, decided: Optional[Decision] = None, incumbents=()) -> str:
         """Steps 1 (against the entries changed in this batch) to 5 at an uncovered sample; the
         label of its outcome. ``decided``: the answer of steps 2-4 from a Dask worker."""
         st = self.stats
         if self._dirty_contains(x, dirty):
             return "covered"
-        res, lps, t_lp = self._decide(x, incumbents) if decided is None else decided
-        st.filter_lps += lps
-        st.filter_time_s += t_lp
-        if isinstance(res, str):        # a rejection label of steps 2-3
-            return res
+        d = self._decide(x, incumbents) if decided is None else decided
+        st.filter_lps += d.lps
+        st.filter_time_s += d.lp_time_s
+        if d.rejected is not None:
+            return d.rejected
+        res = d.result
         st.oracle_calls += 1
         st.oracle_time_s += res.solve_time_s
         if res.status == "infeasible":
@@ -311,7 +312,7 @@ class MapBuilder:
     def apply_answer(self, x, result: OracleResult) -> str:
         """Steps 1 and 5 at x with a known oracle answer (``modemap refine``: the exact MIQP's):
         counted like a sample's outcome, but not as a sample; the label of the outcome."""
-        label = self._process(np.asarray(x, dtype=float), set(), decided=(result, 0, 0.0))
+        label = self._process(np.asarray(x, dtype=float), set(), decided=Decision(None, result))
         self.stats.count(label)
         return label
 

@@ -7,11 +7,14 @@ same in the main process and in a Dask worker.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 from scipy import sparse
 from scipy.optimize import linprog
+
+from .oracles import OracleResult
 
 
 class TimedLp:
@@ -238,15 +241,28 @@ def domain_states(problem, count: int, rng: np.random.Generator, max_draws: int 
     return np.array(out)
 
 
+@dataclass
+class Decision:
+    """Steps 2-4 at one sample: ``rejected``, the label of the necessary condition that failed
+    ("outside_domains", "relaxation_infeasible"), or else the oracle's ``result``; the filter's
+    LPs and their seconds."""
+
+    rejected: Optional[str]
+    result: Optional[OracleResult]
+    lps: int = 0
+    lp_time_s: float = 0.0
+
+
 def decide(filt: FeasibilityFilter, oracle, lp_prefilter: bool, x, check_domains: bool = True,
-           incumbents=()):
-    """Steps 2-4 at an uncovered sample: (a rejection label or the oracle's OracleResult, the
-    filter's LPs, their seconds)."""
+           incumbents=()) -> Decision:
+    """Steps 2-4 at an uncovered sample (the LP tests of steps 2-3 only with ``lp_prefilter``;
+    step 2 only with ``check_domains``, i.e. box sampling)."""
     lps, t = filt.lp_count, filt.lp_time_s
+    rejected, result = None, None
     if lp_prefilter and check_domains and not filt.admitted(x):
-        out = "outside_domains"
+        rejected = "outside_domains"
     elif lp_prefilter and not filt.relaxation_feasible(x):
-        out = "relaxation_infeasible"
+        rejected = "relaxation_infeasible"
     else:
-        out = oracle(x, incumbents)
-    return out, filt.lp_count - lps, filt.lp_time_s - t
+        result = oracle(x, incumbents)
+    return Decision(rejected, result, filt.lp_count - lps, filt.lp_time_s - t)

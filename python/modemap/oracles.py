@@ -195,24 +195,22 @@ def _outer_directions(problem) -> np.ndarray:
 
 
 class FunctionOracle:
-    """A plain function x -> OracleResult as an Oracle (tests, experiments): not cheap, no
-    incumbents, not distributable; ``description`` is what ``describe()`` returns (a dict or a
-    function giving one)."""
+    """A plain function x -> OracleResult as an Oracle (tests, experiments): no incumbents, not
+    distributable; ``cheap`` as for Oracle; ``description``: what ``describe()`` returns."""
 
     name = "function"
     uses_incumbents = False
     outer_bound_pays = True
 
-    def __init__(self, fn: Callable, cheap: bool = False, description=None):
+    def __init__(self, fn: Callable, cheap: bool = False, description: Optional[dict] = None):
         self.fn, self.cheap = fn, bool(cheap)
-        self._description = description
+        self.description = dict(description or {})
 
     def __call__(self, x, incumbents=()) -> OracleResult:
         return self.fn(x)
 
     def describe(self) -> dict:
-        d = self._description
-        return dict(d() if callable(d) else (d or {}))
+        return dict(self.description)
 
     def worker_spec(self) -> None:
         return None
