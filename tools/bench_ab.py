@@ -3,8 +3,8 @@
 same closed loops, alternating rounds in one run so that both see the same machine load.
 
 Each round runs this file once per interpreter (``--one``): every configuration's closed loops
-from the same seeded covered states (tools/bench_controller.py's ``closed_loop_states``), the
-states stepped on the map's own PWA model; the table gives, per configuration, the median over
+(tools/bench_controller.py's ``run_cpp``) from the same seeded covered states (its
+``closed_loop_states``, drawn once here and handed to both), stepped on the map's own PWA model; the table gives, per configuration, the median over
 the rounds of the per-QP and per-step p50 / p99 of each build.
 
     .venv/bin/python tools/bench_ab.py --baseline-python ../other/.venv/bin/python \\
@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -66,28 +67,37 @@ def setting_arg(text: str):
     return name, value
 
 
+def initial_states(args) -> list:
+    """The seeded covered start states of the closed loops (tools/bench_controller.py's
+    ``closed_loop_states``), drawn once in this interpreter and handed to both builds."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    import bench_controller  # noqa: E402
+    from modemap.map_file import read_map
+
+    return [list(map(float, x)) for x in
+            bench_controller.closed_loop_states(read_map(args.map), args.loops, args.seed, fig6=False)]
+
+
 def run_one(args) -> dict:
-    """The measurement in this interpreter (its modemap), as JSON-able percentiles."""
+    """The measurement in this interpreter (its modemap), as JSON-able percentiles, from the
+    states of ``--states`` (a JSON file of initial_states)."""
     sys.path.insert(0, str(ROOT / "tools"))
     import bench_controller  # noqa: E402
     from modemap import core
     from modemap.map_file import read_map
 
-    bench_controller.SETTINGS.update(dict(args.setting))
-
     mmap = read_map(args.map)
     cmap = core.load_map(args.map)
-    x0s = bench_controller.closed_loop_states(mmap, args.loops, args.steps, args.seed, fig6=False)
+    x0s = [np.array(x) for x in json.loads(Path(args.states).read_text())]
     out = {}
     for text in args.config:
         order, max_qps, threads = parse_config(text)
-        bench_controller.SETTINGS["candidate_order"] = order
-        qp, step, first = [], [], []           # the steps with a plan; the first steps
-        times, _, _, _ = bench_controller.run_cpp(core, cmap, mmap.problem, x0s, args.steps, "daqp",
-                                                  threads, max_qps, steady=step, steady_qps=qp,
-                                                  first=first)
-        pct = lambda v: np.percentile(1e6 * np.array(v), [50, 99]).tolist() if len(v) else [np.nan] * 2
-        out[text] = {"qp": pct(qp), "step": pct(step), "all": pct(times), "first": pct(first)}
+        settings = {**dict(args.setting), "candidate_order": order}
+        r = bench_controller.run_cpp(core, cmap, mmap.problem, x0s, args.steps, "daqp", threads,
+                                     max_qps, settings)
+        pct = lambda v: np.percentile(1e6 * np.array(v), [50, 99]).tolist() if len(v) else [np.nan] * 2  # noqa: E731
+        out[text] = {"qp": pct(r["steady_qps"]), "step": pct(r["steady"]), "all": pct(r["times"]),
+                     "first": pct(r["first"])}
     return out
 
 
@@ -109,6 +119,7 @@ def main(argv=None) -> int:
                     help="this build runs with this controller setting (repeatable)")
     ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--setting", action="append", type=setting_arg, default=[], help=argparse.SUPPRESS)
+    ap.add_argument("--states", help=argparse.SUPPRESS)     # with --one: the start states (JSON)
     args = ap.parse_args(argv)
     if args.rounds < 1 or args.loops < 1 or args.steps < 2:
         ap.error("--rounds and --loops must be >= 1, --steps >= 2")
@@ -124,18 +135,25 @@ def main(argv=None) -> int:
     builds = {"baseline": args.baseline_python, "this": sys.executable}
     extra = {name: [a for n, v in settings for a in ("--setting", f"{n}={v}")]
              for name, settings in (("baseline", args.baseline_setting), ("this", args.this_setting))}
+    import tempfile
+
+    states = Path(tempfile.mkdtemp(prefix="bench_ab_")) / "states.json"
+    states.write_text(json.dumps(initial_states(args)))
     common = ["--one", "--map", args.map, "--loops", str(args.loops), "--steps", str(args.steps),
-              "--seed", str(args.seed), "--config", *args.config]
+              "--seed", str(args.seed), "--states", str(states), "--config", *args.config]
     results = {name: [] for name in builds}
-    for rnd in range(args.rounds):
-        for name, py in builds.items():
-            print(f"round {rnd + 1}/{args.rounds}: {name}", file=sys.stderr, flush=True)
-            run = subprocess.run([py, str(Path(__file__).resolve()), *common, *extra[name]],
-                                 capture_output=True, text=True)
-            if run.returncode != 0:
-                print(f"{name} ({py}) failed:\n{run.stderr[-2000:]}", file=sys.stderr)
-                return 1
-            results[name].append(json.loads(run.stdout.strip().splitlines()[-1]))
+    try:
+        for rnd in range(args.rounds):
+            for name, py in builds.items():
+                print(f"round {rnd + 1}/{args.rounds}: {name}", file=sys.stderr, flush=True)
+                run = subprocess.run([py, str(Path(__file__).resolve()), *common, *extra[name]],
+                                     capture_output=True, text=True)
+                if run.returncode != 0:
+                    print(f"{name} ({py}) failed:\n{run.stderr[-2000:]}", file=sys.stderr)
+                    return 1
+                results[name].append(json.loads(run.stdout.strip().splitlines()[-1]))
+    finally:
+        shutil.rmtree(states.parent, ignore_errors=True)
     base = (f"this build with {', '.join(f'{n}={v}' for n, v in args.baseline_setting)}"
             if args.baseline_setting else args.baseline_python)
     if args.this_setting:

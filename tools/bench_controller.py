@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
+from modemap import evaluation
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "python"))
-from modemap import evaluation  # noqa: E402
 
 
 def is_pendulum(mmap_py):
@@ -95,35 +95,45 @@ class Pacer:
 
 def run_cpp(core, cmap, prob, x0s, steps, backend, threads, max_qps, settings, period=0.0,
             prewarm_lead=0.0):
-    """Closed loops (modemap.evaluation.closed_loops), paced by ``Pacer``. Returns the step
-    latencies (with a prewarm's overrun), those of the steps after the first of each loop (with
-    a plan), the membership times, QPs per step, fallbacks and the closed loops' cost."""
+    """Closed loops of the nominal system (modemap.simulation.closed_loop), paced by ``Pacer``.
+    Returns the step latencies (with a prewarm's overrun), those of the steps after the first of
+    each loop (with a plan: ``steady``, and their per-QP times ``steady_qps``), of the first
+    steps (tau = 0), the membership times, QPs per step, fallbacks and the loops' cost. Uses only
+    what modemap had at 08d89e7 too, so that tools/bench_ab.py can run it under a baseline's
+    interpreter."""
+    from modemap.simulation import closed_loop
+
     ctrl = core.Controller(cmap, max_qps=max_qps, threads=threads, backend=backend, **settings)
     pacer = Pacer(ctrl, period, prewarm_lead)
-    times, steady, membership, qps, fallbacks = [], [], [], [], [0]
+    out = dict(times=[], steady=[], steady_qps=[], first=[], membership=[], qps=[], fallbacks=0)
     first = [True]
 
     def policy(x):
         overrun = pacer.wait()
         r = ctrl.step(x)
-        times.append(r["total_time"] + overrun)
-        if not first[0]:
-            steady.append(times[-1])
+        latency = r["total_time"] + overrun
+        out["times"].append(latency)
+        if first[0]:
+            out["first"].append(latency)
+        else:
+            out["steady"].append(latency)
+            out["steady_qps"].extend(r["qp_times"])
         first[0] = False
-        membership.append(r["membership_time"])
-        qps.append(r["qps_solved"])
-        fallbacks[0] += r["fallback"] is not None
+        out["membership"].append(r["membership_time"])
+        out["qps"].append(r["qps_solved"])
+        out["fallbacks"] += r["fallback"] is not None
         return r["u"], r
 
-    def reset():
+    cost = 0.0
+    for x0 in x0s:
         ctrl.reset()
         pacer.restart()
         first[0] = True
-
-    loops = evaluation.closed_loops(prob, policy, reset, x0s, steps)
-    cost = sum(r.stage_cost(prob.Q, prob.R) for r in loops)
-    return dict(times=np.array(times), steady=steady, membership=membership,
-                mean_qps=float(np.mean(qps)), fallbacks=fallbacks[0], cost=cost)
+        cost += closed_loop(prob, policy, x0, steps).stage_cost(prob.Q, prob.R)
+    out["times"] = np.array(out["times"])
+    out["mean_qps"] = float(np.mean(out.pop("qps")))
+    out["cost"] = cost
+    return out
 
 
 def run_fresh(core, cmap, states, backend, threads, max_qps, settings, repeats=5, membership=None):

@@ -487,7 +487,8 @@ class MapBuilder:
                                         self.incumbents_at(X[todo]) if todo else []))
         incumbents = {j: self._incumbents.get(start + j, []) for j in todo}
         dirty: set = set()
-        ahead = _Speculation(self, pool, X, todo, incumbents, dirty)
+        ahead = _Speculation(pool, X, todo, incumbents,
+                             already_covered=lambda x: self._dirty_contains(x, dirty))
         last_bar = time.perf_counter()
         try:
             for j in range(len(X)):
@@ -591,12 +592,12 @@ class MapBuilder:
 
 class _Speculation:
     """The Dask side of one chunk: the oracle-bound samples ``todo`` are submitted ahead of the
-    loop (a window of 2 tasks per worker thread), skipping those that the entries grown since
-    the chunk began already cover. Without a pool every sample is decided in the loop."""
+    loop (a window of 2 tasks per worker thread), skipping those ``already_covered`` (by the
+    entries grown since the chunk began). Without a pool every sample is decided in the loop."""
 
-    def __init__(self, builder: MapBuilder, pool, X, todo, incumbents, dirty):
-        self.builder, self.pool, self.X = builder, pool, X
-        self.todo, self.incumbents, self.dirty = todo, incumbents, dirty
+    def __init__(self, pool, X, todo, incumbents, already_covered):
+        self.pool, self.X = pool, X
+        self.todo, self.incumbents, self.already_covered = todo, incumbents, already_covered
         self.futures: dict = {}
         self.next = 0
         self.window = 0 if pool is None else 2 * pool.threads
@@ -605,7 +606,7 @@ class _Speculation:
         while self.next < len(self.todo) and len(self.futures) < self.window + 1:
             j = self.todo[self.next]
             self.next += 1
-            if j > current and self.builder._dirty_contains(self.X[j], self.dirty):
+            if j > current and self.already_covered(self.X[j]):
                 continue               # already covered: no need to ask the oracle
             self.futures[j] = self.pool.submit(self.X[j], self.incumbents[j])
 
