@@ -375,3 +375,53 @@ def test_incumbents_come_from_the_nearest_entries_and_are_fixed_per_batch(prob):
     zero = MapBuilder(prob, seed=0, oracle=MiqpOracle(prob), incumbents=0)
     zero.run(2500)
     assert [e.z for e in zero.entries] == [e.z for e in b.entries]   # the answers do not change
+
+
+def test_oracle_failures_are_listed_resumed_and_named(prob, oracle, tmp_path):
+    """Issue 26: an oracle error or time limit is not only a count. The map's build record lists
+    each such state with the status and the reason, a resumed build keeps the list, the summary
+    names the first ones, and a clean build's file has no such field."""
+    from modemap.map_file import write_map
+
+    def failing(x):
+        if x[0] > 0.09:                            # near the wall: the solver "cycles"
+            return OracleResult("error", None, np.inf, 0.0, "DAQP branch and bound failed (exit flag -2)")
+        return oracle(x)
+
+    fo = FunctionOracle(failing, cheap=True, description=oracle.describe())
+    b = build_map(prob, 1500, seed=0, oracle=fo, reproducible=True)
+    fails = b.to_map().metadata["build"]["oracle_failures"]
+    assert b.stats.oracle_errors == len(fails) > 0
+    assert all(f["x"][0] > 0.09 and f["status"] == "error" and "exit flag -2" in f["message"]
+               for f in fails)
+    assert b.summary()["oracle_failures"] == fails[:5]
+    first = MapBuilder(prob, seed=0, oracle=fo, reproducible=True)
+    first.run(700)
+    write_map(first.to_map(1500), tmp_path / "part.modemap")
+    resumed = MapBuilder.resume(read_map(tmp_path / "part.modemap"), prob, oracle=fo,
+                                reproducible=True)
+    resumed.run(1500)
+    assert resumed.to_map().metadata["build"]["oracle_failures"] == fails
+    assert to_bytes(resumed.to_map()) == to_bytes(b.to_map())
+    clean = build_map(prob, 300, seed=0, oracle=oracle, reproducible=True)
+    assert "oracle_failures" not in clean.to_map().metadata["build"]
+
+
+def test_strict_build_fails_on_oracle_time_limits_and_resume_refuses_another_seed(tmp_path):
+    def run(*args):
+        p = _cli(*args)
+        stdout, stderr = p.communicate(timeout=300)
+        return subprocess.CompletedProcess(args, p.returncode, stdout, stderr)
+
+    out = tmp_path / "strict.modemap"
+    # modemap's own branch and bound (tens of ms per MIQP) with a 1 ms limit stops at the limit
+    r = run("build", "pendulum", "-o", str(out), "--samples", "40", "--oracle", "miqp",
+            "--formulation", "convex-hull", "--solver", "bnb", "--time-limit", "0.001",
+            "--strict", "--no-progress")
+    assert r.returncode == 3, r.stdout + r.stderr
+    assert "--strict:" in r.stderr and "time limits" in r.stderr and out.is_file()
+    assert "oracle failures: x = [" in r.stdout
+    fails = read_map(out).metadata["build"]["oracle_failures"]
+    assert fails and all(f["status"] in ("error", "time_limit") for f in fails)
+    r = run("build", "pendulum", "-o", str(out), "--samples", "80", "--resume", "--seed", "5")
+    assert r.returncode == 2 and "--seed 5 differs from the seed 0" in r.stderr, r.stderr

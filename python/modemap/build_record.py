@@ -92,11 +92,17 @@ class BuildRecord:
     pending_incumbents: dict = field(default_factory=dict)   # box-draw index -> [tuple]
     unproven_polytopes: list = field(default_factory=list)
     full_polytopes: list = field(default_factory=list)
+    #: the samples where the oracle gave no proven answer, in sample order, at most
+    #: MAX_RECORDED_FAILURES: {"x": state, "status": "error" | "time_limit", "message": ...}
+    #: (written only when there is one, so a clean build's file is as before)
+    oracle_failures: list = field(default_factory=list)
 
     def to_json(self) -> dict:
         out = asdict(self)
         out["pending_incumbents"] = {str(i): [list(z) for z in zs]
                                      for i, zs in self.pending_incumbents.items()}
+        if not self.oracle_failures:
+            del out["oracle_failures"]
         return out
 
     @classmethod
@@ -121,11 +127,36 @@ class BuildRecord:
             pending_incumbents={int(i): [tuple(int(m) for m in z) for z in zs]
                                 for i, zs in build.get("pending_incumbents", {}).items()},
             unproven_polytopes=[int(k) for k in build.get("unproven_polytopes", [])],
-            full_polytopes=[int(k) for k in build.get("full_polytopes", [])])
+            full_polytopes=[int(k) for k in build.get("full_polytopes", [])],
+            oracle_failures=[_failure(f) for f in build.get("oracle_failures", [])
+                             ][:MAX_RECORDED_FAILURES])
 
     def settings(self) -> dict:
         """The MapBuilder options a resumed build takes from this record (RESUMED_SETTINGS)."""
         return {k: getattr(self, k) for k in RESUMED_SETTINGS}
+
+
+#: Oracle failures (errors and time limits) listed in the record; the counts go on beyond it.
+MAX_RECORDED_FAILURES = 1000
+
+
+def oracle_failure(x, status: str, message: str) -> dict:
+    """One entry of BuildRecord.oracle_failures."""
+    return {"x": [float(v) for v in x], "status": str(status), "message": str(message)[:300]}
+
+
+def _failure(f) -> dict:
+    if not (isinstance(f, dict) and isinstance(f.get("x"), list)):
+        raise ValueError("the map's build record has a malformed oracle_failures entry")
+    return oracle_failure(f["x"], f.get("status", "error"), f.get("message", ""))
+
+
+def describe_failures(failures, first: int = 3) -> str:
+    """The first few failures for a summary line: 'x = [..] (error: ...); ...'."""
+    parts = [f"x = [{', '.join(f'{v:.4g}' for v in f['x'])}] ({f['status']}: {f['message']})"
+             for f in failures[:first]]
+    more = len(failures) - first
+    return "; ".join(parts) + (f"; and {more} more (metadata build.oracle_failures)" if more > 0 else "")
 
 
 #: MapBuilder options that a resumed build takes from the map's record, not from its caller.

@@ -171,6 +171,7 @@ def cmd_build(args):
     import os
     from pathlib import Path
 
+    from .build_record import describe_failures
     from .coverage import BuildInterrupted, SchedulerError, build_map, make_oracle
     from .map_file import read_map
     from .progress import Phases
@@ -181,7 +182,7 @@ def cmd_build(args):
         raise UsageError(f"--samples must be >= 0, got {args.samples}")
     if args.samples > MAX_SAMPLES:
         raise UsageError(f"--samples must be at most {MAX_SAMPLES}, got {args.samples}")
-    if not 0 <= args.seed < 2**63:
+    if args.seed is not None and not 0 <= args.seed < 2**63:
         raise UsageError(f"--seed must be an integer in [0, 2^63), got {args.seed}")
     if not 1 <= args.workers <= 1024:
         raise UsageError(f"--workers must be in [1, 1024], got {args.workers}")
@@ -204,8 +205,15 @@ def cmd_build(args):
     if args.resume:
         if out.is_file():
             resume = read_map(args.output)
+            stored = resume.metadata.get("seed", 0)
+            if args.seed is not None and args.seed != stored:
+                raise UsageError(f"--seed {args.seed} differs from the seed {stored} of the build "
+                                 f"in {args.output}: a resumed build continues its own sample "
+                                 f"stream (drop --seed, or build into another file)")
         else:
             print(f"modemap: {args.output} does not exist yet; starting a new build", file=sys.stderr)
+    if args.seed is None:
+        args.seed = 0
     if args.time_limit is not None and args.time_limit < 0:
         raise UsageError(f"--time-limit must be > 0 seconds or 'none', got {args.time_limit}")
     time_limit = BUILD_TIME_LIMIT_S if args.time_limit is None else (args.time_limit or None)
@@ -256,11 +264,20 @@ def cmd_build(args):
             f"{st['unproven_polytopes']} polytopes unproven), {st['oracle_errors']} errors; "
             f"Qhull failures {st['approximation']['hull_failures']} "
             f"(crashes {st['approximation']['hull_crashes']})\n"
-            f"time: {phases.summary_line(total)}")
+            + (f"oracle failures: {describe_failures(b.oracle_failures)}\n"
+               if b.oracle_failures else "")
+            + f"time: {phases.summary_line(total)}")
     if args.json:
         emit(args, summary, text)
     else:
         print(text)
+    failures = st["oracle_errors"] + st["oracle_time_limit"]
+    if args.strict and failures:
+        print(f"modemap: --strict: {st['oracle_errors']} oracle errors and "
+              f"{st['oracle_time_limit']} time limits (first: "
+              f"{describe_failures(b.oracle_failures, 1)}); {args.output} is written, but this "
+              f"build is not a proven map", file=sys.stderr)
+        return 3
     return 0
 
 
@@ -497,9 +514,14 @@ def _add_build_command(sub):
     s.add_argument("system", help="built-in name or a Python file defining problem()")
     s.add_argument("-o", "--output", required=True, help="map file to write (maps/NAME.modemap)")
     s.add_argument("--samples", type=int, default=50000, help="samples in all (default 50000)")
-    s.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    s.add_argument("--seed", type=int, default=None,
+                   help="sampling seed (default 0; with --resume: the map's own, and another "
+                        "one is refused)")
     s.add_argument("--resume", action="store_true",
                    help="continue the build saved in OUTPUT (checkpoints are written every 30 s)")
+    s.add_argument("--strict", action="store_true",
+                   help="exit with status 3 when an oracle call failed or stopped at its time "
+                        "limit (the map is written; its metadata lists those states)")
     s.add_argument("--oracle", choices=["auto", "miqp", "enumeration"], default="auto",
                    help="exact hybrid MPC at a sample: MIQP, or enumeration of the s^N condensed "
                         "QPs (auto: enumeration when s^N <= 4096)")

@@ -34,7 +34,8 @@ import numpy as np
 
 from . import __version__
 from .build_record import (LABELS, RESUMED_SETTINGS, BuildRecord, BuildStats,  # noqa: F401
-                           check_same_problem, pending_after, strip_times)
+                           MAX_RECORDED_FAILURES, check_same_problem, oracle_failure,
+                           pending_after, strip_times)
 from .build_signals import BuildInterrupted, SignalGuard, signals_deferred  # noqa: F401
 from .condensing import condense
 from .dask_pool import DaskPool, SchedulerError  # noqa: F401
@@ -161,6 +162,7 @@ class MapBuilder:
         self._signals = SignalGuard()
         self.speculative_tasks = 0
         self.remote_failures = 0
+        self.oracle_failures = []      # BuildRecord.oracle_failures
 
     # resuming ----------------------------------------------------------------------------
     @classmethod
@@ -177,6 +179,7 @@ class MapBuilder:
         b.samples_done = rec.samples_done
         b.box_done = rec.box_samples_done
         b._incumbents = rec.pending_incumbents
+        b.oracle_failures = list(rec.oracle_failures)
         b.stats = BuildStats.from_json(meta.get("stats", {}))
         b.stats.box_samples = b.box_done
         unproven, full = set(rec.unproven_polytopes), set(rec.full_polytopes)
@@ -301,13 +304,20 @@ class MapBuilder:
         if res.status == "infeasible":
             return "infeasible"
         if res.z is None or res.status not in ("optimal", "time_limit"):
+            self._record_failure(x, "error" if res.status != "time_limit" else res.status,
+                                 res.message)
             return "oracle_error"
         # a time-limited incumbent is a feasible sequence (coverage stays sound) but not proven
         # optimal: counted, and its polytopes are marked in the map (build.unproven_polytopes)
         proven = res.status == "optimal"
         if not proven:
             st.oracle_time_limit += 1
+            self._record_failure(x, "time_limit", res.message)
         return self._grow(tuple(int(i) for i in res.z), x, proven, dirty)
+
+    def _record_failure(self, x, status, message):
+        if len(self.oracle_failures) < MAX_RECORDED_FAILURES:
+            self.oracle_failures.append(oracle_failure(x, status, message))
 
     def apply_answer(self, x, result: OracleResult) -> str:
         """Steps 1 and 5 at x with a known oracle answer (``modemap refine``: the exact MIQP's):
@@ -539,6 +549,7 @@ class MapBuilder:
             "form": self.form,
             "sampling": self.sampling,
             "unproven_polytopes": sum(1 for e in self.entries if not e.proven),
+            "oracle_failures": self.oracle_failures[:5],
             **{k: v for k, v in self.stats.to_json().items()},
             "setup_lps": self.setup_lps,
             "speculative_tasks": self.speculative_tasks,
@@ -562,7 +573,8 @@ class MapBuilder:
             support_points=self.support_points,
             pending_incumbents=pending_after(self._incumbents, self.box_done),
             unproven_polytopes=[k for k, e in enumerate(self.entries) if not e.proven],
-            full_polytopes=[k for k, e in enumerate(self.entries) if e.full])
+            full_polytopes=[k for k, e in enumerate(self.entries) if e.full],
+            oracle_failures=list(self.oracle_failures))
 
     def to_map(self, target_samples: Optional[int] = None) -> ModeSequenceMap:
         lo, hi = self.problem.sample_box
