@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -142,6 +143,34 @@ def test_x0_file_that_is_not_a_regular_file(tmp_path):
     os.mkfifo(p)
     _one_error(_run("query", MAP, "--x0-file", p, timeout=30), "is not a regular file")
     _one_error(_run("query", MAP, "--x0-file", "/dev/zero", timeout=30), "is not a regular file")
+
+
+def test_x0_file_numbers_encoding_and_size_are_checked(tmp_path, monkeypatch):
+    """Issue 26: '1_0' was read as 10 (Python's float), a non-UTF-8 file's error did not name it,
+    and a file of any length was read (1e6 lines: 89 s, 1.36 GB). One reader for query and refine."""
+    p = tmp_path / "states.csv"
+    p.write_text("0.095,0.3\n1_0,0\n")
+    for cmd in (["query", MAP], ["refine", MAP, "-o", tmp_path / "r.modemap"]):
+        _one_error(_run(*cmd, "--x0-file", p, timeout=60), f"{p} line 2", "'1_0'")
+    p.write_bytes(b"0.095,0.3\n0.1,\xff0.2\n")
+    _one_error(_run("query", MAP, "--x0-file", p, timeout=30), f"{p} is not UTF-8 text",
+               "line 2")
+    for text in ("0x10,0", "1e400,0", "nan,0", "0.1,0.2.3"):
+        p.write_text(text + "\n")
+        _one_error(_run("query", MAP, "--x0-file", p, timeout=30), f"{p} line 1")
+    # the limits, scaled down here (the real ones: MAX_X0_STATES lines, MAX_X0_FILE_BYTES bytes)
+    from modemap import cli_args
+
+    monkeypatch.setattr(cli_args, "MAX_X0_STATES", 50)
+    p.write_text("0.1,0.2\n" * 51)
+    with pytest.raises(cli_args.UsageError, match="more than 50 states"):
+        cli_args.read_states_file(p, 2)
+    ok = tmp_path / "ok.csv"
+    ok.write_text("# c\n\n1.5e-1, -2E0\n+.5,3.\n")
+    assert np.allclose(cli_args.read_states_file(ok, 2), [[0.15, -2.0], [0.5, 3.0]])
+    monkeypatch.setattr(cli_args, "MAX_X0_FILE_BYTES", 100)
+    with pytest.raises(cli_args.UsageError, match="more than 100"):
+        cli_args.read_states_file(p, 2)
 
 
 @pytest.mark.parametrize("args, fragment", [

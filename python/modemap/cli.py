@@ -13,7 +13,7 @@ import numpy as np
 
 from .cli_args import (MAX_SAMPLES, MAX_SIMULATE_STEPS, MAX_TIME_LIMIT,  # noqa: F401
                        MAX_X0_FILE_BYTES, UsageError, check_map_output, check_output_path, emit,
-                       parse_vector, positive_seconds, seconds_or_none)
+                       parse_vector, positive_seconds, read_states_file, seconds_or_none)
 from .coverage import SUPPORT_POINTS_PER_DIM
 from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER, FORMULATIONS, SOLVERS
 
@@ -93,15 +93,7 @@ def cmd_refine(args):
     from .map_file import read_map, write_map
     from .refinement import refine
 
-    states = None
-    if args.x0_file:
-        path = Path(args.x0_file)
-        if not path.is_file():
-            raise UsageError(f"--x0-file {args.x0_file} is not a regular file")
-        states = []
-        for k, line in enumerate(path.read_text().splitlines(), start=1):
-            if line.strip() and not line.lstrip().startswith("#"):
-                states.append(parse_vector(line, None, f"line {k} of {args.x0_file}"))
+    states = read_states_file(args.x0_file, None) if args.x0_file else None
     if args.samples < (0 if states else 1):
         raise UsageError(f"--samples must be >= 1 (or >= 0 with --x0-file), got {args.samples}")
     if args.test_states < 0:
@@ -333,23 +325,7 @@ def _states(args, n):
         raise UsageError("give exactly one of --x0 and --x0-file")
     if args.x0 is not None:
         return [parse_vector(args.x0, n)], False
-    from pathlib import Path
-
-    path = Path(args.x0_file)
-    if not path.exists():
-        raise UsageError(f"--x0-file {path} does not exist")
-    if not path.is_file():   # a FIFO would block, /dev/zero would never end
-        raise UsageError(f"--x0-file {path} is not a regular file")
-    if path.stat().st_size > MAX_X0_FILE_BYTES:
-        raise UsageError(f"--x0-file {path} has {path.stat().st_size} bytes, more than "
-                         f"{MAX_X0_FILE_BYTES}")
-    states = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        states.append(parse_vector(line, n, what=f"{path} line {lineno}"))
-    return states, True
+    return read_states_file(args.x0_file, n), True
 
 
 def cmd_query(args):

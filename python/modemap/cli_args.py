@@ -8,6 +8,7 @@ import argparse
 import json
 import math
 import os
+import re
 import stat
 from pathlib import Path
 
@@ -22,21 +23,57 @@ class UsageError(Exception):
 MAX_SIMULATE_STEPS = 100_000     # simulate keeps every state, input and step record
 MAX_SAMPLES = 1_000_000_000      # build: far above any useful map, refuses typos like 1e20
 MAX_TIME_LIMIT = 1e7             # seconds
-MAX_X0_FILE_BYTES = 64 << 20     # query --x0-file
+MAX_X0_FILE_BYTES = 16 << 20     # --x0-file of query and refine
+MAX_X0_STATES = 100_000          # states in one --x0-file (query answers each, refine solves each)
+#: A number as a user writes one: no '_' separators (float() takes "1_0" as 10), no hex, no words.
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 
 
 def parse_vector(text: str, n: int | None = None, what: str = "--x0") -> np.ndarray:
     if not isinstance(text, str):   # argparse gives a list for "--x0=--"
         raise UsageError(f"{what} needs comma-separated numbers, e.g. {what}=0.1,-0.2")
-    try:
-        v = np.array([float(t) for t in text.replace(" ", "").split(",") if t != ""])
-    except ValueError:
-        raise UsageError(f"{what} must be comma-separated numbers, got {text!r}") from None
+    tokens = [t for t in text.replace(" ", "").replace("\t", "").split(",") if t != ""]
+    bad = [t for t in tokens if not _NUMBER.fullmatch(t)]
+    if bad:
+        if any(t.lower().lstrip("+-") in ("nan", "inf", "infinity") for t in bad):
+            raise UsageError(f"{what} contains NaN or Inf: {text!r}")
+        raise UsageError(f"{what} must be comma-separated numbers, got {bad[0]!r} in {text!r}")
+    v = np.array([float(t) for t in tokens])
     if not np.all(np.isfinite(v)):
-        raise UsageError(f"{what} contains NaN or Inf: {text!r}")
+        raise UsageError(f"{what} has a number beyond the floating-point range: {text!r}")
     if n is not None and v.size != n:
         raise UsageError(f"{what} has {v.size} entries, the system has state dimension {n}")
     return v
+
+
+def read_states_file(path, n: int | None, option: str = "--x0-file") -> list:
+    """The states of a text file, one comma-separated state per line ('#' comments, blank lines
+    skipped), each checked by parse_vector (``n``: the state dimension, None: any). Refuses what is
+    not a regular file (a FIFO would block, /dev/zero never end), more than MAX_X0_FILE_BYTES or
+    MAX_X0_STATES, and text that is not UTF-8, naming the file and the line or byte."""
+    path = Path(path)
+    if not path.exists():
+        raise UsageError(f"{option} {path} does not exist")
+    if not path.is_file():
+        raise UsageError(f"{option} {path} is not a regular file")
+    size = path.stat().st_size
+    if size > MAX_X0_FILE_BYTES:
+        raise UsageError(f"{option} {path} has {size} bytes, more than {MAX_X0_FILE_BYTES}")
+    data = path.read_bytes()[:MAX_X0_FILE_BYTES + 1]
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise UsageError(f"{option} {path} is not UTF-8 text (byte {e.start}, line {line})") from None
+    states = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        if len(states) == MAX_X0_STATES:
+            raise UsageError(f"{option} {path} has more than {MAX_X0_STATES} states")
+        states.append(parse_vector(line, n, what=f"{path} line {lineno}"))
+    return states
 
 
 def positive_seconds(text: str) -> float:
