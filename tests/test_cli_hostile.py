@@ -187,3 +187,21 @@ def test_build_vertex_form_options_are_checked(tmp_path, args, fragment):
 def test_build_region_form_choice_is_checked(tmp_path):
     r = _run("build", "pendulum", "-o", tmp_path / "m.modemap", "--region-form", "boxes")
     assert r.returncode == 2 and "invalid choice: 'boxes'" in r.stderr
+
+
+def test_two_builds_into_one_output_the_second_is_refused(tmp_path):
+    """Issue 26: two builds to one -o both exited 0 and the last writer won. The output is locked
+    for the whole build; a second build (or refine) into it is refused and writes nothing."""
+    from modemap import cli_args
+
+    out = tmp_path / "m.modemap"
+    lock = cli_args.lock_output(out)             # this process plays the first build
+    assert lock.name == ".m.modemap.lock"
+    err = _one_error(_run("build", "pendulum", "-o", out, "--samples", "20", timeout=60),
+                     "another modemap process is writing", str(out))
+    assert not out.exists(), err
+    _one_error(_run("refine", MAP, "-o", out, "--samples", "5", timeout=60),
+               "another modemap process is writing")
+    other = tmp_path / "other.modemap"           # another output is free
+    r = _run("build", "pendulum", "-o", other, "--samples", "20", timeout=120)
+    assert r.returncode == 0 and other.is_file(), r.stderr

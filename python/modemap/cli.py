@@ -13,6 +13,7 @@ import numpy as np
 
 from .cli_args import (MAX_SAMPLES, MAX_SIMULATE_STEPS, MAX_TIME_LIMIT,  # noqa: F401
                        MAX_X0_FILE_BYTES, UsageError, check_map_output, check_output_path, emit,
+                       lock_output,
                        parse_vector, positive_seconds, read_states_file, seconds_or_none)
 from .coverage import SUPPORT_POINTS_PER_DIM
 from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER, FORMULATIONS, SOLVERS
@@ -103,6 +104,7 @@ def cmd_refine(args):
     out = check_map_output(args.output)
     if out.exists() and out.resolve() == Path(args.map).resolve():
         raise UsageError(f"-o {args.output} is the input map; write the refined map elsewhere")
+    lock_output(out)
     from .progress import Phases
 
     phases = Phases(prog="modemap refine", enabled=not args.json)
@@ -187,6 +189,7 @@ def cmd_build(args):
     if args.support_points is not None and not 0 <= args.support_points <= 10000:
         raise UsageError(f"--support-points must be in [0, 10000], got {args.support_points}")
     out = check_map_output(args.output)
+    lock_output(out)
     phases = Phases(prog="modemap build", enabled=not args.no_progress)
     with phases.phase("loading the system"):
         prob = load_problem(args.system)

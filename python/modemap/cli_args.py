@@ -133,6 +133,33 @@ def _to_json(o):
     raise TypeError(type(o).__name__)
 
 
+_HELD_LOCKS = []   # the lock files this process holds (open until it exits)
+
+
+def lock_output(path) -> Path:
+    """Take the exclusive lock of output ``path`` for the rest of this process, or refuse: two
+    builds (or refinements) into one file would each overwrite the other's checkpoints, the last
+    writer winning silently. The lock is an flock on ".NAME.lock" beside the file (the map itself
+    is replaced atomically, so its own inode cannot carry a lock); the kernel drops it when the
+    process ends, however it ends. Returns the lock file's path."""
+    import fcntl
+
+    out = Path(path)
+    lock = out.resolve().parent / f".{out.name}.lock"
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError as e:
+        raise UsageError(f"cannot lock {path}: {lock}: {e.strerror}") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise UsageError(f"another modemap process is writing {path} (it holds {lock}); wait for "
+                         f"it or write to another file") from None
+    _HELD_LOCKS.append(fd)
+    return lock
+
+
 def check_map_output(path) -> Path:
     """A map file path we may write (atomically, by write_map): refused up front when it names
     something that is not a regular file (a device, FIFO, socket or folder) or cannot be
