@@ -205,3 +205,6 @@ def test_two_builds_into_one_output_the_second_is_refused(tmp_path):
     other = tmp_path / "other.modemap"           # another output is free
     r = _run("build", "pendulum", "-o", other, "--samples", "20", timeout=120)
     assert r.returncode == 0 and other.is_file(), r.stderr
+    cli_args.release_output_locks()
+    r = _run("build", "pendulum", "-o", out, "--samples", "20", timeout=120)
+    assert r.returncode == 0 and out.is_file(), r.stderr      # free once released

@@ -13,7 +13,7 @@ import numpy as np
 
 from .cli_args import (MAX_SAMPLES, MAX_SIMULATE_STEPS, MAX_TIME_LIMIT,  # noqa: F401
                        MAX_X0_FILE_BYTES, UsageError, check_map_output, check_output_path, emit,
-                       lock_output,
+                       lock_output, release_output_locks,
                        parse_vector, positive_seconds, read_states_file, seconds_or_none)
 from .coverage import SUPPORT_POINTS_PER_DIM
 from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER, FORMULATIONS, SOLVERS
@@ -658,6 +658,8 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("modemap: interrupted", file=sys.stderr)
         return 130
+    finally:
+        release_output_locks()   # a command's output locks end with it (main may run again)
 
 
 if __name__ == "__main__":

@@ -140,8 +140,8 @@ def lock_output(path) -> Path:
     """Take the exclusive lock of output ``path`` for the rest of this process, or refuse: two
     builds (or refinements) into one file would each overwrite the other's checkpoints, the last
     writer winning silently. The lock is an flock on ".NAME.lock" beside the file (the map itself
-    is replaced atomically, so its own inode cannot carry a lock); the kernel drops it when the
-    process ends, however it ends. Returns the lock file's path."""
+    is replaced atomically, so its own inode cannot carry a lock); release_output_locks() drops
+    it, and the kernel when the process ends, however it ends. Returns the lock file's path."""
     import fcntl
 
     out = Path(path)
@@ -158,6 +158,12 @@ def lock_output(path) -> Path:
                          f"it or write to another file") from None
     _HELD_LOCKS.append(fd)
     return lock
+
+
+def release_output_locks():
+    """Drop the output locks this process took (cli.main, when its command ends)."""
+    while _HELD_LOCKS:
+        os.close(_HELD_LOCKS.pop())
 
 
 def check_map_output(path) -> Path:
