@@ -16,7 +16,7 @@ ROOT=$PWD
 PY=${PYTHON:-python3}
 log() { echo "[refresh_pins] $*" >&2; }
 case "${1:-}" in
-  -h|--help) sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+  -h|--help) sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
   --no-test|"") ;;
   *) echo "refresh_pins: unknown argument '$1' (see --help)" >&2; exit 2 ;;
 esac

@@ -90,13 +90,6 @@ class _Entry:
 
 
 
-def _add_vertex(approx: InnerApproximation, y) -> str:
-    """TEMPORARY adapter: InnerApproximation has no public way to add a known point of X_f^z as a
-    vertex (``grow`` may add other points first). Replace by ``approx.add_vertex(y)`` once
-    inner_approximation.py offers it (issue 21)."""
-    return approx._add_vertex(y)
-
-
 class MapBuilder:
     """Algorithm 2 for one MpcProblem. ``run(total_samples)`` processes samples until
     ``total_samples`` have been drawn in all (so a resumed builder continues where it stopped).
@@ -399,7 +392,7 @@ class MapBuilder:
             a = rng.standard_normal(self.problem.n) / (0.5 * (hi - lo))
             st, y = lifted.argmax(a / np.linalg.norm(a))
             if st == "optimal" and not e.approx.contains(y):
-                _add_vertex(e.approx, y)
+                e.approx.add_vertex(y)
                 self.approx_stats.support_points += 1
         self._stack_dirty = True
 

@@ -438,8 +438,10 @@ class InnerApproximation:
             return V, D, d
         return None
 
-    def _add_vertex(self, y) -> str:
-        """"added", "facet_budget" (hull refused: too many facets) or "hull_failure"."""
+    def add_vertex(self, y) -> str:
+        """Add ``y``, a known point of X_f^z (an LP solution over C_z, a feasible sample), as a
+        vertex: "added", "facet_budget" (hull refused: too many facets) or "hull_failure" (the
+        approximation is then unchanged). Precondition: y is in X_f^z (the caller's proof)."""
         if self.form == "vertices":
             self._points = canonical_vertices(np.vstack([self._points, y]))
             return "added"
@@ -530,7 +532,7 @@ class InnerApproximation:
             if self.D[i] @ y - self.d[i] <= PROGRESS_TOL:
                 self.stats.not_reached += 1
                 return "not_reached"
-            added = self._add_vertex(y)
+            added = self.add_vertex(y)
             if added != "added":
                 return added
         return "max_steps"
@@ -554,7 +556,7 @@ class InnerApproximation:
             if a @ y - a @ p <= PROGRESS_TOL:
                 outcome = "not_reached"
                 break
-            self._add_vertex(y)
+            self.add_vertex(y)
         if self.contains(x, tol):
             return "contained"
         # a sample on the boundary of X_f^z (an input or velocity bound active, as at the
@@ -562,7 +564,7 @@ class InnerApproximation:
         # vertex of an inner approximation, as with_vertex makes it in halfspace form
         if x_feasible and self.lifted.holds(x, tightened=False):
             self.stats.sample_vertices += 1
-            self._add_vertex(x)
+            self.add_vertex(x)
             return "contained"
         if outcome == "not_reached":
             self.stats.not_reached += 1
