@@ -187,3 +187,29 @@ def test_miqp_oracle_with_workers_builds_the_sequential_map(prob, oracle):
     # the MIQP oracle agrees with the enumeration on the sequences it selects
     enum = build_map(prob, 300, seed=0, oracle=oracle)
     assert [e.z for e in enum.entries] == [e.z for e in seq.entries]
+
+
+def test_build_reports_its_quality_on_held_out_exact_states(tmp_path, capsys):
+    """Issue 25: `modemap build` ends with coverage and loss at seeded feasible states it was not
+    built from, and names the refinement command when the map is far from exact MPC."""
+    import json
+
+    from modemap import cli
+
+    out = tmp_path / "q.modemap"
+    assert cli.main(["build", "pendulum", "-o", str(out), "--samples", "400", "--seed", "1",
+                     "--quality-states", "40", "--no-progress", "--json"]) == 0
+    q = json.loads(capsys.readouterr().out)["quality"]
+    assert q["states"] == 40 and q["seed"] == 2001 and q["time_s"] > 0
+    assert set(q["loss_mean_pct"]) == {"1", "10", "all"}
+    assert q["not_covered"] == 1              # seeded: one of the 40 lies outside the coarse map
+    # a 400-sample map is coarse: the report says so and names the command that refines it
+    assert cli.main(["build", "pendulum", "-o", str(out), "--samples", "400", "--seed", "1",
+                     "--quality-states", "40", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "quality on 40 held-out feasible states" in text
+    assert "covered 39 (97.5 %)" in text and f"modemap refine {out} -o REFINED.modemap" in text
+    assert cli.main(["build", "pendulum", "-o", str(out), "--samples", "50",
+                     "--quality-states", "0", "--no-progress", "--json"]) == 0
+    assert "quality" not in json.loads(capsys.readouterr().out)
+    assert cli.main(["build", "pendulum", "-o", str(out), "--quality-states", "-1"]) == 2

@@ -182,6 +182,8 @@ def cmd_build(args):
         raise UsageError(f"--workers must be in [1, 1024], got {args.workers}")
     if args.facet_budget is not None and args.facet_budget < 0:
         raise UsageError(f"--facet-budget must be >= 0 (0: unbounded), got {args.facet_budget}")
+    if not 0 <= args.quality_states <= 100_000:
+        raise UsageError(f"--quality-states must be in [0, 100000], got {args.quality_states}")
     if args.checkpoint_every <= 0:
         raise UsageError(f"--checkpoint-every must be > 0 seconds, got {args.checkpoint_every}")
     if args.incumbents is not None and not 0 <= args.incumbents <= 1000:
@@ -240,6 +242,15 @@ def cmd_build(args):
     summary = b.summary()
     summary["output"] = args.output
     summary["file_size"] = os.path.getsize(args.output)
+    quality = None
+    if args.quality_states:
+        from .evaluation import build_quality
+
+        with phases.phase("quality (held-out exact states)", total=args.quality_states,
+                          unit="states") as ph:
+            quality = build_quality(b.to_map(), args.quality_states, seed=args.seed + 2000,
+                                    time_limit=time_limit, progress=lambda k, n: ph.update(k))
+        summary["quality"] = quality
     total = phases.total_s()
     summary["phases_s"] = dict(phases.times)
     summary["command_wall_time_s"] = total
@@ -261,6 +272,7 @@ def cmd_build(args):
             f"(crashes {st['approximation']['hull_crashes']})\n"
             + (f"oracle failures: {describe_failures(b.oracle_failures)}\n"
                if b.oracle_failures else "")
+            + (_quality_line(quality, args.output) if quality else "")
             + f"time: {phases.summary_line(total)}")
     if args.json:
         emit(args, summary, text)
@@ -274,6 +286,24 @@ def cmd_build(args):
               f"build is not a proven map", file=sys.stderr)
         return 3
     return 0
+
+
+def _quality_line(q, output) -> str:
+    """The build's quality report: coverage and loss at held-out states, and what to run next."""
+    if not q.get("states"):
+        return ("quality: no held-out feasible state found in "
+                f"{q.get('infeasible_draws', 0)} draws ({q['time_s']:.1f} s)\n")
+    mean, mx = q["loss_mean_pct"], q["loss_max_pct"]
+    fmt = lambda v: "-" if v is None else f"{max(v, 0.0):.3g} %"  # noqa: E731 (rounding: -1e-14)
+    covered = q["states"] - q["not_covered"]
+    line = (f"quality on {q['states']} held-out feasible states (exact MIQPs, seed {q['seed']}, "
+            f"{q['time_s']:.1f} s): covered {covered} ({100 * covered / q['states']:.1f} %); "
+            f"mean loss 1 QP {fmt(mean.get('1'))}, 10 QPs {fmt(mean.get('10'))}, all "
+            f"{fmt(mean.get('all'))} (max {fmt(mx.get('all'))})\n")
+    if (mean.get("all") or 0) > 0.1 or covered < q["states"]:
+        line += (f"  to lower it: modemap refine {output} -o REFINED.modemap --samples 4000 "
+                 f"--threshold 0.01 (optimality-aware refinement; docs/building-maps.md)\n")
+    return line
 
 
 def _stats(values):
@@ -498,6 +528,10 @@ def _add_build_command(sub):
                         "one is refused)")
     s.add_argument("--resume", action="store_true",
                    help="continue the build saved in OUTPUT (checkpoints are written every 30 s)")
+    s.add_argument("--quality-states", type=int, default=100, metavar="K",
+                   help="after the build, measure coverage and loss of optimality (1, 10 and all "
+                        "QPs) at K seeded feasible states it was not built from (seed + 2000; "
+                        "one exact MIQP each; default 100, 0: skip)")
     s.add_argument("--strict", action="store_true",
                    help="exit with status 3 when an oracle call failed or stopped at its time "
                         "limit (the map is written; its metadata lists those states)")

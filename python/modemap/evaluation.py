@@ -21,15 +21,21 @@ PAPER_BUDGETS = (1, 2, 5, 10, 0)
 
 
 def feasible_states(problem, count: int, seed: int = 0, time_limit: Optional[float] = None,
-                    progress=None):
+                    progress=None, max_solves: Optional[int] = None):
     """``count`` seeded domain states at which problem (2) is feasible, with their exact
-    solutions (modemap.hybrid_mpc.solve_miqp). Returns (states, results, n_infeasible)."""
+    solutions (modemap.hybrid_mpc.solve_miqp). Returns (states, results, n_infeasible).
+    ``max_solves``: stop after that many MIQPs even with fewer states (a system feasible almost
+    nowhere in its box would otherwise keep drawing)."""
     from .hybrid_mpc import solve_miqp
 
     rng = np.random.default_rng(seed)
     states, results, infeasible = [], [], 0
-    while len(states) < count:
+    solves = 0
+    while len(states) < count and (max_solves is None or solves < max_solves):
         for x in domain_states(problem, max(8, count - len(states)), rng):
+            if max_solves is not None and solves >= max_solves:
+                break
+            solves += 1
             r = solve_miqp(problem, x, time_limit=time_limit)
             if r.z is None:
                 infeasible += r.status == "infeasible"
@@ -40,7 +46,25 @@ def feasible_states(problem, count: int, seed: int = 0, time_limit: Optional[flo
                 progress(len(states), count)
             if len(states) == count:
                 break
-    return np.array(states), results, infeasible
+    return np.array(states).reshape(-1, problem.n), results, infeasible
+
+
+def build_quality(mmap, count: int, seed: int, budgets: Sequence[int] = (1, 10, 0),
+                  time_limit: Optional[float] = None, progress=None) -> dict:
+    """How good a freshly built map is, on ``count`` seeded feasible states it was not built
+    from: the loss_table with ``budgets`` QPs against proven exact optima (time-limited answers
+    are left out), the states tried and the seconds it took."""
+    import time
+
+    t0 = time.perf_counter()
+    X, exact, infeasible = feasible_states(mmap.problem, count, seed=seed, time_limit=time_limit,
+                                           progress=progress, max_solves=20 * count)
+    keep = [k for k, r in enumerate(exact) if r.status == "optimal"]
+    X, exact = X[keep], [exact[k] for k in keep]
+    out = loss_table(mmap, X, exact, budgets=budgets) if len(X) else {"states": 0}
+    out.update(seed=int(seed), infeasible_draws=int(infeasible),
+               time_s=time.perf_counter() - t0)
+    return out
 
 
 def core_map(mmap_or_path):
