@@ -247,3 +247,23 @@ def test_backward_passes_shrink_the_boxes_and_keep_the_optimum(humanoid):
         native.reach(humanoid_mod.FIG7_STATES["wall"], [], 0)
     with pytest.raises(ValueError, match="prefix"):
         native.reach(humanoid_mod.FIG7_STATES["wall"], [7])
+
+
+def test_tightened_model_without_heuristics_agrees_with_the_plain_big_m_model(pendulum):
+    """The tightening alone (reachable boxes, mode pruning, multiple big-M constants; no root
+    heuristics, no incumbents, which find the optimum even under an invalid tightening) against
+    the plain big-M model (domain boxes, every mode at every step) on 200 seeded pendulum states:
+    the same status and optimal cost. Big-M constants 10 % too small cut off optima here."""
+    rng = np.random.default_rng(21)
+    lo, hi = pendulum.sample_box
+    feasible = 0
+    for x in rng.uniform(lo, hi, size=(200, 2)):
+        tight = condensed_miqp.solve(pendulum, x, tighten=True, heuristics=False)
+        plain = condensed_miqp.solve(pendulum, x, tighten=False, heuristics=False)
+        assert tight.status == plain.status, (x.tolist(), tight.status, plain.status)
+        if plain.status != "optimal":
+            assert plain.status == "infeasible", (x.tolist(), plain.message)
+            continue
+        feasible += 1
+        assert tight.cost == pytest.approx(plain.cost, rel=1e-6, abs=1e-9), x.tolist()
+    assert 40 <= feasible < 200, feasible

@@ -471,3 +471,30 @@ def test_lazy_membership_and_bound_pruning_keep_the_plan(map_path, backend, orde
         assert stops > 100 and pruned > 100, (stops, pruned)
     else:
         assert stops > 100, stops
+
+
+@pytest.mark.parametrize("map_path", core_maps.pendulum_maps() + core_maps.pendulum_vertex_maps(),
+                         ids=lambda p: p.name)
+@pytest.mark.parametrize("order", ["map", "cost", "interval"])
+def test_qp_bounds_are_below_qp_costs(map_path, order):
+    """Mirror of the C++ CostOrderSortsByTheUnconstrainedBound check: every reported bound (J_z(x),
+    raised by the dual cuts in the cost and interval orders) is at most its QP's cost, at tau = 0
+    steps with every QP at each region's vertex mean and the midpoints to its vertices; where the
+    unconstrained minimizer is feasible the bound is the cost itself (so a bound a few per cent
+    too high is caught there)."""
+    py_map = read_map(map_path)
+    ctrl = core.Controller(core.load_map(str(map_path)), max_qps=0, candidate_order=order)
+    checked = tight = 0
+    for s in py_map.sequences:
+        mean = s.vertices.mean(axis=0)
+        for x in [mean] + [0.5 * (mean + v) for v in s.vertices]:
+            ctrl.reset()
+            r = ctrl.step(x)
+            assert len(r["qp_bounds"]) == len(r["qp_costs"]) == r["qps_solved"]
+            for b, c in zip(r["qp_bounds"], r["qp_costs"]):
+                if not np.isfinite(c):
+                    continue
+                assert b <= c + 1e-9 * abs(c), (x.tolist(), b, c)
+                checked += 1
+                tight += b >= c - 1e-7 * (1 + abs(c))
+    assert checked >= 100 and tight >= 20, (checked, tight)

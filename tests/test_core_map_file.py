@@ -15,6 +15,8 @@ import core_maps  # noqa: E402
 core = pytest.importorskip("modemap.core")
 from modemap.map_file import MapFileError, from_bytes, read_map  # noqa: E402
 
+ROOT = Path(__file__).resolve().parents[1]
+
 
 @pytest.fixture(scope="module", params=core_maps.pendulum_maps(), ids=lambda p: p.name)
 def map_path(request):
@@ -94,3 +96,23 @@ def test_error_carries_reason_and_offset():
     assert isinstance(e.value, ValueError)
     with pytest.raises(ValueError, match="cannot be opened"):
         core.load_map("/nonexistent.modemap")
+
+
+@pytest.mark.parametrize("path", core_maps.pendulum_maps() + core_maps.pendulum_vertex_maps()
+                         + [ROOT / "maps" / "humanoid.modemap"], ids=lambda p: p.name)
+def test_every_region_loads_the_same_vertices(path):
+    """Every region's vertices (and rows), as modemap.core reads them, equal read_map's: the Python
+    mirror of the C++ reader's own tests (a vertex dropped by either reader fails here)."""
+    py = read_map(path)
+    cpp = core.load_map(str(path))
+    assert len(cpp.sequences) == len(py.sequences)
+    total = 0
+    for k, s in enumerate(py.sequences):
+        A, b, V = cpp.region(k)
+        assert V.shape == s.vertices.shape, k
+        np.testing.assert_array_equal(V, s.vertices, err_msg=f"region {k}")
+        if s.region is not None:
+            np.testing.assert_array_equal(A, s.region.A, err_msg=f"region {k}")
+            np.testing.assert_array_equal(b, s.region.b, err_msg=f"region {k}")
+        total += len(s.vertices)
+    assert total >= len(py.sequences) * 3

@@ -184,10 +184,10 @@ def test_overlapped_membership_changes_no_result(hmap, order):
 
 def test_load_separators_prove_outside_exactly_and_spare_queries(hmap):
     """The load separators (supporting halfspaces of each vertex-form region, found at load from
-    the other regions' vertices in its box): the same candidates as the plain hull queries
-    (membership_prefilter off) at seeded domain states, each region's separators valid for its
-    own vertices (every vertex inside them), and at tau = 0 fewer hull queries than there are
-    regions whose box holds the state and which do not contain it."""
+    the other regions' vertices in its box): the same map Z_f(x) at seeded domain states (the
+    plain StoredSequence::Contains, which never meets a prefilter: the controller's own scan is
+    checked by test_prefilters_change_no_step_at_the_regions_own_vertices), and at tau = 0 fewer
+    hull queries than there are regions whose box holds the state and which do not contain it."""
     from modemap.evaluation import domain_states
 
     cmap = core.load_map(str(MAP))
@@ -222,6 +222,31 @@ def test_load_separators_prove_outside_exactly_and_spare_queries(hmap):
         outside += len(inbox - holding)
     assert outside > 200, outside
     assert queries - inside < 0.6 * outside, (queries, inside, outside)
+
+
+def test_prefilters_change_no_step_at_the_regions_own_vertices(hmap):
+    """The controller's prefilters (vertex box, principal-axes box, load separators, cached
+    separating hyperplanes) are exact where they are tightest: at the regions' own stored
+    vertices (every 40th, each a tau = 0 step), membership_prefilter on and off give the same
+    candidate count and the same QPs. A separator whose offset is raised by 1e-6 excludes its
+    region at its own boundary and changes almost all of these steps."""
+    cmap = core.load_map(str(MAP))
+    on = core.Controller(cmap, max_qps=10)
+    off = core.Controller(cmap, max_qps=10, membership_prefilter=False)
+    assert on.statistics()["load_separators"] > 0 and off.statistics()["load_separators"] == 0
+    steps = contained = 0
+    for k, s in enumerate(hmap.sequences):
+        for v in s.vertices[::40]:
+            on.reset()
+            off.reset()
+            a, b = on.step(v), off.step(v)
+            where = f"region {k} vertex {v.tolist()}"
+            assert a["n_candidates"] == b["n_candidates"], where
+            assert a["qp_indices"] == b["qp_indices"], where
+            assert a["qp_costs"] == b["qp_costs"], where
+            steps += 1
+            contained += a["n_candidates"] >= 1
+    assert steps >= 600 and contained == steps, (steps, contained)
 
 
 def test_report_after_command_gives_the_same_steps_sooner(hmap):
