@@ -8,7 +8,14 @@ add_library(modemap_core STATIC
   src/controller.cpp
   src/exact_miqp.cpp
   src/hull_distance.cpp
-  src/convex_envelope.cpp)
+  src/convex_envelope.cpp
+  src/latency_window.cpp
+  src/plan.cpp
+  src/sequence_bound.cpp
+  src/sequence_qp_store.cpp
+  src/region_index.cpp
+  src/candidate_scan.cpp
+  src/task_pool.cpp)
 add_library(modemap::core ALIAS modemap_core)
 target_include_directories(modemap_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:include>)

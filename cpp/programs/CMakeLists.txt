@@ -30,7 +30,7 @@ endif()
 if(MODEMAP_BUILD_TESTS)
   enable_testing()  # the top level enables it only after this directory is added
   add_executable(modemap_lcm_decode_test decode_fuzz_test.cpp)
-  target_link_libraries(modemap_lcm_decode_test PRIVATE modemap_lcmtypes)
+  target_link_libraries(modemap_lcm_decode_test PRIVATE modemap::core modemap_lcmtypes)
   target_compile_options(modemap_lcm_decode_test PRIVATE -Wall -Wextra)
   add_test(NAME lcm_decode COMMAND modemap_lcm_decode_test)
 endif()

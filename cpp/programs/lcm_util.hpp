@@ -25,6 +25,8 @@
 
 #include <lcm/lcm-cpp.hpp>
 
+#include "modemap/latency_window.hpp"
+
 namespace modemap_programs {
 
 // Channels (docs/architecture.md, "Interfaces users rely on").
@@ -198,33 +200,8 @@ inline std::int64_t SatSub(std::int64_t a, std::int64_t b) {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Latency statistics over a fixed window, storage allocated once.
-class LatencyWindow {
- public:
-  explicit LatencyWindow(int capacity) : ring_(capacity), scratch_(capacity) {}
-  void Add(double v) {
-    ring_[next_] = v;
-    next_ = (next_ + 1) % ring_.size();
-    count_ = std::min(count_ + 1, ring_.size());
-    max_ = std::max(max_, v);
-  }
-  // Percentile q in [0, 1] over the window (nearest rank); 0 when empty. No allocation.
-  double Percentile(double q) {
-    if (count_ == 0) return 0.0;
-    std::copy(ring_.begin(), ring_.begin() + count_, scratch_.begin());
-    std::size_t k = static_cast<std::size_t>(std::ceil(q * count_));
-    k = std::clamp<std::size_t>(k, 1, count_) - 1;
-    std::nth_element(scratch_.begin(), scratch_.begin() + k, scratch_.begin() + count_);
-    return scratch_[k];
-  }
-  double Max() const { return max_; }
-  std::size_t count() const { return count_; }
-
- private:
-  std::vector<double> ring_, scratch_;
-  std::size_t next_ = 0, count_ = 0;
-  double max_ = 0.0;
-};
+// Latency statistics over a fixed window: the library's (one implementation).
+using LatencyWindow = modemap::LatencyWindow;
 
 // ---------------------------------------------------------------------------------------------
 // Command line.

@@ -3,6 +3,8 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/Dense>
+
 #include <cstdlib>
 #include <fstream>
 #include <iterator>
@@ -27,5 +29,27 @@ inline std::vector<std::uint8_t> ReadBytes(const std::string& path) {
 #define MODEMAP_REQUIRE_MAP(path)                          \
   const std::string path = ::modemap::test::TestMapPath(); \
   if (path.empty()) GTEST_SKIP() << "MODEMAP_TEST_MAP_DIR not set (run via pytest)";
+
+// A committed map of maps/ (the source tree is compiled in: no environment needed).
+inline std::string CommittedMapPath(const std::string& file) {
+#ifdef MODEMAP_SOURCE_DIR
+  return std::string(MODEMAP_SOURCE_DIR) + "/maps/" + file;
+#else
+  return "";
+#endif
+}
+
+// Test states of a map: each region's vertex mean and the midpoints from it to its vertices
+// (inside), and the points 1.5 times as far (mostly outside).
+inline std::vector<Eigen::VectorXd> RegionStates(const Eigen::MatrixXd& V) {
+  std::vector<Eigen::VectorXd> out;
+  const Eigen::VectorXd mean = V.colwise().mean().transpose();
+  out.push_back(mean);
+  for (Eigen::Index v = 0; v < V.rows(); ++v) {
+    out.push_back(0.5 * (mean + V.row(v).transpose()));
+    out.push_back(mean + 1.5 * (V.row(v).transpose() - mean));
+  }
+  return out;
+}
 
 }  // namespace modemap::test

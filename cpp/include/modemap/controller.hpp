@@ -1,99 +1,28 @@
 // Algorithm 1 of the paper: the real-time controller on a mode-sequence map.
 //
-// Per step at state x: (1) refuse a state of the wrong size or with NaN/Inf; (2) find the stored
-// polytopes that contain x (membership: a bounding-box prefilter from the stored vertices, then
-// the rows A x <= b + membership_tol of the halfspace-form regions whose box contains x, and for a
-// vertex-form region -- conv(vertices), map-format.md version 2 -- the Euclidean distance from x
-// to conv(vertices) <= membership_tol, by NearestInHull as a membership query with a workspace
-// reserved at load; its box, the vertex box relaxed by membership_tol, is exact and needs no
-// certificate; before the query, the region's last separating hyperplane -- from the last
-// query that found a state outside it, kept across steps and Reset() -- may prove x outside in
-// O(n), then the box in the principal axes of its vertices (exact too) in O(n^2): savings of
-// work that never change a result); several polytopes of one
-// mode sequence count once (the first in map order that contains x names it); (3) solve, on a persistent worker
-// pool, first the QP of the shifted previous sequence (z_1, ..., z_{N-1}, mode 1) if there is
-// one, then the QPs of the candidates in the candidate order (a candidate equal to the shifted
-// sequence is not solved twice), stopping after `max_qps` QPs or when the time budget runs out;
-// (4) apply u_0 of the cheapest solved QP, ties going to the earlier one in that order. If no QP
-// was solved, the fallbacks of reliability.md item 5 run in order: the shifted previous plan (its
-// next input), the terminal LQR law u = K x if x is in X_g, the safe default input.
+// Contract of a step at state x (Step):
+// - A state of the wrong size or with NaN/Inf is refused (state_refused); never a throw.
+// - The candidates are the distinct mode sequences with a stored region that contains x: the
+//   rows A x <= b + membership_tol (halfspace form) or dist(x, conv(vertices)) <= membership_tol
+//   (vertex form). Every prefilter on the way is exact: it changes the work, never a result.
+// - The QP of the shifted previous sequence (z_1, ..., z_{N-1}, mode 1) is solved first if there
+//   is a plan, then the candidates' QPs in the candidate order (kCost by the lower bound L_z(x),
+//   kInterval by an estimate inside [L_z(x), U_z(x)], kMap in map order), at most max_qps in
+//   all and within time_budget_s. Lazy membership, bound pruning, overlapped membership and
+//   report_after_command change which work is done and when, never the applied plan.
+// - u_0 of the cheapest solved QP is applied (ties: the earlier QP in that order) and becomes the
+//   plan; if none was solved the fallbacks run in order: the shifted previous plan, the terminal
+//   LQR law u = K x in X_g, the safe default input (reliability.md item 5).
+// - With time_budget_s = 0 the result is a function of the input sequence (Step and Prewarm
+//   calls) and the settings; without bound_pruning also of nothing else (thread count).
+// - After construction nothing allocates (prepare_shifts within workspace_memory_mb; an online
+//   shift is condensed on a cache miss and counted); Step/Reset from one thread at a time.
+// Prewarm() warms the caches at the predicted state and changes no result; FinishReport()
+// finishes the report-only work report_after_command leaves.
 //
-// Candidate order (CandidateOrder). kCost is the default (below). kInterval sorts by an estimate inside an interval
-// known to hold the QP's cost: at the bottom L_z(x) = J_z(x) + max(0, max_j a_j'x - b_j),
-// kCost's lower bound J_z(x) (below) raised by the sequence's dual cuts (DualCut, condensing.hpp:
-// weak duality with the multipliers of its QP at one anchor per stored vertex, 30 % of the way
-// from the vertex to its region's vertex mean; exact at the anchors; O(cuts n) per candidate), at
-// the top U_z(x) = sum_i w_i J_z(v_i) -- J_z (the QP's optimal cost) is convex on X_f^z and every
-// stored vertex v_i of a region lies in X_f^z, so for convex weights w with x = sum_i w_i v_i the
-// cost is at most U_z(x). The key is the geometric mean sqrt(L_z(x) U_z(x)) (at least L_z(x)),
-// or J_z(x) itself where the unconstrained minimizer is feasible (then J_z(x) is the cost);
-// candidates without a finite U_z(x) (a vertex QP not solved) go last, by L_z(x); ties by map
-// index. In this order L_z(x) is also the bound of bound pruning and of the shifted-first scan
-// (StepResult::qp_bounds). The vertex costs J_z(v_i) and the cuts are solved once at load (by
-// DAQP whatever the backend, on `threads` threads); w are
-// the corral weights of the membership query at x on the region's vertices (a fresh query, so
-// the key depends only on x and the region; a halfspace-form region gets one too). When the
-// order decides which QPs run -- max_qps > 0 and more candidates other than the shifted
-// sequence than the QPs left for them -- U_z(x) is the tightest such bound, the convex envelope
-// of the vertex costs at x (ConvexEnvelopeAt: a simplex from that corral, at most 8 (n + 1)
-// pivots). Unlike J_z(x), U_z(x) sees the constraints (contact forces, friction), which is what
-// decides the cost of a contact sequence.
-// kCost (the default) sorts the candidates by the lower bound L_z(x): the unconstrained minimum
-// of their condensed QP, J_z(x) = x'S_z x + 2 s_z'x + r_z with S_z = Y - F'H^-1 F,
-// s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f (a lower bound of the QP's cost, O(n^2)), raised by
-// the sequence's dual cuts as above (solved at load; the vertex costs are not needed), the
-// candidates whose
-// unconstrained minimizer -H^-1 (F x + f) is feasible first (T_z x <= t_z + membership_tol,
-// T_z = -(G H^-1 F + E), t_z = w + G H^-1 f, O(rows n): their J_z(x) is their QP cost), ties by
-// map index; all of it precomputed at load. kMap keeps map order.
-// python/modemap/controller.py implements the same rules.
-//
-// Lazy membership (lazy_membership, with max_qps > 0): the same QPs in the same order with less
-// membership work. Every region first meets only its vertex box (without a bound from the
-// shifted sequence also the other exact prefilters of a vertex-form region: its cached
-// separating hyperplane, principal-axes box and load separators); with kCost the order key
-// (tight, J_z(x)) of every sequence with a surviving region is computed, once, and sorted, then
-// sequence by sequence in that order the other prefilters (with that bound) and the expensive
-// tests (rows, corral, hull query) run in that
-// order -- a sequence's surviving regions in map order, the first containing x names it -- a
-// group of sequences with an exactly equal key at once (then sorted by that first region, as the
-// full order does), and stop after the group in which max_qps - 1 (max_qps without a previous
-// plan) candidates other than the shifted sequence are found; with kMap the regions are tested in
-// map order and the scan stops at that many; with kInterval (whose key needs every candidate's
-// hull query) only the shortcut below applies, else every region is tested. The shifted
-// sequence's regions are tested only when
-// the scan did not stop (or first, when no other candidate is needed: max_qps = 1 with a plan).
-// StepResult::candidates then counts the candidates found and candidates_complete says whether
-// that is all of them (uncovered stays exact: a stopped scan found one).
-//
-// Shifted first (bound_pruning, with a previous plan): the shifted sequence's QP (task 0) is solved
-// before membership, and a sequence whose J_z(x) is >= its cost (plus kPruneMargin relative) is
-// not tested at all: it can neither win nor tie (ties go to the earlier task). In a closed loop
-// that leaves a few of the ~40 sequences around the equilibrium of the humanoid map.
-// StepResult::candidates then counts the tested ones that contain x and candidates_complete is
-// false; uncovered stays exact (when none is found, every region is tested until one contains x).
-//
-// Report after command (report_after_command): some membership work changes no command, only the
-// report: the exact uncovered test after a scan pruned by the shifted sequence's cost found
-// nothing (the command is the shifted sequence's or a fallback's either way), and, when the
-// shifted sequence alone fills the task list (max_qps = 1 with a plan), the scan that counts the
-// candidates. Step() leaves it for FinishReport() (report_pending), which a real-time loop calls
-// after it has sent the command (modemap-controller does) and Step() or Prewarm() call first if
-// it did not. In closed loops on the humanoid map about 9 % of the steps leave every region, and
-// their proofs were the 1-QP tail.
-//
-// Bound pruning (bound_pruning): J_z(x) is a lower bound of the QP's cost, so once the task list
-// is fixed, task i is skipped (counted in qps_pruned) when its bound is >= the cheapest cost of
-// tasks 0 .. i - threads (plus kPruneMargin relative): such a task can neither win nor tie (ties
-// go to the earlier task), so the applied plan is the one of the unpruned list. The thread that
-// takes task i waits until tasks 0 .. i - threads are finished (with one thread: all earlier
-// tasks), so which tasks are pruned is a function of the input, not of timing.
-//
-// Determinism: when only max_qps limits the work (time_budget_s = 0), the result depends only on
-// the input sequence (Step and Prewarm calls) and the settings, and, without bound_pruning, not on
-// the thread count. With bound_pruning another thread count prunes other tasks (the lag above), so
-// other QPs keep their warm starts: the same plan is chosen at the same state, its u equal up to
-// the solver's rounding (DAQP) or tolerance (OSQP).
+// The rules in full (the orders, lazy scan, shifted first, pruning, report after command,
+// determinism) and the units this orchestrates: docs/cpp-core.md. python/modemap/controller.py
+// implements the same rules.
 #pragma once
 
 #include <Eigen/Dense>
@@ -103,22 +32,13 @@
 #include <utility>
 #include <vector>
 
+#include "modemap/candidate_scan.hpp"
 #include "modemap/map_file.hpp"
+#include "modemap/plan.hpp"
 #include "modemap/qp_solver.hpp"
+#include "modemap/task_pool.hpp"
 
 namespace modemap {
-
-/// Which fallback produced the applied input (reliability.md item 5).
-enum class Fallback { kNone = 0, kShiftedPlan, kLqr, kSafeDefault };
-/// nullptr-free names: "none", "shifted_plan", "lqr", "safe_default".
-const char* FallbackName(Fallback fallback);
-
-/// Order in which the candidates' QPs are solved (after the shifted previous sequence).
-enum class CandidateOrder { kMap = 0, kCost = 1, kInterval = 2 };
-/// "map" / "cost" / "interval".
-const char* CandidateOrderName(CandidateOrder order);
-/// Inverse of CandidateOrderName. @throws std::invalid_argument for any other name.
-CandidateOrder ParseCandidateOrder(const std::string& name);
 
 /// Controller settings; defaults are named constants; validated by the Controller constructor.
 struct ControllerSettings {
@@ -141,9 +61,8 @@ struct ControllerSettings {
   static constexpr bool kDefaultBoundPruning = true;
   static constexpr bool kDefaultOverlapMembership = true;
   static constexpr bool kDefaultReportAfterCommand = false;
-  /// Bound pruning skips a task when bound >= best + kPruneMargin * (1 + |best|): rounding of the
-  /// bound or of a solver's cost cannot turn a near-tie into a different choice.
-  static constexpr double kPruneMargin = 1e-9;
+  /// Bound pruning skips a task when bound >= best + kPruneMargin * (1 + |best|) (task_pool.hpp).
+  static constexpr double kPruneMargin = modemap::kPruneMargin;
 
   /// QPs per step, the shifted sequence included; kAllQps = every candidate.
   int max_qps = kDefaultMaxQps;

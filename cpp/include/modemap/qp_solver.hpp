@@ -57,7 +57,8 @@ struct QpSettings {
   int daqp_iter_limit = kDefaultDaqpIterLimit;
   /// Start from the previous solve's solution (OSQP) / active set (DAQP).
   bool warm_start = kDefaultWarmStart;
-  /// Testing hook: every solve returns kForcedFailure without calling the solver.
+  /// Testing hook (the one of the library; QpWorkspace::set_force_failure switches it later):
+  /// every solve returns kForcedFailure without calling the solver.
   bool force_failure = false;
 
   /// @throws std::invalid_argument naming the first invalid field.
@@ -90,6 +91,9 @@ class QpWorkspace {
   /// The multipliers (>= 0, one per row of G u <= w + E x) of the last kSolved solve, or nullptr
   /// when the backend does not report them (OSQP) or the last solve did not succeed.
   virtual const Eigen::VectorXd* multipliers() const { return nullptr; }
+  /// The testing hook QpSettings::force_failure, switched after setup: every Solve() returns
+  /// kForcedFailure without calling the solver (its warm start is kept) while it is on.
+  void set_force_failure(bool on) { settings_.force_failure = on; }
 
  protected:
   QpWorkspace(QpBackend backend, std::shared_ptr<const CondensedQp> qp, const QpSettings& s);

@@ -1,0 +1,73 @@
+#include "modemap/sequence_bound.hpp"
+
+#include <cmath>
+
+#include "test_util.h"
+
+namespace modemap {
+namespace {
+
+// The lower bound L_z(x) is at most the QP's cost everywhere, at least J_z(x), equal to the cost
+// where the unconstrained minimizer is feasible (Tight) and, with cuts, exact at the anchors.
+TEST(SequenceBoundTest, LowerBoundBelowTheCostExactAtTheAnchorsAndWhereTight) {
+  MODEMAP_REQUIRE_MAP(path);
+  const ModeSequenceMap map = LoadMap(path);
+  int checked = 0, tight = 0, raised = 0, exact_anchor = 0;
+  for (std::size_t k = 0; k < map.sequences.size(); k += 3) {
+    const StoredSequence& sq = map.sequences[k];
+    auto qp = std::make_shared<CondensedQp>(Condense(map, sq.modes));
+    SequenceBound bound;
+    std::vector<Eigen::VectorXd> costs;
+    BuildSequenceBound(qp, {&sq.vertices}, QpSettings(), &bound, &costs);
+    ASSERT_EQ(costs.size(), 1u);
+    ASSERT_EQ(costs[0].size(), sq.vertices.rows());
+    auto ws = MakeQpWorkspace(QpBackend::kDaqp, qp);
+    const Eigen::VectorXd mean = sq.vertices.colwise().mean().transpose();
+    for (Eigen::Index v = 0; v < sq.vertices.rows(); ++v) {
+      const Eigen::VectorXd vertex = sq.vertices.row(v).transpose();
+      if (ws->Solve(vertex) == QpStatus::kSolved)
+        EXPECT_NEAR(costs[0][v], ws->cost(), 1e-9 * (1 + ws->cost()));
+      const Eigen::VectorXd anchor = vertex + kDualCutAnchor * (mean - vertex);
+      for (const Eigen::VectorXd& x : test::RegionStates(sq.vertices)) {
+        if (ws->Solve(x) != QpStatus::kSolved) continue;
+        const double c = ws->cost(), lo = bound.Evaluate(*qp, x), j = qp->MinimumCost(x);
+        EXPECT_LE(lo, c + 1e-9 * (1 + std::abs(c)));
+        EXPECT_GE(lo, j);
+        // `below` saves work only: the same answer to "below it?"
+        for (double below : {j, 0.5 * (j + c), c, 2 * c})
+          EXPECT_EQ(bound.Evaluate(*qp, x, below) < below, lo < below);
+        if (bound.Tight(*qp, x, 1e-9)) {
+          EXPECT_NEAR(j, c, 1e-7 * (1 + c));
+          ++tight;
+        }
+        raised += lo > j + 1e-9 * (1 + std::abs(j));
+        ++checked;
+      }
+      if (ws->Solve(anchor) == QpStatus::kSolved && bound.cuts() > 0)
+        exact_anchor += std::abs(bound.Evaluate(*qp, anchor) - ws->cost()) <=
+                        1e-6 * (1 + ws->cost());
+    }
+  }
+  EXPECT_GE(checked, 200);
+  EXPECT_GT(tight, 10);
+  EXPECT_GT(raised, 10);        // the cuts raise J_z where the constraints bind
+  EXPECT_GT(exact_anchor, 10);  // and are exact at their anchors
+}
+
+TEST(SequenceBoundTest, IntervalMidpointAndCorralUpperBound) {
+  EXPECT_DOUBLE_EQ(IntervalMidpoint(4.0, 9.0), 6.0);
+  EXPECT_DOUBLE_EQ(IntervalMidpoint(4.0, 1.0), 4.0);  // hi below lo: lo
+  EXPECT_EQ(IntervalMidpoint(0.0, 9.0), 0.0);
+  EXPECT_EQ(IntervalMidpoint(-1.0, 9.0), 0.0);
+  const Eigen::Vector3d costs(1.0, 2.0, 4.0);
+  const int idx[] = {2, 0};
+  const double w[] = {0.25, 0.75};
+  EXPECT_DOUBLE_EQ(UpperFromWeights(costs, idx, w, 2), 1.75);
+  const Eigen::Vector3d inf(1.0, std::numeric_limits<double>::infinity(), 4.0);
+  const int idx_inf[] = {1};
+  const double w1[] = {1.0};
+  EXPECT_TRUE(std::isinf(UpperFromWeights(inf, idx_inf, w1, 1)));
+}
+
+}  // namespace
+}  // namespace modemap
