@@ -96,7 +96,7 @@ void RegisterExactMiqp(py::module_& mod) {
               r = SolveExactMiqp(M, x0, incumbents, opt);
             }
             py::dict d;
-            d["status"] = r.status;
+            d["status"] = MiqpStatusName(r.status);
             d["z"] = r.z.empty() ? py::object(py::none()) : py::object(py::tuple(py::cast(r.z)));
             d["cost"] = r.cost;
             d["bound"] = r.bound;

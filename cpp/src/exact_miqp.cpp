@@ -7,6 +7,7 @@
 #include <cstdlib>
 #include <cstdint>
 #include <cstring>
+#include <functional>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -716,18 +717,114 @@ ReachableBoxes ComputeReachableBoxes(const CondensedMiqpModel& M, const VectorXd
   return out;
 }
 
+namespace {
+
+// The root relaxation of the tightened instance: its value is a lower bound of the optimum.
+struct RootRelaxation {
+  double bound = std::numeric_limits<double>::quiet_NaN();  // NaN: not solved yet
+  VectorXd y;
+  bool ok = false;  // y is its optimum
+
+  // Returns DAQP's exit flag (-1: the relaxation, hence (2), is infeasible).
+  int Solve(const Instance& I) {
+    DaqpOut o = RunDaqp(I, true, kInf, 0);
+    if (o.flag == 1 || o.flag == 2) {
+      y = o.x;
+      bound = o.fval + I.cnst - I.shift;  // eps delta^2 <= shift: still a lower bound
+      ok = true;
+    } else {
+      bound = o.flag == -1 ? kInf : -kInf;
+    }
+    return o.flag;
+  }
+};
+
+struct Incumbent {
+  std::vector<int> z;  // empty: none
+  double cost = kInf;
+};
+
+// The best incumbent: the caller's (validated), two roundings of the root relaxation, then a
+// local search from the best (one step's mode changed at a time, first improvement, a bounded
+// number of rounds; each try is one QP of the shared SequenceQps).
+Incumbent FindIncumbent(const CondensedMiqpModel& M, const Instance& I, const VectorXd& x0,
+                        const Boxes& B, const std::vector<std::vector<int>>& incumbents,
+                        const ExactMiqpOptions& opt, const RootRelaxation& root,
+                        const std::function<double()>& elapsed) {
+  std::vector<std::vector<int>> tries;
+  for (const auto& z : incumbents) {
+    bool ok = static_cast<int>(z.size()) == M.N;
+    for (int i : z) ok &= i >= 0 && i < M.s;
+    if (ok) tries.push_back(z);
+  }
+  if (opt.heuristics && root.ok) {
+    tries.push_back(SequenceOf(I, root.y));
+    tries.push_back(DomainRounding(M, I, x0, root.y));
+  }
+  Incumbent best;
+  SequenceQps seq_qps(M, x0, B);
+  for (size_t a = 0; a < tries.size(); ++a) {
+    if (std::find(tries.begin(), tries.begin() + a, tries[a]) != tries.begin() + a) continue;
+    const double cost = seq_qps.Cost(tries[a]);
+    if (!(cost < kInf)) continue;
+    if (cost < best.cost) best = Incumbent{tries[a], cost};
+  }
+  auto qp_cost = [&](const std::vector<int>& z) {
+    Boxes Bz;  // boxes of this sequence alone: empty ones prove it infeasible without a QP
+    if (!Reach(M, x0, z, &Bz)) return kInf;
+    return seq_qps.Cost(z);
+  };
+  if (!opt.heuristics || best.z.empty()) return best;
+  for (int round = 0; round < kLocalSearchRounds; ++round) {
+    if (opt.time_limit_s > 0 && elapsed() > 0.5 * opt.time_limit_s) break;
+    bool improved = false;
+    for (int t = 0; t < M.N; ++t) {
+      for (int i : I.possible[t]) {
+        if (i == best.z[t]) continue;
+        std::vector<int> z = best.z;
+        z[t] = i;
+        const double cost = qp_cost(z);
+        if (cost < best.cost - 1e-12 * std::abs(best.cost)) {
+          best = Incumbent{z, cost};
+          improved = true;
+        }
+      }
+    }
+    if (!improved) break;
+  }
+  return best;
+}
+
+}  // namespace
+
+const char* MiqpStatusName(MiqpStatus status) {
+  switch (status) {
+    case MiqpStatus::kOptimal:
+      return "optimal";
+    case MiqpStatus::kInfeasible:
+      return "infeasible";
+    case MiqpStatus::kTimeLimit:
+      return "time_limit";
+    case MiqpStatus::kError:
+      return "error";
+  }
+  return "unknown";
+}
+
 ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
                                const std::vector<std::vector<int>>& incumbents,
                                const ExactMiqpOptions& opt) {
   const auto t0 = Clock::now();
-  auto elapsed = [&] { return std::chrono::duration<double>(Clock::now() - t0).count(); };
+  const std::function<double()> elapsed = [&] {
+    return std::chrono::duration<double>(Clock::now() - t0).count();
+  };
   if (x0.size() != M.n || !x0.allFinite())
     throw std::invalid_argument("x0 must have " + std::to_string(M.n) + " finite entries");
   ExactMiqpResult res;
   Boxes B;
   if (opt.tighten) {
     if (!Reach(M, x0, {}, &B)) {
-      res.status = "infeasible";
+      res.status = MiqpStatus::kInfeasible;
       res.cost = res.bound = kInf;
       res.message =
           "problem (2) is infeasible at this state (proven by the reachable boxes: some step "
@@ -742,8 +839,8 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
   BuildInstance(M, x0, B, &I);
   res.n_binaries = I.nb;
   res.n_rows = I.rows;
-  auto done = [&](const std::string& status, std::vector<int> z, double cost, double bound,
-                  int nodes, const std::string& msg) {
+  auto done = [&](MiqpStatus status, std::vector<int> z, double cost, double bound, int nodes,
+                  const std::string& msg) {
     res.status = status;
     res.z = std::move(z);
     res.cost = cost;
@@ -753,125 +850,63 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
     res.solve_time_s = elapsed();
     return res;
   };
-  double root_bound = std::numeric_limits<double>::quiet_NaN();
-  VectorXd root_y;
-  bool root_ok = false;
-  auto root = [&]() {
-    DaqpOut o = RunDaqp(I, true, kInf, 0);
-    if (o.flag == 1 || o.flag == 2) {
-      root_y = o.x;
-      root_bound = o.fval + I.cnst - I.shift;  // eps delta^2 <= shift: still a lower bound
-      root_ok = true;
-    } else {
-      root_bound = o.flag == -1 ? kInf : -kInf;
-    }
-    return o.flag;
-  };
+  RootRelaxation root;
   if (opt.heuristics) {
-    if (root() == -1)
-      return done("infeasible", {}, kInf, kInf, 1,
+    if (root.Solve(I) == -1)
+      return done(MiqpStatus::kInfeasible, {}, kInf, kInf, 1,
                   "problem (2) is infeasible at this state (its relaxation is)");
-    if (root_ok) {
+    if (root.ok) {
       bool integral = true;
-      for (int j = 0; j < I.nb; ++j)
-        integral &= std::min(root_y(j), 1.0 - root_y(j)) <= 1e-9;
+      for (int j = 0; j < I.nb; ++j) integral &= std::min(root.y(j), 1.0 - root.y(j)) <= 1e-9;
       if (integral)  // the relaxation's optimum is integer feasible: optimal
-        return done("optimal", SequenceOf(I, root_y), root_bound, root_bound, 1, "");
+        return done(MiqpStatus::kOptimal, SequenceOf(I, root.y), root.bound, root.bound, 1, "");
     }
   }
-  // incumbents: the caller's (validated), then two roundings of the root relaxation
-  std::vector<std::vector<int>> tries;
-  for (const auto& z : incumbents) {
-    bool ok = static_cast<int>(z.size()) == M.N;
-    for (int i : z) ok &= i >= 0 && i < M.s;
-    if (ok) tries.push_back(z);
-  }
-  if (opt.heuristics && root_ok) {
-    tries.push_back(SequenceOf(I, root_y));
-    tries.push_back(DomainRounding(M, I, x0, root_y));
-  }
-  std::vector<int> best_z;
-  double best_cost = kInf;
-  SequenceQps seq_qps(M, x0, B);
-  for (size_t a = 0; a < tries.size(); ++a) {
-    if (std::find(tries.begin(), tries.begin() + a, tries[a]) != tries.begin() + a) continue;
-    const double cost = seq_qps.Cost(tries[a]);
-    if (!(cost < kInf)) continue;
-    if (cost < best_cost) {
-      best_cost = cost;
-      best_z = tries[a];
-    }
-  }
-  // local search from the best: change one step's mode at a time (first improvement), a
-  // bounded number of rounds; each try is one QP
-  auto qp_cost = [&](const std::vector<int>& z) {
-    Boxes Bz;  // boxes of this sequence alone: empty ones prove it infeasible without a QP
-    if (!Reach(M, x0, z, &Bz)) return kInf;
-    return seq_qps.Cost(z);
-  };
-  if (opt.heuristics && !best_z.empty()) {
-    for (int round = 0; round < kLocalSearchRounds; ++round) {
-      if (opt.time_limit_s > 0 && elapsed() > 0.5 * opt.time_limit_s) break;
-      bool improved = false;
-      for (int t = 0; t < M.N; ++t) {
-        for (int i : I.possible[t]) {
-          if (i == best_z[t]) continue;
-          std::vector<int> z = best_z;
-          z[t] = i;
-          const double cost = qp_cost(z);
-          if (cost < best_cost - 1e-12 * std::abs(best_cost)) {
-            best_cost = cost;
-            best_z = z;
-            improved = true;
-          }
-        }
-      }
-      if (!improved) break;
-    }
-  }
+  const Incumbent best = FindIncumbent(M, I, x0, B, incumbents, opt, root, elapsed);
   double fval_bound = kInf;
-  if (!best_z.empty()) {
-    if (opt.heuristics && root_ok &&
-        best_cost <= root_bound + 1e-9 * std::max(1.0, std::abs(best_cost)))
-      return done("optimal", best_z, best_cost, best_cost, 1,
+  if (!best.z.empty()) {
+    if (opt.heuristics && root.ok &&
+        best.cost <= root.bound + 1e-9 * std::max(1.0, std::abs(best.cost)))
+      return done(MiqpStatus::kOptimal, best.z, best.cost, best.cost, 1,
                   "an incumbent meets the root relaxation's bound");
     // DAQP's objective 0.5 y'Hy + f'y = J - cnst + shift: prune what cannot beat the incumbent
-    fval_bound = best_cost - I.cnst + I.shift + 1e-7 * std::abs(best_cost) + 1e-9;
+    fval_bound = best.cost - I.cnst + I.shift + 1e-7 * std::abs(best.cost) + 1e-9;
   }
   double tl = 0;
   if (opt.time_limit_s > 0) tl = std::max(opt.time_limit_s - elapsed(), 1e-4);
   DaqpOut o = RunDaqp(I, false, fval_bound, tl);
   const int nodes = o.nodes + (opt.heuristics ? 1 : 0);
-  if (std::isnan(root_bound) && o.flag != 1 && o.flag != -1) root();
+  if (std::isnan(root.bound) && o.flag != 1 && o.flag != -1) root.Solve(I);
   if (o.flag == 1 || o.flag == 5) {
     std::vector<int> z = SequenceOf(I, o.x);
     double cost = o.fval + I.cnst - I.shift;
-    if (!best_z.empty() && best_cost <= cost) {
-      z = best_z;
-      cost = best_cost;
+    if (!best.z.empty() && best.cost <= cost) {
+      z = best.z;
+      cost = best.cost;
     }
-    if (o.flag == 1) return done("optimal", z, cost, cost, nodes, "");
-    return done("time_limit", z, cost, root_bound, nodes,
+    if (o.flag == 1) return done(MiqpStatus::kOptimal, z, cost, cost, nodes, "");
+    return done(MiqpStatus::kTimeLimit, z, cost, root.bound, nodes,
                 "time limit reached; best incumbent returned");
   }
   if (o.flag == -1) {
-    if (!best_z.empty())
-      return done("optimal", best_z, best_cost, best_cost, nodes,
+    if (!best.z.empty())
+      return done(MiqpStatus::kOptimal, best.z, best.cost, best.cost, nodes,
                   "no mode sequence beats the incumbent");
-    return done("infeasible", {}, kInf, kInf, nodes, "problem (2) is infeasible at this state");
+    return done(MiqpStatus::kInfeasible, {}, kInf, kInf, nodes,
+                "problem (2) is infeasible at this state");
   }
   if (o.flag == -7) {
-    if (!best_z.empty())
-      return done("time_limit", best_z, best_cost, root_bound, nodes,
+    if (!best.z.empty())
+      return done(MiqpStatus::kTimeLimit, best.z, best.cost, root.bound, nodes,
                   "time limit reached; best incumbent returned");
-    return done("time_limit", {}, kInf, root_bound, nodes,
+    return done(MiqpStatus::kTimeLimit, {}, kInf, root.bound, nodes,
                 "time limit reached before any feasible mode sequence was found");
   }
   const std::string msg = "DAQP branch and bound failed (exit flag " + std::to_string(o.flag) + ")";
-  if (!best_z.empty())
-    return done("error", best_z, best_cost, root_bound, nodes,
+  if (!best.z.empty())
+    return done(MiqpStatus::kError, best.z, best.cost, root.bound, nodes,
                 msg + "; the best incumbent is feasible but not proven optimal");
-  return done("error", {}, kInf, root_bound, nodes, msg);
+  return done(MiqpStatus::kError, {}, kInf, root.bound, nodes, msg);
 }
 
 }  // namespace modemap

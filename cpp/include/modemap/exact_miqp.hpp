@@ -10,8 +10,8 @@
 // caller's, two roundings and a local search whose sequence QPs share one DAQP workspace), then
 // DAQP's branch and bound with the best incumbent as its objective bound.
 //
-// Statuses: "optimal" (gap closed to DAQP's tolerances), "infeasible" (proven), "time_limit"
-// (with the best incumbent if any, and the root relaxation's value as the lower bound), "error".
+// Statuses: MiqpStatus (kOptimal, kInfeasible, kTimeLimit with the best incumbent if any and the
+// root relaxation's value as the lower bound, kError), named by MiqpStatusName.
 #pragma once
 
 #include <Eigen/Dense>
@@ -60,8 +60,18 @@ struct ExactMiqpOptions {
   bool heuristics = true;   // root relaxation, its roundings and the integral-root shortcut
 };
 
+/// What SolveExactMiqp found (names: MiqpStatusName).
+enum class MiqpStatus {
+  kOptimal = 0,  // gap closed to DAQP's tolerances
+  kInfeasible,   // proven
+  kTimeLimit,    // with the best incumbent if any; bound = the root relaxation's value
+  kError,        // DAQP failed; the message says how (an incumbent, if any, is feasible)
+};
+/// "optimal", "infeasible", "time_limit", "error" (the Python binding's status strings).
+const char* MiqpStatusName(MiqpStatus status);
+
 struct ExactMiqpResult {
-  std::string status;
+  MiqpStatus status = MiqpStatus::kError;
   std::vector<int> z;  // 0-based; empty when there is no solution
   double cost = 0;     // objective (2a) of z (inf when none)
   double bound = 0;    // proven lower bound on the optimal cost
