@@ -62,11 +62,64 @@ py::dict ResultDict(const StepResult& r) {
   return d;
 }
 
-}  // namespace
+std::unique_ptr<Controller> MakeController(const MapPtr& mp, int max_qps, int threads, const std::string& backend, double time_budget, bool prepare_shifts, int shifted_cache_size, py::object safe_input, double osqp_eps, bool osqp_polish, double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter, const std::string& candidate_order, bool membership_prefilter, double worker_spin, double workspace_memory_mb, bool lazy_membership, bool bound_pruning, bool overlap_membership, bool report_after_command) {
+  ControllerSettings s;
+  s.max_qps = max_qps;
+  s.threads = threads;
+  s.backend = ParseQpBackend(backend);
+  s.time_budget_s = time_budget;
+  s.prepare_shifts = prepare_shifts;
+  s.shifted_cache_size = shifted_cache_size;
+  if (!safe_input.is_none()) s.safe_input = safe_input.cast<Eigen::VectorXd>();
+  s.qp.osqp_eps = osqp_eps;
+  s.qp.osqp_polish = osqp_polish;
+  s.qp.feasibility_tol = feasibility_tol;
+  s.qp.osqp_eps_infeasible = osqp_eps_infeasible;
+  s.qp.osqp_max_iter = osqp_max_iter;
+  s.candidate_order = ParseCandidateOrder(candidate_order);
+  s.membership_prefilter = membership_prefilter;
+  s.worker_spin_s = worker_spin;
+  s.workspace_memory_mb = workspace_memory_mb;
+  s.lazy_membership = lazy_membership;
+  s.bound_pruning = bound_pruning;
+  s.overlap_membership = overlap_membership;
+  s.report_after_command = report_after_command;
+  py::gil_scoped_release release;
+  return std::make_unique<Controller>(mp, s);
+}
 
-PYBIND11_MODULE(core, mod) {
-  mod.doc() =
-      "modemap C++ core: map loader, condensing, QP workspaces and the Algorithm 1 controller";
+py::dict StatisticsDict(const Controller& c) {
+  ControllerStatistics s = c.Statistics();
+  py::dict d;
+  d["steps"] = s.steps;
+  d["refused_states"] = s.refused_states;
+  d["uncovered_states"] = s.uncovered_states;
+  d["qps_solved"] = s.qps_solved;
+  d["qps_pruned"] = s.qps_pruned;
+  d["lazy_stops"] = s.lazy_stops;
+  d["qp_failures"] = s.qp_failures;
+  d["fallback_shifted_plan"] = s.fallback_shifted_plan;
+  d["fallback_lqr"] = s.fallback_lqr;
+  d["fallback_safe_default"] = s.fallback_safe_default;
+  d["shifted_condensed_online"] = s.shifted_condensed_online;
+  d["prepared_qps"] = s.prepared_qps;
+  d["distinct_sequences"] = s.distinct_sequences;
+  d["prewarms"] = s.prewarms;
+  d["unboxed_regions"] = s.unboxed_regions;
+  d["vertex_form_regions"] = s.vertex_form_regions;
+  d["load_separators"] = s.load_separators;
+  d["hull_queries"] = s.hull_queries;
+  d["hull_separated"] = s.hull_separated;
+  d["hull_corral_hits"] = s.hull_corral_hits;
+  d["workspace_bytes"] = s.workspace_bytes;
+  d["shifts_not_prepared"] = s.shifts_not_prepared;
+  d["latency_p50"] = s.latency_p50_s;
+  d["latency_p99"] = s.latency_p99_s;
+  d["latency_max"] = s.latency_max_s;
+  return d;
+}
+
+void RegisterMapFile(py::module_& mod) {
   static py::exception<MapFileError> map_error(mod, "MapFileError", PyExc_ValueError);
   py::register_exception_translator([](std::exception_ptr p) {
     try {
@@ -81,8 +134,6 @@ PYBIND11_MODULE(core, mod) {
     }
   });
 
-  modemap::RegisterExactMiqp(mod);
-  modemap::RegisterHull(mod);
 
   py::class_<ModeSequenceMap, MapPtr>(mod, "Map", "A loaded, validated map file")
       .def_readonly("n", &ModeSequenceMap::n)
@@ -157,6 +208,9 @@ PYBIND11_MODULE(core, mod) {
       },
       py::arg("data"));
 
+}
+
+void RegisterCondensing(py::module_& mod) {
   mod.def(
       "condense",
       [](const MapPtr& mp, const std::vector<int>& z) {
@@ -206,7 +260,9 @@ PYBIND11_MODULE(core, mod) {
       py::arg("eps_infeasible") = QpSettings::kDefaultOsqpEpsInfeasible,
       py::arg("max_iter") = QpSettings::kDefaultOsqpMaxIter,
       "One condensed QP solved from scratch (testing helper).");
+}
 
+void RegisterPwaModel(py::module_& mod) {
   py::class_<PwaModel>(mod, "PwaModel", "The PWA system of a map, for simulation")
       .def(py::init<MapPtr>(), py::arg("map"))
       .def(
@@ -225,41 +281,12 @@ PYBIND11_MODULE(core, mod) {
           py::arg("x"), py::arg("u"), py::arg("tol") = PwaModel::kDefaultDomainTol,
           "(x+, mode) of (1); raises ValueError outside every domain.");
   py::register_exception<std::domain_error>(mod, "OutsideDomainsError", PyExc_ValueError);
+}
 
+void RegisterController(py::module_& mod) {
   py::class_<Controller>(mod, "Controller",
                          "Algorithm 1 on a map (see cpp/include/modemap/controller.hpp)")
-      .def(py::init([](const MapPtr& mp, int max_qps, int threads, const std::string& backend,
-                       double time_budget, bool prepare_shifts, int shifted_cache_size,
-                       py::object safe_input, double osqp_eps, bool osqp_polish,
-                       double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter,
-                       const std::string& candidate_order, bool membership_prefilter,
-                       double worker_spin, double workspace_memory_mb, bool lazy_membership,
-                       bool bound_pruning, bool overlap_membership,
-                       bool report_after_command) {
-             ControllerSettings s;
-             s.max_qps = max_qps;
-             s.threads = threads;
-             s.backend = ParseQpBackend(backend);
-             s.time_budget_s = time_budget;
-             s.prepare_shifts = prepare_shifts;
-             s.shifted_cache_size = shifted_cache_size;
-             if (!safe_input.is_none()) s.safe_input = safe_input.cast<Eigen::VectorXd>();
-             s.qp.osqp_eps = osqp_eps;
-             s.qp.osqp_polish = osqp_polish;
-             s.qp.feasibility_tol = feasibility_tol;
-             s.qp.osqp_eps_infeasible = osqp_eps_infeasible;
-             s.qp.osqp_max_iter = osqp_max_iter;
-             s.candidate_order = ParseCandidateOrder(candidate_order);
-             s.membership_prefilter = membership_prefilter;
-             s.worker_spin_s = worker_spin;
-             s.workspace_memory_mb = workspace_memory_mb;
-             s.lazy_membership = lazy_membership;
-             s.bound_pruning = bound_pruning;
-             s.overlap_membership = overlap_membership;
-             s.report_after_command = report_after_command;
-             py::gil_scoped_release release;
-             return std::make_unique<Controller>(mp, s);
-           }),
+      .def(py::init(&MakeController),
            py::arg("map"), py::arg("max_qps") = 0,
            py::arg("threads") = ControllerSettings::kDefaultThreads, py::arg("backend") = "daqp",
            py::arg("time_budget") = ControllerSettings::kDefaultTimeBudgetS,
@@ -336,34 +363,18 @@ PYBIND11_MODULE(core, mod) {
                              [](const Controller& c) { return c.settings().report_after_command; })
       .def_property_readonly("bound_pruning",
                              [](const Controller& c) { return c.settings().bound_pruning; })
-      .def("statistics", [](const Controller& c) {
-        ControllerStatistics s = c.Statistics();
-        py::dict d;
-        d["steps"] = s.steps;
-        d["refused_states"] = s.refused_states;
-        d["uncovered_states"] = s.uncovered_states;
-        d["qps_solved"] = s.qps_solved;
-        d["qps_pruned"] = s.qps_pruned;
-        d["lazy_stops"] = s.lazy_stops;
-        d["qp_failures"] = s.qp_failures;
-        d["fallback_shifted_plan"] = s.fallback_shifted_plan;
-        d["fallback_lqr"] = s.fallback_lqr;
-        d["fallback_safe_default"] = s.fallback_safe_default;
-        d["shifted_condensed_online"] = s.shifted_condensed_online;
-        d["prepared_qps"] = s.prepared_qps;
-        d["distinct_sequences"] = s.distinct_sequences;
-        d["prewarms"] = s.prewarms;
-        d["unboxed_regions"] = s.unboxed_regions;
-        d["vertex_form_regions"] = s.vertex_form_regions;
-        d["load_separators"] = s.load_separators;
-        d["hull_queries"] = s.hull_queries;
-        d["hull_separated"] = s.hull_separated;
-        d["hull_corral_hits"] = s.hull_corral_hits;
-        d["workspace_bytes"] = s.workspace_bytes;
-        d["shifts_not_prepared"] = s.shifts_not_prepared;
-        d["latency_p50"] = s.latency_p50_s;
-        d["latency_p99"] = s.latency_p99_s;
-        d["latency_max"] = s.latency_max_s;
-        return d;
-      });
+      .def("statistics", &StatisticsDict);
+}
+
+}  // namespace
+
+PYBIND11_MODULE(core, mod) {
+  mod.doc() =
+      "modemap C++ core: map loader, condensing, QP workspaces and the Algorithm 1 controller";
+  RegisterMapFile(mod);
+  modemap::RegisterExactMiqp(mod);
+  modemap::RegisterHull(mod);
+  RegisterCondensing(mod);
+  RegisterPwaModel(mod);
+  RegisterController(mod);
 }
