@@ -386,7 +386,14 @@ std::uint32_t Crc32(const std::uint8_t* data, std::size_t size, std::uint32_t cr
   return ~crc;
 }
 
-ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
+namespace {
+
+// The fixed header (kHeaderSize bytes) and the checksum, checked before anything is read.
+struct Header {
+  std::uint32_t version, n, m, s, N, nseq;
+};
+
+Header CheckHeader(const std::uint8_t* data, std::size_t size) {
   if (size < kHeaderSize + 4) {
     throw MapFileError(MapError::kTruncated, 0,
                        "map file truncated at byte 0: " + std::to_string(size) +
@@ -431,35 +438,36 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
       Fail(MapError::kDimensions, off,
            std::string(name) + " = " + std::to_string(v) + ", must be >= 1");
   }
-  // Counts are not trusted for allocation: every mode needs > 8 bytes, every sequence > 4 N.
-  const std::size_t body = size - 4 - kHeaderSize;
-  ModeSequenceMap map;
-  map.n = static_cast<int>(n);
-  map.m = static_cast<int>(m);
-  map.horizon = static_cast<int>(N);
-  Reader rd(data, size - 4);
-  map.metadata_json = rd.String("metadata");
-  {
-    const std::size_t at = kHeaderSize + 4;
-    std::string why = ScanMetadata(map.metadata_json);
-    if (!why.empty()) Fail(MapError::kMetadata, at, why);
-    nlohmann::json meta;
-    try {
-      meta = nlohmann::json::parse(map.metadata_json);
-    } catch (const nlohmann::json::out_of_range&) {
-      Fail(MapError::kMetadata, at, "metadata has a number out of range");
-    } catch (const nlohmann::json::exception& e) {
-      std::string detail = e.what();  // may quote a cut multi-byte character: keep it ASCII
-      for (char& ch : detail)
-        if (static_cast<unsigned char>(ch) >= 0x80 || static_cast<unsigned char>(ch) < 0x20) ch = '?';
-      Fail(MapError::kMetadata, at, "metadata is not JSON (" + detail + ")");
-    }
-    why = CheckMetadataSchema(meta, n, &map.sampling_period_s);
-    if (!why.empty()) Fail(MapError::kMetadata, at, why);
+  return Header{version, n, m, s, N, nseq};
+}
+
+// The metadata JSON: its characters, its syntax, its schema (sampling_period_s).
+void ReadMetadata(Reader& rd, std::uint32_t n, ModeSequenceMap* map) {
+  map->metadata_json = rd.String("metadata");
+  const std::size_t at = kHeaderSize + 4;
+  std::string why = ScanMetadata(map->metadata_json);
+  if (!why.empty()) Fail(MapError::kMetadata, at, why);
+  nlohmann::json meta;
+  try {
+    meta = nlohmann::json::parse(map->metadata_json);
+  } catch (const nlohmann::json::out_of_range&) {
+    Fail(MapError::kMetadata, at, "metadata has a number out of range");
+  } catch (const nlohmann::json::exception& e) {
+    std::string detail = e.what();  // may quote a cut multi-byte character: keep it ASCII
+    for (char& ch : detail)
+      if (static_cast<unsigned char>(ch) >= 0x80 || static_cast<unsigned char>(ch) < 0x20) ch = '?';
+    Fail(MapError::kMetadata, at, "metadata is not JSON (" + detail + ")");
   }
-  const long long ln = n, lm = m;
-  map.modes.reserve(std::min<std::size_t>(s, body / 8));
-  for (std::uint32_t i = 0; i < s; ++i) {
+  why = CheckMetadataSchema(meta, n, &map->sampling_period_s);
+  if (!why.empty()) Fail(MapError::kMetadata, at, why);
+}
+
+// The modes (dynamics and nonempty domains); `body` bounds the reservation (every mode needs
+// more than 8 bytes: counts are not trusted for allocation).
+void ReadModes(Reader& rd, const Header& h, std::size_t body, ModeSequenceMap* map) {
+  const long long ln = h.n, lm = h.m;
+  map->modes.reserve(std::min<std::size_t>(h.s, body / 8));
+  for (std::uint32_t i = 0; i < h.s; ++i) {
     const std::string tag = "mode " + std::to_string(i + 1);
     Mode md;
     md.name = rd.String(tag + " name");
@@ -467,11 +475,16 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
     md.B = rd.Matrix(tag + " B", ln, lm);
     md.c = rd.Matrix(tag + " c", ln, 1);
     const std::size_t dat = rd.pos();
-    md.domain = rd.ReadPolytope(tag + " domain", static_cast<std::uint64_t>(n) + m);
+    md.domain = rd.ReadPolytope(tag + " domain", static_cast<std::uint64_t>(h.n) + h.m);
     if (!PolytopeFeasible(md.domain)) Fail(MapError::kEmptyPolytope, dat, tag + " domain is empty (infeasible inequalities)");
-    map.modes.push_back(std::move(md));
+    map->modes.push_back(std::move(md));
   }
-  // The guarantees rest on a convex cost: Q, P symmetric PSD, R symmetric PD.
+}
+
+// The cost (2a), the LQR gain and X_g. The guarantees rest on a convex cost: Q, P symmetric
+// PSD, R symmetric PD.
+void ReadCostAndTerminalSet(Reader& rd, const Header& h, ModeSequenceMap* map) {
+  const long long ln = h.n, lm = h.m;
   auto cost_matrix = [&](const char* what, long long dim, bool definite) {
     const std::size_t at = rd.pos();
     Eigen::MatrixXd M = rd.Matrix(what, dim, dim);
@@ -488,16 +501,21 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
     }
     return M;
   };
-  map.Q = cost_matrix("Q", ln, false);
-  map.R = cost_matrix("R", lm, true);
-  map.P = cost_matrix("P", ln, false);
-  map.K = rd.Matrix("K", lm, ln);
+  map->Q = cost_matrix("Q", ln, false);
+  map->R = cost_matrix("R", lm, true);
+  map->P = cost_matrix("P", ln, false);
+  map->K = rd.Matrix("K", lm, ln);
   const std::size_t gat = rd.pos();
-  map.terminal_set = rd.ReadPolytope("terminal set", n);
-  if (!PolytopeFeasible(map.terminal_set))
+  map->terminal_set = rd.ReadPolytope("terminal set", h.n);
+  if (!PolytopeFeasible(map->terminal_set))
     Fail(MapError::kEmptyPolytope, gat, "terminal set is empty (infeasible inequalities)");
-  map.sequences.reserve(std::min<std::size_t>(nseq, body / (4 * static_cast<std::size_t>(N))));
-  for (std::uint32_t k = 0; k < nseq; ++k) {
+}
+
+// One stored sequence: its modes, its region (halfspace or vertex form) and vertices; a
+// halfspace region must hold its vertices (within kVertexTol), at a bounded cost.
+StoredSequence ReadSequence(Reader& rd, const Header& h, std::uint32_t k) {
+  const std::uint32_t n = h.n, s = h.s, N = h.N;
+  const long long ln = n;
     const std::string tag = "sequence " + std::to_string(k);
     std::size_t at = rd.pos();
     StoredSequence seq;
@@ -515,15 +533,12 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
                std::to_string(s) + " modes");
     }
     const std::size_t rat = rd.pos();
-    seq.region = rd.ReadPolytope(tag + " region", n, version == kVersionVertexForm);
+    seq.region = rd.ReadPolytope(tag + " region", n, h.version == kVersionVertexForm);
     std::size_t vat = rd.pos();
     seq.vertices = rd.Matrix(tag + " vertices", -1, ln);
     if (seq.vertices.rows() == 0)
       Fail(MapError::kEmptyPolytope, vat, tag + " region has no vertices");
-    if (seq.vertex_form()) {  // conv(vertices), nonempty by its >= 1 vertex
-      map.sequences.push_back(std::move(seq));
-      continue;
-    }
+    if (seq.vertex_form()) return seq;  // conv(vertices), nonempty by its >= 1 vertex
     // Bounded cost: the vertex check multiplies every vertex by every row.
     const double work = double(seq.region.rows()) * double(seq.vertices.rows()) * n;
     const double region_bytes = double(rd.pos() - rat);
@@ -544,13 +559,29 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
       Fail(MapError::kEmptyPolytope, vat,
            tag + " region is empty or inconsistent: a vertex violates it by " + buf);
     }
-    map.sequences.push_back(std::move(seq));
-  }
+    return seq;
+}
+
+}  // namespace
+
+ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
+  const Header h = CheckHeader(data, size);
+  // Counts are not trusted for allocation: every mode needs > 8 bytes, every sequence > 4 N.
+  const std::size_t body = size - 4 - kHeaderSize;
+  ModeSequenceMap map;
+  map.n = static_cast<int>(h.n);
+  map.m = static_cast<int>(h.m);
+  map.horizon = static_cast<int>(h.N);
+  Reader rd(data, size - 4);
+  ReadMetadata(rd, h.n, &map);
+  ReadModes(rd, h, body, &map);
+  ReadCostAndTerminalSet(rd, h, &map);
+  map.sequences.reserve(std::min<std::size_t>(h.nseq, body / (4 * static_cast<std::size_t>(h.N))));
+  for (std::uint32_t k = 0; k < h.nseq; ++k) map.sequences.push_back(ReadSequence(rd, h, k));
   if (rd.pos() != size - 4) {
     Fail(MapError::kTrailingBytes, rd.pos(),
          std::to_string(size - 4 - rd.pos()) + " unexpected bytes before the checksum");
   }
-  (void)nseq;
   return map;
 }
 
