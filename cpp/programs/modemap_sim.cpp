@@ -183,18 +183,8 @@ class Sim {
 
   int Run(Eigen::VectorXd x) {
     std::ofstream csv;
-    if (!o_.log_csv.empty()) {
-      csv.open(o_.log_csv);
-      if (!csv) {
-        std::fprintf(stderr, "modemap-sim: cannot write %s\n", o_.log_csv.c_str());
-        return mp::kExitUsage;
-      }
-      csv << "step,utime";
-      for (int i = 0; i < n_; ++i) csv << ",x" << i;
-      for (int i = 0; i < m_; ++i) csv << ",u" << i;
-      csv << ",mode,outside,pushed,command,source,latency_us\n";
-    }
-    const double period = o_.period_s / o_.speed;
+    if (!OpenLog(&csv)) return mp::kExitUsage;
+    period_ = o_.period_s / o_.speed;
     if (!o_.quiet)
       std::fprintf(stderr, "modemap-sim: %s, n = %d, m = %d, %d modes, %ld steps, %s (period %.3f ms%s)\n",
                    o_.map_path.c_str(), n_, m_, map_->n_modes(), o_.steps,
@@ -202,10 +192,7 @@ class Sim {
                    o_.lockstep ? "" : (", speed " + std::to_string(o_.speed)).c_str());
     WaitForController();
 
-    int mode = -1;
-    bool outside = false;
-    long consecutive_missing = 0;
-    std::int64_t t0 = mp::SteadyNs();
+    t0_ = mp::SteadyNs();
     int exit_code = mp::kExitOk;
     long k = 0;
     for (;; ++k) {
@@ -214,111 +201,31 @@ class Sim {
         exit_code = mp::kExitInterrupted;
         break;
       }
-      // Pushes scheduled for this step, and those received since the last step.
-      bool pushed = false;
-      auto range = o_.pushes.equal_range(k);
-      for (auto it = range.first; it != range.second; ++it) pushed |= ApplyPush(&x, it->second, "scheduled");
-      for (const auto& dx : received_pushes_) pushed |= ApplyPush(&x, dx, "MODEMAP_PUSH");
-      received_pushes_.clear();
-
-      // Publish state k.
-      modemap_lcm::state_t st;
-      st.utime = mp::WallUs();
-      st.seq = k;
-      st.step = k;
-      st.n = n_;
-      st.x.assign(x.data(), x.data() + n_);
-      st.mode = mode;
-      st.outside = outside;
-      st.pushed = pushed;
-      awaiting_seq_ = k;
-      answer_.reset();
-      std::int64_t published_ns = mp::SteadyNs();
-      lc_->publish(mp::kStateChannel, &st);
+      const bool pushed = ApplyPushes(k, &x);
+      std::int64_t published_ns = 0;
+      const modemap_lcm::state_t st = PublishState(k, x, pushed, &published_ns);
       if (k >= o_.steps) {
         // Final state: publish it (the log then holds it) and give the controller a moment to
         // answer so that recorded runs end with a command; the answer is not applied.
         WaitForAnswer(published_ns + static_cast<std::int64_t>(std::min(o_.command_timeout_s, 0.2) * 1e9));
         break;
       }
-
-      // Get the command answering state k.
-      std::int64_t deadline = o_.lockstep ? published_ns + static_cast<std::int64_t>(o_.command_timeout_s * 1e9)
-                                          : t0 + static_cast<std::int64_t>((k + 1) * period * 1e9);
-      if (WaitForAnswer(deadline) < 0) {
-        std::fprintf(stderr, "modemap-sim: LCM failed while waiting for commands\n");
-        exit_code = mp::kExitLcm;
-        break;
-      }
-      if (mp::StopRequested()) continue;  // reported at the top of the loop
-      Eigen::VectorXd u = u_hold_;
+      Eigen::VectorXd u;
       double latency_us = NAN;
       int source = -1;
-      if (answer_) {
-        u = Eigen::Map<const Eigen::VectorXd>(answer_->u.data(), m_);
-        latency_us = (answer_ns_ - published_ns) * 1e-3;
-        latencies_.Add(latency_us);
-        source = answer_->source;
-        consecutive_missing = 0;
-      } else {
-        ++missing_;
-        ++consecutive_missing;
-        if (!o_.quiet || consecutive_missing == 1)
-          std::fprintf(stderr, "modemap-sim: step %ld: no command for state %ld %s; holding u = %s\n",
-                       k, k, o_.lockstep ? "within the timeout" : "before the next period",
-                       VecStr(u).c_str());
-        if (o_.max_missing > 0 && consecutive_missing >= o_.max_missing) {
-          std::fprintf(stderr, "modemap-sim: %ld consecutive commands missing: is modemap-controller "
-                               "running on the same LCM URL? stopping\n", consecutive_missing);
-          exit_code = mp::kExitFlagged;
-          Write(csv, k, st.utime, x, u, mode, outside, pushed, false, source, latency_us);
-          break;
-        }
+      const Flow got = Command(k, published_ns, &u, &latency_us, &source, &exit_code);
+      if (got == Flow::kSkip) continue;  // (a stop: reported at the top of the loop)
+      if (got == Flow::kStop) {
+        if (exit_code == mp::kExitFlagged)  // (the log holds the step that stopped it)
+          Write(csv, k, st.utime, x, u, mode_, outside_, pushed, false, source, latency_us);
+        break;
       }
-      u_hold_ = u;
-
-      // Step (1) in the mode whose domain holds (x, u).
-      Eigen::VectorXd xu(n_ + m_);
-      xu << x, u;
-      double violation = 0;
-      int i = model_.ActiveMode(x, u);  // the first mode whose domain holds (x, u), as PwaSystem.step
-      outside = i < 0;
-      if (outside) i = NearestMode(*map_, xu, &violation);
-      Write(csv, k, st.utime, x, u, i, outside, pushed, answer_.has_value(), source, latency_us);
-      if (outside) {
-        ++outside_steps_;
-        if (!was_outside_ || !o_.quiet)
-          std::fprintf(stderr, "modemap-sim: step %ld: (x, u) = (%s, %s) is outside every domain "
-                               "(nearest: mode %d '%s', violated by %.3g)%s\n",
-                       k, VecStr(x).c_str(), VecStr(u).c_str(), i + 1, map_->modes[i].name.c_str(),
-                       violation, o_.stop_outside ? "; stopping" : "; stepping its dynamics anyway");
-        if (o_.stop_outside) {
-          ++k;
-          break;
-        }
-      }
-      was_outside_ = outside;
-      if (mode >= 0 && i != mode) ++mode_switches_;
-      mode = i;
-      x = model_.StepMode(i, x, u);
-      if (!x.allFinite()) {
-        std::fprintf(stderr, "modemap-sim: step %ld: the state became non-finite; stopping\n", k);
-        exit_code = mp::kExitFlagged;
+      if (StepPlant(k, csv, st.utime, pushed, source, latency_us, u, &x, &exit_code) ==
+          Flow::kStopAfter) {
         ++k;
         break;
       }
-      if (!o_.lockstep) {
-        // Real time: state k+1 is due at t0 + (k + 1) period; a late simulator skips ahead
-        // rather than publishing a burst.
-        std::int64_t due = t0 + static_cast<std::int64_t>((k + 1) * period * 1e9);
-        std::int64_t now = mp::SteadyNs();
-        if (now > due + static_cast<std::int64_t>(period * 1e9)) {
-          ++sim_overruns_;
-          t0 += now - due;  // shift the schedule: the missed periods are not stepped in a burst
-        } else {
-          mp::SleepUntilNs(due);
-        }
-      }
+      if (!o_.lockstep) Pace(k);
     }
     long done = std::min(k, o_.steps);
     if (exit_code == mp::kExitOk && (outside_steps_ > 0 || missing_ > 0 || late_ > 0)) exit_code = mp::kExitFlagged;
@@ -327,6 +234,133 @@ class Sim {
   }
 
  private:
+  // What the loop does after a phase.
+  enum class Flow { kNext, kSkip, kStop, kStopAfter };
+
+  bool OpenLog(std::ofstream* csv) {
+    if (o_.log_csv.empty()) return true;
+    csv->open(o_.log_csv);
+    if (!*csv) {
+      std::fprintf(stderr, "modemap-sim: cannot write %s\n", o_.log_csv.c_str());
+      return false;
+    }
+    *csv << "step,utime";
+    for (int i = 0; i < n_; ++i) *csv << ",x" << i;
+    for (int i = 0; i < m_; ++i) *csv << ",u" << i;
+    *csv << ",mode,outside,pushed,command,source,latency_us\n";
+    return true;
+  }
+
+  // Pushes scheduled for step k, and those received since the last step.
+  bool ApplyPushes(long k, Eigen::VectorXd* x) {
+    bool pushed = false;
+    auto range = o_.pushes.equal_range(k);
+    for (auto it = range.first; it != range.second; ++it) pushed |= ApplyPush(x, it->second, "scheduled");
+    for (const auto& dx : received_pushes_) pushed |= ApplyPush(x, dx, "MODEMAP_PUSH");
+    received_pushes_.clear();
+    return pushed;
+  }
+
+  modemap_lcm::state_t PublishState(long k, const Eigen::VectorXd& x, bool pushed,
+                                    std::int64_t* published_ns) {
+    modemap_lcm::state_t st;
+    st.utime = mp::WallUs();
+    st.seq = k;
+    st.step = k;
+    st.n = n_;
+    st.x.assign(x.data(), x.data() + n_);
+    st.mode = mode_;
+    st.outside = outside_;
+    st.pushed = pushed;
+    awaiting_seq_ = k;
+    answer_.reset();
+    *published_ns = mp::SteadyNs();
+    lc_->publish(mp::kStateChannel, &st);
+    return st;
+  }
+
+  // The command answering state k (or the held input when none came in time).
+  Flow Command(long k, std::int64_t published_ns, Eigen::VectorXd* u, double* latency_us,
+               int* source, int* exit_code) {
+    const std::int64_t deadline =
+        o_.lockstep ? published_ns + static_cast<std::int64_t>(o_.command_timeout_s * 1e9)
+                    : t0_ + static_cast<std::int64_t>((k + 1) * period_ * 1e9);
+    if (WaitForAnswer(deadline) < 0) {
+      std::fprintf(stderr, "modemap-sim: LCM failed while waiting for commands\n");
+      *exit_code = mp::kExitLcm;
+      return Flow::kStop;
+    }
+    if (mp::StopRequested()) return Flow::kSkip;
+    *u = u_hold_;
+    if (answer_) {
+      *u = Eigen::Map<const Eigen::VectorXd>(answer_->u.data(), m_);
+      *latency_us = (answer_ns_ - published_ns) * 1e-3;
+      latencies_.Add(*latency_us);
+      *source = answer_->source;
+      consecutive_missing_ = 0;
+    } else {
+      ++missing_;
+      ++consecutive_missing_;
+      if (!o_.quiet || consecutive_missing_ == 1)
+        std::fprintf(stderr, "modemap-sim: step %ld: no command for state %ld %s; holding u = %s\n",
+                     k, k, o_.lockstep ? "within the timeout" : "before the next period",
+                     VecStr(*u).c_str());
+      if (o_.max_missing > 0 && consecutive_missing_ >= o_.max_missing) {
+        std::fprintf(stderr, "modemap-sim: %ld consecutive commands missing: is modemap-controller "
+                             "running on the same LCM URL? stopping\n", consecutive_missing_);
+        *exit_code = mp::kExitFlagged;
+        return Flow::kStop;
+      }
+    }
+    u_hold_ = *u;
+    return Flow::kNext;
+  }
+
+  // Step (1) in the mode whose domain holds (x, u), logging the step.
+  Flow StepPlant(long k, std::ofstream& csv, std::int64_t utime, bool pushed, int source,
+                 double latency_us, const Eigen::VectorXd& u, Eigen::VectorXd* x,
+                 int* exit_code) {
+    Eigen::VectorXd xu(n_ + m_);
+    xu << *x, u;
+    double violation = 0;
+    int i = model_.ActiveMode(*x, u);  // the first mode whose domain holds (x, u), as PwaSystem.step
+    outside_ = i < 0;
+    if (outside_) i = NearestMode(*map_, xu, &violation);
+    Write(csv, k, utime, *x, u, i, outside_, pushed, answer_.has_value(), source, latency_us);
+    if (outside_) {
+      ++outside_steps_;
+      if (!was_outside_ || !o_.quiet)
+        std::fprintf(stderr, "modemap-sim: step %ld: (x, u) = (%s, %s) is outside every domain "
+                             "(nearest: mode %d '%s', violated by %.3g)%s\n",
+                     k, VecStr(*x).c_str(), VecStr(u).c_str(), i + 1, map_->modes[i].name.c_str(),
+                     violation, o_.stop_outside ? "; stopping" : "; stepping its dynamics anyway");
+      if (o_.stop_outside) return Flow::kStopAfter;
+    }
+    was_outside_ = outside_;
+    if (mode_ >= 0 && i != mode_) ++mode_switches_;
+    mode_ = i;
+    *x = model_.StepMode(i, *x, u);
+    if (!x->allFinite()) {
+      std::fprintf(stderr, "modemap-sim: step %ld: the state became non-finite; stopping\n", k);
+      *exit_code = mp::kExitFlagged;
+      return Flow::kStopAfter;
+    }
+    return Flow::kNext;
+  }
+
+  // Real time: state k+1 is due at t0 + (k + 1) period; a late simulator skips ahead rather
+  // than publishing a burst.
+  void Pace(long k) {
+    std::int64_t due = t0_ + static_cast<std::int64_t>((k + 1) * period_ * 1e9);
+    std::int64_t now = mp::SteadyNs();
+    if (now > due + static_cast<std::int64_t>(period_ * 1e9)) {
+      ++sim_overruns_;
+      t0_ += now - due;  // shift the schedule: the missed periods are not stepped in a burst
+    } else {
+      mp::SleepUntilNs(due);
+    }
+  }
+
   void WaitForController() {
     // The controller publishes a status (safe default) every period before it has a state; wait
     // for any message on its channels so that step 0 is not lost to start-up order.
@@ -460,6 +494,13 @@ class Sim {
   // maximum over all of them.
   mp::LatencyWindow latencies_{1 << 16};
   bool heard_controller_ = false, was_outside_ = false;
+  // The loop's state (Run): the mode of the last step, whether (x, u) was outside every domain,
+  // commands missing in a row, the real-time schedule's origin and period.
+  int mode_ = -1;
+  bool outside_ = false;
+  long consecutive_missing_ = 0;
+  std::int64_t t0_ = 0;
+  double period_ = 0.0;
   long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0, bad_pushes_ = 0;
   long bad_messages_ = 0, sim_overruns_ = 0;
   const mp::ArrayLayout command_layout_ = mp::DeriveArrayLayout<modemap_lcm::command_t>(
