@@ -7,6 +7,8 @@ add_library(modemap_core STATIC
   src/qp_osqp.cpp
   src/controller.cpp
   src/exact_miqp.cpp
+  src/reachable_boxes.cpp
+  src/condensed_miqp_model.cpp
   src/hull_distance.cpp
   src/convex_envelope.cpp
   src/latency_window.cpp
