@@ -9,7 +9,7 @@ log() { echo "[setup] $*" >&2; }
 
 APT_PACKAGES=(build-essential cmake pkg-config libeigen3-dev liblcm-dev liblcm-bin libglib2.0-dev
               libgtest-dev iproute2 python3-venv python3-dev curl nlohmann-json3-dev
-              clang libclang-rt-14-dev)
+              clang libclang-rt-14-dev clang-format)
 missing=()
 for p in "${APT_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -15,12 +15,12 @@ namespace mp = modemap_programs;
 namespace {
 
 int failures = 0;
-#define EXPECT(cond)                                                       \
-  do {                                                                     \
-    if (!(cond)) {                                                         \
+#define EXPECT(cond)                                                           \
+  do {                                                                         \
+    if (!(cond)) {                                                             \
       std::fprintf(stderr, "%s:%d: expected %s\n", __FILE__, __LINE__, #cond); \
-      ++failures;                                                          \
-    }                                                                      \
+      ++failures;                                                              \
+    }                                                                          \
   } while (0)
 
 template <typename Msg>
@@ -36,12 +36,21 @@ void PutI32(std::vector<std::uint8_t>* b, int at, std::int32_t v) {
 }
 
 // Array layouts as the programs derive them from the generated code (lcm_util.hpp).
-const mp::ArrayLayout kStateLayout = mp::DeriveArrayLayout<modemap_lcm::state_t>(
-    [](modemap_lcm::state_t& m, int k) { m.n = k; m.x.resize(k); });
-const mp::ArrayLayout kCommandLayout = mp::DeriveArrayLayout<modemap_lcm::command_t>(
-    [](modemap_lcm::command_t& m, int k) { m.m = k; m.u.resize(k); });
-const mp::ArrayLayout kPushLayout = mp::DeriveArrayLayout<modemap_lcm::push_t>(
-    [](modemap_lcm::push_t& m, int k) { m.n = k; m.dx.resize(k); });
+const mp::ArrayLayout kStateLayout =
+    mp::DeriveArrayLayout<modemap_lcm::state_t>([](modemap_lcm::state_t& m, int k) {
+      m.n = k;
+      m.x.resize(k);
+    });
+const mp::ArrayLayout kCommandLayout =
+    mp::DeriveArrayLayout<modemap_lcm::command_t>([](modemap_lcm::command_t& m, int k) {
+      m.m = k;
+      m.u.resize(k);
+    });
+const mp::ArrayLayout kPushLayout =
+    mp::DeriveArrayLayout<modemap_lcm::push_t>([](modemap_lcm::push_t& m, int k) {
+      m.n = k;
+      m.dx.resize(k);
+    });
 const int kStateLen = kStateLayout.length_offset, kCommandLen = kCommandLayout.length_offset,
           kPushLen = kPushLayout.length_offset;
 
@@ -66,19 +75,26 @@ void Fuzz(const std::vector<std::uint8_t>& good, int length_offset, std::mt19937
     std::vector<std::uint8_t> b = good;
     switch ((*rng)() % 5) {
       case 0:
-        for (int j = 0, k = 1 + (*rng)() % 4; j < k; ++j) b[(*rng)() % b.size()] ^= 1 + (*rng)() % 255;
+        for (int j = 0, k = 1 + (*rng)() % 4; j < k; ++j)
+          b[(*rng)() % b.size()] ^= 1 + (*rng)() % 255;
         break;
-      case 1: b.resize((*rng)() % b.size()); break;
+      case 1:
+        b.resize((*rng)() % b.size());
+        break;
       case 2:
-        for (int j = 0, k = 1 + (*rng)() % 16; j < k; ++j) b.push_back(static_cast<std::uint8_t>((*rng)()));
+        for (int j = 0, k = 1 + (*rng)() % 16; j < k; ++j)
+          b.push_back(static_cast<std::uint8_t>((*rng)()));
         break;
-      case 3: PutI32(&b, length_offset, static_cast<std::int32_t>((*rng)())); break;
+      case 3:
+        PutI32(&b, length_offset, static_cast<std::int32_t>((*rng)()));
+        break;
       default:
         b.resize((*rng)() % 200);
         for (auto& c : b) c = static_cast<std::uint8_t>((*rng)());
     }
     Msg out;
-    if (mp::DecodeStrict(b.data(), static_cast<int>(b.size()), length_offset, 8, &out) == mp::DecodeError::kOk)
+    if (mp::DecodeStrict(b.data(), static_cast<int>(b.size()), length_offset, 8, &out) ==
+        mp::DecodeError::kOk)
       EXPECT(static_cast<int>(out.getEncodedSize()) == static_cast<int>(b.size()));
   }
 }
@@ -134,13 +150,30 @@ int main() {
   push.n = 2;
   push.dx = {0.0, 0.3};
   CheckLayout<modemap_lcm::state_t>(kStateLayout, [](modemap_lcm::state_t& m, int k) {
-    m.utime = 0x0102030405060708; m.seq = -1; m.step = 0x7f7f7f7f7f7f7f7f; m.n = k;
-    m.x.assign(k, -1.0); m.mode = -1; m.outside = true; m.pushed = true; });
+    m.utime = 0x0102030405060708;
+    m.seq = -1;
+    m.step = 0x7f7f7f7f7f7f7f7f;
+    m.n = k;
+    m.x.assign(k, -1.0);
+    m.mode = -1;
+    m.outside = true;
+    m.pushed = true;
+  });
   CheckLayout<modemap_lcm::command_t>(kCommandLayout, [](modemap_lcm::command_t& m, int k) {
-    m.utime = 0x0102030405060708; m.seq = -1; m.state_seq = -2; m.state_utime = 0x7f7f7f7f7f7f7f7f;
-    m.m = k; m.u.assign(k, -1.0); m.source = -1; });
+    m.utime = 0x0102030405060708;
+    m.seq = -1;
+    m.state_seq = -2;
+    m.state_utime = 0x7f7f7f7f7f7f7f7f;
+    m.m = k;
+    m.u.assign(k, -1.0);
+    m.source = -1;
+  });
   CheckLayout<modemap_lcm::push_t>(kPushLayout, [](modemap_lcm::push_t& m, int k) {
-    m.utime = 0x0102030405060708; m.seq = -1; m.n = k; m.dx.assign(k, -1.0); });
+    m.utime = 0x0102030405060708;
+    m.seq = -1;
+    m.n = k;
+    m.dx.assign(k, -1.0);
+  });
   // Overflow-safe differences of sender-controlled times.
   EXPECT(mp::SatSub(0, INT64_MIN) == INT64_MAX);
   EXPECT(mp::SatSub(INT64_MIN, 1) == INT64_MIN);

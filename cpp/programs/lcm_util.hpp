@@ -18,12 +18,11 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
+#include <lcm/lcm-cpp.hpp>
 #include <sstream>
 #include <stdexcept>
 #include <string>
 #include <vector>
-
-#include <lcm/lcm-cpp.hpp>
 
 #include "modemap/latency_window.hpp"
 
@@ -36,11 +35,11 @@ constexpr const char* kStatusChannel = "MODEMAP_STATUS";
 constexpr const char* kPushChannel = "MODEMAP_PUSH";
 
 // Exit codes shared by both programs (docs/lcm.md).
-constexpr int kExitOk = 0;          // run succeeded (or stopped by SIGINT/SIGTERM, controller)
-constexpr int kExitFlagged = 1;     // sim: ran, but left the domains / missed commands
-constexpr int kExitUsage = 2;       // bad command line or map file
-constexpr int kExitLcm = 3;         // LCM could not be initialised or failed
-constexpr int kExitInterrupted = 4; // sim: stopped by a signal before --steps were done
+constexpr int kExitOk = 0;           // run succeeded (or stopped by SIGINT/SIGTERM, controller)
+constexpr int kExitFlagged = 1;      // sim: ran, but left the domains / missed commands
+constexpr int kExitUsage = 2;        // bad command line or map file
+constexpr int kExitLcm = 3;          // LCM could not be initialised or failed
+constexpr int kExitInterrupted = 4;  // sim: stopped by a signal before --steps were done
 
 // Largest array length accepted in a message: far above any robot's state, far below anything
 // whose allocation could hurt.
@@ -88,7 +87,8 @@ inline bool StopRequested() { return g_stop_signal != 0; }
 // messages handled, or -1 on an LCM error.
 inline int HandleFor(lcm::LCM& lc, std::int64_t timeout_ns) {
   pollfd pfd{lc.getFileno(), POLLIN, 0};
-  int timeout_ms = static_cast<int>(std::clamp<std::int64_t>((timeout_ns + 999999) / 1000000, 0, 100));
+  int timeout_ms =
+      static_cast<int>(std::clamp<std::int64_t>((timeout_ns + 999999) / 1000000, 0, 100));
   int r = poll(&pfd, 1, timeout_ms);
   if (r < 0) return errno == EINTR ? 0 : -1;
   int handled = 0;
@@ -111,7 +111,8 @@ inline void EnableRealtime(int priority, const char* prog) {
   sched_param sp{};
   sp.sched_priority = priority;
   if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0)
-    std::fprintf(stderr, "%s: warning: SCHED_FIFO priority %d refused (%s); running at normal priority\n",
+    std::fprintf(stderr,
+                 "%s: warning: SCHED_FIFO priority %d refused (%s); running at normal priority\n",
                  prog, priority, std::strerror(errno));
   if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
     std::fprintf(stderr, "%s: warning: mlockall failed (%s)\n", prog, std::strerror(errno));
@@ -126,12 +127,18 @@ inline void EnableRealtime(int priority, const char* prog) {
 enum class DecodeError { kOk = 0, kTooShort, kFingerprint, kBadLength, kTruncated, kTrailingBytes };
 inline const char* DecodeErrorMessage(DecodeError e) {
   switch (e) {
-    case DecodeError::kOk: return "ok";
-    case DecodeError::kTooShort: return "shorter than the fingerprint";
-    case DecodeError::kFingerprint: return "wrong fingerprint (not this message type)";
-    case DecodeError::kBadLength: return "negative or oversized array length";
-    case DecodeError::kTruncated: return "truncated";
-    case DecodeError::kTrailingBytes: return "trailing bytes";
+    case DecodeError::kOk:
+      return "ok";
+    case DecodeError::kTooShort:
+      return "shorter than the fingerprint";
+    case DecodeError::kFingerprint:
+      return "wrong fingerprint (not this message type)";
+    case DecodeError::kBadLength:
+      return "negative or oversized array length";
+    case DecodeError::kTruncated:
+      return "truncated";
+    case DecodeError::kTrailingBytes:
+      return "trailing bytes";
   }
   return "?";
 }
@@ -153,7 +160,8 @@ DecodeError DecodeStrict(const void* data, int size, int length_offset, int elem
   if (size < length_offset + 4) return DecodeError::kTruncated;
   std::int32_t len = ReadBigEndianI32(bytes + length_offset);
   if (len < 0 || len > kMaxArrayLength) return DecodeError::kBadLength;
-  if (static_cast<std::int64_t>(len) * elem_size > size - length_offset - 4) return DecodeError::kTruncated;
+  if (static_cast<std::int64_t>(len) * elem_size > size - length_offset - 4)
+    return DecodeError::kTruncated;
   *out = Msg();
   int used = out->decode(data, 0, size);
   if (used < 0) return DecodeError::kTruncated;

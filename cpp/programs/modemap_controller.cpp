@@ -15,23 +15,22 @@
 //    is used and the others are counted as skipped periods;
 //  - when the state stream stops (no valid state for --state-timeout-ms) the fallback runs once
 //    per period and the status says so (state_fresh = false).
+#include <Eigen/Dense>
 #include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstdio>
+#include <lcm/lcm-cpp.hpp>
 #include <memory>
 #include <optional>
 #include <string>
 #include <vector>
 
-#include <Eigen/Dense>
-#include <lcm/lcm-cpp.hpp>
-
 #include "lcm_util.hpp"
-#include "modemap_lcm/command_t.hpp"
 #include "modemap/controller.hpp"
-#include "modemap_lcm/controller_status_t.hpp"
 #include "modemap/map_file.hpp"
+#include "modemap_lcm/command_t.hpp"
+#include "modemap_lcm/controller_status_t.hpp"
 #include "modemap_lcm/state_t.hpp"
 
 namespace mp = modemap_programs;
@@ -152,7 +151,8 @@ Options ParseOptions(int argc, char** argv) {
       if (o.budget_fraction < 0) throw mp::UsageError("--budget-fraction must be >= 0");
     } else if (name == "--deadline-ms") {
       o.deadline_s = mp::ParseDouble(a.Value(), "--deadline-ms") * 1e-3;
-      if (!(o.deadline_s > 0 && o.deadline_s <= 3600)) throw mp::UsageError("--deadline-ms must be in (0, 3600000]");
+      if (!(o.deadline_s > 0 && o.deadline_s <= 3600))
+        throw mp::UsageError("--deadline-ms must be in (0, 3600000]");
     } else if (name == "--max-state-age-ms") {
       o.max_state_age_s = mp::ParseDouble(a.Value(), "--max-state-age-ms") * 1e-3;
       if (!(o.max_state_age_s >= 0 && o.max_state_age_s <= 3600))
@@ -187,7 +187,8 @@ Options ParseOptions(int argc, char** argv) {
       o.max_steps = mp::ParseInt(a.Value(), "--max-steps");
     } else if (name == "--rt-priority") {
       o.rt_priority = static_cast<int>(mp::ParseInt(a.Value(), "--rt-priority"));
-      if (o.rt_priority < 0 || o.rt_priority > 99) throw mp::UsageError("--rt-priority must be in 0..99");
+      if (o.rt_priority < 0 || o.rt_priority > 99)
+        throw mp::UsageError("--rt-priority must be in 0..99");
     } else if (name == "--lcm-url") {
       o.lcm_url = a.Value();
     } else if (name == "--verbose") {
@@ -204,10 +205,14 @@ Options ParseOptions(int argc, char** argv) {
 // command_t.source / controller_status_t.source.
 int SourceOf(modemap::Fallback f) {
   switch (f) {
-    case modemap::Fallback::kNone: return 0;
-    case modemap::Fallback::kShiftedPlan: return 1;
-    case modemap::Fallback::kLqr: return 2;
-    case modemap::Fallback::kSafeDefault: return 3;
+    case modemap::Fallback::kNone:
+      return 0;
+    case modemap::Fallback::kShiftedPlan:
+      return 1;
+    case modemap::Fallback::kLqr:
+      return 2;
+    case modemap::Fallback::kSafeDefault:
+      return 3;
   }
   return 3;
 }
@@ -216,20 +221,25 @@ class ControllerNode {
  public:
   ControllerNode(const Options& o, std::shared_ptr<const modemap::ModeSequenceMap> map,
                  modemap::Controller* controller, lcm::LCM* lc)
-      : o_(o), map_(std::move(map)), controller_(controller), lc_(lc),
+      : o_(o),
+        map_(std::move(map)),
+        controller_(controller),
+        lc_(lc),
         latency_(modemap::ControllerSettings::kLatencyWindow) {
     n_ = map_->n;
     m_ = map_->m;
     nan_state_ = Eigen::VectorXd::Constant(n_, NAN);
     safe_input_ = Eigen::VectorXd::Zero(m_);
-    if (!o_.safe_input.empty()) safe_input_ = Eigen::Map<const Eigen::VectorXd>(o_.safe_input.data(), m_);
+    if (!o_.safe_input.empty())
+      safe_input_ = Eigen::Map<const Eigen::VectorXd>(o_.safe_input.data(), m_);
     command_.m = m_;
     command_.u.resize(m_);
     status_.sequence.reserve(map_->horizon);
     status_.reason.reserve(256);
     // LCM drops silently beyond 30 queued messages by default: a burst of garbage (or a stall)
     // must be counted message by message, not lost uncounted.
-    lc_->subscribe(mp::kStateChannel, &ControllerNode::OnState, this)->setQueueCapacity(mp::kQueueCapacity);
+    lc_->subscribe(mp::kStateChannel, &ControllerNode::OnState, this)
+        ->setQueueCapacity(mp::kQueueCapacity);
   }
 
   int Run() {
@@ -245,7 +255,7 @@ class ControllerNode {
     std::int64_t prewarm_ns =
         auto_lead ? min_lead_ns : static_cast<std::int64_t>(o_.prewarm_s * 1e9);
     const bool prewarm = prewarm_ns > 0 && 2 * prewarm_ns < period_ns;
-    std::int64_t prewarm_at_ns = -1;  // armed after each processed valid state
+    std::int64_t prewarm_at_ns = -1;            // armed after each processed valid state
     std::int64_t prewarm_lead_ns = prewarm_ns;  // the lead of the armed prewarm
     std::array<std::int64_t, kPrewarmWindow> durations{};
     std::size_t duration_next = 0;
@@ -301,14 +311,15 @@ class ControllerNode {
       }
     }
     auto s = controller_->Statistics();
-    std::fprintf(stderr,
-                 "modemap-controller: stopping after %ld steps: %ld deadline misses, %ld periods "
-                 "skipped, %ld fallbacks, %ld states outside the map, refused %ld stale / %ld from the "
-                 "future / %ld out of order / %ld wrong size / %ld non-finite, %ld bad messages, %ld "
-                 "stream restarts; step latency p50 %.1f us, p99 %.1f us, max %.1f us; QPs solved %ld\n",
-                 steps_, misses_, periods_skipped_, fallbacks_, outside_map_, stale_, future_, out_of_order_,
-                 wrong_size_, nonfinite_, bad_messages_, restarts_, latency_.Percentile(0.5), latency_.Percentile(0.99),
-                 latency_.Max(), static_cast<long>(s.qps_solved));
+    std::fprintf(
+        stderr,
+        "modemap-controller: stopping after %ld steps: %ld deadline misses, %ld periods "
+        "skipped, %ld fallbacks, %ld states outside the map, refused %ld stale / %ld from the "
+        "future / %ld out of order / %ld wrong size / %ld non-finite, %ld bad messages, %ld "
+        "stream restarts; step latency p50 %.1f us, p99 %.1f us, max %.1f us; QPs solved %ld\n",
+        steps_, misses_, periods_skipped_, fallbacks_, outside_map_, stale_, future_, out_of_order_,
+        wrong_size_, nonfinite_, bad_messages_, restarts_, latency_.Percentile(0.5),
+        latency_.Percentile(0.99), latency_.Max(), static_cast<long>(s.qps_solved));
     return mp::kExitOk;
   }
 
@@ -320,7 +331,8 @@ class ControllerNode {
     if (err != mp::DecodeError::kOk) {
       ++bad_messages_;
       if (o_.verbose)
-        std::fprintf(stderr, "modemap-controller: dropped a bad MODEMAP_STATE message of %u bytes (%s)\n",
+        std::fprintf(stderr,
+                     "modemap-controller: dropped a bad MODEMAP_STATE message of %u bytes (%s)\n",
                      rbuf->data_size, mp::DecodeErrorMessage(err));
       return;
     }
@@ -388,7 +400,8 @@ class ControllerNode {
       if (reset_pending_) controller_->Reset();
       reset_pending_ = false;
       r = &controller_->Step(Eigen::Map<const Eigen::VectorXd>(st.x.data(), n_), st.utime);
-      if (o_.inject_delay_s > 0) mp::SleepUntilNs(mp::SteadyNs() + static_cast<std::int64_t>(o_.inject_delay_s * 1e9));
+      if (o_.inject_delay_s > 0)
+        mp::SleepUntilNs(mp::SteadyNs() + static_cast<std::int64_t>(o_.inject_delay_s * 1e9));
     } else if (have_state_) {
       r = &controller_->Step(nan_state_, st.utime);
     }
@@ -412,8 +425,10 @@ class ControllerNode {
     command_.seq = seq_;
     command_.state_seq = state_seq;
     command_.state_utime = state_utime;
-    if (r) Eigen::Map<Eigen::VectorXd>(command_.u.data(), m_) = r->u;
-    else Eigen::Map<Eigen::VectorXd>(command_.u.data(), m_) = safe_input_;
+    if (r)
+      Eigen::Map<Eigen::VectorXd>(command_.u.data(), m_) = r->u;
+    else
+      Eigen::Map<Eigen::VectorXd>(command_.u.data(), m_) = safe_input_;
     command_.source = source;
     command_.utime = mp::WallUs();
     lc_->publish(mp::kCommandChannel, &command_);
@@ -475,8 +490,9 @@ class ControllerNode {
     status_.bad_messages = bad_messages_;
     lc_->publish(mp::kStatusChannel, &status_);
     if (o_.verbose)
-      std::fprintf(stderr, "modemap-controller: step %ld state %ld source %d u0 %.6g cost %.6g qps %d "
-                           "latency %.1f us%s%s\n",
+      std::fprintf(stderr,
+                   "modemap-controller: step %ld state %ld source %d u0 %.6g cost %.6g qps %d "
+                   "latency %.1f us%s%s\n",
                    steps_, static_cast<long>(state_seq), source, command_.u[0], status_.cost,
                    status_.qps_solved, latency_us, status_.reason.empty() ? "" : " ",
                    status_.reason.c_str());
@@ -497,8 +513,11 @@ class ControllerNode {
   std::int64_t last_seq_ = -1, last_utime_ = 0, seq_ = 0;
   long steps_ = 0, misses_ = 0, periods_skipped_ = 0, fallbacks_ = 0, outside_map_ = 0;
   long restarts_ = 0, future_ = 0;
-  const mp::ArrayLayout state_layout_ = mp::DeriveArrayLayout<modemap_lcm::state_t>(
-      [](modemap_lcm::state_t& m, int k) { m.n = k; m.x.resize(k); });
+  const mp::ArrayLayout state_layout_ =
+      mp::DeriveArrayLayout<modemap_lcm::state_t>([](modemap_lcm::state_t& m, int k) {
+        m.n = k;
+        m.x.resize(k);
+      });
   long stale_ = 0, out_of_order_ = 0, wrong_size_ = 0, nonfinite_ = 0, bad_messages_ = 0;
   modemap_lcm::command_t command_;
   modemap_lcm::controller_status_t status_;
@@ -535,8 +554,9 @@ int main(int argc, char** argv) {
       bool admitted = false;
       for (const auto& md : map->modes) admitted = admitted || md.domain.Contains(xu, 1e-9);
       if (!admitted)
-        throw mp::UsageError("--safe-input is outside the input bounds of the map: (x = 0, u) lies "
-                             "in no mode's domain");
+        throw mp::UsageError(
+            "--safe-input is outside the input bounds of the map: (x = 0, u) lies "
+            "in no mode's domain");
     }
     modemap::ControllerSettings s;
     s.threads = o.threads;
@@ -547,7 +567,8 @@ int main(int argc, char** argv) {
     s.candidate_order = o.candidate_order;
     s.backend = modemap::ParseQpBackend(o.backend);
     s.time_budget_s = o.budget_fraction * o.period_s;
-    if (!o.safe_input.empty()) s.safe_input = Eigen::Map<const Eigen::VectorXd>(o.safe_input.data(), map->m);
+    if (!o.safe_input.empty())
+      s.safe_input = Eigen::Map<const Eigen::VectorXd>(o.safe_input.data(), map->m);
     controller = std::make_unique<modemap::Controller>(map, s);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "modemap-controller: error: %s\n", e.what());
@@ -556,15 +577,19 @@ int main(int argc, char** argv) {
   mp::InstallStopHandlers();
   lcm::LCM lc(o.lcm_url);
   if (!lc.good()) {
-    std::fprintf(stderr, "modemap-controller: error: LCM initialisation failed for URL '%s'. For udpm on "
-                         "a machine without a network, loopback needs a multicast route (see docs/lcm.md)\n",
-                 o.lcm_url.c_str());
+    std::fprintf(
+        stderr,
+        "modemap-controller: error: LCM initialisation failed for URL '%s'. For udpm on "
+        "a machine without a network, loopback needs a multicast route (see docs/lcm.md)\n",
+        o.lcm_url.c_str());
     return mp::kExitLcm;
   }
-  std::fprintf(stderr, "modemap-controller: %s: %zu sequences, n = %d, m = %d, N = %d; %d threads, "
-                       "max %d QPs, %s, period %.3f ms, QP budget %.3f ms\n",
+  std::fprintf(stderr,
+               "modemap-controller: %s: %zu sequences, n = %d, m = %d, N = %d; %d threads, "
+               "max %d QPs, %s, period %.3f ms, QP budget %.3f ms\n",
                o.map_path.c_str(), map->sequences.size(), map->n, map->m, map->horizon, o.threads,
-               o.max_qps, o.backend.c_str(), o.period_s * 1e3, o.budget_fraction * o.period_s * 1e3);
+               o.max_qps, o.backend.c_str(), o.period_s * 1e3,
+               o.budget_fraction * o.period_s * 1e3);
   ControllerNode node(o, map, controller.get(), &lc);
   return node.Run();
 }

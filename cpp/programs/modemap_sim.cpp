@@ -7,18 +7,17 @@
 // (state increments) come from --push STEP:dx1,... and from MODEMAP_PUSH. See docs/lcm.md.
 #include <unistd.h>
 
+#include <Eigen/Dense>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
+#include <lcm/lcm-cpp.hpp>
 #include <map>
 #include <memory>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <Eigen/Dense>
-#include <lcm/lcm-cpp.hpp>
 
 #include "lcm_util.hpp"
 #include "modemap/map_file.hpp"
@@ -109,7 +108,8 @@ Options ParseOptions(int argc, char** argv) {
     } else if (name == "--push") {
       const std::string v = a.Value();
       auto colon = v.find(':');
-      if (colon == std::string::npos) throw mp::UsageError("--push expects STEP:D,D,..., got '" + v + "'");
+      if (colon == std::string::npos)
+        throw mp::UsageError("--push expects STEP:D,D,..., got '" + v + "'");
       long step = mp::ParseInt(v.substr(0, colon), "--push STEP");
       if (step < 0) throw mp::UsageError("--push STEP must be >= 0");
       o.pushes.emplace(step, mp::ParseVector(v.substr(colon + 1), "--push increment"));
@@ -130,7 +130,8 @@ Options ParseOptions(int argc, char** argv) {
       a.Skip();
     } else if (name == "--rt-priority") {
       o.rt_priority = static_cast<int>(mp::ParseInt(a.Value(), "--rt-priority"));
-      if (o.rt_priority < 0 || o.rt_priority > 99) throw mp::UsageError("--rt-priority must be in 0..99");
+      if (o.rt_priority < 0 || o.rt_priority > 99)
+        throw mp::UsageError("--rt-priority must be in 0..99");
     } else if (name == "--lcm-url") {
       o.lcm_url = a.Value();
     } else if (name == "--quiet") {
@@ -176,7 +177,8 @@ class Sim {
       : o_(o), map_(std::move(map)), model_(map_), lc_(lc) {
     n_ = map_->n;
     m_ = map_->m;
-    lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this)->setQueueCapacity(mp::kQueueCapacity);
+    lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this)
+        ->setQueueCapacity(mp::kQueueCapacity);
     lc_->subscribe(mp::kPushChannel, &Sim::OnPush, this)->setQueueCapacity(mp::kQueueCapacity);
     u_hold_ = Eigen::VectorXd::Zero(m_);
   }
@@ -186,7 +188,8 @@ class Sim {
     if (!OpenLog(&csv)) return mp::kExitUsage;
     period_ = o_.period_s / o_.speed;
     if (!o_.quiet)
-      std::fprintf(stderr, "modemap-sim: %s, n = %d, m = %d, %d modes, %ld steps, %s (period %.3f ms%s)\n",
+      std::fprintf(stderr,
+                   "modemap-sim: %s, n = %d, m = %d, %d modes, %ld steps, %s (period %.3f ms%s)\n",
                    o_.map_path.c_str(), n_, m_, map_->n_modes(), o_.steps,
                    o_.lockstep ? "lockstep" : "real time", o_.period_s * 1e3,
                    o_.lockstep ? "" : (", speed " + std::to_string(o_.speed)).c_str());
@@ -207,7 +210,8 @@ class Sim {
       if (k >= o_.steps) {
         // Final state: publish it (the log then holds it) and give the controller a moment to
         // answer so that recorded runs end with a command; the answer is not applied.
-        WaitForAnswer(published_ns + static_cast<std::int64_t>(std::min(o_.command_timeout_s, 0.2) * 1e9));
+        WaitForAnswer(published_ns +
+                      static_cast<std::int64_t>(std::min(o_.command_timeout_s, 0.2) * 1e9));
         break;
       }
       Eigen::VectorXd u;
@@ -228,7 +232,8 @@ class Sim {
       if (!o_.lockstep) Pace(k);
     }
     long done = std::min(k, o_.steps);
-    if (exit_code == mp::kExitOk && (outside_steps_ > 0 || missing_ > 0 || late_ > 0)) exit_code = mp::kExitFlagged;
+    if (exit_code == mp::kExitOk && (outside_steps_ > 0 || missing_ > 0 || late_ > 0))
+      exit_code = mp::kExitFlagged;
     Summary(done, x, exit_code);
     return exit_code;
   }
@@ -255,7 +260,8 @@ class Sim {
   bool ApplyPushes(long k, Eigen::VectorXd* x) {
     bool pushed = false;
     auto range = o_.pushes.equal_range(k);
-    for (auto it = range.first; it != range.second; ++it) pushed |= ApplyPush(x, it->second, "scheduled");
+    for (auto it = range.first; it != range.second; ++it)
+      pushed |= ApplyPush(x, it->second, "scheduled");
     for (const auto& dx : received_pushes_) pushed |= ApplyPush(x, dx, "MODEMAP_PUSH");
     received_pushes_.clear();
     return pushed;
@@ -306,8 +312,10 @@ class Sim {
                      k, k, o_.lockstep ? "within the timeout" : "before the next period",
                      VecStr(*u).c_str());
       if (o_.max_missing > 0 && consecutive_missing_ >= o_.max_missing) {
-        std::fprintf(stderr, "modemap-sim: %ld consecutive commands missing: is modemap-controller "
-                             "running on the same LCM URL? stopping\n", consecutive_missing_);
+        std::fprintf(stderr,
+                     "modemap-sim: %ld consecutive commands missing: is modemap-controller "
+                     "running on the same LCM URL? stopping\n",
+                     consecutive_missing_);
         *exit_code = mp::kExitFlagged;
         return Flow::kStop;
       }
@@ -318,20 +326,21 @@ class Sim {
 
   // Step (1) in the mode whose domain holds (x, u), logging the step.
   Flow StepPlant(long k, std::ofstream& csv, std::int64_t utime, bool pushed, int source,
-                 double latency_us, const Eigen::VectorXd& u, Eigen::VectorXd* x,
-                 int* exit_code) {
+                 double latency_us, const Eigen::VectorXd& u, Eigen::VectorXd* x, int* exit_code) {
     Eigen::VectorXd xu(n_ + m_);
     xu << *x, u;
     double violation = 0;
-    int i = model_.ActiveMode(*x, u);  // the first mode whose domain holds (x, u), as PwaSystem.step
+    int i =
+        model_.ActiveMode(*x, u);  // the first mode whose domain holds (x, u), as PwaSystem.step
     outside_ = i < 0;
     if (outside_) i = NearestMode(*map_, xu, &violation);
     Write(csv, k, utime, *x, u, i, outside_, pushed, answer_.has_value(), source, latency_us);
     if (outside_) {
       ++outside_steps_;
       if (!was_outside_ || !o_.quiet)
-        std::fprintf(stderr, "modemap-sim: step %ld: (x, u) = (%s, %s) is outside every domain "
-                             "(nearest: mode %d '%s', violated by %.3g)%s\n",
+        std::fprintf(stderr,
+                     "modemap-sim: step %ld: (x, u) = (%s, %s) is outside every domain "
+                     "(nearest: mode %d '%s', violated by %.3g)%s\n",
                      k, VecStr(*x).c_str(), VecStr(u).c_str(), i + 1, map_->modes[i].name.c_str(),
                      violation, o_.stop_outside ? "; stopping" : "; stepping its dynamics anyway");
       if (o_.stop_outside) return Flow::kStopAfter;
@@ -370,7 +379,8 @@ class Sim {
     while (!heard_controller_ && !mp::StopRequested() && mp::SteadyNs() < until)
       mp::HandleFor(*lc_, until - mp::SteadyNs());
     if (!heard_controller_ && !o_.quiet)
-      std::fprintf(stderr, "modemap-sim: no controller heard within %.1f s; starting anyway\n", o_.start_timeout_s);
+      std::fprintf(stderr, "modemap-sim: no controller heard within %.1f s; starting anyway\n",
+                   o_.start_timeout_s);
   }
 
   // Handles LCM until the answer to awaiting_seq_ is in or CLOCK_MONOTONIC passes deadline_ns.
@@ -385,16 +395,17 @@ class Sim {
 
   bool ApplyPush(Eigen::VectorXd* x, const std::vector<double>& dx, const char* from) {
     if (static_cast<int>(dx.size()) != n_) {
-      std::fprintf(stderr, "modemap-sim: %s push with %zu entries ignored (state dimension %d)\n", from,
-                   dx.size(), n_);
+      std::fprintf(stderr, "modemap-sim: %s push with %zu entries ignored (state dimension %d)\n",
+                   from, dx.size(), n_);
       ++bad_pushes_;
       return false;
     }
     *x += Eigen::Map<const Eigen::VectorXd>(dx.data(), n_);
     ++pushes_;
-    if (!o_.quiet) std::fprintf(stderr, "modemap-sim: %s push %s applied, x = %s\n", from,
-                                VecStr(Eigen::Map<const Eigen::VectorXd>(dx.data(), n_)).c_str(),
-                                VecStr(*x).c_str());
+    if (!o_.quiet)
+      std::fprintf(stderr, "modemap-sim: %s push %s applied, x = %s\n", from,
+                   VecStr(Eigen::Map<const Eigen::VectorXd>(dx.data(), n_)).c_str(),
+                   VecStr(*x).c_str());
     return true;
   }
 
@@ -407,7 +418,8 @@ class Sim {
       ++bad_messages_;
       if (!o_.quiet)
         std::fprintf(stderr, "modemap-sim: dropped a bad MODEMAP_COMMAND message (%s)\n",
-                     err != mp::DecodeError::kOk ? mp::DecodeErrorMessage(err) : "wrong size or non-finite u");
+                     err != mp::DecodeError::kOk ? mp::DecodeErrorMessage(err)
+                                                 : "wrong size or non-finite u");
       return;
     }
     if (cmd.state_seq < 0) return;  // safe default before the first state
@@ -433,8 +445,8 @@ class Sim {
   }
 
   void Write(std::ofstream& csv, long k, std::int64_t utime, const Eigen::VectorXd& x,
-             const Eigen::VectorXd& u, int mode, bool outside, bool pushed, bool answered, int source,
-             double latency_us) {
+             const Eigen::VectorXd& u, int mode, bool outside, bool pushed, bool answered,
+             int source, double latency_us) {
     if (!csv.is_open()) return;
     csv << k << ',' << utime;
     char buf[40];
@@ -454,28 +466,33 @@ class Sim {
 
   void Summary(long steps, const Eigen::VectorXd& x, int exit_code) {
     const bool any = latencies_.count() > 0;
-    double p50 = any ? latencies_.Percentile(0.5) : NAN, p99 = any ? latencies_.Percentile(0.99) : NAN;
+    double p50 = any ? latencies_.Percentile(0.5) : NAN,
+           p99 = any ? latencies_.Percentile(0.99) : NAN;
     double mx = any ? latencies_.Max() : NAN;
-    std::fprintf(stderr,
-                 "modemap-sim: %ld steps, final state %s (norm %.3g), %ld mode switches, %ld pushes, "
-                 "%ld steps outside every domain, %ld commands missing, %ld late, %ld bad messages; "
-                 "state->command latency p50 %.1f us, p99 %.1f us, max %.1f us\n",
-                 steps, VecStr(x).c_str(), x.norm(), mode_switches_, pushes_, outside_steps_, missing_,
-                 late_, bad_messages_, p50, p99, mx);
+    std::fprintf(
+        stderr,
+        "modemap-sim: %ld steps, final state %s (norm %.3g), %ld mode switches, %ld pushes, "
+        "%ld steps outside every domain, %ld commands missing, %ld late, %ld bad messages; "
+        "state->command latency p50 %.1f us, p99 %.1f us, max %.1f us\n",
+        steps, VecStr(x).c_str(), x.norm(), mode_switches_, pushes_, outside_steps_, missing_,
+        late_, bad_messages_, p50, p99, mx);
     if (o_.json) {
-      auto num = [](double v) { return std::isfinite(v) ? std::to_string(v) : std::string("null"); };
+      auto num = [](double v) {
+        return std::isfinite(v) ? std::to_string(v) : std::string("null");
+      };
       std::string xs;
       for (int i = 0; i < x.size(); ++i) xs += (i ? "," : "") + num(x[i]);
-      std::printf("{\"success\": %s, \"exit_code\": %d, \"steps\": %ld, \"final_state\": [%s], "
-                  "\"final_state_norm\": %s, \"mode_switches\": %ld, \"pushes\": %ld, "
-                  "\"outside_steps\": %ld, \"commands_missing\": %ld, \"commands_late\": %ld, "
-                  "\"bad_messages\": %ld, \"sim_overruns\": %ld, \"e2e_latency_p50_us\": %s, "
-                  "\"e2e_latency_p99_us\": %s, \"e2e_latency_max_us\": %s, \"lockstep\": %s, "
-                  "\"period_s\": %s, \"speed\": %s}\n",
-                  exit_code == 0 ? "true" : "false", exit_code, steps, xs.c_str(), num(x.norm()).c_str(),
-                  mode_switches_, pushes_, outside_steps_, missing_, late_, bad_messages_, sim_overruns_,
-                  num(p50).c_str(), num(p99).c_str(), num(mx).c_str(), o_.lockstep ? "true" : "false",
-                  num(o_.period_s).c_str(), num(o_.speed).c_str());
+      std::printf(
+          "{\"success\": %s, \"exit_code\": %d, \"steps\": %ld, \"final_state\": [%s], "
+          "\"final_state_norm\": %s, \"mode_switches\": %ld, \"pushes\": %ld, "
+          "\"outside_steps\": %ld, \"commands_missing\": %ld, \"commands_late\": %ld, "
+          "\"bad_messages\": %ld, \"sim_overruns\": %ld, \"e2e_latency_p50_us\": %s, "
+          "\"e2e_latency_p99_us\": %s, \"e2e_latency_max_us\": %s, \"lockstep\": %s, "
+          "\"period_s\": %s, \"speed\": %s}\n",
+          exit_code == 0 ? "true" : "false", exit_code, steps, xs.c_str(), num(x.norm()).c_str(),
+          mode_switches_, pushes_, outside_steps_, missing_, late_, bad_messages_, sim_overruns_,
+          num(p50).c_str(), num(p99).c_str(), num(mx).c_str(), o_.lockstep ? "true" : "false",
+          num(o_.period_s).c_str(), num(o_.speed).c_str());
       std::fflush(stdout);
     }
   }
@@ -501,12 +518,19 @@ class Sim {
   long consecutive_missing_ = 0;
   std::int64_t t0_ = 0;
   double period_ = 0.0;
-  long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0, bad_pushes_ = 0;
+  long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0,
+       bad_pushes_ = 0;
   long bad_messages_ = 0, sim_overruns_ = 0;
-  const mp::ArrayLayout command_layout_ = mp::DeriveArrayLayout<modemap_lcm::command_t>(
-      [](modemap_lcm::command_t& m, int k) { m.m = k; m.u.resize(k); });
-  const mp::ArrayLayout push_layout_ = mp::DeriveArrayLayout<modemap_lcm::push_t>(
-      [](modemap_lcm::push_t& m, int k) { m.n = k; m.dx.resize(k); });
+  const mp::ArrayLayout command_layout_ =
+      mp::DeriveArrayLayout<modemap_lcm::command_t>([](modemap_lcm::command_t& m, int k) {
+        m.m = k;
+        m.u.resize(k);
+      });
+  const mp::ArrayLayout push_layout_ =
+      mp::DeriveArrayLayout<modemap_lcm::push_t>([](modemap_lcm::push_t& m, int k) {
+        m.n = k;
+        m.dx.resize(k);
+      });
 };
 
 }  // namespace
@@ -532,7 +556,8 @@ int main(int argc, char** argv) {
   Eigen::VectorXd x0 = Eigen::VectorXd::Zero(map->n);
   if (!o.x0.empty()) {
     if (static_cast<int>(o.x0.size()) != map->n) {
-      std::fprintf(stderr, "modemap-sim: error: --x0 has %zu entries, the map's state dimension is %d\n",
+      std::fprintf(stderr,
+                   "modemap-sim: error: --x0 has %zu entries, the map's state dimension is %d\n",
                    o.x0.size(), map->n);
       return mp::kExitUsage;
     }
@@ -540,7 +565,8 @@ int main(int argc, char** argv) {
   }
   for (const auto& [step, dx] : o.pushes) {
     if (static_cast<int>(dx.size()) != map->n) {
-      std::fprintf(stderr, "modemap-sim: error: --push %ld has %zu entries, the state dimension is %d\n",
+      std::fprintf(stderr,
+                   "modemap-sim: error: --push %ld has %zu entries, the state dimension is %d\n",
                    step, dx.size(), map->n);
       return mp::kExitUsage;
     }
@@ -548,8 +574,9 @@ int main(int argc, char** argv) {
   mp::InstallStopHandlers();
   lcm::LCM lc(o.lcm_url);
   if (!lc.good()) {
-    std::fprintf(stderr, "modemap-sim: error: LCM initialisation failed for URL '%s'. For udpm on a "
-                         "machine without a network, loopback needs a multicast route (see docs/lcm.md)\n",
+    std::fprintf(stderr,
+                 "modemap-sim: error: LCM initialisation failed for URL '%s'. For udpm on a "
+                 "machine without a network, loopback needs a multicast route (see docs/lcm.md)\n",
                  o.lcm_url.c_str());
     return mp::kExitLcm;
   }

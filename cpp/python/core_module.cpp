@@ -20,7 +20,7 @@ using namespace modemap;
 namespace modemap {
 void RegisterExactMiqp(py::module_& mod);  // cpp/python/exact_miqp_module.cpp
 void RegisterHull(py::module_& mod);       // cpp/python/hull_module.cpp
-}
+}  // namespace modemap
 
 namespace {
 
@@ -62,7 +62,13 @@ py::dict ResultDict(const StepResult& r) {
   return d;
 }
 
-std::unique_ptr<Controller> MakeController(const MapPtr& mp, int max_qps, int threads, const std::string& backend, double time_budget, bool prepare_shifts, int shifted_cache_size, py::object safe_input, double osqp_eps, bool osqp_polish, double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter, const std::string& candidate_order, bool membership_prefilter, double worker_spin, double workspace_memory_mb, bool lazy_membership, bool bound_pruning, bool overlap_membership, bool report_after_command) {
+std::unique_ptr<Controller> MakeController(
+    const MapPtr& mp, int max_qps, int threads, const std::string& backend, double time_budget,
+    bool prepare_shifts, int shifted_cache_size, py::object safe_input, double osqp_eps,
+    bool osqp_polish, double feasibility_tol, double osqp_eps_infeasible, int osqp_max_iter,
+    const std::string& candidate_order, bool membership_prefilter, double worker_spin,
+    double workspace_memory_mb, bool lazy_membership, bool bound_pruning, bool overlap_membership,
+    bool report_after_command) {
   ControllerSettings s;
   s.max_qps = max_qps;
   s.threads = threads;
@@ -134,7 +140,6 @@ void RegisterMapFile(py::module_& mod) {
     }
   });
 
-
   py::class_<ModeSequenceMap, MapPtr>(mod, "Map", "A loaded, validated map file")
       .def_readonly("n", &ModeSequenceMap::n)
       .def_readonly("m", &ModeSequenceMap::m)
@@ -151,28 +156,31 @@ void RegisterMapFile(py::module_& mod) {
                                  out.append(py::tuple(py::cast(s.modes)));
                                return out;
                              })
-      .def("region",
-           [](const ModeSequenceMap& mp, int k) {
-             const auto& s = mp.sequences.at(k);
-             return py::make_tuple(s.region.A, s.region.b, s.vertices);
-           },
-           py::arg("k"),
-           "(A, b, vertices) of stored entry k; in vertex form A is 0 x n and b empty (the region "
-           "is conv(vertices)).")
-      .def("vertex_form",
-           [](const ModeSequenceMap& mp, int k) { return mp.sequences.at(k).vertex_form(); },
-           py::arg("k"), "True when entry k is stored by its vertices alone (format version 2).")
-      .def("contains",
-           [](const ModeSequenceMap& mp, int k, const Eigen::VectorXd& x, double tol) {
-             const auto& s = mp.sequences.at(k);
-             if (x.size() != mp.n) throw std::invalid_argument("x must have size n");
-             if (!std::isfinite(tol) || tol < 0)
-               throw std::invalid_argument("tol must be finite and >= 0");
-             return x.allFinite() && s.Contains(x, tol);
-           },
-           py::arg("k"), py::arg("x"), py::arg("tol") = 1e-9,
-           "StoredSequence::Contains: A x <= b + tol, or dist(x, conv(vertices)) <= tol in "
-           "vertex form.")
+      .def(
+          "region",
+          [](const ModeSequenceMap& mp, int k) {
+            const auto& s = mp.sequences.at(k);
+            return py::make_tuple(s.region.A, s.region.b, s.vertices);
+          },
+          py::arg("k"),
+          "(A, b, vertices) of stored entry k; in vertex form A is 0 x n and b empty (the region "
+          "is conv(vertices)).")
+      .def(
+          "vertex_form",
+          [](const ModeSequenceMap& mp, int k) { return mp.sequences.at(k).vertex_form(); },
+          py::arg("k"), "True when entry k is stored by its vertices alone (format version 2).")
+      .def(
+          "contains",
+          [](const ModeSequenceMap& mp, int k, const Eigen::VectorXd& x, double tol) {
+            const auto& s = mp.sequences.at(k);
+            if (x.size() != mp.n) throw std::invalid_argument("x must have size n");
+            if (!std::isfinite(tol) || tol < 0)
+              throw std::invalid_argument("tol must be finite and >= 0");
+            return x.allFinite() && s.Contains(x, tol);
+          },
+          py::arg("k"), py::arg("x"), py::arg("tol") = 1e-9,
+          "StoredSequence::Contains: A x <= b + tol, or dist(x, conv(vertices)) <= tol in "
+          "vertex form.")
       .def("mode",
            [](const ModeSequenceMap& mp, int i) {
              const auto& md = mp.modes.at(i);
@@ -207,7 +215,6 @@ void RegisterMapFile(py::module_& mod) {
         return Crc32(reinterpret_cast<const std::uint8_t*>(s.data()), s.size());
       },
       py::arg("data"));
-
 }
 
 void RegisterCondensing(py::module_& mod) {
@@ -286,8 +293,7 @@ void RegisterPwaModel(py::module_& mod) {
 void RegisterController(py::module_& mod) {
   py::class_<Controller>(mod, "Controller",
                          "Algorithm 1 on a map (see cpp/include/modemap/controller.hpp)")
-      .def(py::init(&MakeController),
-           py::arg("map"), py::arg("max_qps") = 0,
+      .def(py::init(&MakeController), py::arg("map"), py::arg("max_qps") = 0,
            py::arg("threads") = ControllerSettings::kDefaultThreads, py::arg("backend") = "daqp",
            py::arg("time_budget") = ControllerSettings::kDefaultTimeBudgetS,
            py::arg("prepare_shifts") = ControllerSettings::kDefaultPrepareShifts,
@@ -340,12 +346,10 @@ void RegisterController(py::module_& mod) {
       .def(
           "ordered_candidates",
           [](Controller& c, const Eigen::VectorXd& x) { return c.OrderedCandidates(x); },
-          py::arg("x"),
-          "[(stored index, bound J_z(x))] of a tau = 0 step at x, in the QP order.")
-      .def_property_readonly("candidate_order",
-                             [](const Controller& c) {
-                               return CandidateOrderName(c.settings().candidate_order);
-                             })
+          py::arg("x"), "[(stored index, bound J_z(x))] of a tau = 0 step at x, in the QP order.")
+      .def_property_readonly(
+          "candidate_order",
+          [](const Controller& c) { return CandidateOrderName(c.settings().candidate_order); })
       .def("set_force_solver_failure", &Controller::SetForceSolverFailure, py::arg("on"))
       .def(
           "candidates",

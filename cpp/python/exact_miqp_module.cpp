@@ -16,11 +16,14 @@ namespace {
 
 using Block = std::tuple<Eigen::MatrixXd, Eigen::VectorXd, Eigen::MatrixXd>;
 
-RowBlock ToBlock(const Block& b) { return RowBlock{std::get<0>(b), std::get<1>(b), std::get<2>(b)}; }
+RowBlock ToBlock(const Block& b) {
+  return RowBlock{std::get<0>(b), std::get<1>(b), std::get<2>(b)};
+}
 
 template <class T>
 T Get(const py::dict& d, const char* key) {
-  if (!d.contains(key)) throw std::invalid_argument(std::string("condensed MIQP model: missing ") + key);
+  if (!d.contains(key))
+    throw std::invalid_argument(std::string("condensed MIQP model: missing ") + key);
   try {
     return d[key].cast<T>();
   } catch (const py::cast_error&) {
@@ -50,7 +53,8 @@ std::shared_ptr<CondensedMiqpModel> FromDict(const py::dict& d) {
   M->common_b = Get<Eigen::VectorXd>(d, "common_b");
   M->spec_A = Get<std::vector<Eigen::MatrixXd>>(d, "spec_A");
   M->spec_b = Get<std::vector<Eigen::VectorXd>>(d, "spec_b");
-  for (const Block& b : Get<std::vector<Block>>(d, "common_rows")) M->common_rows.push_back(ToBlock(b));
+  for (const Block& b : Get<std::vector<Block>>(d, "common_rows"))
+    M->common_rows.push_back(ToBlock(b));
   for (const auto& row : Get<std::vector<std::vector<Block>>>(d, "spec_rows")) {
     M->spec_rows.emplace_back();
     for (const Block& b : row) M->spec_rows.back().push_back(ToBlock(b));

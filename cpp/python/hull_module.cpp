@@ -25,7 +25,8 @@ void CheckArgs(const Eigen::MatrixXd& V, long n, double tol) {
   if (V.cols() != n)
     throw std::invalid_argument("hull: vertices have " + std::to_string(V.cols()) +
                                 " columns but the point has " + std::to_string(n));
-  if (!std::isfinite(tol) || tol < 0) throw std::invalid_argument("hull: tol must be finite and >= 0");
+  if (!std::isfinite(tol) || tol < 0)
+    throw std::invalid_argument("hull: tol must be finite and >= 0");
   if (!V.allFinite()) throw std::invalid_argument("hull: non-finite vertex");
 }
 
@@ -77,8 +78,8 @@ void RegisterHull(py::module_& mod) {
         const std::vector<int>& S = ws.corral();
         std::vector<double> w(S.size());
         for (std::size_t i = 0; i < S.size(); ++i) w[i] = ws.weight(static_cast<int>(i));
-        return ConvexEnvelopeAt(V, c, x, S.data(), w.data(), static_cast<int>(S.size()),
-                                max_pivots, env);
+        return ConvexEnvelopeAt(V, c, x, S.data(), w.data(), static_cast<int>(S.size()), max_pivots,
+                                env);
       },
       py::arg("vertices"), py::arg("values"), py::arg("x"), py::arg("tol") = 0.0,
       py::arg("max_pivots") = -1,

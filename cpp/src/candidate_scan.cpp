@@ -25,8 +25,8 @@ CandidateOrder ParseCandidateOrder(const std::string& name) {
                               "' (expected 'map', 'cost' or 'interval')");
 }
 
-CandidateScan::CandidateScan(const RegionIndex& index, SequenceQpStore* store,
-                             CandidateOrder order, std::vector<Eigen::VectorXd> vertex_costs)
+CandidateScan::CandidateScan(const RegionIndex& index, SequenceQpStore* store, CandidateOrder order,
+                             std::vector<Eigen::VectorXd> vertex_costs)
     : index_(index),
       store_(store),
       order_(order),
@@ -58,9 +58,9 @@ bool CandidateScan::Contains(int k, const Eigen::VectorXd& x) {
   if (!cache_.Contains(k, x, counters_)) return false;
   if (order_ == CandidateOrder::kInterval) {
     const int count = cache_.weights_count(k);
-    upper_[k] = count > 0 ? UpperFromWeights(vertex_costs_[k], cache_.corral(k),
-                                             cache_.weights(k), count)
-                          : kInf;
+    upper_[k] = count > 0
+                    ? UpperFromWeights(vertex_costs_[k], cache_.corral(k), cache_.weights(k), count)
+                    : kInf;
   }
   return true;
 }
@@ -135,8 +135,7 @@ int CandidateScan::ShiftedContaining(const SequenceQp* shifted, const Eigen::Vec
 }
 
 int CandidateScan::Lazy(const Eigen::VectorXd& x, const SequenceQp* shifted, int need,
-                        bool* complete, double below, HullCounters* counters,
-                        CandidateSink* sink) {
+                        bool* complete, double below, HullCounters* counters, CandidateSink* sink) {
   counters_ = counters;
   NextStamp();
   candidates_.clear();
@@ -261,8 +260,7 @@ void CandidateScan::SortByCost(const Eigen::VectorXd& x) {
   for (std::size_t i = 0; i < order_buf_.size(); ++i) candidates_[i] = order_buf_[i].index;
 }
 
-void CandidateScan::SortByInterval(const Eigen::VectorXd& x, int need,
-                                   const SequenceQp* shifted) {
+void CandidateScan::SortByInterval(const Eigen::VectorXd& x, int need, const SequenceQp* shifted) {
   int others = 0;
   for (int k : candidates_) others += store_->stored(k) != shifted;
   if (others > need)

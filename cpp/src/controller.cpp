@@ -319,8 +319,7 @@ struct Controller::Impl final : CandidateSink {
     r.cost = kInf;
     r.chosen_index = -1;
     r.shifted_chosen = false;
-    r.fallback = ApplyFallback(&plan, map, x, settings.terminal_tol, safe_input, &r.u,
-                               &r.sequence);
+    r.fallback = ApplyFallback(&plan, map, x, settings.terminal_tol, safe_input, &r.u, &r.sequence);
     switch (r.fallback) {
       case Fallback::kShiftedPlan:
         ++stats.fallback_shifted_plan;
@@ -348,13 +347,12 @@ struct Controller::Impl final : CandidateSink {
     StepResult& r = result;
     if (pending_report == kReportScan) {
       bool complete = true;
-      r.candidates =
-          scan.Lazy(x_buf, report_shifted, 0, &complete, report_below, &hull, nullptr);
+      r.candidates = scan.Lazy(x_buf, report_shifted, 0, &complete, report_below, &hull, nullptr);
       r.candidates_complete = complete && !(report_below < kInf);
       if (!complete) ++stats.lazy_stops;
     }
-    r.uncovered =
-        r.candidates == 0 && !(report_below < kInf && scan.AnyContaining(x_buf, report_below, &hull));
+    r.uncovered = r.candidates == 0 &&
+                  !(report_below < kInf && scan.AnyContaining(x_buf, report_below, &hull));
     if (r.uncovered) ++stats.uncovered_states;
     pending_report = kNoReport;
     report_shifted = nullptr;

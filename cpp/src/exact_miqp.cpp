@@ -1,13 +1,11 @@
 // Exact hybrid MPC (2) at one state: see exact_miqp.hpp and python/modemap/condensed_miqp.py.
 #include "modemap/exact_miqp.hpp"
 
-#include "reachable_boxes.hpp"
-
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <cstdlib>
 #include <cstdint>
+#include <cstdlib>
 #include <cstring>
 #include <functional>
 #include <limits>
@@ -17,6 +15,7 @@
 #include <utility>
 
 #include "daqp_problem.hpp"
+#include "reachable_boxes.hpp"
 
 namespace modemap {
 namespace {
@@ -181,8 +180,7 @@ void BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes&
       VectorXd wlo = VectorXd::Constant(r, kInf), whi = VectorXd::Constant(r, -kInf);
       for (int i : poss) {
         const MatrixXd Px = M.Phi[i].leftCols(n + m);
-        const VectorXd cen =
-            Px * (0.5 * (B.lo[t][i] + B.hi[t][i])) + M.Phi[i].col(n + m);
+        const VectorXd cen = Px * (0.5 * (B.lo[t][i] + B.hi[t][i])) + M.Phi[i].col(n + m);
         const VectorXd rad = Px.cwiseAbs() * (0.5 * (B.hi[t][i] - B.lo[t][i]));
         wlo = wlo.cwiseMin(cen - rad);
         whi = whi.cwiseMax(cen + rad);
@@ -293,9 +291,9 @@ DaqpOut RunDaqp(const Instance& I, bool relax, double fval_bound, double time_li
   MatrixXd H = I.H;  // symmetric: column-major is row-major
   VectorXd f = I.f;
   RowMatrix A = I.A;
-  DAQPProblem qp = MakeDaqpProblem(I.nv, I.nv + I.rows, I.nv, H.data(), f.data(),
-                                   I.rows > 0 ? A.data() : nullptr, bu.data(), bl.data(),
-                                   sense.data());
+  DAQPProblem qp =
+      MakeDaqpProblem(I.nv, I.nv + I.rows, I.nv, H.data(), f.data(),
+                      I.rows > 0 ? A.data() : nullptr, bu.data(), bl.data(), sense.data());
   DAQPSettings st;
   daqp_default_settings(&st);
   if (fval_bound < kInf) st.fval_bound = fval_bound;
@@ -349,8 +347,8 @@ class SequenceQps {
       add(M.common_rows[t], &keep);
       for (int i = 0; i < M.s; ++i) {
         if (!B.alive[t][i]) continue;
-        std::vector<char> ki = Needed(M.spec_A[i], M.spec_b[i], n, B.lo[t][i].tail(m),
-                                      B.hi[t][i].tail(m));
+        std::vector<char> ki =
+            Needed(M.spec_A[i], M.spec_b[i], n, B.lo[t][i].tail(m), B.hi[t][i].tail(m));
         spec_[t][i] = add(M.spec_rows[t][i], &ki);
         if (r) w_[t][i] = add(M.w_rows[t][i], nullptr);
       }
@@ -500,8 +498,6 @@ std::vector<int> DomainRounding(const CondensedMiqpModel& M, const Instance& I, 
   }
   return z;
 }
-
-
 
 // The root relaxation of the tightened instance: its value is a lower bound of the optimum.
 struct RootRelaxation {

@@ -8,9 +8,10 @@
 namespace modemap {
 namespace {
 
-constexpr double kWeightTol = 1e-12;     // a corral weight at or below this leaves the corral
-constexpr double kOptimalityTol = 1e-12; // |y|^2 - min <y, p_j> <= this * max |p_j|^2: optimal
-constexpr double kDependentTol = 1e-10;  // an edge whose residual is below this (relative) is dependent
+constexpr double kWeightTol = 1e-12;      // a corral weight at or below this leaves the corral
+constexpr double kOptimalityTol = 1e-12;  // |y|^2 - min <y, p_j> <= this * max |p_j|^2: optimal
+constexpr double kDependentTol =
+    1e-10;  // an edge whose residual is below this (relative) is dependent
 
 }  // namespace
 
@@ -67,11 +68,14 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
       auto q = ws.Q_.col(r);
       q = ws.D_.col(i - 1);
       const double dnorm = q.norm();
-      for (int pass = 0; pass < 2; ++pass)   // modified Gram-Schmidt, reorthogonalized once
+      for (int pass = 0; pass < 2; ++pass)  // modified Gram-Schmidt, reorthogonalized once
         for (int c = 0; c < r; ++c) {
           const double h = ws.Q_.col(c).dot(q);
           q -= h * ws.Q_.col(c);
-          if (pass == 0) ws.R_(c, r) = h; else ws.R_(c, r) += h;
+          if (pass == 0)
+            ws.R_(c, r) = h;
+          else
+            ws.R_(c, r) += h;
         }
       const double res = q.norm();
       if (res <= kDependentTol * std::max(dnorm, std::sqrt(scale2))) return false;
@@ -103,13 +107,13 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
     ws.g.head(k).array() -= x.dot(ws.y);
     int jmin = 0;
     const double gmin = ws.g.head(k).minCoeff(&jmin);
-    if (!nearest && gmin > tol * ynorm) {    // separated by more than tol
+    if (!nearest && gmin > tol * ynorm) {  // separated by more than tol
       out.distance = gmin / ynorm;
       return out;
     }
     if (ynorm * ynorm - gmin <= opt_tol || std::find(S.begin(), S.end(), jmin) != S.end() ||
         static_cast<int>(S.size()) > n) {
-      out.distance = ynorm;                  // y is the nearest point (up to rounding)
+      out.distance = ynorm;  // y is the nearest point (up to rounding)
       return out;
     }
     ++out.iterations;
@@ -117,7 +121,7 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
     int s = static_cast<int>(S.size());
     ws.w_(s - 1) = 0.0;
     for (bool first = true;; first = false) {  // minor cycle
-      if (!affine(s)) {                      // the new point adds no direction: stop here
+      if (!affine(s)) {                        // the new point adds no direction: stop here
         S.pop_back();
         out.distance = ynorm;
         return out;
@@ -139,14 +143,15 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
       int keep = 0;
       for (int i = 0; i < s; ++i)
         if (ws.w_(i) > kWeightTol) S[keep] = S[i], ws.w_(keep++) = ws.w_(i);
-      if (keep == 0) {                       // rounding: restart the corral at the best point
+      if (keep == 0) {  // rounding: restart the corral at the best point
         S[0] = jmin, ws.w_(0) = 1.0, keep = 1;
       }
-      const bool dropped_new = first && std::find(S.begin(), S.begin() + keep, jmin) == S.begin() + keep;
+      const bool dropped_new =
+          first && std::find(S.begin(), S.begin() + keep, jmin) == S.begin() + keep;
       S.resize(keep);
       s = keep;
       ws.w_.head(s) /= ws.w_.head(s).sum();
-      if (dropped_new) {                     // the new point left at once: no progress
+      if (dropped_new) {  // the new point left at once: no progress
         out.distance = ynorm;
         return out;
       }

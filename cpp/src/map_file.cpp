@@ -1,19 +1,19 @@
 // Map file reader: docs/map-format.md, the same rules and messages as python/modemap/map_file.py.
 #include "modemap/map_file.hpp"
 
+#include <sys/stat.h>
+
 #include <algorithm>
 #include <array>
 #include <cctype>
+#include <cerrno>
 #include <cmath>
 #include <cstdio>
-#include <cerrno>
 #include <cstring>
 #include <fstream>
 #include <iterator>
-#include <sstream>
-#include <sys/stat.h>
-
 #include <nlohmann/json.hpp>
+#include <sstream>
 
 extern "C" {
 #include "api.h"
@@ -29,15 +29,15 @@ constexpr std::uint32_t kVersionVertexForm = 2;  // a region may be conv(vertice
 constexpr char kMagic[8] = {'M', 'O', 'D', 'E', 'M', 'A', 'P', '\0'};
 constexpr double kVertexTol = 1e-6;
 // The bounds of docs/map-format.md, "Validation"; python/modemap/map_file.py has the same.
-constexpr double kMaxMagnitude = 1e12;          // |v| of every stored number
+constexpr double kMaxMagnitude = 1e12;  // |v| of every stored number
 constexpr std::uint64_t kMaxFileSize = 1ull << 30;
 constexpr int kMaxJsonDepth = 64;
 constexpr std::size_t kMaxJsonNumberLength = 64;
 constexpr double kMinSamplingPeriod = 1e-6, kMaxSamplingPeriod = 10.0;
-constexpr double kSymmetryTol = 1e-9;           // relative to max(1, max |M|)
-constexpr double kPsdTol = 1e-9;                // lambda_min >= -kPsdTol max(1, lambda_max)
-constexpr double kPdMinRatio = 1e-12;           // R: lambda_min > kPdMinRatio lambda_max > 0
-constexpr double kVertexWorkPerByte = 256;      // rows x vertices x n <= this x region bytes
+constexpr double kSymmetryTol = 1e-9;       // relative to max(1, max |M|)
+constexpr double kPsdTol = 1e-9;            // lambda_min >= -kPsdTol max(1, lambda_max)
+constexpr double kPdMinRatio = 1e-12;       // R: lambda_min > kPdMinRatio lambda_max > 0
+constexpr double kVertexWorkPerByte = 256;  // rows x vertices x n <= this x region bytes
 
 std::array<std::uint32_t, 256> MakeCrcTable() {
   std::array<std::uint32_t, 256> table{};
@@ -115,8 +115,10 @@ std::string ScanMetadata(const std::string& s) {
   for (std::size_t i = 0; i < s.size(); ++i) {
     const char c = s[i];
     if (in_string) {
-      if (c == '\\') ++i;
-      else if (c == '"') in_string = false;
+      if (c == '\\')
+        ++i;
+      else if (c == '"')
+        in_string = false;
       continue;
     }
     if (c == '"') {
@@ -144,7 +146,8 @@ std::string ScanMetadata(const std::string& s) {
 bool IsNumber(const nlohmann::json& j) { return j.is_number(); }
 
 std::string CheckFiniteNumbers(const nlohmann::json& j) {
-  if (j.is_number_float() && !std::isfinite(j.get<double>())) return "metadata has a number out of range";
+  if (j.is_number_float() && !std::isfinite(j.get<double>()))
+    return "metadata has a number out of range";
   if (j.is_structured())
     for (const auto& v : j) {
       std::string e = CheckFiniteNumbers(v);  // depth <= kMaxJsonDepth (pre-scan)
@@ -160,7 +163,8 @@ std::string CheckMetadataSchema(const nlohmann::json& j, std::uint32_t n, double
   std::string e = CheckFiniteNumbers(j);
   if (!e.empty()) return e;
   auto it = j.find("system");
-  if (it != j.end() && !it->is_null() && !it->is_string()) return "metadata \"system\" is not a string";
+  if (it != j.end() && !it->is_null() && !it->is_string())
+    return "metadata \"system\" is not a string";
   it = j.find("sampling_period_s");
   if (it != j.end() && !it->is_null()) {
     if (!IsNumber(*it)) return "metadata \"sampling_period_s\" is not a number";
@@ -177,7 +181,8 @@ std::string CheckMetadataSchema(const nlohmann::json& j, std::uint32_t n, double
   it = j.find("sample_box");
   if (it != j.end() && !it->is_null()) {
     const nlohmann::json& box = *it;
-    if (!box.is_object()) return "metadata \"sample_box\" is not an object {\"lower\": [...], \"upper\": [...]}";
+    if (!box.is_object())
+      return "metadata \"sample_box\" is not an object {\"lower\": [...], \"upper\": [...]}";
     for (const char* key : {"lower", "upper"}) {
       auto k = box.find(key);
       if (k == box.end() || !k->is_array() || k->size() != n)
@@ -292,7 +297,8 @@ class Reader {
            what + " is a polytope in R^" + std::to_string(c) + ", expected R^" +
                std::to_string(dim));
     }
-    if (r == 0 && !vertex_form) Fail(MapError::kEmptyPolytope, at, what + " is empty (no inequalities)");
+    if (r == 0 && !vertex_form)
+      Fail(MapError::kEmptyPolytope, at, what + " is empty (no inequalities)");
     Polytope p;
     p.A = ReadRowMajor(r, c, what);
     p.b.resize(r);
@@ -429,7 +435,8 @@ Header CheckHeader(const std::uint8_t* data, std::size_t size) {
   if (ReadU32(data + 12) != 0)
     Fail(MapError::kReserved, 12, "flags = " + std::to_string(ReadU32(data + 12)) + ", must be 0");
   if (ReadU32(data + 44) != 0)
-    Fail(MapError::kReserved, 44, "reserved = " + std::to_string(ReadU32(data + 44)) + ", must be 0");
+    Fail(MapError::kReserved, 44,
+         "reserved = " + std::to_string(ReadU32(data + 44)) + ", must be 0");
   const std::pair<std::size_t, const char*> fields[] = {
       {24, "n"}, {28, "m"}, {32, "n_modes"}, {36, "horizon"}};
   for (const auto& [off, name] : fields) {
@@ -476,7 +483,8 @@ void ReadModes(Reader& rd, const Header& h, std::size_t body, ModeSequenceMap* m
     md.c = rd.Matrix(tag + " c", ln, 1);
     const std::size_t dat = rd.pos();
     md.domain = rd.ReadPolytope(tag + " domain", static_cast<std::uint64_t>(h.n) + h.m);
-    if (!PolytopeFeasible(md.domain)) Fail(MapError::kEmptyPolytope, dat, tag + " domain is empty (infeasible inequalities)");
+    if (!PolytopeFeasible(md.domain))
+      Fail(MapError::kEmptyPolytope, dat, tag + " domain is empty (infeasible inequalities)");
     map->modes.push_back(std::move(md));
   }
 }
@@ -492,11 +500,13 @@ void ReadCostAndTerminalSet(Reader& rd, const Header& h, ModeSequenceMap* map) {
     auto [lo, hi] = EigenRange(M);
     char buf[160];
     if (definite && !(lo > 0 && lo > kPdMinRatio * hi)) {
-      std::snprintf(buf, sizeof buf, "%s is not positive definite (smallest eigenvalue %.3g)", what, lo);
+      std::snprintf(buf, sizeof buf, "%s is not positive definite (smallest eigenvalue %.3g)", what,
+                    lo);
       Fail(MapError::kCost, at, buf);
     }
     if (!definite && lo < -kPsdTol * std::max(1.0, hi)) {
-      std::snprintf(buf, sizeof buf, "%s is not positive semidefinite (smallest eigenvalue %.3g)", what, lo);
+      std::snprintf(buf, sizeof buf, "%s is not positive semidefinite (smallest eigenvalue %.3g)",
+                    what, lo);
       Fail(MapError::kCost, at, buf);
     }
     return M;
@@ -516,50 +526,50 @@ void ReadCostAndTerminalSet(Reader& rd, const Header& h, ModeSequenceMap* map) {
 StoredSequence ReadSequence(Reader& rd, const Header& h, std::uint32_t k) {
   const std::uint32_t n = h.n, s = h.s, N = h.N;
   const long long ln = n;
-    const std::string tag = "sequence " + std::to_string(k);
-    std::size_t at = rd.pos();
-    StoredSequence seq;
-    const std::uint8_t* zp = rd.Take(4ull * N, tag + " modes");  // all N at once, as Python
-    seq.modes.resize(N);
-    std::uint32_t max_mode = 0;
-    for (std::uint32_t t = 0; t < N; ++t) {
-      std::uint32_t z = ReadU32(zp + 4 * t);
-      max_mode = std::max(max_mode, z);
-      seq.modes[t] = static_cast<int>(std::min<std::uint32_t>(z, 0x7FFFFFFF));
-    }
-    if (max_mode >= s) {
-      Fail(MapError::kModeIndex, at,
-           tag + " uses mode index " + std::to_string(max_mode) + ", the system has " +
-               std::to_string(s) + " modes");
-    }
-    const std::size_t rat = rd.pos();
-    seq.region = rd.ReadPolytope(tag + " region", n, h.version == kVersionVertexForm);
-    std::size_t vat = rd.pos();
-    seq.vertices = rd.Matrix(tag + " vertices", -1, ln);
-    if (seq.vertices.rows() == 0)
-      Fail(MapError::kEmptyPolytope, vat, tag + " region has no vertices");
-    if (seq.vertex_form()) return seq;  // conv(vertices), nonempty by its >= 1 vertex
-    // Bounded cost: the vertex check multiplies every vertex by every row.
-    const double work = double(seq.region.rows()) * double(seq.vertices.rows()) * n;
-    const double region_bytes = double(rd.pos() - rat);
-    if (work > kVertexWorkPerByte * region_bytes) {
-      Fail(MapError::kTooLarge, rat,
-           tag + " region: " + std::to_string(seq.region.rows()) + " rows x " +
-               std::to_string(seq.vertices.rows()) + " vertices x n = " + std::to_string(n) +
-               " exceeds the check budget of 256 multiply-adds per byte of the region");
-    }
-    double viol = -INFINITY;  // one vertex at a time: no rows x vertices temporary
-    for (Eigen::Index v = 0; v < seq.vertices.rows(); ++v) {
-      const Eigen::VectorXd x = seq.vertices.row(v).transpose();
-      viol = std::max(viol, (seq.region.A * x - seq.region.b).maxCoeff());
-    }
-    if (viol > kVertexTol) {
-      char buf[48];
-      std::snprintf(buf, sizeof buf, "%.3g", viol);
-      Fail(MapError::kEmptyPolytope, vat,
-           tag + " region is empty or inconsistent: a vertex violates it by " + buf);
-    }
-    return seq;
+  const std::string tag = "sequence " + std::to_string(k);
+  std::size_t at = rd.pos();
+  StoredSequence seq;
+  const std::uint8_t* zp = rd.Take(4ull * N, tag + " modes");  // all N at once, as Python
+  seq.modes.resize(N);
+  std::uint32_t max_mode = 0;
+  for (std::uint32_t t = 0; t < N; ++t) {
+    std::uint32_t z = ReadU32(zp + 4 * t);
+    max_mode = std::max(max_mode, z);
+    seq.modes[t] = static_cast<int>(std::min<std::uint32_t>(z, 0x7FFFFFFF));
+  }
+  if (max_mode >= s) {
+    Fail(MapError::kModeIndex, at,
+         tag + " uses mode index " + std::to_string(max_mode) + ", the system has " +
+             std::to_string(s) + " modes");
+  }
+  const std::size_t rat = rd.pos();
+  seq.region = rd.ReadPolytope(tag + " region", n, h.version == kVersionVertexForm);
+  std::size_t vat = rd.pos();
+  seq.vertices = rd.Matrix(tag + " vertices", -1, ln);
+  if (seq.vertices.rows() == 0)
+    Fail(MapError::kEmptyPolytope, vat, tag + " region has no vertices");
+  if (seq.vertex_form()) return seq;  // conv(vertices), nonempty by its >= 1 vertex
+  // Bounded cost: the vertex check multiplies every vertex by every row.
+  const double work = double(seq.region.rows()) * double(seq.vertices.rows()) * n;
+  const double region_bytes = double(rd.pos() - rat);
+  if (work > kVertexWorkPerByte * region_bytes) {
+    Fail(MapError::kTooLarge, rat,
+         tag + " region: " + std::to_string(seq.region.rows()) + " rows x " +
+             std::to_string(seq.vertices.rows()) + " vertices x n = " + std::to_string(n) +
+             " exceeds the check budget of 256 multiply-adds per byte of the region");
+  }
+  double viol = -INFINITY;  // one vertex at a time: no rows x vertices temporary
+  for (Eigen::Index v = 0; v < seq.vertices.rows(); ++v) {
+    const Eigen::VectorXd x = seq.vertices.row(v).transpose();
+    viol = std::max(viol, (seq.region.A * x - seq.region.b).maxCoeff());
+  }
+  if (viol > kVertexTol) {
+    char buf[48];
+    std::snprintf(buf, sizeof buf, "%.3g", viol);
+    Fail(MapError::kEmptyPolytope, vat,
+         tag + " region is empty or inconsistent: a vertex violates it by " + buf);
+  }
+  return seq;
 }
 
 }  // namespace
@@ -588,7 +598,8 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
 ModeSequenceMap LoadMap(const std::string& path) {
   struct stat st;
   if (::stat(path.c_str(), &st) != 0)
-    throw MapFileError(MapError::kIo, 0, "map file " + path + " cannot be opened (" + std::strerror(errno) + ")");
+    throw MapFileError(MapError::kIo, 0,
+                       "map file " + path + " cannot be opened (" + std::strerror(errno) + ")");
   if (!S_ISREG(st.st_mode))
     throw MapFileError(MapError::kIo, 0, "map file " + path + " is not a regular file");
   if (static_cast<std::uint64_t>(st.st_size) > kMaxFileSize)

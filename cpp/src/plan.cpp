@@ -23,7 +23,8 @@ void ShiftSequence(const int* z, int N, int k, int* out) {
   for (int t = 0; t < N; ++t) out[t] = t + k < N ? z[t + k] : 0;
 }
 
-Plan::Plan(int N, int m) : z_(N, 0), u_(Eigen::VectorXd::Zero(static_cast<Eigen::Index>(N) * m)), m_(m) {}
+Plan::Plan(int N, int m)
+    : z_(N, 0), u_(Eigen::VectorXd::Zero(static_cast<Eigen::Index>(N) * m)), m_(m) {}
 
 void Plan::Adopt(const std::vector<int>& z, const Eigen::VectorXd& u) {
   std::copy(z.begin(), z.end(), z_.begin());
@@ -55,8 +56,8 @@ void Plan::Predict(const ModeSequenceMap& map, const Eigen::VectorXd& x,
 }
 
 Fallback ApplyFallback(Plan* plan, const ModeSequenceMap& map, const Eigen::VectorXd* x,
-                       double terminal_tol, const Eigen::VectorXd& safe_input,
-                       Eigen::VectorXd* u, std::vector<int>* sequence) {
+                       double terminal_tol, const Eigen::VectorXd& safe_input, Eigen::VectorXd* u,
+                       std::vector<int>* sequence) {
   if (plan->valid() && plan->remaining() > 0) {
     plan->Advance();
     *u = plan->u().head(u->size());

@@ -12,9 +12,8 @@
 #include <string>
 #include <vector>
 
-#include "modemap/qp_solver.hpp"
-
 #include "daqp_problem.hpp"
+#include "modemap/qp_solver.hpp"
 
 namespace modemap {
 namespace {
@@ -32,8 +31,9 @@ class DaqpWorkspace final : public QpWorkspace {
     lam_.assign(rows + 1, 0.0);
     mult_ = Eigen::VectorXd::Zero(rows);
     if (!qp_->HasUnconstrainedMinimum())
-      throw std::invalid_argument("DAQP workspace: the QP lacks its unconstrained minimum "
-                                  "(AddUnconstrainedMinimum)");
+      throw std::invalid_argument(
+          "DAQP workspace: the QP lacks its unconstrained minimum "
+          "(AddUnconstrainedMinimum)");
     problem_ = MakeDaqpProblem(nu, rows, 0, H2_.data(), /*f=*/nullptr,
                                const_cast<c_float*>(qp_->G.data()),  // row-major, read only
                                bu_.data(), bl_.data(), sense_.data());
@@ -73,7 +73,8 @@ class DaqpWorkspace final : public QpWorkspace {
     rhs_ += q.t;
     const double bound = q.MinimumCost(x);
     // (a crafted map can overflow them; then no row could be certified)
-    if (!rhs_.allFinite() || !lin_.allFinite() || !std::isfinite(bound)) return QpStatus::kNonFinite;
+    if (!rhs_.allFinite() || !lin_.allFinite() || !std::isfinite(bound))
+      return QpStatus::kNonFinite;
     if (rows == 0 || rhs_.minCoeff() >= 0.0) {  // u*(x) is feasible: d = 0
       daqp_deactivate_constraints(work_);
       mult_.setZero();

@@ -52,7 +52,6 @@ VectorXd BoxMax(const MatrixXd& A, const VectorXd& lo, const VectorXd& hi) {
   return A * cen + A.cwiseAbs() * rad;
 }
 
-
 // Boxes containing every (x_t, u_t) of every feasible solution from x0 whose first modes are
 // `prefix` (none: any modes); false if some step (or x_N against X_g) meets no domain: then (2)
 // has no solution with that prefix. Forward: each mode's domain box, cut by the box of x_t
@@ -115,7 +114,7 @@ bool Reach(const CondensedMiqpModel& M, const VectorXd& x0, const std::vector<in
       xhi = xhi.cwiseMax(xlo);
     }
     if (pass + 1 == passes || (pass > 0 && !changed)) break;
-    VectorXd tlo = xlo, thi = xhi;  // box of x_{t+1}; first x_N's (its image cut by X_g's box)
+    VectorXd tlo = xlo, thi = xhi;      // box of x_{t+1}; first x_N's (its image cut by X_g's box)
     for (int t = N - 1; t >= 0; --t) {  // backward
       VectorXd ulo = VectorXd::Constant(n, kInf), uhi = VectorXd::Constant(n, -kInf);
       bool any = false;

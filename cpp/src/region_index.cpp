@@ -86,7 +86,7 @@ void RegionIndex::BuildVertexForm(int k, const StoredSequence& sq) {
   const Eigen::MatrixXd centered = sq.vertices.rowwise() - sq.vertices.colwise().mean();
   Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(centered.transpose() * centered);
   if (es.info() == Eigen::Success) {
-    const Eigen::MatrixXd U = es.eigenvectors().transpose();  // rows: unit axes
+    const Eigen::MatrixXd U = es.eigenvectors().transpose();   // rows: unit axes
     const Eigen::MatrixXd proj = sq.vertices * U.transpose();  // count x n
     axes_.middleRows(static_cast<Eigen::Index>(k) * n_, n_) = U;
     axes_lo_.row(k) = proj.colwise().minCoeff().array() - tol_;

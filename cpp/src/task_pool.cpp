@@ -144,8 +144,8 @@ void TaskPool::Drain(std::uint32_t gen) {
 
 void TaskPool::WorkerLoop() {
   std::uint32_t seen_gen = 0;
-  const auto spin = std::chrono::duration_cast<Clock::duration>(
-      std::chrono::duration<double>(worker_spin_s_));
+  const auto spin =
+      std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(worker_spin_s_));
   while (!stop_.load(std::memory_order_acquire)) {
     std::uint64_t v = claim_.load(std::memory_order_acquire);
     std::uint32_t gen = static_cast<std::uint32_t>(v >> 32);
@@ -229,9 +229,9 @@ void TaskPool::StartTasks(bool more_to_come) {
   ++generation_;
   // seq_cst: ordered before the read of `sleepers_` (a worker between its check and its wait
   // then sees the new generation).
-  claim_.store((static_cast<std::uint64_t>(generation_) << 32) |
-                   static_cast<std::uint32_t>(first_task_),
-               std::memory_order_seq_cst);
+  claim_.store(
+      (static_cast<std::uint64_t>(generation_) << 32) | static_cast<std::uint32_t>(first_task_),
+      std::memory_order_seq_cst);
   if (!workers_.empty() && sleepers_.load() > 0) {
     { std::lock_guard<std::mutex> lock(mu_); }
     cv_.notify_all();

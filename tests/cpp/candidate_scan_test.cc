@@ -41,58 +41,58 @@ ModeSequenceMap OverlappingMap(bool vertex_form) {
 
 TEST(CandidateScanTest, FullAndLazyScansFindTheCandidatesInTheirOrder) {
   for (bool vertex_form : {false, true}) {
-  const ModeSequenceMap map = OverlappingMap(vertex_form);
-  for (CandidateOrder order : {CandidateOrder::kMap, CandidateOrder::kCost}) {
-    SequenceQpStore store(map, SequenceQpStoreSettings());
-    if (order == CandidateOrder::kCost) store.BuildBounds(1, nullptr);
-    const RegionIndex index(map, 1e-9, true);
-    CandidateScan scan(index, &store, order, {});
-    HullCounters counters;
-    int several = 0, stopped = 0;
-    for (const auto& sq : map.sequences) {
-      for (const Eigen::VectorXd& x : test::RegionStates(sq.vertices)) {
-        const std::vector<int> plain = PlainCandidates(map, store, x);
-        scan.Full(x, CandidateScan::kInf, 1 << 20, nullptr, &counters);
-        std::vector<int> full = scan.candidates();
-        std::vector<int> sorted = full;
-        std::sort(sorted.begin(), sorted.end());
-        ASSERT_EQ(sorted, plain) << CandidateOrderName(order);
-        if (order == CandidateOrder::kMap) EXPECT_EQ(full, plain);
-        for (int k : full) EXPECT_EQ(scan.bound(k), store.stored(k)->Bound(x));
-        if (order == CandidateOrder::kCost)
-          for (std::size_t i = 1; i < full.size(); ++i) {
-            const bool t0 = store.stored(full[i - 1])->Tight(x, 1e-9);
-            const bool t1 = store.stored(full[i])->Tight(x, 1e-9);
-            EXPECT_TRUE(t0 > t1 || (t0 == t1 && scan.bound(full[i - 1]) <= scan.bound(full[i])));
+    const ModeSequenceMap map = OverlappingMap(vertex_form);
+    for (CandidateOrder order : {CandidateOrder::kMap, CandidateOrder::kCost}) {
+      SequenceQpStore store(map, SequenceQpStoreSettings());
+      if (order == CandidateOrder::kCost) store.BuildBounds(1, nullptr);
+      const RegionIndex index(map, 1e-9, true);
+      CandidateScan scan(index, &store, order, {});
+      HullCounters counters;
+      int several = 0, stopped = 0;
+      for (const auto& sq : map.sequences) {
+        for (const Eigen::VectorXd& x : test::RegionStates(sq.vertices)) {
+          const std::vector<int> plain = PlainCandidates(map, store, x);
+          scan.Full(x, CandidateScan::kInf, 1 << 20, nullptr, &counters);
+          std::vector<int> full = scan.candidates();
+          std::vector<int> sorted = full;
+          std::sort(sorted.begin(), sorted.end());
+          ASSERT_EQ(sorted, plain) << CandidateOrderName(order);
+          if (order == CandidateOrder::kMap) EXPECT_EQ(full, plain);
+          for (int k : full) EXPECT_EQ(scan.bound(k), store.stored(k)->Bound(x));
+          if (order == CandidateOrder::kCost)
+            for (std::size_t i = 1; i < full.size(); ++i) {
+              const bool t0 = store.stored(full[i - 1])->Tight(x, 1e-9);
+              const bool t1 = store.stored(full[i])->Tight(x, 1e-9);
+              EXPECT_TRUE(t0 > t1 || (t0 == t1 && scan.bound(full[i - 1]) <= scan.bound(full[i])));
+            }
+          bool complete = false;
+          CountingSink sink;
+          const int found =
+              scan.Lazy(x, nullptr, 1 << 20, &complete, CandidateScan::kInf, &counters, &sink);
+          EXPECT_TRUE(complete);
+          EXPECT_EQ(found, static_cast<int>(full.size()));
+          EXPECT_EQ(scan.candidates(), full);
+          if (!full.empty()) EXPECT_GE(sink.calls, 1);
+          if (full.size() >= 2) {
+            ++several;
+            scan.Lazy(x, nullptr, 1, &complete, CandidateScan::kInf, &counters, nullptr);
+            EXPECT_FALSE(complete);
+            ASSERT_GE(scan.candidates().size(), 1u);
+            EXPECT_EQ(scan.candidates()[0], full[0]);
+            stopped += scan.candidates().size() < full.size();
           }
-        bool complete = false;
-        CountingSink sink;
-        const int found = scan.Lazy(x, nullptr, 1 << 20, &complete, CandidateScan::kInf,
-                                    &counters, &sink);
-        EXPECT_TRUE(complete);
-        EXPECT_EQ(found, static_cast<int>(full.size()));
-        EXPECT_EQ(scan.candidates(), full);
-        if (!full.empty()) EXPECT_GE(sink.calls, 1);
-        if (full.size() >= 2) {
-          ++several;
-          scan.Lazy(x, nullptr, 1, &complete, CandidateScan::kInf, &counters, nullptr);
-          EXPECT_FALSE(complete);
-          ASSERT_GE(scan.candidates().size(), 1u);
-          EXPECT_EQ(scan.candidates()[0], full[0]);
-          stopped += scan.candidates().size() < full.size();
-        }
-        // (tested_below = -inf: no region was tested before, so every one is now)
-        EXPECT_EQ(scan.AnyContaining(x, -CandidateScan::kInf, &counters), !plain.empty());
-        if (!plain.empty()) {  // a bound above every candidate's: they count as tested
-          double above = 0.0;
-          for (int k : full) above = std::max(above, 2.0 * scan.bound(k) + 1.0);
-          EXPECT_FALSE(scan.AnyContaining(x, above, &counters));
+          // (tested_below = -inf: no region was tested before, so every one is now)
+          EXPECT_EQ(scan.AnyContaining(x, -CandidateScan::kInf, &counters), !plain.empty());
+          if (!plain.empty()) {  // a bound above every candidate's: they count as tested
+            double above = 0.0;
+            for (int k : full) above = std::max(above, 2.0 * scan.bound(k) + 1.0);
+            EXPECT_FALSE(scan.AnyContaining(x, above, &counters));
+          }
         }
       }
+      EXPECT_GT(several, 20) << CandidateOrderName(order);
+      EXPECT_GT(stopped, 10) << CandidateOrderName(order);
     }
-    EXPECT_GT(several, 20) << CandidateOrderName(order);
-    EXPECT_GT(stopped, 10) << CandidateOrderName(order);
-  }
   }
 }
 

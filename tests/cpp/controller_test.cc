@@ -119,7 +119,8 @@ TEST(ControllerTest, DeterministicAcrossThreadCounts) {
 bool InCostOrder(const std::vector<double>& bounds, const std::vector<double>& costs,
                  std::size_t first = 0) {
   auto tight = [&](std::size_t i) {
-    return std::isfinite(costs[i]) && std::abs(costs[i] - bounds[i]) <= 1e-7 * (1.0 + std::abs(costs[i]));
+    return std::isfinite(costs[i]) &&
+           std::abs(costs[i] - bounds[i]) <= 1e-7 * (1.0 + std::abs(costs[i]));
   };
   std::size_t i = first;
   while (i < bounds.size() && tight(i)) ++i;
@@ -510,8 +511,9 @@ TEST(ControllerTest, VertexFormGivesTheSameCandidatesAndControls) {
     Eigen::VectorXd x = lo.array() + r.array() * (hi - lo).array();
     bool near_boundary = false;
     for (const auto& sq : hmap->sequences) {
-      const double m = ((sq.region.A * x - sq.region.b).array() /
-                        sq.region.A.rowwise().norm().array()).maxCoeff();
+      const double m =
+          ((sq.region.A * x - sq.region.b).array() / sq.region.A.rowwise().norm().array())
+              .maxCoeff();
       near_boundary = near_boundary || std::abs(m) < 1e-7;
     }
     if (near_boundary) continue;
@@ -677,9 +679,9 @@ TEST(ControllerTest, PrewarmDoesNotChangeTheClosedLoop) {
 }
 
 // Lazy membership solves exactly the QPs of the full membership (same tasks, same order, so the
-// same warm starts: bit-identical costs and inputs with DAQP), with fewer membership tests; bound pruning
-// on top chooses the same plan, skipping tasks (qps_solved + qps_pruned = the full task count).
-// On the halfspace test map and its vertex-form copy (both orders, both backends, 1 and 2
+// same warm starts: bit-identical costs and inputs with DAQP), with fewer membership tests; bound
+// pruning on top chooses the same plan, skipping tasks (qps_solved + qps_pruned = the full task
+// count). On the halfspace test map and its vertex-form copy (both orders, both backends, 1 and 2
 // threads) and on the map of all 2^N sequences (every state in all of them), at tau = 0 steps at
 // random states and in closed loops driven by the full controller's inputs.
 TEST(ControllerTest, LazyAndPruningMatchTheFullPath) {
@@ -718,10 +720,12 @@ TEST(ControllerTest, LazyAndPruningMatchTheFullPath) {
     both.lazy_membership = true;
     both.bound_pruning = true;
     Controller cf(map, full), cl(map, lazy), cb(map, both);
-    const std::string where =
-        std::string(QpBackendName(backend)) + " " + CandidateOrderName(order) + " max_qps " +
-        std::to_string(max_qps) + " threads " + std::to_string(threads) +
-        (map == vmap ? " vertex form" : map == all_map ? " all sequences" : " halfspaces");
+    const std::string where = std::string(QpBackendName(backend)) + " " +
+                              CandidateOrderName(order) + " max_qps " + std::to_string(max_qps) +
+                              " threads " + std::to_string(threads) +
+                              (map == vmap      ? " vertex form"
+                               : map == all_map ? " all sequences"
+                                                : " halfspaces");
     Eigen::VectorXd u_full;  // the full controller's input: it drives the closed loops
     auto compare = [&](const Eigen::VectorXd& x) {
       const StepResult& f = cf.Step(x);

@@ -1,7 +1,7 @@
 #include "modemap/map_file.hpp"
 
-#include <cstdlib>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <limits>
 #include <random>
@@ -67,7 +67,8 @@ TEST(MapFileTest, LoadsVertexFormCopy) {
   const ModeSequenceMap h = LoadMap(path);
   const ModeSequenceMap v = LoadMap(test::TestMapPath("pendulum_vertex_test.modemap"));
   ASSERT_EQ(h.sequences.size(), v.sequences.size());
-  const std::vector<std::uint8_t> bytes = test::ReadBytes(test::TestMapPath("pendulum_vertex_test.modemap"));
+  const std::vector<std::uint8_t> bytes =
+      test::ReadBytes(test::TestMapPath("pendulum_vertex_test.modemap"));
   EXPECT_EQ(bytes[8], 2);  // version 2
   std::srand(3);
   HullWorkspace ws;
@@ -85,10 +86,12 @@ TEST(MapFileTest, LoadsVertexFormCopy) {
     const Eigen::VectorXd hi = sh.vertices.colwise().maxCoeff().transpose();
     for (int i = 0; i < 200; ++i) {
       Eigen::VectorXd r = (Eigen::VectorXd::Random(2).array() + 1.0) / 2.0;
-      Eigen::VectorXd x = lo.array() - 0.2 * (hi - lo).array() + 1.4 * r.array() * (hi - lo).array();
+      Eigen::VectorXd x =
+          lo.array() - 0.2 * (hi - lo).array() + 1.4 * r.array() * (hi - lo).array();
       // skip states within 1e-7 of the boundary (the two tests measure the tolerance differently)
-      const double margin = ((sh.region.A * x - sh.region.b).array() /
-                             sh.region.A.rowwise().norm().array()).maxCoeff();
+      const double margin =
+          ((sh.region.A * x - sh.region.b).array() / sh.region.A.rowwise().norm().array())
+              .maxCoeff();
       if (std::abs(margin) < 1e-7) continue;
       ++compared;
       const bool in = sh.Contains(x, 1e-9);

@@ -71,7 +71,7 @@ TEST(PlanTest, FallbacksInOrderShiftedPlanLqrSafeDefault) {
   plan.Adopt({1, 1, 1}, (Eigen::VectorXd(3) << 1.0, 2.0, 3.0).finished());
   const Eigen::VectorXd safe = Eigen::VectorXd::Constant(1, 9.0);
   Eigen::VectorXd u(1), inside = Eigen::VectorXd::Constant(1, 0.5),
-      outside = Eigen::VectorXd::Constant(1, 5.0);
+                        outside = Eigen::VectorXd::Constant(1, 5.0);
   std::vector<int> seq;
   EXPECT_EQ(ApplyFallback(&plan, map, &inside, 1e-9, safe, &u, &seq), Fallback::kShiftedPlan);
   EXPECT_EQ(u[0], 2.0);

@@ -79,7 +79,9 @@ TEST(QpSolverTest, DaqpMultipliersGiveDualCutsThatBoundTheCost) {
       Eigen::VectorXd a(map.n);
       double b = 0.0;
       ASSERT_TRUE(DualCut(*qp, llt, lam, a, &b));
-      const auto lower = [&](const Eigen::VectorXd& x) { return qp->MinimumCost(x) + a.dot(x) - b; };
+      const auto lower = [&](const Eigen::VectorXd& x) {
+        return qp->MinimumCost(x) + a.dot(x) - b;
+      };
       EXPECT_NEAR(lower(xs[i]), cost[i], 1e-7 * std::max(1.0, cost[i])) << "sequence " << k;
       exact += lam.maxCoeff() > 0.0;
       for (std::size_t j = 0; j < xs.size(); ++j) {

@@ -44,8 +44,8 @@ TEST(SequenceBoundTest, LowerBoundBelowTheCostExactAtTheAnchorsAndWhereTight) {
         ++checked;
       }
       if (ws->Solve(anchor) == QpStatus::kSolved && bound.cuts() > 0)
-        exact_anchor += std::abs(bound.Evaluate(*qp, anchor) - ws->cost()) <=
-                        1e-6 * (1 + ws->cost());
+        exact_anchor +=
+            std::abs(bound.Evaluate(*qp, anchor) - ws->cost()) <= 1e-6 * (1 + ws->cost());
     }
   }
   EXPECT_GE(checked, 200);

@@ -60,7 +60,7 @@ TEST(SequenceQpStoreTest, OnlineShiftsAreCachedFifoAndCounted) {
   EXPECT_EQ(store.Lookup(a.data(), &online), qa);  // cached
   EXPECT_EQ(online, 1);
   const double bytes = store.workspace_bytes();
-  store.Lookup(b.data(), &online);                 // evicts a (cache of one)
+  store.Lookup(b.data(), &online);  // evicts a (cache of one)
   EXPECT_EQ(online, 2);
   EXPECT_EQ(store.Find(a.data()), nullptr);
   EXPECT_NE(store.Find(b.data()), nullptr);

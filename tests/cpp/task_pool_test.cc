@@ -16,7 +16,8 @@ struct Outcome {
 };
 
 // The QPs of every distinct stored sequence at x, solved by a pool of `threads`.
-Outcome Solve(const SequenceQpStore& store, TaskPool* pool, const Eigen::VectorXd& x, bool overlap) {
+Outcome Solve(const SequenceQpStore& store, TaskPool* pool, const Eigen::VectorXd& x,
+              bool overlap) {
   pool->NewStep(&x, TaskPool::Clock::now(), 0.0);
   pool->BeginList(nullptr, 1 << 20);
   if (overlap) pool->Start();

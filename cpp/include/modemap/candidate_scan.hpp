@@ -122,11 +122,11 @@ class CandidateScan {
   HullCounters* counters_ = nullptr;  // of the current call
   Deadline deadline_;
   std::vector<int> candidates_;
-  std::vector<int> regions_in_;           // Full()'s membership
-  std::vector<double> bound_;             // per region (valid for this scan's candidates)
-  std::vector<std::uint32_t> seen_;       // per region: stamp of the last scan that listed it
-  std::vector<std::uint32_t> surv_stamp_; // per region: stamp when it passed the box (lazy)
-  std::vector<std::uint32_t> sep_stamp_;  // ... and SeparatedOutside (SeparatedSurvivors)
+  std::vector<int> regions_in_;            // Full()'s membership
+  std::vector<double> bound_;              // per region (valid for this scan's candidates)
+  std::vector<std::uint32_t> seen_;        // per region: stamp of the last scan that listed it
+  std::vector<std::uint32_t> surv_stamp_;  // per region: stamp when it passed the box (lazy)
+  std::vector<std::uint32_t> sep_stamp_;   // ... and SeparatedOutside (SeparatedSurvivors)
   std::uint32_t stamp_ = 0;
   std::vector<OrderKey> order_buf_;
   int last_any_ = -1;  // see AnyContaining

@@ -135,9 +135,9 @@ struct StepResult {
   /// candidates_complete, else those the lazy membership found before it stopped (>= 1).
   int candidates = 0;
   bool candidates_complete = true;  // false: lazy membership stopped early
-  int qps_solved = 0;         // QPs attempted in this step
-  int qps_pruned = 0;         // tasks skipped by bound pruning (not attempted)
-  int qps_feasible = 0;       // of those, status kSolved
+  int qps_solved = 0;               // QPs attempted in this step
+  int qps_pruned = 0;               // tasks skipped by bound pruning (not attempted)
+  int qps_feasible = 0;             // of those, status kSolved
   /// Index of the applied stored sequence in the map; -1 = the shifted previous sequence or a
   /// fallback.
   int chosen_index = -1;
@@ -234,11 +234,12 @@ class Controller {
   /// membership; the exact uncovered test if it finds nothing, unless report_after_command; no
   /// scan when the shifted sequence fills the task list with report_after_command) and the QP of
   /// one other candidate (the first in the order, if the scan found one and the task list has a
-  /// slot for it; at most 2 QPs; their warm starts then fit the coming step). Stops when `budget_s` of wall clock is spent (checked
-  /// between regions and QPs; one QP or hull query may run past it), so that it ends before the
-  /// state is due: pass what is left of the lead less a margin (<= 0: only wake the workers; NaN:
-  /// kDefaultPrewarmBudgetS; at most 1 s). Changes no plan and no statistics but `prewarms`
-  /// (and those of a pending report, which it finishes first); allocation-free; never throws.
+  /// slot for it; at most 2 QPs; their warm starts then fit the coming step). Stops when `budget_s`
+  /// of wall clock is spent (checked between regions and QPs; one QP or hull query may run past
+  /// it), so that it ends before the state is due: pass what is left of the lead less a margin (<=
+  /// 0: only wake the workers; NaN: kDefaultPrewarmBudgetS; at most 1 s). Changes no plan and no
+  /// statistics but `prewarms` (and those of a pending report, which it finishes first);
+  /// allocation-free; never throws.
   void Prewarm(double budget_s = ControllerSettings::kDefaultPrewarmBudgetS);
 
   /// Finishes the last step's report (report_after_command; a no-op if none is pending): its

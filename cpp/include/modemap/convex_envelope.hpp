@@ -11,15 +11,14 @@
 // convex weights give x), completed to n + 1 columns with zero weights. Every iterate is a
 // feasible w, so the value after any number of pivots is an upper bound; `max_pivots` caps the
 // work (partial pricing: the most negative reduced cost of the first block of 2 (n + 1) columns
-// that has one, blocks taken round-robin; degenerate pivots cannot loop past the cap). Vertices with a non-finite
-// value never enter; one in the starting corral is priced at a large value so that the simplex
-// drives it out, and the answer is +inf if it cannot. No allocation once the workspace is
-// reserved; deterministic (a function of V, c, x and the corral).
+// that has one, blocks taken round-robin; degenerate pivots cannot loop past the cap). Vertices
+// with a non-finite value never enter; one in the starting corral is priced at a large value so
+// that the simplex drives it out, and the answer is +inf if it cannot. No allocation once the
+// workspace is reserved; deterministic (a function of V, c, x and the corral).
 #pragma once
 
 #include <Eigen/Dense>
 #include <vector>
-
 
 namespace modemap {
 

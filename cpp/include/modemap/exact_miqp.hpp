@@ -29,15 +29,15 @@ struct RowBlock {
 
 struct CondensedMiqpModel {
   int n = 0, m = 0, N = 0, s = 0, r = 0, nz = 0;
-  Eigen::MatrixXd box_lo, box_hi;            // s x (n+m): bounding box of each domain
-  std::vector<Eigen::MatrixXd> dom_A;        // each domain's rows, normalized
+  Eigen::MatrixXd box_lo, box_hi;      // s x (n+m): bounding box of each domain
+  std::vector<Eigen::MatrixXd> dom_A;  // each domain's rows, normalized
   std::vector<Eigen::VectorXd> dom_b;
   std::vector<Eigen::MatrixXd> AB;           // [A_i B_i], n x (n+m)
   Eigen::MatrixXd c;                         // s x n
   Eigen::VectorXd x_lo, x_hi, xg_lo, xg_hi;  // union of the domains' state boxes; box of X_g
   Eigen::MatrixXd common_A;                  // rows shared by every domain
   Eigen::VectorXd common_b;
-  std::vector<Eigen::MatrixXd> spec_A;       // the other rows of each domain
+  std::vector<Eigen::MatrixXd> spec_A;  // the other rows of each domain
   std::vector<Eigen::VectorXd> spec_b;
   std::vector<RowBlock> common_rows;             // [t]
   std::vector<std::vector<RowBlock>> spec_rows;  // [t][i]
@@ -46,9 +46,9 @@ struct CondensedMiqpModel {
   std::vector<Eigen::MatrixXd> Phi;              // r x (n+m+1)
   Eigen::MatrixXd Hz, Fz, Y;                     // cost zeta'Hz zeta + 2 zeta'(Fz x0 + fz) + ...
   Eigen::VectorXd fz, y;
-  double y0 = 0, eps = 0;                        // eps: regularization of the binaries
-  std::vector<Eigen::MatrixXd> Ax, Bz;           // x_t = Ax[t] x0 + Bz[t] zeta + cx.row(t)
-  Eigen::MatrixXd cx;                            // (N+1) x n
+  double y0 = 0, eps = 0;               // eps: regularization of the binaries
+  std::vector<Eigen::MatrixXd> Ax, Bz;  // x_t = Ax[t] x0 + Bz[t] zeta + cx.row(t)
+  Eigen::MatrixXd cx;                   // (N+1) x n
 
   // Throws std::invalid_argument naming the first inconsistent field.
   void Validate() const;

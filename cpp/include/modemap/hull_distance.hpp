@@ -20,11 +20,11 @@
 namespace modemap {
 
 struct HullDistance {
-  bool inside = false;   // distance <= tol
-  double distance = 0;   // |x - nearest| (exact when converged; with `nearest == false` a lower
-                         // bound > tol once outside is certified)
-  int iterations = 0;    // major iterations (points added to the corral)
-  bool converged = true; // false: the iteration cap was reached (the answer is then `outside`)
+  bool inside = false;    // distance <= tol
+  double distance = 0;    // |x - nearest| (exact when converged; with `nearest == false` a lower
+                          // bound > tol once outside is certified)
+  int iterations = 0;     // major iterations (points added to the corral)
+  bool converged = true;  // false: the iteration cap was reached (the answer is then `outside`)
 };
 
 // Buffers of one query; size it once (Reserve) and reuse it: queries then do not allocate.
@@ -34,22 +34,23 @@ class HullWorkspace {
   HullWorkspace(int n, int max_points) { Reserve(n, max_points); }
   void Reserve(int n, int max_points);
 
-  Eigen::VectorXd y;        // current nearest point minus x
-  Eigen::VectorXd g;        // <y, p_j> for all points
+  Eigen::VectorXd y;  // current nearest point minus x
+  Eigen::VectorXd g;  // <y, p_j> for all points
   /// After a query: the corral, at most n + 1 point indices whose hull holds the nearest point
   /// found (after an "inside" answer, x is within tol of their hull: a smaller certificate).
   const std::vector<int>& corral() const { return S_; }
   /// After an "inside" answer: the convex weights of the corral's points (entry i for
   /// corral()[i]; they sum to 1 and their combination is within tol of x). Undefined otherwise.
   double weight(int i) const { return w_(i); }
+
  private:
   friend HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>&,
                                     const Eigen::Ref<const Eigen::VectorXd>&, double, bool,
                                     HullWorkspace&);
-  std::vector<int> S_;                  // corral: point indices
+  std::vector<int> S_;  // corral: point indices
   Eigen::VectorXd w_, alpha_, beta_, rhs_;
-  Eigen::MatrixXd Q_, R_, D_;           // Gram-Schmidt of the corral's edge vectors
-  std::vector<int> cols_;               // corral positions kept by the least-squares solve
+  Eigen::MatrixXd Q_, R_, D_;  // Gram-Schmidt of the corral's edge vectors
+  std::vector<int> cols_;      // corral positions kept by the least-squares solve
   int n_ = 0, max_points_ = 0;
 };
 

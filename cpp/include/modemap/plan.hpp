@@ -65,7 +65,7 @@ class Plan {
 /// terminal_tol; `x` == nullptr: a refused state, never), the safe default input. Writes u
 /// (size m, reserved: no allocation) and returns which one applied; forgets a used-up plan.
 Fallback ApplyFallback(Plan* plan, const ModeSequenceMap& map, const Eigen::VectorXd* x,
-                       double terminal_tol, const Eigen::VectorXd& safe_input,
-                       Eigen::VectorXd* u, std::vector<int>* sequence);
+                       double terminal_tol, const Eigen::VectorXd& safe_input, Eigen::VectorXd* u,
+                       std::vector<int>* sequence);
 
 }  // namespace modemap

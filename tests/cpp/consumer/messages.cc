@@ -17,9 +17,11 @@ int main() {
   s.outside = 0;
   s.pushed = 1;
   std::vector<char> buf(s.getEncodedSize());
-  if (s.encode(buf.data(), 0, static_cast<int>(buf.size())) != static_cast<int>(buf.size())) return 1;
+  if (s.encode(buf.data(), 0, static_cast<int>(buf.size())) != static_cast<int>(buf.size()))
+    return 1;
   modemap_lcm::state_t back;
-  if (back.decode(buf.data(), 0, static_cast<int>(buf.size())) != static_cast<int>(buf.size())) return 1;
+  if (back.decode(buf.data(), 0, static_cast<int>(buf.size())) != static_cast<int>(buf.size()))
+    return 1;
   std::printf("fingerprint %016" PRIx64 " x %.2f %.2f mode %d pushed %d\n",
               static_cast<std::uint64_t>(modemap_lcm::state_t::getHash()), back.x[0], back.x[1],
               back.mode, back.pushed);
