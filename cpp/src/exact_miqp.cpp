@@ -147,83 +147,79 @@ void CompactRows(Instance* I) {
   I->rows = w;
 }
 
-// The MIQP at x0 over the modes the boxes leave possible (the sequence QPs: SequenceQps).
-void BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B, Instance* I) {
-  const int n = M.n, m = M.m, N = M.N, r = M.r, nz = M.nz;
-  I->possible.assign(N, {});
-  I->bin_of.assign(N, std::vector<int>(M.s, -1));
-  for (int t = 0; t < N; ++t)
-    for (int i = 0; i < M.s; ++i)
-      if (B.alive[t][i]) I->possible[t].push_back(i);
-  int nb = 0, n_sum = 0;
-  for (int t = 0; t < N; ++t)
-    if (I->possible[t].size() >= 2) {
-      ++n_sum;
-      for (int i : I->possible[t]) I->bin_of[t][i] = nb++;
-    }
-  std::vector<Block> blocks;
-  VectorXd zlo = VectorXd::Constant(nz, -DAQP_INF), zhi = VectorXd::Constant(nz, DAQP_INF);
-  for (int t = 0; t < N; ++t) {
-    const std::vector<int>& poss = I->possible[t];
-    VectorXd ulo = VectorXd::Constant(m, kInf), uhi = VectorXd::Constant(m, -kInf);
+// The rows of step t (common rows, simple bounds of u_t and w_t over the possible modes, each
+// mode's rows: hard at a fixed step, else with multiple big-M constants from the other modes'
+// boxes) into *blocks, the bounds into zlo, zhi.
+void AddStepRows(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B, int t,
+                 const Instance& inst, VectorXd* zlo, VectorXd* zhi, std::vector<Block>* blocks) {
+  const int n = M.n, m = M.m, N = M.N, r = M.r;
+  const Instance* I = &inst;  // (read only: the possible modes and their binaries)
+  const std::vector<int>& poss = I->possible[t];
+  VectorXd ulo = VectorXd::Constant(m, kInf), uhi = VectorXd::Constant(m, -kInf);
+  for (int i : poss) {
+    ulo = ulo.cwiseMin(B.lo[t][i].tail(m));
+    uhi = uhi.cwiseMax(B.hi[t][i].tail(m));
+  }
+  zlo->segment(t * m, m) = ulo;
+  zhi->segment(t * m, m) = uhi;
+  {
+    std::vector<char> keep = Needed(M.common_A, M.common_b, n, ulo, uhi);
+    AddBlock(M.common_rows[t], x0, &keep, {}, false, false, blocks);
+  }
+  if (r) {  // w_t = Phi_i (v_t, 1): its range over the possible modes
+    VectorXd wlo = VectorXd::Constant(r, kInf), whi = VectorXd::Constant(r, -kInf);
     for (int i : poss) {
-      ulo = ulo.cwiseMin(B.lo[t][i].tail(m));
-      uhi = uhi.cwiseMax(B.hi[t][i].tail(m));
+      const MatrixXd Px = M.Phi[i].leftCols(n + m);
+      const VectorXd cen = Px * (0.5 * (B.lo[t][i] + B.hi[t][i])) + M.Phi[i].col(n + m);
+      const VectorXd rad = Px.cwiseAbs() * (0.5 * (B.hi[t][i] - B.lo[t][i]));
+      wlo = wlo.cwiseMin(cen - rad);
+      whi = whi.cwiseMax(cen + rad);
     }
-    zlo.segment(t * m, m) = ulo;
-    zhi.segment(t * m, m) = uhi;
-    {
-      std::vector<char> keep = Needed(M.common_A, M.common_b, n, ulo, uhi);
-      AddBlock(M.common_rows[t], x0, &keep, {}, false, false, &blocks);
-    }
-    if (r) {  // w_t = Phi_i (v_t, 1): its range over the possible modes
-      VectorXd wlo = VectorXd::Constant(r, kInf), whi = VectorXd::Constant(r, -kInf);
-      for (int i : poss) {
-        const MatrixXd Px = M.Phi[i].leftCols(n + m);
-        const VectorXd cen = Px * (0.5 * (B.lo[t][i] + B.hi[t][i])) + M.Phi[i].col(n + m);
-        const VectorXd rad = Px.cwiseAbs() * (0.5 * (B.hi[t][i] - B.lo[t][i]));
-        wlo = wlo.cwiseMin(cen - rad);
-        whi = whi.cwiseMax(cen + rad);
+    zlo->segment(N * m + t * r, r) = wlo;
+    zhi->segment(N * m + t * r, r) = whi;
+  }
+  if (poss.size() == 1) {  // a fixed step: its rows hard, w_t an equality
+    const int i = poss[0];
+    std::vector<char> keep = Needed(M.spec_A[i], M.spec_b[i], n, ulo, uhi);
+    AddBlock(M.spec_rows[t][i], x0, &keep, {}, false, false, blocks);
+    if (r) AddBlock(M.w_rows[t][i], x0, nullptr, {}, true, false, blocks);
+    return;
+  }
+  // multiple big-M: a'v <= b + sum_{k != i} M_k delta_k with M_k from mode k's box
+  for (int i : poss) {
+    if (M.spec_A[i].rows() > 0) {
+      std::vector<std::pair<int, VectorXd>> bins;
+      for (int k : poss) {
+        if (k == i) continue;
+        VectorXd Mk = (BoxMax(M.spec_A[i], B.lo[t][k], B.hi[t][k]) - M.spec_b[i]).cwiseMax(0.0);
+        bins.emplace_back(I->bin_of[t][k], -Mk);
       }
-      zlo.segment(N * m + t * r, r) = wlo;
-      zhi.segment(N * m + t * r, r) = whi;
-    }
-    if (poss.size() == 1) {  // a fixed step: its rows hard, w_t an equality
-      const int i = poss[0];
       std::vector<char> keep = Needed(M.spec_A[i], M.spec_b[i], n, ulo, uhi);
-      AddBlock(M.spec_rows[t][i], x0, &keep, {}, false, false, &blocks);
-      if (r) AddBlock(M.w_rows[t][i], x0, nullptr, {}, true, false, &blocks);
-      continue;
+      AddBlock(M.spec_rows[t][i], x0, &keep, std::move(bins), false, false, blocks);
     }
-    // multiple big-M: a'v <= b + sum_{k != i} M_k delta_k with M_k from mode k's box
-    for (int i : poss) {
-      if (M.spec_A[i].rows() > 0) {
-        std::vector<std::pair<int, VectorXd>> bins;
-        for (int k : poss) {
-          if (k == i) continue;
-          VectorXd Mk = (BoxMax(M.spec_A[i], B.lo[t][k], B.hi[t][k]) - M.spec_b[i]).cwiseMax(0.0);
-          bins.emplace_back(I->bin_of[t][k], -Mk);
-        }
-        std::vector<char> keep = Needed(M.spec_A[i], M.spec_b[i], n, ulo, uhi);
-        AddBlock(M.spec_rows[t][i], x0, &keep, std::move(bins), false, false, &blocks);
+    if (r) {
+      std::vector<std::pair<int, VectorXd>> up, dn;
+      for (int k : poss) {
+        if (k == i) continue;
+        const MatrixXd D = M.Phi[k] - M.Phi[i];  // w - Phi_i v = (Phi_k - Phi_i)(v, 1)
+        const MatrixXd Dx = D.leftCols(n + m);
+        const VectorXd cen = Dx * (0.5 * (B.lo[t][k] + B.hi[t][k])) + D.col(n + m);
+        const VectorXd rad = Dx.cwiseAbs() * (0.5 * (B.hi[t][k] - B.lo[t][k]));
+        up.emplace_back(I->bin_of[t][k], -(cen + rad).cwiseMax(0.0));
+        dn.emplace_back(I->bin_of[t][k], -(-(cen - rad)).cwiseMax(0.0));
       }
-      if (r) {
-        std::vector<std::pair<int, VectorXd>> up, dn;
-        for (int k : poss) {
-          if (k == i) continue;
-          const MatrixXd D = M.Phi[k] - M.Phi[i];  // w - Phi_i v = (Phi_k - Phi_i)(v, 1)
-          const MatrixXd Dx = D.leftCols(n + m);
-          const VectorXd cen = Dx * (0.5 * (B.lo[t][k] + B.hi[t][k])) + D.col(n + m);
-          const VectorXd rad = Dx.cwiseAbs() * (0.5 * (B.hi[t][k] - B.lo[t][k]));
-          up.emplace_back(I->bin_of[t][k], -(cen + rad).cwiseMax(0.0));
-          dn.emplace_back(I->bin_of[t][k], -(-(cen - rad)).cwiseMax(0.0));
-        }
-        AddBlock(M.w_rows[t][i], x0, nullptr, std::move(up), false, false, &blocks);
-        AddBlock(M.w_rows[t][i], x0, nullptr, std::move(dn), false, true, &blocks);
-      }
+      AddBlock(M.w_rows[t][i], x0, nullptr, std::move(up), false, false, blocks);
+      AddBlock(M.w_rows[t][i], x0, nullptr, std::move(dn), false, true, blocks);
     }
   }
-  AddBlock(M.xg_rows, x0, nullptr, {}, false, false, &blocks);
+}
+
+// The DAQP instance from the blocks: binaries first, then zeta; one "exactly one mode" row per
+// branching step; the cost and its constant.
+void AssembleInstance(const CondensedMiqpModel& M, const VectorXd& x0,
+                      const std::vector<Block>& blocks, const VectorXd& zlo, const VectorXd& zhi,
+                      int nb, int n_sum, Instance* I) {
+  const int N = M.N, nz = M.nz;
   int rows_z = 0;
   for (const Block& b : blocks) rows_z += static_cast<int>(b.Gz.rows());
   const int rows = rows_z + n_sum, nv = nb + nz;
@@ -273,6 +269,27 @@ void BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes&
   I->f.tail(nz) = 2.0 * (M.Fz * x0 + M.fz);
   I->cnst = x0.dot(M.Y * x0) + 2.0 * M.y.dot(x0) + M.y0;
   I->shift = M.eps * n_sum;
+}
+
+// The MIQP at x0 over the modes the boxes leave possible (the sequence QPs: SequenceQps).
+void BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B, Instance* I) {
+  const int N = M.N, nz = M.nz;
+  I->possible.assign(N, {});
+  I->bin_of.assign(N, std::vector<int>(M.s, -1));
+  for (int t = 0; t < N; ++t)
+    for (int i = 0; i < M.s; ++i)
+      if (B.alive[t][i]) I->possible[t].push_back(i);
+  int nb = 0, n_sum = 0;
+  for (int t = 0; t < N; ++t)
+    if (I->possible[t].size() >= 2) {
+      ++n_sum;
+      for (int i : I->possible[t]) I->bin_of[t][i] = nb++;
+    }
+  std::vector<Block> blocks;
+  VectorXd zlo = VectorXd::Constant(nz, -DAQP_INF), zhi = VectorXd::Constant(nz, DAQP_INF);
+  for (int t = 0; t < N; ++t) AddStepRows(M, x0, B, t, *I, &zlo, &zhi, &blocks);
+  AddBlock(M.xg_rows, x0, nullptr, {}, false, false, &blocks);
+  AssembleInstance(M, x0, blocks, zlo, zhi, nb, n_sum, I);
 }
 
 struct DaqpOut {
