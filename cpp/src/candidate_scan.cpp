@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <stdexcept>
 
+#include "hot_path.hpp"
+
 namespace modemap {
 
 const char* CandidateOrderName(CandidateOrder order) {
@@ -54,7 +56,7 @@ CandidateScan::CandidateScan(const RegionIndex& index, SequenceQpStore* store, C
 }
 
 // The exact test of region k; kInterval: its upper bound U_z(x) from the fresh query's weights.
-bool CandidateScan::Contains(int k, const Eigen::VectorXd& x) {
+MODEMAP_HOT bool CandidateScan::Contains(int k, const Eigen::VectorXd& x) {
   if (!cache_.Contains(k, x, counters_)) return false;
   if (order_ == CandidateOrder::kInterval) {
     const int count = cache_.weights_count(k);
@@ -65,8 +67,8 @@ bool CandidateScan::Contains(int k, const Eigen::VectorXd& x) {
   return true;
 }
 
-void CandidateScan::Membership(const Eigen::VectorXd& x, std::vector<int>* out, double below,
-                               HullCounters* counters) {
+MODEMAP_HOT void CandidateScan::Membership(const Eigen::VectorXd& x, std::vector<int>* out,
+                                           double below, HullCounters* counters) {
   counters_ = counters;
   out->clear();
   for (int k = 0; k < index_.size(); ++k) {
@@ -77,8 +79,8 @@ void CandidateScan::Membership(const Eigen::VectorXd& x, std::vector<int>* out, 
   }
 }
 
-bool CandidateScan::AnyContaining(const Eigen::VectorXd& x, double tested_below,
-                                  HullCounters* counters) {
+MODEMAP_HOT bool CandidateScan::AnyContaining(const Eigen::VectorXd& x, double tested_below,
+                                              HullCounters* counters) {
   counters_ = counters;
   const int nseq = index_.size();
   auto contains = [&](int k) {
@@ -94,7 +96,7 @@ bool CandidateScan::AnyContaining(const Eigen::VectorXd& x, double tested_below,
   return false;
 }
 
-void CandidateScan::NextStamp() {
+MODEMAP_HOT void CandidateScan::NextStamp() {
   if (++stamp_ == 0) {  // wrapped: clear the stamps
     std::fill(seen_.begin(), seen_.end(), 0u);
     std::fill(surv_stamp_.begin(), surv_stamp_.end(), 0u);
@@ -105,7 +107,7 @@ void CandidateScan::NextStamp() {
 
 // The first region (map order) of the sequence owned by region o that contains x, among those
 // that passed both prefilters this stamp (sep_stamp_: SeparatedSurvivors ran); -1 if none.
-int CandidateScan::FirstContaining(int o, const Eigen::VectorXd& x) {
+MODEMAP_HOT int CandidateScan::FirstContaining(int o, const Eigen::VectorXd& x) {
   for (int k : store_->regions_of(o))
     if (sep_stamp_[k] == stamp_ && Contains(k, x)) return k;
   return -1;
@@ -113,7 +115,7 @@ int CandidateScan::FirstContaining(int o, const Eigen::VectorXd& x) {
 
 // Whether a region of the sequence owned by o that passed the box this stamp also passes
 // SeparatedOutside (those get sep_stamp_).
-bool CandidateScan::SeparatedSurvivors(int o, const Eigen::VectorXd& x) {
+MODEMAP_HOT bool CandidateScan::SeparatedSurvivors(int o, const Eigen::VectorXd& x) {
   bool any = false;
   for (int k : store_->regions_of(o)) {
     if (surv_stamp_[k] != stamp_) continue;
@@ -127,15 +129,17 @@ bool CandidateScan::SeparatedSurvivors(int o, const Eigen::VectorXd& x) {
 }
 
 // Same for the shifted sequence (every prefilter applied here); -1 if not stored or not there.
-int CandidateScan::ShiftedContaining(const SequenceQp* shifted, const Eigen::VectorXd& x) {
+MODEMAP_HOT int CandidateScan::ShiftedContaining(const SequenceQp* shifted,
+                                                 const Eigen::VectorXd& x) {
   if (!shifted || shifted->owner_region < 0) return -1;
   for (int k : store_->regions_of(shifted->owner_region))
     if (!CheapOutside(k, x) && Contains(k, x)) return k;
   return -1;
 }
 
-int CandidateScan::Lazy(const Eigen::VectorXd& x, const SequenceQp* shifted, int need,
-                        bool* complete, double below, HullCounters* counters, CandidateSink* sink) {
+MODEMAP_HOT int CandidateScan::Lazy(const Eigen::VectorXd& x, const SequenceQp* shifted, int need,
+                                    bool* complete, double below, HullCounters* counters,
+                                    CandidateSink* sink) {
   counters_ = counters;
   NextStamp();
   candidates_.clear();
@@ -160,8 +164,8 @@ int CandidateScan::Lazy(const Eigen::VectorXd& x, const SequenceQp* shifted, int
 }
 
 // kMap: the regions in map order until `want` candidates are found. Returns whether it stopped.
-bool CandidateScan::LazyMapOrder(const Eigen::VectorXd& x, int shifted_owner, int want,
-                                 double below, CandidateSink* sink) {
+MODEMAP_HOT bool CandidateScan::LazyMapOrder(const Eigen::VectorXd& x, int shifted_owner, int want,
+                                             double below, CandidateSink* sink) {
   bool stopped = false;
   for (int k = 0; k < index_.size() && !stopped && !deadline_.Expired(); ++k) {
     const int o = store_->owner(k);
@@ -181,8 +185,8 @@ bool CandidateScan::LazyMapOrder(const Eigen::VectorXd& x, int shifted_owner, in
 // kCost: the box of every region; the bound of every sequence with a survivor; then sequence by
 // sequence in the order (tight, bound) the other prefilters and the exact tests, a group of an
 // exactly equal bound at once. Returns whether it stopped.
-bool CandidateScan::LazyCostOrder(const Eigen::VectorXd& x, int shifted_owner, int want,
-                                  double below, CandidateSink* sink) {
+MODEMAP_HOT bool CandidateScan::LazyCostOrder(const Eigen::VectorXd& x, int shifted_owner, int want,
+                                              double below, CandidateSink* sink) {
   order_buf_.clear();
   // Without a bound (tau = 0) every cut of a bound is evaluated: the separators, cheaper, go
   // first then (with one, the bound's J_z(x) >= below skips the cuts: the bound first).
@@ -234,8 +238,8 @@ bool CandidateScan::LazyCostOrder(const Eigen::VectorXd& x, int shifted_owner, i
   return stopped;
 }
 
-void CandidateScan::Full(const Eigen::VectorXd& x, double below, int need,
-                         const SequenceQp* shifted, HullCounters* counters) {
+MODEMAP_HOT void CandidateScan::Full(const Eigen::VectorXd& x, double below, int need,
+                                     const SequenceQp* shifted, HullCounters* counters) {
   Membership(x, &regions_in_, below, counters);
   NextStamp();
   candidates_.clear();
@@ -252,7 +256,7 @@ void CandidateScan::Full(const Eigen::VectorXd& x, double below, int need,
 }
 
 // kCost: the tight candidates (J_z(x) is their cost) first, each group by bound, ties by index.
-void CandidateScan::SortByCost(const Eigen::VectorXd& x) {
+MODEMAP_HOT void CandidateScan::SortByCost(const Eigen::VectorXd& x) {
   order_buf_.clear();
   for (int k : candidates_)
     order_buf_.push_back(OrderKey{!store_->stored(k)->Tight(x, index_.tol()), bound_[k], k});
@@ -260,7 +264,8 @@ void CandidateScan::SortByCost(const Eigen::VectorXd& x) {
   for (std::size_t i = 0; i < order_buf_.size(); ++i) candidates_[i] = order_buf_[i].index;
 }
 
-void CandidateScan::SortByInterval(const Eigen::VectorXd& x, int need, const SequenceQp* shifted) {
+MODEMAP_HOT void CandidateScan::SortByInterval(const Eigen::VectorXd& x, int need,
+                                               const SequenceQp* shifted) {
   int others = 0;
   for (int k : candidates_) others += store_->stored(k) != shifted;
   if (others > need)
@@ -275,7 +280,7 @@ void CandidateScan::SortByInterval(const Eigen::VectorXd& x, int need, const Seq
 // kInterval's key of candidate region k: the cost lies in [L_z(x), U_z(x)]; by the geometric
 // mean IntervalMidpoint(L_z(x), U_z(x)), or J_z(x), the cost itself, when the unconstrained
 // minimizer is feasible; without a finite U_z(x) (OrderKey::loose): after the others, by L_z(x).
-CandidateScan::OrderKey CandidateScan::IntervalKey(int k, const Eigen::VectorXd& x) {
+MODEMAP_HOT CandidateScan::OrderKey CandidateScan::IntervalKey(int k, const Eigen::VectorXd& x) {
   const double lo = bound_[k];
   if (store_->stored(k)->Tight(x, index_.tol())) return OrderKey{false, lo, k};
   if (std::isfinite(upper_[k])) return OrderKey{false, IntervalMidpoint(lo, upper_[k]), k};
@@ -284,7 +289,7 @@ CandidateScan::OrderKey CandidateScan::IntervalKey(int k, const Eigen::VectorXd&
 
 // The tightest upper bound, the convex envelope of the vertex costs at x (a simplex from the
 // kept corral, convex_envelope.hpp).
-double CandidateScan::UpperByEnvelope(int k, const Eigen::VectorXd& x) {
+MODEMAP_HOT double CandidateScan::UpperByEnvelope(int k, const Eigen::VectorXd& x) {
   return ConvexEnvelopeAt(index_.vertices(k), vertex_costs_[k], x, cache_.corral(k),
                           cache_.weights(k), cache_.weights_count(k),
                           kEnvelopePivotsPerRow * (index_.dim() + 1), env_ws_);

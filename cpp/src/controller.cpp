@@ -8,6 +8,7 @@
 #include <limits>
 #include <stdexcept>
 
+#include "hot_path.hpp"
 #include "modemap/candidate_scan.hpp"
 #include "modemap/latency_window.hpp"
 #include "modemap/region_index.hpp"
@@ -141,7 +142,7 @@ struct Controller::Impl final : CandidateSink {
 
   // The candidates found since the last call join the task list (the shifted sequence not
   // twice).
-  void AppendCandidates() {
+  MODEMAP_HOT void AppendCandidates() {
     const std::vector<int>& cands = scan.candidates();
     for (; listed_candidates < cands.size() && pool.HasRoom(); ++listed_candidates) {
       const int k = cands[listed_candidates];
@@ -151,13 +152,13 @@ struct Controller::Impl final : CandidateSink {
     }
   }
   // CandidateSink (overlapped membership): the candidates found so far are final in order.
-  void OnFinal() override {
+  MODEMAP_HOT void OnFinal() override {
     if (!overlapping) return;
     AppendCandidates();
     pool.Publish();
   }
 
-  void ClearResult(std::int64_t utime) {
+  MODEMAP_HOT void ClearResult(std::int64_t utime) {
     StepResult& r = result;
     r.utime = utime;
     r.sequence.clear();
@@ -183,7 +184,7 @@ struct Controller::Impl final : CandidateSink {
     r.report_time_s = 0.0;
   }
 
-  const StepResult& Step(const double* x_raw, int size, std::int64_t utime) {
+  MODEMAP_HOT const StepResult& Step(const double* x_raw, int size, std::int64_t utime) {
     FinishReport();
     step_start = Clock::now();
     ClearResult(utime);
@@ -235,7 +236,7 @@ struct Controller::Impl final : CandidateSink {
   // The membership phase of a step: the task list (shifted sequence first), the candidates in
   // their order -- lazily if the scan may stop, overlapped with the QPs if it can -- and the
   // report (now, or left for FinishReport).
-  void Membership(SequenceQp* shifted, double below) {
+  MODEMAP_HOT void Membership(SequenceQp* shifted, double below) {
     StepResult& r = result;
     const int limit = Limit();
     pool.BeginList(shifted, limit);
@@ -275,7 +276,7 @@ struct Controller::Impl final : CandidateSink {
 
   // The cheapest solved QP (ties go to the earlier task) is applied and becomes the plan; else
   // the fallbacks.
-  void ApplyCheapest() {
+  MODEMAP_HOT void ApplyCheapest() {
     StepResult& r = result;
     int best = -1;
     for (int i = 0; i < pool.size(); ++i) {
@@ -332,7 +333,7 @@ struct Controller::Impl final : CandidateSink {
     }
   }
 
-  void Finish() {
+  MODEMAP_HOT void Finish() {
     result.total_time_s = Seconds(Clock::now() - step_start);
     latencies.Add(result.total_time_s);
   }
@@ -341,7 +342,7 @@ struct Controller::Impl final : CandidateSink {
   // candidates (kReportScan), then the uncovered decision. `after_command`: left by Step for
   // after its command (report_after_command), timed in report_time_s; else part of the step's
   // membership.
-  void FinishReport(bool after_command = true) {
+  MODEMAP_HOT void FinishReport(bool after_command = true) {
     if (pending_report == kNoReport) return;
     const auto t0 = Clock::now();
     StepResult& r = result;

@@ -5,6 +5,8 @@
 #include <stdexcept>
 #include <string>
 
+#include "hot_path.hpp"
+
 namespace modemap {
 
 LatencyWindow::LatencyWindow(int capacity) {
@@ -15,7 +17,7 @@ LatencyWindow::LatencyWindow(int capacity) {
   scratch_.assign(static_cast<std::size_t>(capacity), 0.0);
 }
 
-void LatencyWindow::Add(double sample) {
+MODEMAP_HOT void LatencyWindow::Add(double sample) {
   ring_[next_] = sample;
   next_ = (next_ + 1) % ring_.size();
   count_ = std::min(count_ + 1, ring_.size());

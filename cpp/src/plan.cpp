@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include "hot_path.hpp"
+
 namespace modemap {
 
 const char* FallbackName(Fallback fallback) {
@@ -18,7 +20,7 @@ const char* FallbackName(Fallback fallback) {
   return "unknown";
 }
 
-void ShiftSequence(const int* z, int N, int k, int* out) {
+MODEMAP_HOT void ShiftSequence(const int* z, int N, int k, int* out) {
   // Ascending: out[t] reads z[t + k] with t + k >= t, so out may alias z.
   for (int t = 0; t < N; ++t) out[t] = t + k < N ? z[t + k] : 0;
 }
@@ -26,7 +28,7 @@ void ShiftSequence(const int* z, int N, int k, int* out) {
 Plan::Plan(int N, int m)
     : z_(N, 0), u_(Eigen::VectorXd::Zero(static_cast<Eigen::Index>(N) * m)), m_(m) {}
 
-void Plan::Adopt(const std::vector<int>& z, const Eigen::VectorXd& u) {
+MODEMAP_HOT void Plan::Adopt(const std::vector<int>& z, const Eigen::VectorXd& u) {
   std::copy(z.begin(), z.end(), z_.begin());
   u_ = u;  // same size: no allocation
   remaining_ = static_cast<int>(z_.size()) - 1;
@@ -46,8 +48,8 @@ void Plan::Clear() {
   remaining_ = 0;
 }
 
-void Plan::Predict(const ModeSequenceMap& map, const Eigen::VectorXd& x,
-                   Eigen::VectorXd* out) const {
+MODEMAP_HOT void Plan::Predict(const ModeSequenceMap& map, const Eigen::VectorXd& x,
+                               Eigen::VectorXd* out) const {
   const Mode& md = map.modes[z_[0]];
   out->noalias() = md.A * x;
   out->noalias() += md.B * u_.head(m_);

@@ -7,6 +7,7 @@
 #include <memory>
 #include <random>
 
+#include "hot_path.hpp"
 #include "modemap/condensing.hpp"
 #include "modemap/qp_solver.hpp"
 
@@ -213,7 +214,7 @@ RegionCache::RegionCache(const RegionIndex& index, bool record_weights)
 }
 
 // Keeps the corral of the hull query that just found x inside region k (hull_ws_).
-void RegionCache::RecordWeights(int k) {
+MODEMAP_HOT void RegionCache::RecordWeights(int k) {
   const std::vector<int>& S = hull_ws_.corral();
   const int n = index_.dim();
   const int count = static_cast<int>(std::min<std::size_t>(S.size(), n + 1));
@@ -226,7 +227,7 @@ void RegionCache::RecordWeights(int k) {
   weights_count_[k] = count;
 }
 
-bool RegionCache::Contains(int k, const Eigen::VectorXd& x, HullCounters* counters) {
+MODEMAP_HOT bool RegionCache::Contains(int k, const Eigen::VectorXd& x, HullCounters* counters) {
   const double tol = index_.tol();
   const Eigen::MatrixXd& V = index_.vertices(k);
   if (!index_.vertex_form(k)) {

@@ -5,6 +5,7 @@
 #include <mutex>
 #include <thread>
 
+#include "hot_path.hpp"
 #include "modemap/condensing.hpp"
 #include "modemap/plan.hpp"
 
@@ -89,7 +90,7 @@ std::unique_ptr<SequenceQp> SequenceQpStore::Prepare(const std::vector<int>& z) 
   return p;
 }
 
-SequenceQp* SequenceQpStore::Find(const int* z) const {
+MODEMAP_HOT SequenceQp* SequenceQpStore::Find(const int* z) const {
   auto range = index_.equal_range(HashSequence(z, N_));
   for (auto it = range.first; it != range.second; ++it) {
     if (std::equal(z, z + N_, it->second->z().begin())) return it->second;
@@ -111,7 +112,7 @@ void SequenceQpStore::RemoveIndex(SequenceQp* p) {
   }
 }
 
-SequenceQp* SequenceQpStore::Lookup(const int* z, std::int64_t* condensed_online) {
+MODEMAP_HOT SequenceQp* SequenceQpStore::Lookup(const int* z, std::int64_t* condensed_online) {
   if (SequenceQp* p = Find(z)) return p;
   ++*condensed_online;
   workspace_bytes_ += EstimateBytes(z);

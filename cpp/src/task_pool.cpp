@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include "hot_path.hpp"
+
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
 #define MODEMAP_PAUSE() _mm_pause()
@@ -37,7 +39,8 @@ TaskPool::~TaskPool() {
   for (auto& t : workers_) t.join();
 }
 
-void TaskPool::NewStep(const Eigen::VectorXd* x, Clock::time_point start, double budget_s) {
+MODEMAP_HOT void TaskPool::NewStep(const Eigen::VectorXd* x, Clock::time_point start,
+                                   double budget_s) {
   x_ = x;
   step_start_ = start;
   budget_s_ = budget_s;
@@ -45,7 +48,7 @@ void TaskPool::NewStep(const Eigen::VectorXd* x, Clock::time_point start, double
   first_task_ = 0;
 }
 
-void TaskPool::RunFirst(SequenceQp* qp, double bound) {
+MODEMAP_HOT void TaskPool::RunFirst(SequenceQp* qp, double bound) {
   task_qp_[0] = qp;
   task_index_[0] = -1;
   task_bound_[0] = bound;
@@ -54,7 +57,7 @@ void TaskPool::RunFirst(SequenceQp* qp, double bound) {
   first_task_ = 1;
 }
 
-void TaskPool::BeginList(SequenceQp* shifted, int limit) {
+MODEMAP_HOT void TaskPool::BeginList(SequenceQp* shifted, int limit) {
   n_tasks_ = 0;
   if (shifted) {
     if (first_task_ == 0) {
@@ -69,7 +72,7 @@ void TaskPool::BeginList(SequenceQp* shifted, int limit) {
 
 // Task i may be skipped when its bound is >= the cheapest cost of tasks 0 .. i - threads (a
 // fixed set, so the decision does not depend on timing): waits until they are finished.
-bool TaskPool::Pruned(int i, PruneScan* scan) {
+MODEMAP_HOT bool TaskPool::Pruned(int i, PruneScan* scan) {
   if (!bound_pruning_) return false;
   const int upto = i - threads_;
   for (; scan->next <= upto; ++scan->next) {
@@ -87,12 +90,12 @@ bool TaskPool::Pruned(int i, PruneScan* scan) {
 }
 
 // Runs task i (claimed by this thread).
-void TaskPool::RunTask(int i, PruneScan* scan) {
+MODEMAP_HOT void TaskPool::RunTask(int i, PruneScan* scan) {
   RunTaskBody(i, scan);
   task_done_[i].store(run_token_, std::memory_order_release);
 }
 
-void TaskPool::RunTaskBody(int i, PruneScan* scan) {
+MODEMAP_HOT void TaskPool::RunTaskBody(int i, PruneScan* scan) {
   task_pruned_[i] = 0;
   if (Pruned(i, scan)) {
     task_pruned_[i] = 1;
@@ -118,7 +121,7 @@ void TaskPool::RunTaskBody(int i, PruneScan* scan) {
 }
 
 // Claims and runs tasks of generation `gen` until none is left.
-void TaskPool::Drain(std::uint32_t gen) {
+MODEMAP_HOT void TaskPool::Drain(std::uint32_t gen) {
   PruneScan scan;
   std::uint64_t v = claim_.load(std::memory_order_acquire);
   for (unsigned waits = 0;;) {
@@ -182,7 +185,7 @@ void TaskPool::WorkerLoop() {
   }
 }
 
-void TaskPool::Wake() {
+MODEMAP_HOT void TaskPool::Wake() {
   if (workers_.empty()) return;
   wake_.fetch_add(1, std::memory_order_seq_cst);
   if (sleepers_.load() > 0) {
@@ -191,7 +194,7 @@ void TaskPool::Wake() {
   }
 }
 
-void TaskPool::Run() {
+MODEMAP_HOT void TaskPool::Run() {
   if (n_tasks_ <= first_task_) return;
   NextRunToken();
   if (n_tasks_ - first_task_ == 1 || workers_.empty()) {
@@ -204,14 +207,14 @@ void TaskPool::Run() {
   Finish();
 }
 
-void TaskPool::Start() {
+MODEMAP_HOT void TaskPool::Start() {
   NextRunToken();
   StartTasks(/*more_to_come=*/true);
 }
 
 // A new run_token_ (task_done_[i] == run_token_: task i of this run is finished); the tasks
 // before first_task_ count as finished.
-void TaskPool::NextRunToken() {
+MODEMAP_HOT void TaskPool::NextRunToken() {
   ++run_token_;
   if (run_token_ == 0) {
     for (int i = 0; i < static_cast<int>(task_pruned_.size()); ++i) task_done_[i].store(0);
@@ -222,7 +225,7 @@ void TaskPool::NextRunToken() {
 
 // Publishes tasks [first_task_, n_tasks_) to the workers as a new generation; with
 // `more_to_come` (overlapped membership) they wait for Publish() to add more until Finish().
-void TaskPool::StartTasks(bool more_to_come) {
+MODEMAP_HOT void TaskPool::StartTasks(bool more_to_come) {
   done_.store(first_task_, std::memory_order_relaxed);
   published_tasks_.store(n_tasks_, std::memory_order_relaxed);
   publishing_.store(more_to_come, std::memory_order_relaxed);
@@ -239,7 +242,7 @@ void TaskPool::StartTasks(bool more_to_come) {
 }
 
 // Ends the publishing, runs what is left on the calling thread too and waits for every task.
-void TaskPool::Finish() {
+MODEMAP_HOT void TaskPool::Finish() {
   publishing_.store(false, std::memory_order_release);
   Drain(generation_);
   // Every task is claimed (Drain returned): close the generation so that no late worker can
