@@ -498,3 +498,24 @@ def test_qp_bounds_are_below_qp_costs(map_path, order):
                 checked += 1
                 tight += b >= c - 1e-7 * (1 + abs(c))
     assert checked >= 100 and tight >= 20, (checked, tight)
+
+
+def test_non_finite_and_complex_states_are_refused_by_the_library_api():
+    """Issue 26: candidates([nan, 0]) returned every sequence; a complex x lost its imaginary part.
+    step() keeps its documented meaning for a non-finite state (refused, the fallback chain)."""
+    path = core_maps.cached_test_maps()["pendulum"]
+    cpp = core.Controller(core.load_map(str(path)))
+    assert cpp.candidates(np.array([0.0, 0.0]))                  # a covered state has candidates
+    for bad in ([np.nan, 0.0], [0.0, np.inf], [-np.inf, np.nan]):
+        for f in (cpp.candidates, cpp.ordered_candidates):
+            with pytest.raises(ValueError, match="non-finite"):
+                f(np.array(bad))
+            with pytest.raises(ValueError, match="non-finite"):
+                f(list(bad))
+        r = cpp.step(np.array(bad))
+        assert r["state_refused"] and r["fallback"] is not None
+    for f in (cpp.step, cpp.candidates, cpp.ordered_candidates):
+        for x in (np.array([0.05 + 1j, 0.0]), np.array([0.05, 0.0], dtype=complex), [0.05 + 0.5j, 0.0]):
+            with pytest.raises(ValueError, match="complex"):
+                f(x)
+    assert cpp.statistics()["steps"] == 3                       # the refused complex calls did not step

@@ -25,6 +25,38 @@ void RegisterHull(py::module_& mod);       // cpp/python/hull_module.cpp
 namespace {
 
 using MapPtr = std::shared_ptr<ModeSequenceMap>;
+using DoubleArray = py::array_t<double, py::array::c_style | py::array::forcecast>;
+
+// A state argument of the Controller API as a C-contiguous double array. Refuses a complex x
+// (NumPy's cast to double would drop the imaginary part without a word) and, when `finite` is
+// set, a NaN or Inf entry (candidates / ordered_candidates: "no candidate" would be a wrong
+// answer; step() instead refuses such a state itself and runs its fallback chain, as the real-time
+// loop does). Both as ValueError naming the problem.
+DoubleArray StateArgument(const py::object& x, const char* method, bool finite) {
+  py::array a = py::module_::import("numpy").attr("asarray")(x);
+  if (a.dtype().kind() == 'c')
+    throw py::value_error(std::string("Controller.") + method + ": x is complex (dtype " +
+                          py::str(a.dtype()).cast<std::string>() +
+                          "); a state is real (pass x.real if the imaginary part is meant to "
+                          "be zero)");
+  DoubleArray d = py::cast<DoubleArray>(a);
+  if (finite) {
+    const double* v = d.data();
+    for (py::ssize_t i = 0; i < d.size(); ++i)
+      if (!std::isfinite(v[i]))
+        throw py::value_error(std::string("Controller.") + method +
+                              ": x has a non-finite entry (x[" + std::to_string(i) + "] = " +
+                              (std::isnan(v[i]) ? "nan"
+                               : v[i] > 0       ? "inf"
+                                                : "-inf") +
+                              "); a state must be finite");
+  }
+  return d;
+}
+
+Eigen::VectorXd ToVector(const DoubleArray& d) {
+  return Eigen::Map<const Eigen::VectorXd>(d.data(), d.size());
+}
 
 py::object FallbackObject(Fallback f) {
   if (f == Fallback::kNone) return py::none();
@@ -314,8 +346,8 @@ void RegisterController(py::module_& mod) {
            py::arg("report_after_command") = ControllerSettings::kDefaultReportAfterCommand)
       .def(
           "step",
-          [](Controller& c, py::array_t<double, py::array::c_style | py::array::forcecast> x,
-             std::int64_t utime) {
+          [](Controller& c, const py::object& x_in, std::int64_t utime) {
+            DoubleArray x = StateArgument(x_in, "step", false);
             auto buf = x.request();
             const double* data = static_cast<const double*>(buf.ptr);
             int size = static_cast<int>(buf.size);
@@ -331,7 +363,10 @@ void RegisterController(py::module_& mod) {
           "One step of Algorithm 1: dict with u, z, cost, n_candidates (all of them if "
           "candidates_complete, else those lazy membership found), qps_solved, qps_pruned, "
           "fallback, status, times (total_time: the step; with report_after_command the report "
-          "is finished after it, report_time).")
+          "is finished after it, report_time). A state of the wrong size or with NaN/Inf is "
+          "refused by the step itself (state_refused = True) and answered by the fallback chain "
+          "(shifted plan, terminal LQR, safe default), as in the real-time loop; a complex x "
+          "raises ValueError.")
       .def("reset", &Controller::Reset)
       .def(
           "prewarm",
@@ -345,16 +380,23 @@ void RegisterController(py::module_& mod) {
           "(Controller::Prewarm).")
       .def(
           "ordered_candidates",
-          [](Controller& c, const Eigen::VectorXd& x) { return c.OrderedCandidates(x); },
-          py::arg("x"), "[(stored index, bound J_z(x))] of a tau = 0 step at x, in the QP order.")
+          [](Controller& c, const py::object& x) {
+            return c.OrderedCandidates(ToVector(StateArgument(x, "ordered_candidates", true)));
+          },
+          py::arg("x"),
+          "[(stored index, bound J_z(x))] of a tau = 0 step at x, in the QP order. ValueError "
+          "for a complex or non-finite x.")
       .def_property_readonly(
           "candidate_order",
           [](const Controller& c) { return CandidateOrderName(c.settings().candidate_order); })
       .def("set_force_solver_failure", &Controller::SetForceSolverFailure, py::arg("on"))
       .def(
           "candidates",
-          [](const Controller& c, const Eigen::VectorXd& x) { return c.Candidates(x); },
-          py::arg("x"))
+          [](const Controller& c, const py::object& x) {
+            return c.Candidates(ToVector(StateArgument(x, "candidates", true)));
+          },
+          py::arg("x"),
+          "Stored indices whose region contains x. ValueError for a complex or non-finite x.")
       .def_property_readonly(
           "backend", [](const Controller& c) { return QpBackendName(c.settings().backend); })
       .def_property_readonly("max_qps", [](const Controller& c) { return c.settings().max_qps; })
