@@ -57,7 +57,12 @@ class Session:
         return [m for m in (lcm_loop.decode_strict(cls, d) for _, c, d in list(self.rec.events)
                             if c == channel) if m]
 
-    def answer(self, data, seq):
+    def answer(self, data, seq, quiet_s=0.0):
+        """quiet_s: wait first, then encode data if it is a callable (a refused state gets its own answer only when no command went
+        out within the last period; a restart is accepted only after --restart-silence-ms)."""
+        time.sleep(quiet_s)
+        if callable(data):  # encoded after the wait (its utime fresh)
+            data = data()
         n_cmds = len(self.decoded(COMMAND_CHANNEL, self.t.command_t))
         self.rec.publish(STATE_CHANNEL, data)
         found = {}
@@ -75,6 +80,21 @@ class Session:
         assert self.rec.wait_for(done, 10.0), f"no answer to state {seq}"
         return found["cmd"], found["status"]
 
+    def counted(self, data, predicate):
+        """Publish a state; the first status after it that satisfies predicate (for a refused
+        state that is counted, not answered, e.g. while the safe default goes out every period)."""
+        n = len(self.decoded(STATUS_CHANNEL, self.t.controller_status_t))
+        self.rec.publish(STATE_CHANNEL, data)
+        found = []
+
+        def done(_ev):
+            found[:] = [s for s in self.decoded(STATUS_CHANNEL, self.t.controller_status_t)[n:]
+                        if predicate(s)]
+            return bool(found)
+
+        assert self.rec.wait_for(done, 10.0), "no status counted the state"
+        return found[0]
+
 
 def _controller(url, *extra):
     argv = ["--map", MAP, "--lcm-url", url, "--period-ms", 10, "--threads", 1, "--state-timeout-ms",
@@ -88,15 +108,16 @@ def test_a_state_from_the_future_is_refused_and_does_not_lock_out(url):
         ses = Session(rec)
         c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=1), 1)
         assert s.state_fresh and c.source == 0
-        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=2, utime=now_us() + HOUR_US), 2)
+        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=2, utime=now_us() + HOUR_US), 2,
+                          quiet_s=0.03)
         assert not s.state_fresh and "from the future" in s.reason and s.states_stale == 1
         assert c.source != 0 and np.all(np.isfinite(c.u))
         # the next genuine state (and every one after it) is accepted: the ordering did not move
         for k in range(3, 8):
             c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=k), k)
             assert s.state_fresh and c.source == 0 and s.states_out_of_order == 0, s.reason
-        # a sender restarting at seq 0 is recognised too
-        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=0), 0)
+        # a sender restarting at seq 0 is recognised too (after the silence of a restart)
+        c, s = ses.answer(lambda: lcm_loop.encode_state([0.05, 0.0], seq=0), 0, quiet_s=0.1)
         assert s.state_fresh and c.source == 0
         assert ctl.running()
     assert "state stream restarted (seq 0 after 7)" in ctl.stderr
@@ -104,35 +125,55 @@ def test_a_state_from_the_future_is_refused_and_does_not_lock_out(url):
 
 
 @pytest.mark.parametrize("forged_seq", [INT64_MAX, 10 ** 6, INT64_MIN])
-def test_one_forged_seq_is_a_counted_restart_not_a_lock_out(url, forged_seq):
+def test_one_forged_seq_is_refused_while_the_stream_is_alive(url, forged_seq):
+    """Issue 11, tightened by issue 26: a forged seq while the stream is alive is a refused
+    restart (counted, in states_out_of_order); after --restart-silence-ms (default 50 ms at this
+    10 ms period) of silence it is accepted as a restart, and the genuine stream, refused for one
+    silence, comes back as a second restart: no lock-out either way."""
     with lcm_loop.Recorder(url) as rec, _controller(url) as ctl:
         assert rec.wait_for(lambda ev: any(c == STATUS_CHANNEL for _, c, _ in ev), 5.0)
         ses = Session(rec)
         for k in (1, 2):
             c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=k), k)
             assert s.state_fresh
-        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=forged_seq), forged_seq)
-        assert np.all(np.isfinite(c.u))
+        c, s = ses.answer(lambda: lcm_loop.encode_state([0.05, 0.0], seq=forged_seq), forged_seq, quiet_s=0.03)
+        assert not s.state_fresh and "stream restart refused" in s.reason and s.state_seq == 2, s.reason
+        assert np.all(np.isfinite(c.u)) and s.states_out_of_order == 1
         for k in range(3, 10):
             c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=k), k)
             assert s.state_fresh and c.source == 0, (k, s.reason)
-        assert s.states_out_of_order == 0
+        assert s.states_out_of_order == 1
+        # after a silence, the same forged seq is accepted (LCM cannot tell it from a restart)
+        c, s = ses.answer(lambda: lcm_loop.encode_state([0.05, 0.0], seq=forged_seq), forged_seq, quiet_s=0.1)
+        assert s.state_fresh and s.state_seq == forged_seq
+        # the genuine stream is refused until the forged "stream" has been silent, then back
+        c, s = ses.answer(lambda: lcm_loop.encode_state([0.05, 0.0], seq=10), 10, quiet_s=0.02)
+        assert not s.state_fresh and s.states_out_of_order == 2
+        c, s = ses.answer(lambda: lcm_loop.encode_state([0.05, 0.0], seq=11), 11, quiet_s=0.1)
+        assert s.state_fresh and c.source == 0 and s.state_seq == 11
+        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=12), 12)
+        assert s.state_fresh and c.source == 0
     assert ctl.stderr.count("state stream restarted") == 2, ctl.stderr
-    assert " 2 stream restarts" in ctl.stderr
+    assert ctl.stderr.count("refused a stream restart") == 2, ctl.stderr
+    assert " 2 stream restarts (2 refused" in ctl.stderr
 
 
 def test_extreme_utimes_do_not_overflow(url):
     with lcm_loop.Recorder(url) as rec, _controller(url) as ctl:
         assert rec.wait_for(lambda ev: any(c == STATUS_CHANNEL for _, c, _ in ev), 5.0)
         ses = Session(rec)
-        # as a first state: INT64_MIN is not "fresh" (now - INT64_MIN overflowed before)
-        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=1, utime=INT64_MIN), 1)
-        assert not s.have_state and s.states_stale == 1 and c.source == 3
-        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=2, utime=INT64_MAX), 2)
-        assert not s.have_state and "from the future" in s.reason
+        # as a first state: INT64_MIN is not "fresh" (now - INT64_MIN overflowed before); before
+        # any state the safe default goes out every period, so a refused state is counted there
+        s = ses.counted(lcm_loop.encode_state([0.05, 0.0], seq=1, utime=INT64_MIN),
+                        lambda s: s.states_stale == 1)
+        assert not s.have_state and s.source == 3
+        s = ses.counted(lcm_loop.encode_state([0.05, 0.0], seq=2, utime=INT64_MAX),
+                        lambda s: s.states_stale == 2)
+        assert not s.have_state and s.source == 3
+        assert ctl.stderr.count("state stream restarted") == 0
         c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=3), 3)
         assert s.have_state and s.state_fresh and c.source == 0
-        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=4, utime=INT64_MIN), 4)
+        c, s = ses.answer(lambda: lcm_loop.encode_state([0.05, 0.0], seq=4, utime=INT64_MIN), 4, quiet_s=0.03)
         assert not s.state_fresh and s.states_stale == 3   # stale and future share the counter
         c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=5), 5)
         assert s.state_fresh and c.source == 0
@@ -224,3 +265,158 @@ def test_the_programs_refuse_a_crafted_map_at_once(programs, tmp_path, name):
                            text=True, timeout=20)
         assert r.returncode == 2 and "byte " in r.stderr, r.stderr
         assert time.perf_counter() - t < 5.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Issue 26: floods, refused input that must not multiply output, absurd pushes, option ranges.
+def _summary_counts(stderr):
+    """The controller's stopping summary: restarts accepted and refused, refused states not answered."""
+    import re
+    m = re.search(r"(\d+) stream restarts \((\d+) refused: the stream was not silent for [\d.]+ ms\), "
+                  r"(\d+) refused states not answered", stderr)
+    assert m, stderr[-2000:]
+    return dict(zip(("restarts", "restarts_refused", "refused_unanswered"), map(int, m.groups())))
+
+
+def test_a_flood_of_plausible_forged_states_does_not_take_over(url):
+    """Right-size states with the current utime and random seqs, a few thousand at up to ~20 kHz,
+    during a genuine lockstep run: every forged one is refused and counted (none is a restart),
+    every genuine state is answered by Algorithm 1, and no forged one is answered."""
+    import random
+    rng = random.Random(26)
+    steps, cap = 3000, 4000
+    sent = []
+
+    def flood(rec, _url):
+        assert rec.wait_for(lambda ev: any(c == STATE_CHANNEL for _, c, _ in ev), 20.0)
+        end = time.monotonic() + 30.0
+        while len(sent) < cap and time.monotonic() < end:
+            if len(sent) % 200 == 0 and rec.count(STATE_CHANNEL) - len(sent) > steps:
+                break             # the simulator's last state (the recorder hears its own states too)
+            seq = rng.randrange(-2 ** 63, 2 ** 63)
+            sent.append(seq)
+            rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.05, 0.0], seq=seq))
+            if len(sent) % 20 == 0:
+                time.sleep(0.001)                               # at most ~20 states per ms
+
+    r = lcm_loop.run_loop(MAP, [0.095, 0.3], steps, lockstep=True, url=url, threads=1, during=flood)
+    assert r["controller_rc"] == 0, r["controller_stderr"]
+    assert len(sent) >= 500, len(sent)                          # the flood overlapped the run
+    assert r["sim_rc"] == 0 and r["sim"]["steps"] == steps and r["sim"]["commands_missing"] == 0, \
+        r["sim_stderr"][-2000:]
+    counts = _summary_counts(r["controller_stderr"])
+    assert counts["restarts"] == 0, counts                      # no forged state took over
+    last = r["log"].statuses[-1]
+    # every forged state was refused: a refused restart (or older than the genuine stream: out of
+    # order); both in states_out_of_order of the status (LCM type unchanged); a few may be lost
+    # in transit on a loaded machine, none is accepted
+    assert 0.9 * len(sent) <= last.states_out_of_order <= len(sent), (last.states_out_of_order, len(sent))
+    assert counts["restarts_refused"] <= last.states_out_of_order and counts["restarts_refused"] > 0
+    answers = r["log"].answered_commands()
+    genuine = {s.seq for s in r["log"].states}
+    assert set(range(steps)) <= genuine
+    for k in range(steps):
+        assert answers[k].source == 0, (k, answers[k].source)    # Algorithm 1, never a fallback
+    forged_answered = [c for c in r["log"].commands if c.state_seq in set(sent) - genuine]
+    print(f"forged sent {len(sent)}, refused (out of order + refused restarts) "
+          f"{last.states_out_of_order}, {counts}, genuine answered by a QP {steps}/{steps}, "
+          f"forged answered {len(forged_answered)}")
+    assert len(forged_answered) <= 2, len(forged_answered)      # (only if the genuine stream paused)
+
+
+def test_refused_states_do_not_multiply_output(url):
+    """A flood of wrong-size states (a few thousand in about a second) beside a genuine stream at
+    the 10 ms period: all counted, at most one command per period answers refused input."""
+    t = lcm_loop.lcm_types()
+    with lcm_loop.Recorder(url) as rec, _controller(url) as ctl:
+        assert rec.wait_for(lambda ev: any(c == STATUS_CHANNEL for _, c, _ in ev), 5.0)
+        ses = Session(rec)
+        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=1), 1)
+        assert s.state_fresh
+        n_before = len(ses.decoded(COMMAND_CHANNEL, t.command_t))
+        flood, seq, t0 = 0, 2, time.monotonic()
+        next_genuine = t0
+        while flood < 3000:
+            now = time.monotonic()
+            if now >= next_genuine:
+                rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.05, 0.0], seq=seq))
+                seq += 1
+                next_genuine += 0.010
+            rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.05, 0.0, 0.0], seq=10 ** 9 + flood))
+            flood += 1
+            if flood % 10 == 0:
+                time.sleep(0.002)
+        flood_s = time.monotonic() - t0
+        last_genuine = seq - 1
+        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=seq), seq)  # counters after the flood
+        assert ctl.running()
+        cmds = ses.decoded(COMMAND_CHANNEL, t.command_t)[n_before:]
+        statuses = {st.seq: st for st in ses.decoded(STATUS_CHANNEL, t.controller_status_t)}
+    assert s.states_wrong_size >= 0.9 * flood and s.states_wrong_size <= flood, (s.states_wrong_size, flood)
+    refused_answers = [cm for cm in cmds if not statuses[cm.seq].state_fresh]
+    periods = flood_s / 0.010
+    # at most one command per period answers refused input (before: one per refused state)
+    assert len(refused_answers) <= periods + 2, (len(refused_answers), periods, flood)
+    assert len(cmds) <= (last_genuine - 1) + periods + 3, (len(cmds), last_genuine, periods)
+    fresh = {cm.state_seq for cm in cmds if statuses[cm.seq].state_fresh}
+    # the genuine stream is answered (a state superseded in a burst is counted as skipped)
+    assert len(fresh) + s.periods_skipped >= last_genuine - 1, (len(fresh), s.periods_skipped)
+    counts = _summary_counts(ctl.stderr)
+    print(f"wrong-size flood {flood} in {flood_s:.2f} s ({periods:.0f} periods), counted "
+          f"{s.states_wrong_size}, commands answering refused input {len(refused_answers)}, all "
+          f"commands {len(cmds)} for {last_genuine - 1} genuine states, {counts}")
+    assert counts["refused_unanswered"] >= flood - len(refused_answers) - 0.1 * flood, counts
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--max-steps", "-1"], "--max-steps must be >= 0"),
+    (["--budget-fraction", "5"], "--budget-fraction must be in [0, 1]"),
+    (["--budget-fraction", "1.01"], "--budget-fraction must be in [0, 1]"),
+    (["--budget-fraction", "-0.1"], "--budget-fraction must be in [0, 1]"),
+    (["--restart-silence-ms", "-1"], "--restart-silence-ms must be in"),
+])
+def test_out_of_range_controller_options_are_refused(programs, args, message):
+    r = _controller_rc(programs, "--map", MAP, "--lcm-url", "memq://", *args, timeout=10)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+
+
+def test_in_range_controller_options_are_accepted(programs):
+    for args in (["--budget-fraction", "0"], ["--budget-fraction", "1"], ["--budget-fraction", "0.5"],
+                 ["--restart-silence-ms", "0"], ["--restart-silence-ms", "200"]):
+        r = _controller_rc(programs, "--map", MAP, "--lcm-url", "memq://", "--max-steps", 1, *args)
+        assert r.returncode == 0, (args, r.stderr)
+
+
+def test_the_simulator_refuses_absurd_and_wrong_size_pushes(url):
+    """dx = 1e300 (the state would overflow), a push whose result is beyond the documented bound,
+    non-finite and wrong-n pushes: refused and counted; a sane push is applied; the state stays
+    finite."""
+    import json
+    argv = ["--map", MAP, "--lcm-url", url, "--steps", 100000, "--lockstep", "--command-timeout-ms", 5,
+            "--max-missing", 0, "--start-timeout-ms", 0, "--json", "--x0", "0.0,0.0"]
+    pushes = [[1e300, 0.0], [0.0, -1e300], [1e7, 0.0], [0.1], [0.0, 0.1, 0.2], [0.0, 1e-6]]
+    with lcm_loop.Recorder(url) as rec:
+        sim = lcm_loop.Program("modemap-sim", argv, stdout=subprocess.PIPE)
+        try:
+            assert rec.wait_for(lambda ev: any(c == STATE_CHANNEL for _, c, _ in ev), 30.0)
+            for dx in pushes:
+                rec.publish(lcm_loop.PUSH_CHANNEL, lcm_loop.encode_push(dx))
+                time.sleep(0.02)
+            end = time.monotonic() + 30
+            while (sim.stderr.count("push refused") < 5 or "push (0, 1e-06) applied" not in sim.stderr) \
+                    and time.monotonic() < end and sim.running():
+                time.sleep(0.02)
+            time.sleep(0.1)           # a few more steps with the state that resulted
+        finally:
+            rc = sim.stop()
+        states = [lcm_loop.decode_strict(lcm_loop.lcm_types().state_t, d) for _, c, d in list(rec.events)
+                  if c == STATE_CHANNEL]
+    assert rc == 4, sim.stderr[-2000:]                          # stopped by us, not by an overflow
+    assert "became non-finite" not in sim.stderr
+    summary = json.loads(sim.stdout.strip().splitlines()[-1])
+    assert summary["pushes"] == 1 and summary["pushes_refused"] == 5, summary
+    assert all(np.isfinite(v) for v in summary["final_state"]) and summary["final_state_norm"] < 10
+    assert all(np.all(np.isfinite(s.x)) and np.max(np.abs(s.x)) < 10 for s in states)
+    assert sim.stderr.count("push refused") == 5
+    assert "exceeds the bound" in sim.stderr and "entries" in sim.stderr
+    assert "5 pushes refused" in sim.stderr

@@ -139,7 +139,9 @@ def test_malformed_messages_are_counted_and_dropped(url, pendulum_map):
                 time.sleep(0.002)
 
     def probe(rec, _url):
-        # After the run, one valid state (newest seq) makes the controller publish its counters.
+        # After the run, one valid state (newest seq) makes the controller publish its counters
+        # (a new seq: accepted as a restart after --restart-silence-ms of silence).
+        time.sleep(0.2)
         rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.0, 0.0], seq=probe_seq))
         assert rec.wait_for(lambda ev: any(
             c == STATUS_CHANNEL and lcm_loop.decode_strict(t.controller_status_t, d).state_seq == probe_seq
@@ -280,7 +282,7 @@ def test_controller_safe_default_and_refusals(url, pendulum_map):
         return found["cmd"], found["status"]
 
     argv = ["--map", pendulum_map, "--lcm-url", url, "--period-ms", 10, "--max-state-age-ms", 100,
-            "--threads", THREADS]
+            "--threads", THREADS, "--state-timeout-ms", 60000]
     with lcm_loop.Recorder(url) as rec, lcm_loop.Program("modemap-controller", argv) as ctl:
         assert rec.wait_for(lambda ev: sum(c == STATUS_CHANNEL for _, c, _ in ev) >= 3, 5.0)
         first = decoded(rec, STATUS_CHANNEL, t.controller_status_t)[:3]
@@ -288,8 +290,15 @@ def test_controller_safe_default_and_refusals(url, pendulum_map):
         cmds = decoded(rec, COMMAND_CHANNEL, t.command_t)[:3]
         assert all(c.state_seq == -1 and list(c.u) == [0.0] and c.source == 3 for c in cmds)
 
-        c, s = status_for(rec, lcm_loop.encode_state([0.0, 0.0], seq=5, utime=now() - 10 ** 6), 5)
-        assert s.states_stale == 1 and not s.have_state and c.source == 3 and list(c.u) == [0.0]
+        # before any state the safe default goes out every period: a refused state is counted in
+        # the next one (refused input is answered at most once per period, issue 26)
+        n_status = len(decoded(rec, STATUS_CHANNEL, t.controller_status_t))
+        rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.0, 0.0], seq=5, utime=now() - 10 ** 6))
+        assert rec.wait_for(lambda ev: any(
+            st.states_stale == 1 for st in decoded(rec, STATUS_CHANNEL, t.controller_status_t)[n_status:]), 3.0)
+        s = next(st for st in decoded(rec, STATUS_CHANNEL, t.controller_status_t)[n_status:] if st.states_stale == 1)
+        c = next(cm for cm in decoded(rec, COMMAND_CHANNEL, t.command_t) if cm.seq == s.seq)
+        assert not s.have_state and c.source == 3 and list(c.u) == [0.0]
 
         c, s = status_for(rec, lcm_loop.encode_state([0.095, 0.0], seq=6), 6)  # a Fig. 6 state: covered
         assert s.have_state and s.state_fresh and c.source == 0 and s.qps_solved >= 1
@@ -300,6 +309,7 @@ def test_controller_safe_default_and_refusals(url, pendulum_map):
                  ("states_nonfinite", lcm_loop.encode_state([math.nan, 0.0], seq=9), 9)]
         for field, data, seq in cases:
             before = getattr(s, field)
+            time.sleep(0.03)  # a refused state is answered when no command went out in the period
             c, s = status_for(rec, data, seq)
             assert getattr(s, field) == before + 1, field
             assert not s.state_fresh and c.source != 0 and s.reason, (field, s.reason)
@@ -401,6 +411,7 @@ def test_fuzzed_state_messages_are_all_accounted_for(url, pendulum_map):
             rec.publish(STATE_CHANNEL, bytes(b))
             time.sleep(0.0005)
         probe_seq = 2 ** 62
+        time.sleep(0.2)  # a restart (new seq) is accepted after --restart-silence-ms of silence
         rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.0, 0.0], seq=probe_seq))
         probe = {}
 

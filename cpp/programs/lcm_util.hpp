@@ -241,6 +241,13 @@ inline double ParseDouble(const std::string& text, const std::string& what) {
   return d;
 }
 
+// A number as a usage error shows it (%g: "5", "1.01", "-0.1").
+inline std::string Shown(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%g", v);
+  return buf;
+}
+
 inline long ParseInt(const std::string& text, const std::string& what) {
   char* end = nullptr;
   long v = std::strtol(text.c_str(), &end, 10);

@@ -9,7 +9,11 @@
 //    (utime older than --max-state-age-ms), out of order (seq or utime not increasing), of the
 //    wrong size or non-finite is refused, counted, and answered in the same step by the fallback
 //    chain of the core (previous plan, terminal LQR, safe default) -- unless a valid state came
-//    in the same burst, whose answer then supersedes it;
+//    in the same burst, whose answer then supersedes it, or a command already went out within
+//    the last period (then it is counted, not answered: refused input never multiplies output);
+//  - a state that would restart the stream (seq dropping or jumping more than --max-seq-jump)
+//    is accepted only once the current stream has been silent for --restart-silence-ms;
+//    otherwise it is refused and counted (a flood of forged states cannot take over);
 //  - each step has the absolute deadline receipt + --deadline-ms; a step that ends after it is a
 //    deadline miss; states that queued up meanwhile are not worked off in a burst: only the newest
 //    is used and the others are counted as skipped periods;
@@ -59,8 +63,8 @@ options:
                            (the map's order) (default cost)
   --backend NAME           QP solver: daqp or osqp (default daqp)
   --period-ms T            sampling period (default: the map's metadata sampling_period_s, else 10)
-  --budget-fraction F      QP time budget per step = F x period; 0 = no time budget, only --max-qps
-                           limits the work (deterministic) (default 0.5)
+  --budget-fraction F      QP time budget per step = F x period, F in [0, 1]; 0 = no time budget,
+                           only --max-qps limits the work (deterministic) (default 0.5)
   --deadline-ms T          a step ending later than T after its state arrived is a deadline miss
                            (default: one period)
   --max-state-age-ms T     refuse states whose utime is older than T (wall clock); 0 = no check,
@@ -68,8 +72,10 @@ options:
   --max-future-ms T        refuse states whose utime is ahead of this machine's wall clock by more
                            than T ("from the future"; they do not advance the ordering) (default 100)
   --max-seq-jump J         a state not older than the last accepted one whose seq drops below it or
-                           jumps more than J ahead is a stream restart: counted, accepted, and
-                           Algorithm 1 starts over (default 1000)
+                           jumps more than J ahead is a stream restart (default 1000)
+  --restart-silence-ms T   a stream restart is accepted (counted; Algorithm 1 starts over) only
+                           when no state was accepted for T; earlier it is refused and counted
+                           (default: max(5 periods, 50 ms); 0 = always accepted)
   --state-timeout-ms T     with no valid state for T, run the fallback once per period
                            (default: 3 periods)
   --prewarm-us T|auto      wake the workers and touch the hot data T us before the next state
@@ -79,7 +85,7 @@ options:
                            100 us, within [300 us, period / 4] (default auto; 0: off)
   --safe-input V,V,...     the safe default input; (x = 0, u) must lie in a mode's domain
                            (default: zero)
-  --max-steps N            exit after N control steps (default 0 = run until a signal)
+  --max-steps N            exit after N control steps, N >= 0 (default 0 = run until a signal)
   --inject-step-delay-ms T fault injection for tests: every step takes T longer (overruns)
   --rt-priority P          run with SCHED_FIFO priority P (1-99) and locked memory (root); 0 = off
   --lcm-url URL            LCM provider URL (default: LCM's default, or $LCM_DEFAULT_URL)
@@ -104,6 +110,7 @@ struct Options {
   double max_state_age_s = 0.1;
   double max_future_s = 0.1;
   long max_seq_jump = 1000;
+  double restart_silence_s = -1.0;  // < 0: max(5 periods, 50 ms)
   double state_timeout_s = 0.0;
   double prewarm_s = -1.0;  // < 0: auto
   std::vector<double> safe_input;
@@ -148,7 +155,11 @@ Options ParseOptions(int argc, char** argv) {
         throw mp::UsageError("--period-ms must be in [0.001, 10000] (1 us to 10 s)");
     } else if (name == "--budget-fraction") {
       o.budget_fraction = mp::ParseDouble(a.Value(), "--budget-fraction");
-      if (o.budget_fraction < 0) throw mp::UsageError("--budget-fraction must be >= 0");
+      if (!(o.budget_fraction >= 0 && o.budget_fraction <= 1))
+        throw mp::UsageError(
+            "--budget-fraction must be in [0, 1] (a fraction of the period; 0 = "
+            "no time budget), got " +
+            mp::Shown(o.budget_fraction));
     } else if (name == "--deadline-ms") {
       o.deadline_s = mp::ParseDouble(a.Value(), "--deadline-ms") * 1e-3;
       if (!(o.deadline_s > 0 && o.deadline_s <= 3600))
@@ -164,6 +175,10 @@ Options ParseOptions(int argc, char** argv) {
     } else if (name == "--max-seq-jump") {
       o.max_seq_jump = mp::ParseInt(a.Value(), "--max-seq-jump");
       if (o.max_seq_jump < 1) throw mp::UsageError("--max-seq-jump must be >= 1");
+    } else if (name == "--restart-silence-ms") {
+      o.restart_silence_s = mp::ParseDouble(a.Value(), "--restart-silence-ms") * 1e-3;
+      if (!(o.restart_silence_s >= 0 && o.restart_silence_s <= 3600))
+        throw mp::UsageError("--restart-silence-ms must be in [0, 3600000]");
     } else if (name == "--state-timeout-ms") {
       o.state_timeout_s = mp::ParseDouble(a.Value(), "--state-timeout-ms") * 1e-3;
       if (!(o.state_timeout_s > 0 && o.state_timeout_s <= 3600))
@@ -185,6 +200,9 @@ Options ParseOptions(int argc, char** argv) {
         throw mp::UsageError("--inject-step-delay-ms must be in [0, 60000]");
     } else if (name == "--max-steps") {
       o.max_steps = mp::ParseInt(a.Value(), "--max-steps");
+      if (o.max_steps < 0)
+        throw mp::UsageError("--max-steps must be >= 0 (0 = run until a signal), got " +
+                             std::to_string(o.max_steps));
     } else if (name == "--rt-priority") {
       o.rt_priority = static_cast<int>(mp::ParseInt(a.Value(), "--rt-priority"));
       if (o.rt_priority < 0 || o.rt_priority > 99)
@@ -287,18 +305,25 @@ class ControllerNode {
         // HandleFor drained the queue: only the newest valid state of a burst is used; refused
         // states were counted on arrival and get their own (fallback) answer only when no valid
         // state came with them.
+        // A refused state is answered only when no command went out within the last period (at
+        // most one command per period answers refused input; a flood is counted, not answered).
+        bool answered = true;
         if (pending_valid_) {
+          if (pending_refused_) ++refused_unanswered_;  // the valid state's answer supersedes it
           Process(*pending_valid_, valid_recv_ns_, nullptr);
           if (prewarm) {
             prewarm_lead_ns = prewarm_ns;
             prewarm_at_ns = valid_recv_ns_ + period_ns - prewarm_ns;
           }
-        } else {
+        } else if (mp::SteadyNs() - last_publish_ns_ >= period_ns) {
           Process(*pending_refused_, refused_recv_ns_, refused_reason_);
+        } else {
+          ++refused_unanswered_;
+          answered = false;
         }
         pending_valid_.reset();
         pending_refused_.reset();
-        next_idle_ns = mp::SteadyNs() + (have_state_ ? timeout_ns : period_ns);
+        if (answered) next_idle_ns = mp::SteadyNs() + (have_state_ ? timeout_ns : period_ns);
       } else if (mp::SteadyNs() >= next_idle_ns) {
         Idle();
         // Absolute schedule: one period later; after a stall, restart from now (no burst).
@@ -316,9 +341,12 @@ class ControllerNode {
         "modemap-controller: stopping after %ld steps: %ld deadline misses, %ld periods "
         "skipped, %ld fallbacks, %ld states outside the map, refused %ld stale / %ld from the "
         "future / %ld out of order / %ld wrong size / %ld non-finite, %ld bad messages, %ld "
-        "stream restarts; step latency p50 %.1f us, p99 %.1f us, max %.1f us; QPs solved %ld\n",
+        "stream restarts (%ld refused: the stream was not silent for %.1f ms), %ld refused states "
+        "not answered (a command went out within the period); step latency p50 %.1f us, p99 %.1f "
+        "us, max %.1f us; QPs solved %ld\n",
         steps_, misses_, periods_skipped_, fallbacks_, outside_map_, stale_, future_, out_of_order_,
-        wrong_size_, nonfinite_, bad_messages_, restarts_, latency_.Percentile(0.5),
+        wrong_size_, nonfinite_, bad_messages_, restarts_, restarts_refused_,
+        o_.restart_silence_s * 1e3, refused_unanswered_, latency_.Percentile(0.5),
         latency_.Percentile(0.99), latency_.Max(), static_cast<long>(s.qps_solved));
     return mp::kExitOk;
   }
@@ -336,8 +364,9 @@ class ControllerNode {
                      rbuf->data_size, mp::DecodeErrorMessage(err));
       return;
     }
-    const char* refused = Check(st);
+    const char* refused = Check(st, recv);
     if (refused) {
+      if (pending_refused_) ++refused_unanswered_;  // superseded by a newer one before an answer
       pending_refused_ = std::move(st);
       refused_recv_ns_ = recv;
       refused_reason_ = refused;
@@ -346,13 +375,15 @@ class ControllerNode {
     have_state_ = true;
     last_seq_ = st.seq;
     last_utime_ = st.utime;
+    last_accepted_ns_ = recv;
     if (pending_valid_) ++periods_skipped_;  // superseded before it could be used
     pending_valid_ = std::move(st);
     valid_recv_ns_ = recv;
   }
 
-  // Refusal reason of a decoded state, or nullptr if it is valid (reliability.md item 3).
-  const char* Check(const modemap_lcm::state_t& st) {
+  // Refusal reason of a decoded state received at recv_ns (CLOCK_MONOTONIC), or nullptr if it
+  // is valid (reliability.md items 3, 12 and 21). O(n) work, no allocation.
+  const char* Check(const modemap_lcm::state_t& st, std::int64_t recv_ns) {
     if (st.n != n_ || static_cast<int>(st.x.size()) != n_) {
       ++wrong_size_;
       return "wrong state dimension";
@@ -381,8 +412,23 @@ class ControllerNode {
         return "state out of order";
       }
       if (dseq >= 1 && dseq <= o_.max_seq_jump) return nullptr;
-      // Not older, with seq dropping (a sender restarting at 0) or jumping far ahead (one forged
-      // seq, e.g. INT64_MAX): a new stream, counted. Start over as at tau = 0 (Algorithm 1).
+      // Not older, with seq dropping (a sender restarting at 0) or jumping far ahead (a forged
+      // seq, e.g. INT64_MAX or random): a new stream. While the current stream is alive (a state
+      // accepted less than --restart-silence-ms ago) it is refused, so that a flood of forged
+      // states cannot take over; after that silence it is accepted, counted, and Algorithm 1
+      // starts over as at tau = 0. (LCM has no authentication: a sender that reads the stream
+      // can send the next seq; see docs/reliability.md item 21.)
+      const std::int64_t silent_ns = mp::SatSub(recv_ns, last_accepted_ns_);
+      if (silent_ns < restart_silence_ns_) {
+        if (restarts_refused_ < 20 || o_.verbose)
+          std::fprintf(stderr,
+                       "modemap-controller: refused a stream restart (seq %ld after %ld): the "
+                       "stream was silent for %.1f ms only (--restart-silence-ms %.1f)\n",
+                       static_cast<long>(st.seq), static_cast<long>(last_seq_), silent_ns * 1e-6,
+                       o_.restart_silence_s * 1e3);
+        ++restarts_refused_;
+        return "stream restart refused (the current stream is not silent)";
+      }
       if (restarts_ < 20 || o_.verbose)
         std::fprintf(stderr, "modemap-controller: state stream restarted (seq %ld after %ld)\n",
                      static_cast<long>(st.seq), static_cast<long>(last_seq_));
@@ -433,6 +479,7 @@ class ControllerNode {
     command_.utime = mp::WallUs();
     lc_->publish(mp::kCommandChannel, &command_);
     std::int64_t done = mp::SteadyNs();
+    last_publish_ns_ = done;
     controller_->FinishReport();  // the report-only work, after the command (report_after_command)
 
     double latency_us = (done - recv_ns) * 1e-3;
@@ -484,7 +531,9 @@ class ControllerNode {
     status_.fallbacks = fallbacks_;
     status_.outside_map = outside_map_;
     status_.states_stale = stale_ + future_;  // the message type has one counter for both
-    status_.states_out_of_order = out_of_order_;
+    // (a refused restart is a seq that does not continue the stream: counted as out of order; the
+    // stopping summary has the two apart)
+    status_.states_out_of_order = out_of_order_ + restarts_refused_;
     status_.states_wrong_size = wrong_size_;
     status_.states_nonfinite = nonfinite_;
     status_.bad_messages = bad_messages_;
@@ -512,7 +561,10 @@ class ControllerNode {
   bool have_state_ = false;
   std::int64_t last_seq_ = -1, last_utime_ = 0, seq_ = 0;
   long steps_ = 0, misses_ = 0, periods_skipped_ = 0, fallbacks_ = 0, outside_map_ = 0;
-  long restarts_ = 0, future_ = 0;
+  long restarts_ = 0, future_ = 0, restarts_refused_ = 0, refused_unanswered_ = 0;
+  // CLOCK_MONOTONIC of the last accepted state and of the last published command
+  std::int64_t last_accepted_ns_ = 0, last_publish_ns_ = INT64_MIN / 2;
+  const std::int64_t restart_silence_ns_ = static_cast<std::int64_t>(o_.restart_silence_s * 1e9);
   const mp::ArrayLayout state_layout_ =
       mp::DeriveArrayLayout<modemap_lcm::state_t>([](modemap_lcm::state_t& m, int k) {
         m.n = k;
@@ -543,6 +595,7 @@ int main(int argc, char** argv) {
     if (o.period_s <= 0) o.period_s = 0.01;
     if (o.deadline_s <= 0) o.deadline_s = o.period_s;
     if (o.state_timeout_s <= 0) o.state_timeout_s = 3 * o.period_s;
+    if (o.restart_silence_s < 0) o.restart_silence_s = std::max(5 * o.period_s, 0.05);
     if (!o.safe_input.empty() && static_cast<int>(o.safe_input.size()) != map->m)
       throw mp::UsageError("--safe-input has " + std::to_string(o.safe_input.size()) +
                            " entries, the map's input dimension is " + std::to_string(map->m));

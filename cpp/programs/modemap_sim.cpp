@@ -4,10 +4,13 @@
 // from MODEMAP_COMMAND, and steps x+ = A_i x + B_i u + c_i in the mode whose domain holds (x, u).
 // --lockstep waits for the answer (deterministic); otherwise it runs in real time at the sampling
 // period divided by --speed, holding the last input when the answer is late or missing. Pushes
-// (state increments) come from --push STEP:dx1,... and from MODEMAP_PUSH. See docs/lcm.md.
+// (state increments) come from --push STEP:dx1,... and from MODEMAP_PUSH; a push of the wrong
+// size, non-finite, or whose result exceeds the push bound (kPushBoundFactor x the largest scale
+// of the map's domains) is refused and counted, so the state stays finite. See docs/lcm.md.
 #include <unistd.h>
 
 #include <Eigen/Dense>
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -29,6 +32,13 @@
 namespace mp = modemap_programs;
 
 namespace {
+
+// A pushed state must satisfy |x_i| <= kPushBoundFactor x S, S = max(1, max_j |b_j| / ||a_j||_inf
+// over the rows a_j' (x, u) <= b_j of every mode's domain): far outside every domain, far below
+// an overflow (the map's numbers are <= 1e12).
+constexpr double kPushBoundFactor = 1e3;
+// MODEMAP_PUSH messages queued between two steps; more are refused (bounded memory).
+constexpr std::size_t kMaxQueuedPushes = 1024;
 
 constexpr const char* kUsage = R"(usage: modemap-sim --map FILE [options]
 
@@ -181,6 +191,13 @@ class Sim {
         ->setQueueCapacity(mp::kQueueCapacity);
     lc_->subscribe(mp::kPushChannel, &Sim::OnPush, this)->setQueueCapacity(mp::kQueueCapacity);
     u_hold_ = Eigen::VectorXd::Zero(m_);
+    double scale = 1.0;
+    for (const auto& md : map_->modes)
+      for (int j = 0; j < md.domain.A.rows(); ++j) {
+        const double a = md.domain.A.row(j).cwiseAbs().maxCoeff();
+        if (a > 0) scale = std::max(scale, std::abs(md.domain.b[j]) / a);
+      }
+    push_bound_ = kPushBoundFactor * scale;
   }
 
   int Run(Eigen::VectorXd x) {
@@ -393,14 +410,29 @@ class Sim {
     return 0;
   }
 
+  // Refuses (counts, reports the first 20) a push: false.
+  bool RefusePush(const char* from, const std::string& why) {
+    if (pushes_refused_ < 20 || !o_.quiet)
+      std::fprintf(stderr, "modemap-sim: %s push refused: %s\n", from, why.c_str());
+    ++pushes_refused_;
+    return false;
+  }
+
   bool ApplyPush(Eigen::VectorXd* x, const std::vector<double>& dx, const char* from) {
-    if (static_cast<int>(dx.size()) != n_) {
-      std::fprintf(stderr, "modemap-sim: %s push with %zu entries ignored (state dimension %d)\n",
-                   from, dx.size(), n_);
-      ++bad_pushes_;
-      return false;
+    if (static_cast<int>(dx.size()) != n_)
+      return RefusePush(from, std::to_string(dx.size()) + " entries, the state dimension is " +
+                                  std::to_string(n_));
+    const Eigen::Map<const Eigen::VectorXd> d(dx.data(), n_);
+    if (!d.allFinite()) return RefusePush(from, "non-finite increment " + VecStr(d));
+    const Eigen::VectorXd pushed = *x + d;
+    if (!pushed.allFinite() || pushed.cwiseAbs().maxCoeff() > push_bound_) {
+      char buf[64];
+      std::snprintf(buf, sizeof buf, "%.3g", push_bound_);
+      return RefusePush(from, "the pushed state " + VecStr(pushed) +
+                                  " exceeds the bound |x_i| <= " + buf +
+                                  " (1000 x the scale of the map's domains)");
     }
-    *x += Eigen::Map<const Eigen::VectorXd>(dx.data(), n_);
+    *x = pushed;
     ++pushes_;
     if (!o_.quiet)
       std::fprintf(stderr, "modemap-sim: %s push %s applied, x = %s\n", from,
@@ -434,14 +466,18 @@ class Sim {
   void OnPush(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     modemap_lcm::push_t p;
     auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, push_layout_, &p);
-    if (err != mp::DecodeError::kOk || static_cast<int>(p.dx.size()) != p.n ||
-        !Eigen::Map<const Eigen::VectorXd>(p.dx.data(), p.dx.size()).allFinite()) {
+    if (err != mp::DecodeError::kOk) {
       ++bad_messages_;
       std::fprintf(stderr, "modemap-sim: dropped a bad MODEMAP_PUSH message (%s)\n",
-                   err != mp::DecodeError::kOk ? mp::DecodeErrorMessage(err) : "non-finite dx");
+                   mp::DecodeErrorMessage(err));
       return;
     }
-    received_pushes_.push_back(p.dx);
+    // size, finiteness and the bound: checked when applied (ApplyPush), refused and counted there
+    if (received_pushes_.size() >= kMaxQueuedPushes) {
+      RefusePush("MODEMAP_PUSH", "more than 1024 pushes queued before one step");
+      return;
+    }
+    received_pushes_.push_back(std::move(p.dx));
   }
 
   void Write(std::ofstream& csv, long k, std::int64_t utime, const Eigen::VectorXd& x,
@@ -472,10 +508,10 @@ class Sim {
     std::fprintf(
         stderr,
         "modemap-sim: %ld steps, final state %s (norm %.3g), %ld mode switches, %ld pushes, "
-        "%ld steps outside every domain, %ld commands missing, %ld late, %ld bad messages; "
-        "state->command latency p50 %.1f us, p99 %.1f us, max %.1f us\n",
-        steps, VecStr(x).c_str(), x.norm(), mode_switches_, pushes_, outside_steps_, missing_,
-        late_, bad_messages_, p50, p99, mx);
+        "%ld pushes refused, %ld steps outside every domain, %ld commands missing, %ld late, %ld "
+        "bad messages; state->command latency p50 %.1f us, p99 %.1f us, max %.1f us\n",
+        steps, VecStr(x).c_str(), x.norm(), mode_switches_, pushes_, pushes_refused_,
+        outside_steps_, missing_, late_, bad_messages_, p50, p99, mx);
     if (o_.json) {
       auto num = [](double v) {
         return std::isfinite(v) ? std::to_string(v) : std::string("null");
@@ -484,15 +520,16 @@ class Sim {
       for (int i = 0; i < x.size(); ++i) xs += (i ? "," : "") + num(x[i]);
       std::printf(
           "{\"success\": %s, \"exit_code\": %d, \"steps\": %ld, \"final_state\": [%s], "
-          "\"final_state_norm\": %s, \"mode_switches\": %ld, \"pushes\": %ld, "
+          "\"final_state_norm\": %s, \"mode_switches\": %ld, \"pushes\": %ld, \"pushes_refused\": "
+          "%ld, "
           "\"outside_steps\": %ld, \"commands_missing\": %ld, \"commands_late\": %ld, "
           "\"bad_messages\": %ld, \"sim_overruns\": %ld, \"e2e_latency_p50_us\": %s, "
           "\"e2e_latency_p99_us\": %s, \"e2e_latency_max_us\": %s, \"lockstep\": %s, "
           "\"period_s\": %s, \"speed\": %s}\n",
           exit_code == 0 ? "true" : "false", exit_code, steps, xs.c_str(), num(x.norm()).c_str(),
-          mode_switches_, pushes_, outside_steps_, missing_, late_, bad_messages_, sim_overruns_,
-          num(p50).c_str(), num(p99).c_str(), num(mx).c_str(), o_.lockstep ? "true" : "false",
-          num(o_.period_s).c_str(), num(o_.speed).c_str());
+          mode_switches_, pushes_, pushes_refused_, outside_steps_, missing_, late_, bad_messages_,
+          sim_overruns_, num(p50).c_str(), num(p99).c_str(), num(mx).c_str(),
+          o_.lockstep ? "true" : "false", num(o_.period_s).c_str(), num(o_.speed).c_str());
       std::fflush(stdout);
     }
   }
@@ -519,7 +556,8 @@ class Sim {
   std::int64_t t0_ = 0;
   double period_ = 0.0;
   long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0,
-       bad_pushes_ = 0;
+       pushes_refused_ = 0;
+  double push_bound_ = 0.0;  // |x_i| after a push (kPushBoundFactor x the domains' scale)
   long bad_messages_ = 0, sim_overruns_ = 0;
   const mp::ArrayLayout command_layout_ =
       mp::DeriveArrayLayout<modemap_lcm::command_t>([](modemap_lcm::command_t& m, int k) {
