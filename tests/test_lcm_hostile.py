@@ -280,22 +280,28 @@ def _summary_counts(stderr):
 
 def test_a_flood_of_plausible_forged_states_does_not_take_over(url):
     """Right-size states with the current utime and random seqs, a few thousand at up to ~20 kHz,
-    during a genuine lockstep run: every forged one is refused and counted (none is a restart),
+    during a genuine lockstep run: every forged one is refused and counted (none is accepted),
     every genuine state is answered by Algorithm 1, and no forged one is answered."""
     import random
     rng = random.Random(26)
     steps, cap = 3000, 4000
-    sent = []
+    sent, sent_utime = [], []
 
     def flood(rec, _url):
         assert rec.wait_for(lambda ev: any(c == STATE_CHANNEL for _, c, _ in ev), 20.0)
         end = time.monotonic() + 30.0
+        pos = n_states = 0
         while len(sent) < cap and time.monotonic() < end:
-            if len(sent) % 200 == 0 and rec.count(STATE_CHANNEL) - len(sent) > steps:
-                break             # the simulator's last state (the recorder hears its own states too)
-            seq = rng.randrange(-2 ** 63, 2 ** 63)
+            if len(sent) % 50 == 0:   # the simulator's last state? (the recorder hears its own too)
+                new = rec.events[pos:]
+                pos += len(new)
+                n_states += sum(1 for _, c, _ in new if c == STATE_CHANNEL)
+                if n_states - len(sent) > steps:
+                    break
+            seq, utime = rng.randrange(-2 ** 63, 2 ** 63), now_us()
             sent.append(seq)
-            rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.05, 0.0], seq=seq))
+            sent_utime.append(utime)
+            rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.05, 0.0], seq=seq, utime=utime))
             if len(sent) % 20 == 0:
                 time.sleep(0.001)                               # at most ~20 states per ms
 
@@ -305,23 +311,29 @@ def test_a_flood_of_plausible_forged_states_does_not_take_over(url):
     assert r["sim_rc"] == 0 and r["sim"]["steps"] == steps and r["sim"]["commands_missing"] == 0, \
         r["sim_stderr"][-2000:]
     counts = _summary_counts(r["controller_stderr"])
-    assert counts["restarts"] == 0, counts                      # no forged state took over
-    last = r["log"].statuses[-1]
+    answers = r["log"].answered_commands()
+    end_seq = answers[steps].seq                                # the answer to the final state
+    forged = set(sent) - {s.seq for s in r["log"].states if s.seq <= steps}
+    # no forged state took over while the genuine stream ran (after its final state the stream
+    # is silent, and a forged state may then be accepted as a restart: that is the rule)
+    taken = [st for st in r["log"].statuses if st.state_fresh and st.state_seq in forged and st.seq < end_seq]
+    assert not taken, [(st.seq, st.state_seq) for st in taken]
+    last = next(st for st in r["log"].statuses if st.seq == end_seq)
     # every forged state was refused: a refused restart (or older than the genuine stream: out of
     # order); both in states_out_of_order of the status (LCM type unchanged); a few may be lost
     # in transit on a loaded machine, none is accepted
-    assert 0.9 * len(sent) <= last.states_out_of_order <= len(sent), (last.states_out_of_order, len(sent))
-    assert counts["restarts_refused"] <= last.states_out_of_order and counts["restarts_refused"] > 0
-    answers = r["log"].answered_commands()
+    n_before = sum(1 for u in sent_utime if u <= last.utime)
+    assert 0.9 * n_before <= last.states_out_of_order <= n_before, (last.states_out_of_order, n_before)
+    assert counts["restarts_refused"] > 0.5 * len(sent), counts
     genuine = {s.seq for s in r["log"].states}
     assert set(range(steps)) <= genuine
     for k in range(steps):
         assert answers[k].source == 0, (k, answers[k].source)    # Algorithm 1, never a fallback
-    forged_answered = [c for c in r["log"].commands if c.state_seq in set(sent) - genuine]
-    print(f"forged sent {len(sent)}, refused (out of order + refused restarts) "
-          f"{last.states_out_of_order}, {counts}, genuine answered by a QP {steps}/{steps}, "
+    forged_answered = [c for c in r["log"].commands if c.state_seq in forged and c.seq < end_seq]
+    print(f"forged sent {len(sent)} ({n_before} before the final answer), refused (out of order + "
+          f"refused restarts) {last.states_out_of_order}, {counts}, genuine answered by a QP {steps}/{steps}, "
           f"forged answered {len(forged_answered)}")
-    assert len(forged_answered) <= 2, len(forged_answered)      # (only if the genuine stream paused)
+    assert not forged_answered, len(forged_answered)
 
 
 def test_refused_states_do_not_multiply_output(url):

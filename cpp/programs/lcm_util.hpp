@@ -83,8 +83,9 @@ inline void InstallStopHandlers() {
 inline bool StopRequested() { return g_stop_signal != 0; }
 
 // Waits up to timeout_ns for LCM input and dispatches every message already queued (so that a
-// burst is drained at once: the caller acts on the newest state only). Returns the number of
-// messages handled, or -1 on an LCM error.
+// burst is drained at once: the caller acts on the newest state only), at most kQueueCapacity
+// per call (a flood arriving as fast as it is handled must not keep the caller from answering
+// the valid state among it). Returns the number of messages handled, or -1 on an LCM error.
 inline int HandleFor(lcm::LCM& lc, std::int64_t timeout_ns) {
   pollfd pfd{lc.getFileno(), POLLIN, 0};
   int timeout_ms =
@@ -92,7 +93,7 @@ inline int HandleFor(lcm::LCM& lc, std::int64_t timeout_ns) {
   int r = poll(&pfd, 1, timeout_ms);
   if (r < 0) return errno == EINTR ? 0 : -1;
   int handled = 0;
-  while (r > 0 && (pfd.revents & POLLIN)) {
+  while (r > 0 && (pfd.revents & POLLIN) && handled < kQueueCapacity) {
     if (lc.handle() != 0) return -1;
     ++handled;
     pfd.revents = 0;
