@@ -303,10 +303,9 @@ class ControllerNode {
       }
       if (pending_valid_ || pending_refused_) {
         // HandleFor drained the queue: only the newest valid state of a burst is used; refused
-        // states were counted on arrival and get their own (fallback) answer only when no valid
-        // state came with them.
-        // A refused state is answered only when no command went out within the last period (at
-        // most one command per period answers refused input; a flood is counted, not answered).
+        // states were counted on arrival and the newest gets its own (fallback) answer only when
+        // no valid state came with it and no command went out within the last period (at most
+        // one command per period answers refused input: a flood is counted, not answered).
         bool answered = true;
         if (pending_valid_) {
           if (pending_refused_) ++refused_unanswered_;  // the valid state's answer supersedes it
