@@ -471,3 +471,51 @@ def test_lazy_membership_and_bound_pruning_keep_the_plan(map_path, backend, orde
         assert stops > 100 and pruned > 100, (stops, pruned)
     else:
         assert stops > 100, stops
+
+
+@pytest.mark.parametrize("map_path", core_maps.pendulum_maps() + core_maps.pendulum_vertex_maps(),
+                         ids=lambda p: p.name)
+@pytest.mark.parametrize("order", ["map", "cost", "interval"])
+def test_qp_bounds_are_below_qp_costs(map_path, order):
+    """Mirror of the C++ CostOrderSortsByTheUnconstrainedBound check: every reported bound (J_z(x),
+    raised by the dual cuts in the cost and interval orders) is at most its QP's cost, at tau = 0
+    steps with every QP at each region's vertex mean and the midpoints to its vertices; where the
+    unconstrained minimizer is feasible the bound is the cost itself (so a bound a few per cent
+    too high is caught there)."""
+    py_map = read_map(map_path)
+    ctrl = core.Controller(core.load_map(str(map_path)), max_qps=0, candidate_order=order)
+    checked = tight = 0
+    for s in py_map.sequences:
+        mean = s.vertices.mean(axis=0)
+        for x in [mean] + [0.5 * (mean + v) for v in s.vertices]:
+            ctrl.reset()
+            r = ctrl.step(x)
+            assert len(r["qp_bounds"]) == len(r["qp_costs"]) == r["qps_solved"]
+            for b, c in zip(r["qp_bounds"], r["qp_costs"]):
+                if not np.isfinite(c):
+                    continue
+                assert b <= c + 1e-9 * abs(c), (x.tolist(), b, c)
+                checked += 1
+                tight += b >= c - 1e-7 * (1 + abs(c))
+    assert checked >= 100 and tight >= 20, (checked, tight)
+
+
+def test_non_finite_and_complex_states_are_refused_by_the_library_api():
+    """Issue 26: candidates([nan, 0]) returned every sequence; a complex x lost its imaginary part.
+    step() keeps its documented meaning for a non-finite state (refused, the fallback chain)."""
+    path = core_maps.cached_test_maps()["pendulum"]
+    cpp = core.Controller(core.load_map(str(path)))
+    assert cpp.candidates(np.array([0.0, 0.0]))                  # a covered state has candidates
+    for bad in ([np.nan, 0.0], [0.0, np.inf], [-np.inf, np.nan]):
+        for f in (cpp.candidates, cpp.ordered_candidates):
+            with pytest.raises(ValueError, match="non-finite"):
+                f(np.array(bad))
+            with pytest.raises(ValueError, match="non-finite"):
+                f(list(bad))
+        r = cpp.step(np.array(bad))
+        assert r["state_refused"] and r["fallback"] is not None
+    for f in (cpp.step, cpp.candidates, cpp.ordered_candidates):
+        for x in (np.array([0.05 + 1j, 0.0]), np.array([0.05, 0.0], dtype=complex), [0.05 + 0.5j, 0.0]):
+            with pytest.raises(ValueError, match="complex"):
+                f(x)
+    assert cpp.statistics()["steps"] == 3                       # the refused complex calls did not step

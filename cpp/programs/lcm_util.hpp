@@ -18,12 +18,13 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
+#include <lcm/lcm-cpp.hpp>
 #include <sstream>
 #include <stdexcept>
 #include <string>
 #include <vector>
 
-#include <lcm/lcm-cpp.hpp>
+#include "modemap/latency_window.hpp"
 
 namespace modemap_programs {
 
@@ -34,11 +35,11 @@ constexpr const char* kStatusChannel = "MODEMAP_STATUS";
 constexpr const char* kPushChannel = "MODEMAP_PUSH";
 
 // Exit codes shared by both programs (docs/lcm.md).
-constexpr int kExitOk = 0;          // run succeeded (or stopped by SIGINT/SIGTERM, controller)
-constexpr int kExitFlagged = 1;     // sim: ran, but left the domains / missed commands
-constexpr int kExitUsage = 2;       // bad command line or map file
-constexpr int kExitLcm = 3;         // LCM could not be initialised or failed
-constexpr int kExitInterrupted = 4; // sim: stopped by a signal before --steps were done
+constexpr int kExitOk = 0;           // run succeeded (or stopped by SIGINT/SIGTERM, controller)
+constexpr int kExitFlagged = 1;      // sim: ran, but left the domains / missed commands
+constexpr int kExitUsage = 2;        // bad command line or map file
+constexpr int kExitLcm = 3;          // LCM could not be initialised or failed
+constexpr int kExitInterrupted = 4;  // sim: stopped by a signal before --steps were done
 
 // Largest array length accepted in a message: far above any robot's state, far below anything
 // whose allocation could hurt.
@@ -82,15 +83,17 @@ inline void InstallStopHandlers() {
 inline bool StopRequested() { return g_stop_signal != 0; }
 
 // Waits up to timeout_ns for LCM input and dispatches every message already queued (so that a
-// burst is drained at once: the caller acts on the newest state only). Returns the number of
-// messages handled, or -1 on an LCM error.
+// burst is drained at once: the caller acts on the newest state only), at most kQueueCapacity
+// per call (a flood arriving as fast as it is handled must not keep the caller from answering
+// the valid state among it). Returns the number of messages handled, or -1 on an LCM error.
 inline int HandleFor(lcm::LCM& lc, std::int64_t timeout_ns) {
   pollfd pfd{lc.getFileno(), POLLIN, 0};
-  int timeout_ms = static_cast<int>(std::clamp<std::int64_t>((timeout_ns + 999999) / 1000000, 0, 100));
+  int timeout_ms =
+      static_cast<int>(std::clamp<std::int64_t>((timeout_ns + 999999) / 1000000, 0, 100));
   int r = poll(&pfd, 1, timeout_ms);
   if (r < 0) return errno == EINTR ? 0 : -1;
   int handled = 0;
-  while (r > 0 && (pfd.revents & POLLIN)) {
+  while (r > 0 && (pfd.revents & POLLIN) && handled < kQueueCapacity) {
     if (lc.handle() != 0) return -1;
     ++handled;
     pfd.revents = 0;
@@ -109,7 +112,8 @@ inline void EnableRealtime(int priority, const char* prog) {
   sched_param sp{};
   sp.sched_priority = priority;
   if (sched_setscheduler(0, SCHED_FIFO, &sp) != 0)
-    std::fprintf(stderr, "%s: warning: SCHED_FIFO priority %d refused (%s); running at normal priority\n",
+    std::fprintf(stderr,
+                 "%s: warning: SCHED_FIFO priority %d refused (%s); running at normal priority\n",
                  prog, priority, std::strerror(errno));
   if (mlockall(MCL_CURRENT | MCL_FUTURE) != 0)
     std::fprintf(stderr, "%s: warning: mlockall failed (%s)\n", prog, std::strerror(errno));
@@ -124,12 +128,18 @@ inline void EnableRealtime(int priority, const char* prog) {
 enum class DecodeError { kOk = 0, kTooShort, kFingerprint, kBadLength, kTruncated, kTrailingBytes };
 inline const char* DecodeErrorMessage(DecodeError e) {
   switch (e) {
-    case DecodeError::kOk: return "ok";
-    case DecodeError::kTooShort: return "shorter than the fingerprint";
-    case DecodeError::kFingerprint: return "wrong fingerprint (not this message type)";
-    case DecodeError::kBadLength: return "negative or oversized array length";
-    case DecodeError::kTruncated: return "truncated";
-    case DecodeError::kTrailingBytes: return "trailing bytes";
+    case DecodeError::kOk:
+      return "ok";
+    case DecodeError::kTooShort:
+      return "shorter than the fingerprint";
+    case DecodeError::kFingerprint:
+      return "wrong fingerprint (not this message type)";
+    case DecodeError::kBadLength:
+      return "negative or oversized array length";
+    case DecodeError::kTruncated:
+      return "truncated";
+    case DecodeError::kTrailingBytes:
+      return "trailing bytes";
   }
   return "?";
 }
@@ -151,7 +161,8 @@ DecodeError DecodeStrict(const void* data, int size, int length_offset, int elem
   if (size < length_offset + 4) return DecodeError::kTruncated;
   std::int32_t len = ReadBigEndianI32(bytes + length_offset);
   if (len < 0 || len > kMaxArrayLength) return DecodeError::kBadLength;
-  if (static_cast<std::int64_t>(len) * elem_size > size - length_offset - 4) return DecodeError::kTruncated;
+  if (static_cast<std::int64_t>(len) * elem_size > size - length_offset - 4)
+    return DecodeError::kTruncated;
   *out = Msg();
   int used = out->decode(data, 0, size);
   if (used < 0) return DecodeError::kTruncated;
@@ -198,33 +209,8 @@ inline std::int64_t SatSub(std::int64_t a, std::int64_t b) {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Latency statistics over a fixed window, storage allocated once.
-class LatencyWindow {
- public:
-  explicit LatencyWindow(int capacity) : ring_(capacity), scratch_(capacity) {}
-  void Add(double v) {
-    ring_[next_] = v;
-    next_ = (next_ + 1) % ring_.size();
-    count_ = std::min(count_ + 1, ring_.size());
-    max_ = std::max(max_, v);
-  }
-  // Percentile q in [0, 1] over the window (nearest rank); 0 when empty. No allocation.
-  double Percentile(double q) {
-    if (count_ == 0) return 0.0;
-    std::copy(ring_.begin(), ring_.begin() + count_, scratch_.begin());
-    std::size_t k = static_cast<std::size_t>(std::ceil(q * count_));
-    k = std::clamp<std::size_t>(k, 1, count_) - 1;
-    std::nth_element(scratch_.begin(), scratch_.begin() + k, scratch_.begin() + count_);
-    return scratch_[k];
-  }
-  double Max() const { return max_; }
-  std::size_t count() const { return count_; }
-
- private:
-  std::vector<double> ring_, scratch_;
-  std::size_t next_ = 0, count_ = 0;
-  double max_ = 0.0;
-};
+// Latency statistics over a fixed window: the library's (one implementation).
+using LatencyWindow = modemap::LatencyWindow;
 
 // ---------------------------------------------------------------------------------------------
 // Command line.
@@ -254,6 +240,13 @@ inline double ParseDouble(const std::string& text, const std::string& what) {
   if (text.empty() || *end != '\0' || !std::isfinite(d))
     throw UsageError(what + ": '" + text + "' is not a finite number");
   return d;
+}
+
+// A number as a usage error shows it (%g: "5", "1.01", "-0.1").
+inline std::string Shown(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%g", v);
+  return buf;
 }
 
 inline long ParseInt(const std::string& text, const std::string& what) {

@@ -4,21 +4,23 @@
 // from MODEMAP_COMMAND, and steps x+ = A_i x + B_i u + c_i in the mode whose domain holds (x, u).
 // --lockstep waits for the answer (deterministic); otherwise it runs in real time at the sampling
 // period divided by --speed, holding the last input when the answer is late or missing. Pushes
-// (state increments) come from --push STEP:dx1,... and from MODEMAP_PUSH. See docs/lcm.md.
+// (state increments) come from --push STEP:dx1,... and from MODEMAP_PUSH; a push of the wrong
+// size, non-finite, or whose result exceeds the push bound (kPushBoundFactor x the largest scale
+// of the map's domains) is refused and counted, so the state stays finite. See docs/lcm.md.
 #include <unistd.h>
 
+#include <Eigen/Dense>
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
+#include <lcm/lcm-cpp.hpp>
 #include <map>
 #include <memory>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <Eigen/Dense>
-#include <lcm/lcm-cpp.hpp>
 
 #include "lcm_util.hpp"
 #include "modemap/map_file.hpp"
@@ -30,6 +32,13 @@
 namespace mp = modemap_programs;
 
 namespace {
+
+// A pushed state must satisfy |x_i| <= kPushBoundFactor x S, S = max(1, max_j |b_j| / ||a_j||_inf
+// over the rows a_j' (x, u) <= b_j of every mode's domain): far outside every domain, far below
+// an overflow (the map's numbers are <= 1e12).
+constexpr double kPushBoundFactor = 1e3;
+// MODEMAP_PUSH messages queued between two steps; more are refused (bounded memory).
+constexpr std::size_t kMaxQueuedPushes = 1024;
 
 constexpr const char* kUsage = R"(usage: modemap-sim --map FILE [options]
 
@@ -109,7 +118,8 @@ Options ParseOptions(int argc, char** argv) {
     } else if (name == "--push") {
       const std::string v = a.Value();
       auto colon = v.find(':');
-      if (colon == std::string::npos) throw mp::UsageError("--push expects STEP:D,D,..., got '" + v + "'");
+      if (colon == std::string::npos)
+        throw mp::UsageError("--push expects STEP:D,D,..., got '" + v + "'");
       long step = mp::ParseInt(v.substr(0, colon), "--push STEP");
       if (step < 0) throw mp::UsageError("--push STEP must be >= 0");
       o.pushes.emplace(step, mp::ParseVector(v.substr(colon + 1), "--push increment"));
@@ -130,7 +140,8 @@ Options ParseOptions(int argc, char** argv) {
       a.Skip();
     } else if (name == "--rt-priority") {
       o.rt_priority = static_cast<int>(mp::ParseInt(a.Value(), "--rt-priority"));
-      if (o.rt_priority < 0 || o.rt_priority > 99) throw mp::UsageError("--rt-priority must be in 0..99");
+      if (o.rt_priority < 0 || o.rt_priority > 99)
+        throw mp::UsageError("--rt-priority must be in 0..99");
     } else if (name == "--lcm-url") {
       o.lcm_url = a.Value();
     } else if (name == "--quiet") {
@@ -176,36 +187,32 @@ class Sim {
       : o_(o), map_(std::move(map)), model_(map_), lc_(lc) {
     n_ = map_->n;
     m_ = map_->m;
-    lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this)->setQueueCapacity(mp::kQueueCapacity);
+    lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this)
+        ->setQueueCapacity(mp::kQueueCapacity);
     lc_->subscribe(mp::kPushChannel, &Sim::OnPush, this)->setQueueCapacity(mp::kQueueCapacity);
     u_hold_ = Eigen::VectorXd::Zero(m_);
+    double scale = 1.0;
+    for (const auto& md : map_->modes)
+      for (int j = 0; j < md.domain.A.rows(); ++j) {
+        const double a = md.domain.A.row(j).cwiseAbs().maxCoeff();
+        if (a > 0) scale = std::max(scale, std::abs(md.domain.b[j]) / a);
+      }
+    push_bound_ = kPushBoundFactor * scale;
   }
 
   int Run(Eigen::VectorXd x) {
     std::ofstream csv;
-    if (!o_.log_csv.empty()) {
-      csv.open(o_.log_csv);
-      if (!csv) {
-        std::fprintf(stderr, "modemap-sim: cannot write %s\n", o_.log_csv.c_str());
-        return mp::kExitUsage;
-      }
-      csv << "step,utime";
-      for (int i = 0; i < n_; ++i) csv << ",x" << i;
-      for (int i = 0; i < m_; ++i) csv << ",u" << i;
-      csv << ",mode,outside,pushed,command,source,latency_us\n";
-    }
-    const double period = o_.period_s / o_.speed;
+    if (!OpenLog(&csv)) return mp::kExitUsage;
+    period_ = o_.period_s / o_.speed;
     if (!o_.quiet)
-      std::fprintf(stderr, "modemap-sim: %s, n = %d, m = %d, %d modes, %ld steps, %s (period %.3f ms%s)\n",
+      std::fprintf(stderr,
+                   "modemap-sim: %s, n = %d, m = %d, %d modes, %ld steps, %s (period %.3f ms%s)\n",
                    o_.map_path.c_str(), n_, m_, map_->n_modes(), o_.steps,
                    o_.lockstep ? "lockstep" : "real time", o_.period_s * 1e3,
                    o_.lockstep ? "" : (", speed " + std::to_string(o_.speed)).c_str());
     WaitForController();
 
-    int mode = -1;
-    bool outside = false;
-    long consecutive_missing = 0;
-    std::int64_t t0 = mp::SteadyNs();
+    t0_ = mp::SteadyNs();
     int exit_code = mp::kExitOk;
     long k = 0;
     for (;; ++k) {
@@ -214,119 +221,172 @@ class Sim {
         exit_code = mp::kExitInterrupted;
         break;
       }
-      // Pushes scheduled for this step, and those received since the last step.
-      bool pushed = false;
-      auto range = o_.pushes.equal_range(k);
-      for (auto it = range.first; it != range.second; ++it) pushed |= ApplyPush(&x, it->second, "scheduled");
-      for (const auto& dx : received_pushes_) pushed |= ApplyPush(&x, dx, "MODEMAP_PUSH");
-      received_pushes_.clear();
-
-      // Publish state k.
-      modemap_lcm::state_t st;
-      st.utime = mp::WallUs();
-      st.seq = k;
-      st.step = k;
-      st.n = n_;
-      st.x.assign(x.data(), x.data() + n_);
-      st.mode = mode;
-      st.outside = outside;
-      st.pushed = pushed;
-      awaiting_seq_ = k;
-      answer_.reset();
-      std::int64_t published_ns = mp::SteadyNs();
-      lc_->publish(mp::kStateChannel, &st);
+      const bool pushed = ApplyPushes(k, &x);
+      std::int64_t published_ns = 0;
+      const modemap_lcm::state_t st = PublishState(k, x, pushed, &published_ns);
       if (k >= o_.steps) {
         // Final state: publish it (the log then holds it) and give the controller a moment to
         // answer so that recorded runs end with a command; the answer is not applied.
-        WaitForAnswer(published_ns + static_cast<std::int64_t>(std::min(o_.command_timeout_s, 0.2) * 1e9));
+        WaitForAnswer(published_ns +
+                      static_cast<std::int64_t>(std::min(o_.command_timeout_s, 0.2) * 1e9));
         break;
       }
-
-      // Get the command answering state k.
-      std::int64_t deadline = o_.lockstep ? published_ns + static_cast<std::int64_t>(o_.command_timeout_s * 1e9)
-                                          : t0 + static_cast<std::int64_t>((k + 1) * period * 1e9);
-      if (WaitForAnswer(deadline) < 0) {
-        std::fprintf(stderr, "modemap-sim: LCM failed while waiting for commands\n");
-        exit_code = mp::kExitLcm;
-        break;
-      }
-      if (mp::StopRequested()) continue;  // reported at the top of the loop
-      Eigen::VectorXd u = u_hold_;
+      Eigen::VectorXd u;
       double latency_us = NAN;
       int source = -1;
-      if (answer_) {
-        u = Eigen::Map<const Eigen::VectorXd>(answer_->u.data(), m_);
-        latency_us = (answer_ns_ - published_ns) * 1e-3;
-        latencies_.Add(latency_us);
-        source = answer_->source;
-        consecutive_missing = 0;
-      } else {
-        ++missing_;
-        ++consecutive_missing;
-        if (!o_.quiet || consecutive_missing == 1)
-          std::fprintf(stderr, "modemap-sim: step %ld: no command for state %ld %s; holding u = %s\n",
-                       k, k, o_.lockstep ? "within the timeout" : "before the next period",
-                       VecStr(u).c_str());
-        if (o_.max_missing > 0 && consecutive_missing >= o_.max_missing) {
-          std::fprintf(stderr, "modemap-sim: %ld consecutive commands missing: is modemap-controller "
-                               "running on the same LCM URL? stopping\n", consecutive_missing);
-          exit_code = mp::kExitFlagged;
-          Write(csv, k, st.utime, x, u, mode, outside, pushed, false, source, latency_us);
-          break;
-        }
+      const Flow got = Command(k, published_ns, &u, &latency_us, &source, &exit_code);
+      if (got == Flow::kSkip) continue;  // (a stop: reported at the top of the loop)
+      if (got == Flow::kStop) {
+        if (exit_code == mp::kExitFlagged)  // (the log holds the step that stopped it)
+          Write(csv, k, st.utime, x, u, mode_, outside_, pushed, false, source, latency_us);
+        break;
       }
-      u_hold_ = u;
-
-      // Step (1) in the mode whose domain holds (x, u).
-      Eigen::VectorXd xu(n_ + m_);
-      xu << x, u;
-      double violation = 0;
-      int i = model_.ActiveMode(x, u);  // the first mode whose domain holds (x, u), as PwaSystem.step
-      outside = i < 0;
-      if (outside) i = NearestMode(*map_, xu, &violation);
-      Write(csv, k, st.utime, x, u, i, outside, pushed, answer_.has_value(), source, latency_us);
-      if (outside) {
-        ++outside_steps_;
-        if (!was_outside_ || !o_.quiet)
-          std::fprintf(stderr, "modemap-sim: step %ld: (x, u) = (%s, %s) is outside every domain "
-                               "(nearest: mode %d '%s', violated by %.3g)%s\n",
-                       k, VecStr(x).c_str(), VecStr(u).c_str(), i + 1, map_->modes[i].name.c_str(),
-                       violation, o_.stop_outside ? "; stopping" : "; stepping its dynamics anyway");
-        if (o_.stop_outside) {
-          ++k;
-          break;
-        }
-      }
-      was_outside_ = outside;
-      if (mode >= 0 && i != mode) ++mode_switches_;
-      mode = i;
-      x = model_.StepMode(i, x, u);
-      if (!x.allFinite()) {
-        std::fprintf(stderr, "modemap-sim: step %ld: the state became non-finite; stopping\n", k);
-        exit_code = mp::kExitFlagged;
+      if (StepPlant(k, csv, st.utime, pushed, source, latency_us, u, &x, &exit_code) ==
+          Flow::kStopAfter) {
         ++k;
         break;
       }
-      if (!o_.lockstep) {
-        // Real time: state k+1 is due at t0 + (k + 1) period; a late simulator skips ahead
-        // rather than publishing a burst.
-        std::int64_t due = t0 + static_cast<std::int64_t>((k + 1) * period * 1e9);
-        std::int64_t now = mp::SteadyNs();
-        if (now > due + static_cast<std::int64_t>(period * 1e9)) {
-          ++sim_overruns_;
-          t0 += now - due;  // shift the schedule: the missed periods are not stepped in a burst
-        } else {
-          mp::SleepUntilNs(due);
-        }
-      }
+      if (!o_.lockstep) Pace(k);
     }
     long done = std::min(k, o_.steps);
-    if (exit_code == mp::kExitOk && (outside_steps_ > 0 || missing_ > 0 || late_ > 0)) exit_code = mp::kExitFlagged;
+    if (exit_code == mp::kExitOk && (outside_steps_ > 0 || missing_ > 0 || late_ > 0))
+      exit_code = mp::kExitFlagged;
     Summary(done, x, exit_code);
     return exit_code;
   }
 
  private:
+  // What the loop does after a phase.
+  enum class Flow { kNext, kSkip, kStop, kStopAfter };
+
+  bool OpenLog(std::ofstream* csv) {
+    if (o_.log_csv.empty()) return true;
+    csv->open(o_.log_csv);
+    if (!*csv) {
+      std::fprintf(stderr, "modemap-sim: cannot write %s\n", o_.log_csv.c_str());
+      return false;
+    }
+    *csv << "step,utime";
+    for (int i = 0; i < n_; ++i) *csv << ",x" << i;
+    for (int i = 0; i < m_; ++i) *csv << ",u" << i;
+    *csv << ",mode,outside,pushed,command,source,latency_us\n";
+    return true;
+  }
+
+  // Pushes scheduled for step k, and those received since the last step.
+  bool ApplyPushes(long k, Eigen::VectorXd* x) {
+    bool pushed = false;
+    auto range = o_.pushes.equal_range(k);
+    for (auto it = range.first; it != range.second; ++it)
+      pushed |= ApplyPush(x, it->second, "scheduled");
+    for (const auto& dx : received_pushes_) pushed |= ApplyPush(x, dx, "MODEMAP_PUSH");
+    received_pushes_.clear();
+    return pushed;
+  }
+
+  modemap_lcm::state_t PublishState(long k, const Eigen::VectorXd& x, bool pushed,
+                                    std::int64_t* published_ns) {
+    modemap_lcm::state_t st;
+    st.utime = mp::WallUs();
+    st.seq = k;
+    st.step = k;
+    st.n = n_;
+    st.x.assign(x.data(), x.data() + n_);
+    st.mode = mode_;
+    st.outside = outside_;
+    st.pushed = pushed;
+    awaiting_seq_ = k;
+    answer_.reset();
+    *published_ns = mp::SteadyNs();
+    lc_->publish(mp::kStateChannel, &st);
+    return st;
+  }
+
+  // The command answering state k (or the held input when none came in time).
+  Flow Command(long k, std::int64_t published_ns, Eigen::VectorXd* u, double* latency_us,
+               int* source, int* exit_code) {
+    const std::int64_t deadline =
+        o_.lockstep ? published_ns + static_cast<std::int64_t>(o_.command_timeout_s * 1e9)
+                    : t0_ + static_cast<std::int64_t>((k + 1) * period_ * 1e9);
+    if (WaitForAnswer(deadline) < 0) {
+      std::fprintf(stderr, "modemap-sim: LCM failed while waiting for commands\n");
+      *exit_code = mp::kExitLcm;
+      return Flow::kStop;
+    }
+    if (mp::StopRequested()) return Flow::kSkip;
+    *u = u_hold_;
+    if (answer_) {
+      *u = Eigen::Map<const Eigen::VectorXd>(answer_->u.data(), m_);
+      *latency_us = (answer_ns_ - published_ns) * 1e-3;
+      latencies_.Add(*latency_us);
+      *source = answer_->source;
+      consecutive_missing_ = 0;
+    } else {
+      ++missing_;
+      ++consecutive_missing_;
+      if (!o_.quiet || consecutive_missing_ == 1)
+        std::fprintf(stderr, "modemap-sim: step %ld: no command for state %ld %s; holding u = %s\n",
+                     k, k, o_.lockstep ? "within the timeout" : "before the next period",
+                     VecStr(*u).c_str());
+      if (o_.max_missing > 0 && consecutive_missing_ >= o_.max_missing) {
+        std::fprintf(stderr,
+                     "modemap-sim: %ld consecutive commands missing: is modemap-controller "
+                     "running on the same LCM URL? stopping\n",
+                     consecutive_missing_);
+        *exit_code = mp::kExitFlagged;
+        return Flow::kStop;
+      }
+    }
+    u_hold_ = *u;
+    return Flow::kNext;
+  }
+
+  // Step (1) in the mode whose domain holds (x, u), logging the step.
+  Flow StepPlant(long k, std::ofstream& csv, std::int64_t utime, bool pushed, int source,
+                 double latency_us, const Eigen::VectorXd& u, Eigen::VectorXd* x, int* exit_code) {
+    Eigen::VectorXd xu(n_ + m_);
+    xu << *x, u;
+    double violation = 0;
+    int i =
+        model_.ActiveMode(*x, u);  // the first mode whose domain holds (x, u), as PwaSystem.step
+    outside_ = i < 0;
+    if (outside_) i = NearestMode(*map_, xu, &violation);
+    Write(csv, k, utime, *x, u, i, outside_, pushed, answer_.has_value(), source, latency_us);
+    if (outside_) {
+      ++outside_steps_;
+      if (!was_outside_ || !o_.quiet)
+        std::fprintf(stderr,
+                     "modemap-sim: step %ld: (x, u) = (%s, %s) is outside every domain "
+                     "(nearest: mode %d '%s', violated by %.3g)%s\n",
+                     k, VecStr(*x).c_str(), VecStr(u).c_str(), i + 1, map_->modes[i].name.c_str(),
+                     violation, o_.stop_outside ? "; stopping" : "; stepping its dynamics anyway");
+      if (o_.stop_outside) return Flow::kStopAfter;
+    }
+    was_outside_ = outside_;
+    if (mode_ >= 0 && i != mode_) ++mode_switches_;
+    mode_ = i;
+    *x = model_.StepMode(i, *x, u);
+    if (!x->allFinite()) {
+      std::fprintf(stderr, "modemap-sim: step %ld: the state became non-finite; stopping\n", k);
+      *exit_code = mp::kExitFlagged;
+      return Flow::kStopAfter;
+    }
+    return Flow::kNext;
+  }
+
+  // Real time: state k+1 is due at t0 + (k + 1) period; a late simulator skips ahead rather
+  // than publishing a burst.
+  void Pace(long k) {
+    std::int64_t due = t0_ + static_cast<std::int64_t>((k + 1) * period_ * 1e9);
+    std::int64_t now = mp::SteadyNs();
+    if (now > due + static_cast<std::int64_t>(period_ * 1e9)) {
+      ++sim_overruns_;
+      t0_ += now - due;  // shift the schedule: the missed periods are not stepped in a burst
+    } else {
+      mp::SleepUntilNs(due);
+    }
+  }
+
   void WaitForController() {
     // The controller publishes a status (safe default) every period before it has a state; wait
     // for any message on its channels so that step 0 is not lost to start-up order.
@@ -336,7 +396,8 @@ class Sim {
     while (!heard_controller_ && !mp::StopRequested() && mp::SteadyNs() < until)
       mp::HandleFor(*lc_, until - mp::SteadyNs());
     if (!heard_controller_ && !o_.quiet)
-      std::fprintf(stderr, "modemap-sim: no controller heard within %.1f s; starting anyway\n", o_.start_timeout_s);
+      std::fprintf(stderr, "modemap-sim: no controller heard within %.1f s; starting anyway\n",
+                   o_.start_timeout_s);
   }
 
   // Handles LCM until the answer to awaiting_seq_ is in or CLOCK_MONOTONIC passes deadline_ns.
@@ -349,18 +410,34 @@ class Sim {
     return 0;
   }
 
+  // Refuses (counts, reports the first 20) a push: false.
+  bool RefusePush(const char* from, const std::string& why) {
+    if (pushes_refused_ < 20 || !o_.quiet)
+      std::fprintf(stderr, "modemap-sim: %s push refused: %s\n", from, why.c_str());
+    ++pushes_refused_;
+    return false;
+  }
+
   bool ApplyPush(Eigen::VectorXd* x, const std::vector<double>& dx, const char* from) {
-    if (static_cast<int>(dx.size()) != n_) {
-      std::fprintf(stderr, "modemap-sim: %s push with %zu entries ignored (state dimension %d)\n", from,
-                   dx.size(), n_);
-      ++bad_pushes_;
-      return false;
+    if (static_cast<int>(dx.size()) != n_)
+      return RefusePush(from, std::to_string(dx.size()) + " entries, the state dimension is " +
+                                  std::to_string(n_));
+    const Eigen::Map<const Eigen::VectorXd> d(dx.data(), n_);
+    if (!d.allFinite()) return RefusePush(from, "non-finite increment " + VecStr(d));
+    const Eigen::VectorXd pushed = *x + d;
+    if (!pushed.allFinite() || pushed.cwiseAbs().maxCoeff() > push_bound_) {
+      char buf[64];
+      std::snprintf(buf, sizeof buf, "%.3g", push_bound_);
+      return RefusePush(from, "the pushed state " + VecStr(pushed) +
+                                  " exceeds the bound |x_i| <= " + buf +
+                                  " (1000 x the scale of the map's domains)");
     }
-    *x += Eigen::Map<const Eigen::VectorXd>(dx.data(), n_);
+    *x = pushed;
     ++pushes_;
-    if (!o_.quiet) std::fprintf(stderr, "modemap-sim: %s push %s applied, x = %s\n", from,
-                                VecStr(Eigen::Map<const Eigen::VectorXd>(dx.data(), n_)).c_str(),
-                                VecStr(*x).c_str());
+    if (!o_.quiet)
+      std::fprintf(stderr, "modemap-sim: %s push %s applied, x = %s\n", from,
+                   VecStr(Eigen::Map<const Eigen::VectorXd>(dx.data(), n_)).c_str(),
+                   VecStr(*x).c_str());
     return true;
   }
 
@@ -373,7 +450,8 @@ class Sim {
       ++bad_messages_;
       if (!o_.quiet)
         std::fprintf(stderr, "modemap-sim: dropped a bad MODEMAP_COMMAND message (%s)\n",
-                     err != mp::DecodeError::kOk ? mp::DecodeErrorMessage(err) : "wrong size or non-finite u");
+                     err != mp::DecodeError::kOk ? mp::DecodeErrorMessage(err)
+                                                 : "wrong size or non-finite u");
       return;
     }
     if (cmd.state_seq < 0) return;  // safe default before the first state
@@ -388,19 +466,23 @@ class Sim {
   void OnPush(const lcm::ReceiveBuffer* rbuf, const std::string&) {
     modemap_lcm::push_t p;
     auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, push_layout_, &p);
-    if (err != mp::DecodeError::kOk || static_cast<int>(p.dx.size()) != p.n ||
-        !Eigen::Map<const Eigen::VectorXd>(p.dx.data(), p.dx.size()).allFinite()) {
+    if (err != mp::DecodeError::kOk) {
       ++bad_messages_;
       std::fprintf(stderr, "modemap-sim: dropped a bad MODEMAP_PUSH message (%s)\n",
-                   err != mp::DecodeError::kOk ? mp::DecodeErrorMessage(err) : "non-finite dx");
+                   mp::DecodeErrorMessage(err));
       return;
     }
-    received_pushes_.push_back(p.dx);
+    // size, finiteness and the bound: checked when applied (ApplyPush), refused and counted there
+    if (received_pushes_.size() >= kMaxQueuedPushes) {
+      RefusePush("MODEMAP_PUSH", "more than 1024 pushes queued before one step");
+      return;
+    }
+    received_pushes_.push_back(std::move(p.dx));
   }
 
   void Write(std::ofstream& csv, long k, std::int64_t utime, const Eigen::VectorXd& x,
-             const Eigen::VectorXd& u, int mode, bool outside, bool pushed, bool answered, int source,
-             double latency_us) {
+             const Eigen::VectorXd& u, int mode, bool outside, bool pushed, bool answered,
+             int source, double latency_us) {
     if (!csv.is_open()) return;
     csv << k << ',' << utime;
     char buf[40];
@@ -420,28 +502,34 @@ class Sim {
 
   void Summary(long steps, const Eigen::VectorXd& x, int exit_code) {
     const bool any = latencies_.count() > 0;
-    double p50 = any ? latencies_.Percentile(0.5) : NAN, p99 = any ? latencies_.Percentile(0.99) : NAN;
+    double p50 = any ? latencies_.Percentile(0.5) : NAN,
+           p99 = any ? latencies_.Percentile(0.99) : NAN;
     double mx = any ? latencies_.Max() : NAN;
-    std::fprintf(stderr,
-                 "modemap-sim: %ld steps, final state %s (norm %.3g), %ld mode switches, %ld pushes, "
-                 "%ld steps outside every domain, %ld commands missing, %ld late, %ld bad messages; "
-                 "state->command latency p50 %.1f us, p99 %.1f us, max %.1f us\n",
-                 steps, VecStr(x).c_str(), x.norm(), mode_switches_, pushes_, outside_steps_, missing_,
-                 late_, bad_messages_, p50, p99, mx);
+    std::fprintf(
+        stderr,
+        "modemap-sim: %ld steps, final state %s (norm %.3g), %ld mode switches, %ld pushes, "
+        "%ld pushes refused, %ld steps outside every domain, %ld commands missing, %ld late, %ld "
+        "bad messages; state->command latency p50 %.1f us, p99 %.1f us, max %.1f us\n",
+        steps, VecStr(x).c_str(), x.norm(), mode_switches_, pushes_, pushes_refused_,
+        outside_steps_, missing_, late_, bad_messages_, p50, p99, mx);
     if (o_.json) {
-      auto num = [](double v) { return std::isfinite(v) ? std::to_string(v) : std::string("null"); };
+      auto num = [](double v) {
+        return std::isfinite(v) ? std::to_string(v) : std::string("null");
+      };
       std::string xs;
       for (int i = 0; i < x.size(); ++i) xs += (i ? "," : "") + num(x[i]);
-      std::printf("{\"success\": %s, \"exit_code\": %d, \"steps\": %ld, \"final_state\": [%s], "
-                  "\"final_state_norm\": %s, \"mode_switches\": %ld, \"pushes\": %ld, "
-                  "\"outside_steps\": %ld, \"commands_missing\": %ld, \"commands_late\": %ld, "
-                  "\"bad_messages\": %ld, \"sim_overruns\": %ld, \"e2e_latency_p50_us\": %s, "
-                  "\"e2e_latency_p99_us\": %s, \"e2e_latency_max_us\": %s, \"lockstep\": %s, "
-                  "\"period_s\": %s, \"speed\": %s}\n",
-                  exit_code == 0 ? "true" : "false", exit_code, steps, xs.c_str(), num(x.norm()).c_str(),
-                  mode_switches_, pushes_, outside_steps_, missing_, late_, bad_messages_, sim_overruns_,
-                  num(p50).c_str(), num(p99).c_str(), num(mx).c_str(), o_.lockstep ? "true" : "false",
-                  num(o_.period_s).c_str(), num(o_.speed).c_str());
+      std::printf(
+          "{\"success\": %s, \"exit_code\": %d, \"steps\": %ld, \"final_state\": [%s], "
+          "\"final_state_norm\": %s, \"mode_switches\": %ld, \"pushes\": %ld, \"pushes_refused\": "
+          "%ld, "
+          "\"outside_steps\": %ld, \"commands_missing\": %ld, \"commands_late\": %ld, "
+          "\"bad_messages\": %ld, \"sim_overruns\": %ld, \"e2e_latency_p50_us\": %s, "
+          "\"e2e_latency_p99_us\": %s, \"e2e_latency_max_us\": %s, \"lockstep\": %s, "
+          "\"period_s\": %s, \"speed\": %s}\n",
+          exit_code == 0 ? "true" : "false", exit_code, steps, xs.c_str(), num(x.norm()).c_str(),
+          mode_switches_, pushes_, pushes_refused_, outside_steps_, missing_, late_, bad_messages_,
+          sim_overruns_, num(p50).c_str(), num(p99).c_str(), num(mx).c_str(),
+          o_.lockstep ? "true" : "false", num(o_.period_s).c_str(), num(o_.speed).c_str());
       std::fflush(stdout);
     }
   }
@@ -460,12 +548,27 @@ class Sim {
   // maximum over all of them.
   mp::LatencyWindow latencies_{1 << 16};
   bool heard_controller_ = false, was_outside_ = false;
-  long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0, bad_pushes_ = 0;
+  // The loop's state (Run): the mode of the last step, whether (x, u) was outside every domain,
+  // commands missing in a row, the real-time schedule's origin and period.
+  int mode_ = -1;
+  bool outside_ = false;
+  long consecutive_missing_ = 0;
+  std::int64_t t0_ = 0;
+  double period_ = 0.0;
+  long missing_ = 0, late_ = 0, outside_steps_ = 0, mode_switches_ = 0, pushes_ = 0,
+       pushes_refused_ = 0;
+  double push_bound_ = 0.0;  // |x_i| after a push (kPushBoundFactor x the domains' scale)
   long bad_messages_ = 0, sim_overruns_ = 0;
-  const mp::ArrayLayout command_layout_ = mp::DeriveArrayLayout<modemap_lcm::command_t>(
-      [](modemap_lcm::command_t& m, int k) { m.m = k; m.u.resize(k); });
-  const mp::ArrayLayout push_layout_ = mp::DeriveArrayLayout<modemap_lcm::push_t>(
-      [](modemap_lcm::push_t& m, int k) { m.n = k; m.dx.resize(k); });
+  const mp::ArrayLayout command_layout_ =
+      mp::DeriveArrayLayout<modemap_lcm::command_t>([](modemap_lcm::command_t& m, int k) {
+        m.m = k;
+        m.u.resize(k);
+      });
+  const mp::ArrayLayout push_layout_ =
+      mp::DeriveArrayLayout<modemap_lcm::push_t>([](modemap_lcm::push_t& m, int k) {
+        m.n = k;
+        m.dx.resize(k);
+      });
 };
 
 }  // namespace
@@ -491,7 +594,8 @@ int main(int argc, char** argv) {
   Eigen::VectorXd x0 = Eigen::VectorXd::Zero(map->n);
   if (!o.x0.empty()) {
     if (static_cast<int>(o.x0.size()) != map->n) {
-      std::fprintf(stderr, "modemap-sim: error: --x0 has %zu entries, the map's state dimension is %d\n",
+      std::fprintf(stderr,
+                   "modemap-sim: error: --x0 has %zu entries, the map's state dimension is %d\n",
                    o.x0.size(), map->n);
       return mp::kExitUsage;
     }
@@ -499,7 +603,8 @@ int main(int argc, char** argv) {
   }
   for (const auto& [step, dx] : o.pushes) {
     if (static_cast<int>(dx.size()) != map->n) {
-      std::fprintf(stderr, "modemap-sim: error: --push %ld has %zu entries, the state dimension is %d\n",
+      std::fprintf(stderr,
+                   "modemap-sim: error: --push %ld has %zu entries, the state dimension is %d\n",
                    step, dx.size(), map->n);
       return mp::kExitUsage;
     }
@@ -507,8 +612,9 @@ int main(int argc, char** argv) {
   mp::InstallStopHandlers();
   lcm::LCM lc(o.lcm_url);
   if (!lc.good()) {
-    std::fprintf(stderr, "modemap-sim: error: LCM initialisation failed for URL '%s'. For udpm on a "
-                         "machine without a network, loopback needs a multicast route (see docs/lcm.md)\n",
+    std::fprintf(stderr,
+                 "modemap-sim: error: LCM initialisation failed for URL '%s'. For udpm on a "
+                 "machine without a network, loopback needs a multicast route (see docs/lcm.md)\n",
                  o.lcm_url.c_str());
     return mp::kExitLcm;
   }

@@ -4,9 +4,10 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <cstdlib>
 #include <cstdint>
+#include <cstdlib>
 #include <cstring>
+#include <functional>
 #include <limits>
 #include <stdexcept>
 #include <string>
@@ -14,6 +15,7 @@
 #include <utility>
 
 #include "daqp_problem.hpp"
+#include "reachable_boxes.hpp"
 
 namespace modemap {
 namespace {
@@ -22,163 +24,14 @@ using Eigen::MatrixXd;
 using Eigen::VectorXd;
 using RowMatrix = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using Clock = std::chrono::steady_clock;
+using namespace reachable_boxes;  // Boxes, BoxMax, Reach, GlobalBoxes, kBoxTol
 
-constexpr double kBoxTol = 1e-9;  // feasibility tolerance of the interval tests (unit rows)
 constexpr int kSenseIneq = 0;
 constexpr int kSenseEq = 5;
 constexpr int kSenseBinary = 16;
 constexpr int kLocalSearchRounds = 3;  // rounds of one-step mode changes on the incumbent
-constexpr int kReachPasses = 8;        // most forward-backward passes of Reach (until no change)
 const double kInf = std::numeric_limits<double>::infinity();
 
-// Per step and mode: is the mode possible, and its box on (x_t, u_t).
-struct Boxes {
-  std::vector<std::vector<char>> alive;
-  std::vector<std::vector<VectorXd>> lo, hi;
-};
-
-VectorXd BoxMax(const MatrixXd& A, const VectorXd& lo, const VectorXd& hi) {
-  const VectorXd cen = 0.5 * (lo + hi), rad = 0.5 * (hi - lo);
-  return A * cen + A.cwiseAbs() * rad;
-}
-
-// Bound tightening of lo <= v <= hi by the rows A v <= b (two Jacobi passes of interval
-// propagation of each row onto each variable). False when the intersection is empty.
-bool Tighten(const MatrixXd& A, const VectorXd& b, VectorXd& lo, VectorXd& hi) {
-  const int rows = static_cast<int>(A.rows()), d = static_cast<int>(A.cols());
-  for (int pass = 0; pass < 2; ++pass) {
-    VectorXd nlo = lo, nhi = hi;
-    for (int k = 0; k < rows; ++k) {
-      double rowmin = 0;
-      for (int j = 0; j < d; ++j) rowmin += std::min(A(k, j) * lo(j), A(k, j) * hi(j));
-      if (rowmin > b(k) + kBoxTol) return false;
-      for (int j = 0; j < d; ++j) {
-        const double a = A(k, j);
-        if (a == 0) continue;
-        const double q = (b(k) - rowmin + std::min(a * lo(j), a * hi(j))) / a;
-        if (a > 0)
-          nhi(j) = std::min(nhi(j), q);
-        else
-          nlo(j) = std::max(nlo(j), q);
-      }
-    }
-    lo = nlo;
-    hi = nhi;
-    for (int j = 0; j < d; ++j) {
-      if (lo(j) > hi(j) + kBoxTol) return false;
-      hi(j) = std::max(lo(j), hi(j));
-    }
-  }
-  return true;
-}
-
-// Boxes containing every (x_t, u_t) of every feasible solution from x0 whose first modes are
-// `prefix` (none: any modes); false if some step (or x_N against X_g) meets no domain: then (2)
-// has no solution with that prefix. Forward: each mode's domain box, cut by the box of x_t
-// and shrunk by bound tightening on the domain's rows; its interval image under the mode's
-// dynamics bounds x_{t+1}. Backward: each mode's box at step t is shrunk by bound tightening
-// on its dynamics rows, x_{t+1} = [A_i B_i] v + c_i in the box of x_{t+1} (the union of the
-// boxes of step t + 1, or the box of x_N); a mode whose box empties is impossible there. The
-// passes alternate until a pass changes nothing (at most `passes` forward passes).
-// Every feasible solution stays inside the boxes of its modes, so every cut is exact; smaller
-// boxes mean smaller big-M constants and tighter simple bounds on u_t and w_t.
-bool Reach(const CondensedMiqpModel& M, const VectorXd& x0, const std::vector<int>& prefix,
-           Boxes* B, int passes = kReachPasses) {
-  const int n = M.n, m = M.m, d = n + m, N = M.N;
-  B->alive.assign(N, std::vector<char>(M.s, 0));
-  B->lo.assign(N, std::vector<VectorXd>(M.s));
-  B->hi.assign(N, std::vector<VectorXd>(M.s));
-  for (int t = 0; t < N; ++t)
-    for (int i = 0; i < M.s; ++i)
-      if (t >= static_cast<int>(prefix.size()) || prefix[t] == i) {
-        B->alive[t][i] = 1;
-        B->lo[t][i] = M.box_lo.row(i).transpose();
-        B->hi[t][i] = M.box_hi.row(i).transpose();
-      }
-  auto shrunk = [](const VectorXd& lo, const VectorXd& hi, double width) {
-    return (hi - lo).sum() < width - 1e-9 * (1.0 + width);
-  };
-  for (int pass = 0; pass < passes; ++pass) {
-    bool changed = false;
-    VectorXd xlo = x0, xhi = x0;
-    for (int t = 0; t < N; ++t) {  // forward
-      VectorXd nlo = VectorXd::Constant(n, kInf), nhi = VectorXd::Constant(n, -kInf);
-      bool any = false;
-      for (int i = 0; i < M.s; ++i) {
-        if (!B->alive[t][i]) continue;
-        VectorXd& lo = B->lo[t][i];
-        VectorXd& hi = B->hi[t][i];
-        const double width = (hi - lo).sum();
-        lo.head(n) = lo.head(n).cwiseMax(xlo);
-        hi.head(n) = hi.head(n).cwiseMin(xhi);
-        if (((lo.array() - hi.array()) > kBoxTol).any() ||
-            !Tighten(M.dom_A[i], M.dom_b[i], lo, hi)) {
-          B->alive[t][i] = 0;
-          changed = true;
-          continue;
-        }
-        hi = hi.cwiseMax(lo);
-        changed |= shrunk(lo, hi, width);
-        const VectorXd cen = 0.5 * (lo + hi), rad = 0.5 * (hi - lo);
-        const VectorXd ncen = M.AB[i] * cen + M.c.row(i).transpose();
-        const VectorXd nrad = M.AB[i].cwiseAbs() * rad;
-        nlo = nlo.cwiseMin(ncen - nrad);
-        nhi = nhi.cwiseMax(ncen + nrad);
-        any = true;
-      }
-      if (!any) return false;
-      const bool last = t + 1 == N;
-      xlo = nlo.cwiseMax(last ? M.xg_lo : M.x_lo);
-      xhi = nhi.cwiseMin(last ? M.xg_hi : M.x_hi);
-      if (((xlo.array() - xhi.array()) > kBoxTol).any()) return false;
-      xhi = xhi.cwiseMax(xlo);
-    }
-    if (pass + 1 == passes || (pass > 0 && !changed)) break;
-    VectorXd tlo = xlo, thi = xhi;  // box of x_{t+1}; first x_N's (its image cut by X_g's box)
-    for (int t = N - 1; t >= 0; --t) {  // backward
-      VectorXd ulo = VectorXd::Constant(n, kInf), uhi = VectorXd::Constant(n, -kInf);
-      bool any = false;
-      for (int i = 0; i < M.s; ++i) {
-        if (!B->alive[t][i]) continue;
-        const VectorXd inv = M.AB[i].rowwise().norm().cwiseMax(1e-300).cwiseInverse();
-        MatrixXd R(2 * n, d);  // [AB; -AB] v <= [hi - c; c - lo], rows scaled to unit norm
-        R.topRows(n) = inv.asDiagonal() * M.AB[i];
-        R.bottomRows(n) = -R.topRows(n);
-        VectorXd rhs(2 * n);
-        const VectorXd ci = M.c.row(i).transpose();
-        rhs.head(n) = (thi - ci).cwiseProduct(inv);
-        rhs.tail(n) = (ci - tlo).cwiseProduct(inv);
-        const double width = (B->hi[t][i] - B->lo[t][i]).sum();
-        if (!Tighten(R, rhs, B->lo[t][i], B->hi[t][i])) {
-          B->alive[t][i] = 0;
-          changed = true;
-          continue;
-        }
-        changed |= shrunk(B->lo[t][i], B->hi[t][i], width);
-        ulo = ulo.cwiseMin(B->lo[t][i].head(n));
-        uhi = uhi.cwiseMax(B->hi[t][i].head(n));
-        any = true;
-      }
-      if (!any) return false;
-      tlo = ulo;
-      thi = uhi;
-    }
-  }
-  return true;
-}
-
-void GlobalBoxes(const CondensedMiqpModel& M, Boxes* B) {
-  B->alive.assign(M.N, std::vector<char>(M.s, 1));
-  B->lo.assign(M.N, std::vector<VectorXd>(M.s));
-  B->hi.assign(M.N, std::vector<VectorXd>(M.s));
-  for (int t = 0; t < M.N; ++t)
-    for (int i = 0; i < M.s; ++i) {
-      B->lo[t][i] = M.box_lo.row(i).transpose();
-      B->hi[t][i] = M.box_hi.row(i).transpose();
-    }
-}
-
-// The DAQP data of the tightened MIQP (binaries first, then zeta = (u, w)).
 struct Instance {
   int nb = 0, nv = 0, rows = 0, n_sum = 0;
   std::vector<std::vector<int>> possible;  // [t]
@@ -294,84 +147,79 @@ void CompactRows(Instance* I) {
   I->rows = w;
 }
 
-// The MIQP at x0 over the modes the boxes leave possible (the sequence QPs: SequenceQps).
-void BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B, Instance* I) {
-  const int n = M.n, m = M.m, N = M.N, r = M.r, nz = M.nz;
-  I->possible.assign(N, {});
-  I->bin_of.assign(N, std::vector<int>(M.s, -1));
-  for (int t = 0; t < N; ++t)
-    for (int i = 0; i < M.s; ++i)
-      if (B.alive[t][i]) I->possible[t].push_back(i);
-  int nb = 0, n_sum = 0;
-  for (int t = 0; t < N; ++t)
-    if (I->possible[t].size() >= 2) {
-      ++n_sum;
-      for (int i : I->possible[t]) I->bin_of[t][i] = nb++;
-    }
-  std::vector<Block> blocks;
-  VectorXd zlo = VectorXd::Constant(nz, -DAQP_INF), zhi = VectorXd::Constant(nz, DAQP_INF);
-  for (int t = 0; t < N; ++t) {
-    const std::vector<int>& poss = I->possible[t];
-    VectorXd ulo = VectorXd::Constant(m, kInf), uhi = VectorXd::Constant(m, -kInf);
+// The rows of step t (common rows, simple bounds of u_t and w_t over the possible modes, each
+// mode's rows: hard at a fixed step, else with multiple big-M constants from the other modes'
+// boxes) into *blocks, the bounds into zlo, zhi.
+void AddStepRows(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B, int t,
+                 const Instance& inst, VectorXd* zlo, VectorXd* zhi, std::vector<Block>* blocks) {
+  const int n = M.n, m = M.m, N = M.N, r = M.r;
+  const Instance* I = &inst;  // (read only: the possible modes and their binaries)
+  const std::vector<int>& poss = I->possible[t];
+  VectorXd ulo = VectorXd::Constant(m, kInf), uhi = VectorXd::Constant(m, -kInf);
+  for (int i : poss) {
+    ulo = ulo.cwiseMin(B.lo[t][i].tail(m));
+    uhi = uhi.cwiseMax(B.hi[t][i].tail(m));
+  }
+  zlo->segment(t * m, m) = ulo;
+  zhi->segment(t * m, m) = uhi;
+  {
+    std::vector<char> keep = Needed(M.common_A, M.common_b, n, ulo, uhi);
+    AddBlock(M.common_rows[t], x0, &keep, {}, false, false, blocks);
+  }
+  if (r) {  // w_t = Phi_i (v_t, 1): its range over the possible modes
+    VectorXd wlo = VectorXd::Constant(r, kInf), whi = VectorXd::Constant(r, -kInf);
     for (int i : poss) {
-      ulo = ulo.cwiseMin(B.lo[t][i].tail(m));
-      uhi = uhi.cwiseMax(B.hi[t][i].tail(m));
+      const MatrixXd Px = M.Phi[i].leftCols(n + m);
+      const VectorXd cen = Px * (0.5 * (B.lo[t][i] + B.hi[t][i])) + M.Phi[i].col(n + m);
+      const VectorXd rad = Px.cwiseAbs() * (0.5 * (B.hi[t][i] - B.lo[t][i]));
+      wlo = wlo.cwiseMin(cen - rad);
+      whi = whi.cwiseMax(cen + rad);
     }
-    zlo.segment(t * m, m) = ulo;
-    zhi.segment(t * m, m) = uhi;
-    {
-      std::vector<char> keep = Needed(M.common_A, M.common_b, n, ulo, uhi);
-      AddBlock(M.common_rows[t], x0, &keep, {}, false, false, &blocks);
-    }
-    if (r) {  // w_t = Phi_i (v_t, 1): its range over the possible modes
-      VectorXd wlo = VectorXd::Constant(r, kInf), whi = VectorXd::Constant(r, -kInf);
-      for (int i : poss) {
-        const MatrixXd Px = M.Phi[i].leftCols(n + m);
-        const VectorXd cen =
-            Px * (0.5 * (B.lo[t][i] + B.hi[t][i])) + M.Phi[i].col(n + m);
-        const VectorXd rad = Px.cwiseAbs() * (0.5 * (B.hi[t][i] - B.lo[t][i]));
-        wlo = wlo.cwiseMin(cen - rad);
-        whi = whi.cwiseMax(cen + rad);
+    zlo->segment(N * m + t * r, r) = wlo;
+    zhi->segment(N * m + t * r, r) = whi;
+  }
+  if (poss.size() == 1) {  // a fixed step: its rows hard, w_t an equality
+    const int i = poss[0];
+    std::vector<char> keep = Needed(M.spec_A[i], M.spec_b[i], n, ulo, uhi);
+    AddBlock(M.spec_rows[t][i], x0, &keep, {}, false, false, blocks);
+    if (r) AddBlock(M.w_rows[t][i], x0, nullptr, {}, true, false, blocks);
+    return;
+  }
+  // multiple big-M: a'v <= b + sum_{k != i} M_k delta_k with M_k from mode k's box
+  for (int i : poss) {
+    if (M.spec_A[i].rows() > 0) {
+      std::vector<std::pair<int, VectorXd>> bins;
+      for (int k : poss) {
+        if (k == i) continue;
+        VectorXd Mk = (BoxMax(M.spec_A[i], B.lo[t][k], B.hi[t][k]) - M.spec_b[i]).cwiseMax(0.0);
+        bins.emplace_back(I->bin_of[t][k], -Mk);
       }
-      zlo.segment(N * m + t * r, r) = wlo;
-      zhi.segment(N * m + t * r, r) = whi;
-    }
-    if (poss.size() == 1) {  // a fixed step: its rows hard, w_t an equality
-      const int i = poss[0];
       std::vector<char> keep = Needed(M.spec_A[i], M.spec_b[i], n, ulo, uhi);
-      AddBlock(M.spec_rows[t][i], x0, &keep, {}, false, false, &blocks);
-      if (r) AddBlock(M.w_rows[t][i], x0, nullptr, {}, true, false, &blocks);
-      continue;
+      AddBlock(M.spec_rows[t][i], x0, &keep, std::move(bins), false, false, blocks);
     }
-    // multiple big-M: a'v <= b + sum_{k != i} M_k delta_k with M_k from mode k's box
-    for (int i : poss) {
-      if (M.spec_A[i].rows() > 0) {
-        std::vector<std::pair<int, VectorXd>> bins;
-        for (int k : poss) {
-          if (k == i) continue;
-          VectorXd Mk = (BoxMax(M.spec_A[i], B.lo[t][k], B.hi[t][k]) - M.spec_b[i]).cwiseMax(0.0);
-          bins.emplace_back(I->bin_of[t][k], -Mk);
-        }
-        std::vector<char> keep = Needed(M.spec_A[i], M.spec_b[i], n, ulo, uhi);
-        AddBlock(M.spec_rows[t][i], x0, &keep, std::move(bins), false, false, &blocks);
+    if (r) {
+      std::vector<std::pair<int, VectorXd>> up, dn;
+      for (int k : poss) {
+        if (k == i) continue;
+        const MatrixXd D = M.Phi[k] - M.Phi[i];  // w - Phi_i v = (Phi_k - Phi_i)(v, 1)
+        const MatrixXd Dx = D.leftCols(n + m);
+        const VectorXd cen = Dx * (0.5 * (B.lo[t][k] + B.hi[t][k])) + D.col(n + m);
+        const VectorXd rad = Dx.cwiseAbs() * (0.5 * (B.hi[t][k] - B.lo[t][k]));
+        up.emplace_back(I->bin_of[t][k], -(cen + rad).cwiseMax(0.0));
+        dn.emplace_back(I->bin_of[t][k], -(-(cen - rad)).cwiseMax(0.0));
       }
-      if (r) {
-        std::vector<std::pair<int, VectorXd>> up, dn;
-        for (int k : poss) {
-          if (k == i) continue;
-          const MatrixXd D = M.Phi[k] - M.Phi[i];  // w - Phi_i v = (Phi_k - Phi_i)(v, 1)
-          const MatrixXd Dx = D.leftCols(n + m);
-          const VectorXd cen = Dx * (0.5 * (B.lo[t][k] + B.hi[t][k])) + D.col(n + m);
-          const VectorXd rad = Dx.cwiseAbs() * (0.5 * (B.hi[t][k] - B.lo[t][k]));
-          up.emplace_back(I->bin_of[t][k], -(cen + rad).cwiseMax(0.0));
-          dn.emplace_back(I->bin_of[t][k], -(-(cen - rad)).cwiseMax(0.0));
-        }
-        AddBlock(M.w_rows[t][i], x0, nullptr, std::move(up), false, false, &blocks);
-        AddBlock(M.w_rows[t][i], x0, nullptr, std::move(dn), false, true, &blocks);
-      }
+      AddBlock(M.w_rows[t][i], x0, nullptr, std::move(up), false, false, blocks);
+      AddBlock(M.w_rows[t][i], x0, nullptr, std::move(dn), false, true, blocks);
     }
   }
-  AddBlock(M.xg_rows, x0, nullptr, {}, false, false, &blocks);
+}
+
+// The DAQP instance from the blocks: binaries first, then zeta; one "exactly one mode" row per
+// branching step; the cost and its constant.
+void AssembleInstance(const CondensedMiqpModel& M, const VectorXd& x0,
+                      const std::vector<Block>& blocks, const VectorXd& zlo, const VectorXd& zhi,
+                      int nb, int n_sum, Instance* I) {
+  const int N = M.N, nz = M.nz;
   int rows_z = 0;
   for (const Block& b : blocks) rows_z += static_cast<int>(b.Gz.rows());
   const int rows = rows_z + n_sum, nv = nb + nz;
@@ -423,6 +271,27 @@ void BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes&
   I->shift = M.eps * n_sum;
 }
 
+// The MIQP at x0 over the modes the boxes leave possible (the sequence QPs: SequenceQps).
+void BuildInstance(const CondensedMiqpModel& M, const VectorXd& x0, const Boxes& B, Instance* I) {
+  const int N = M.N, nz = M.nz;
+  I->possible.assign(N, {});
+  I->bin_of.assign(N, std::vector<int>(M.s, -1));
+  for (int t = 0; t < N; ++t)
+    for (int i = 0; i < M.s; ++i)
+      if (B.alive[t][i]) I->possible[t].push_back(i);
+  int nb = 0, n_sum = 0;
+  for (int t = 0; t < N; ++t)
+    if (I->possible[t].size() >= 2) {
+      ++n_sum;
+      for (int i : I->possible[t]) I->bin_of[t][i] = nb++;
+    }
+  std::vector<Block> blocks;
+  VectorXd zlo = VectorXd::Constant(nz, -DAQP_INF), zhi = VectorXd::Constant(nz, DAQP_INF);
+  for (int t = 0; t < N; ++t) AddStepRows(M, x0, B, t, *I, &zlo, &zhi, &blocks);
+  AddBlock(M.xg_rows, x0, nullptr, {}, false, false, &blocks);
+  AssembleInstance(M, x0, blocks, zlo, zhi, nb, n_sum, I);
+}
+
 struct DaqpOut {
   int flag = 0;
   double fval = 0;
@@ -439,9 +308,9 @@ DaqpOut RunDaqp(const Instance& I, bool relax, double fval_bound, double time_li
   MatrixXd H = I.H;  // symmetric: column-major is row-major
   VectorXd f = I.f;
   RowMatrix A = I.A;
-  DAQPProblem qp = MakeDaqpProblem(I.nv, I.nv + I.rows, I.nv, H.data(), f.data(),
-                                   I.rows > 0 ? A.data() : nullptr, bu.data(), bl.data(),
-                                   sense.data());
+  DAQPProblem qp =
+      MakeDaqpProblem(I.nv, I.nv + I.rows, I.nv, H.data(), f.data(),
+                      I.rows > 0 ? A.data() : nullptr, bu.data(), bl.data(), sense.data());
   DAQPSettings st;
   daqp_default_settings(&st);
   if (fval_bound < kInf) st.fval_bound = fval_bound;
@@ -495,8 +364,8 @@ class SequenceQps {
       add(M.common_rows[t], &keep);
       for (int i = 0; i < M.s; ++i) {
         if (!B.alive[t][i]) continue;
-        std::vector<char> ki = Needed(M.spec_A[i], M.spec_b[i], n, B.lo[t][i].tail(m),
-                                      B.hi[t][i].tail(m));
+        std::vector<char> ki =
+            Needed(M.spec_A[i], M.spec_b[i], n, B.lo[t][i].tail(m), B.hi[t][i].tail(m));
         spec_[t][i] = add(M.spec_rows[t][i], &ki);
         if (r) w_[t][i] = add(M.w_rows[t][i], nullptr);
       }
@@ -647,87 +516,112 @@ std::vector<int> DomainRounding(const CondensedMiqpModel& M, const Instance& I, 
   return z;
 }
 
-void CheckSize(bool ok, const std::string& what) {
-  if (!ok) throw std::invalid_argument("condensed MIQP model: inconsistent " + what);
+// The root relaxation of the tightened instance: its value is a lower bound of the optimum.
+struct RootRelaxation {
+  double bound = std::numeric_limits<double>::quiet_NaN();  // NaN: not solved yet
+  VectorXd y;
+  bool ok = false;  // y is its optimum
+
+  // Returns DAQP's exit flag (-1: the relaxation, hence (2), is infeasible).
+  int Solve(const Instance& I) {
+    DaqpOut o = RunDaqp(I, true, kInf, 0);
+    if (o.flag == 1 || o.flag == 2) {
+      y = o.x;
+      bound = o.fval + I.cnst - I.shift;  // eps delta^2 <= shift: still a lower bound
+      ok = true;
+    } else {
+      bound = o.flag == -1 ? kInf : -kInf;
+    }
+    return o.flag;
+  }
+};
+
+struct Incumbent {
+  std::vector<int> z;  // empty: none
+  double cost = kInf;
+};
+
+// The best incumbent: the caller's (validated), two roundings of the root relaxation, then a
+// local search from the best (one step's mode changed at a time, first improvement, a bounded
+// number of rounds; each try is one QP of the shared SequenceQps).
+Incumbent FindIncumbent(const CondensedMiqpModel& M, const Instance& I, const VectorXd& x0,
+                        const Boxes& B, const std::vector<std::vector<int>>& incumbents,
+                        const ExactMiqpOptions& opt, const RootRelaxation& root,
+                        const std::function<double()>& elapsed) {
+  std::vector<std::vector<int>> tries;
+  for (const auto& z : incumbents) {
+    bool ok = static_cast<int>(z.size()) == M.N;
+    for (int i : z) ok &= i >= 0 && i < M.s;
+    if (ok) tries.push_back(z);
+  }
+  if (opt.heuristics && root.ok) {
+    tries.push_back(SequenceOf(I, root.y));
+    tries.push_back(DomainRounding(M, I, x0, root.y));
+  }
+  Incumbent best;
+  SequenceQps seq_qps(M, x0, B);
+  for (size_t a = 0; a < tries.size(); ++a) {
+    if (std::find(tries.begin(), tries.begin() + a, tries[a]) != tries.begin() + a) continue;
+    const double cost = seq_qps.Cost(tries[a]);
+    if (!(cost < kInf)) continue;
+    if (cost < best.cost) best = Incumbent{tries[a], cost};
+  }
+  auto qp_cost = [&](const std::vector<int>& z) {
+    Boxes Bz;  // boxes of this sequence alone: empty ones prove it infeasible without a QP
+    if (!Reach(M, x0, z, &Bz)) return kInf;
+    return seq_qps.Cost(z);
+  };
+  if (!opt.heuristics || best.z.empty()) return best;
+  for (int round = 0; round < kLocalSearchRounds; ++round) {
+    if (opt.time_limit_s > 0 && elapsed() > 0.5 * opt.time_limit_s) break;
+    bool improved = false;
+    for (int t = 0; t < M.N; ++t) {
+      for (int i : I.possible[t]) {
+        if (i == best.z[t]) continue;
+        std::vector<int> z = best.z;
+        z[t] = i;
+        const double cost = qp_cost(z);
+        if (cost < best.cost - 1e-12 * std::abs(best.cost)) {
+          best = Incumbent{z, cost};
+          improved = true;
+        }
+      }
+    }
+    if (!improved) break;
+  }
+  return best;
 }
 
 }  // namespace
 
-void CondensedMiqpModel::Validate() const {
-  CheckSize(n >= 1 && m >= 1 && N >= 1 && s >= 1 && r >= 0 && nz == N * (m + r), "dimensions");
-  const int d = n + m;
-  CheckSize(box_lo.rows() == s && box_lo.cols() == d && box_hi.rows() == s && box_hi.cols() == d,
-            "box_lo/box_hi");
-  CheckSize(static_cast<int>(dom_A.size()) == s && static_cast<int>(dom_b.size()) == s &&
-                static_cast<int>(AB.size()) == s && static_cast<int>(spec_A.size()) == s &&
-                static_cast<int>(spec_b.size()) == s && static_cast<int>(Phi.size()) == s,
-            "per-mode lists");
-  for (int i = 0; i < s; ++i) {
-    CheckSize(dom_A[i].cols() == d && dom_A[i].rows() == dom_b[i].size(), "dom_A/dom_b");
-    CheckSize(spec_A[i].cols() == d && spec_A[i].rows() == spec_b[i].size(), "spec_A/spec_b");
-    CheckSize(AB[i].rows() == n && AB[i].cols() == d, "AB");
-    CheckSize(Phi[i].rows() == r && Phi[i].cols() == d + 1, "Phi");
+const char* MiqpStatusName(MiqpStatus status) {
+  switch (status) {
+    case MiqpStatus::kOptimal:
+      return "optimal";
+    case MiqpStatus::kInfeasible:
+      return "infeasible";
+    case MiqpStatus::kTimeLimit:
+      return "time_limit";
+    case MiqpStatus::kError:
+      return "error";
   }
-  CheckSize(c.rows() == s && c.cols() == n, "c");
-  CheckSize(x_lo.size() == n && x_hi.size() == n && xg_lo.size() == n && xg_hi.size() == n,
-            "state boxes");
-  CheckSize(common_A.cols() == d && common_A.rows() == common_b.size(), "common rows");
-  auto block_ok = [&](const RowBlock& b, int rows) {
-    return b.Gz.cols() == nz && b.Gx.cols() == n && b.Gz.rows() == b.g0.size() &&
-           b.Gx.rows() == b.g0.size() && (rows < 0 || b.Gz.rows() == rows);
-  };
-  CheckSize(static_cast<int>(common_rows.size()) == N && static_cast<int>(spec_rows.size()) == N &&
-                static_cast<int>(w_rows.size()) == N,
-            "row blocks per step");
-  for (int t = 0; t < N; ++t) {
-    CheckSize(block_ok(common_rows[t], static_cast<int>(common_A.rows())), "common_rows");
-    CheckSize(static_cast<int>(spec_rows[t].size()) == s && static_cast<int>(w_rows[t].size()) == s,
-              "row blocks per mode");
-    for (int i = 0; i < s; ++i) {
-      CheckSize(block_ok(spec_rows[t][i], static_cast<int>(spec_A[i].rows())), "spec_rows");
-      CheckSize(block_ok(w_rows[t][i], r), "w_rows");
-    }
-  }
-  CheckSize(block_ok(xg_rows, -1), "xg_rows");
-  CheckSize(Hz.rows() == nz && Hz.cols() == nz && Fz.rows() == nz && Fz.cols() == n &&
-                fz.size() == nz && Y.rows() == n && Y.cols() == n && y.size() == n,
-            "cost");
-  CheckSize(static_cast<int>(Ax.size()) == N + 1 && static_cast<int>(Bz.size()) == N + 1 &&
-                cx.rows() == N + 1 && cx.cols() == n,
-            "condensed dynamics");
-  CheckSize(std::isfinite(eps) && eps > 0, "eps");
-}
-
-ReachableBoxes ComputeReachableBoxes(const CondensedMiqpModel& M, const VectorXd& x0,
-                                     const std::vector<int>& prefix, int passes) {
-  if (x0.size() != M.n || !x0.allFinite())
-    throw std::invalid_argument("x0 must have " + std::to_string(M.n) + " finite entries");
-  if (static_cast<int>(prefix.size()) > M.N)
-    throw std::invalid_argument("prefix longer than the horizon");
-  for (int i : prefix)
-    if (i < 0 || i >= M.s) throw std::invalid_argument("prefix: mode out of range");
-  if (passes < 1) throw std::invalid_argument("passes must be at least 1");
-  Boxes B;
-  ReachableBoxes out;
-  out.feasible = Reach(M, x0, prefix, &B, passes);
-  out.alive = B.alive;
-  out.lo = B.lo;
-  out.hi = B.hi;
-  return out;
+  return "unknown";
 }
 
 ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
                                const std::vector<std::vector<int>>& incumbents,
                                const ExactMiqpOptions& opt) {
   const auto t0 = Clock::now();
-  auto elapsed = [&] { return std::chrono::duration<double>(Clock::now() - t0).count(); };
+  const std::function<double()> elapsed = [&] {
+    return std::chrono::duration<double>(Clock::now() - t0).count();
+  };
   if (x0.size() != M.n || !x0.allFinite())
     throw std::invalid_argument("x0 must have " + std::to_string(M.n) + " finite entries");
   ExactMiqpResult res;
   Boxes B;
   if (opt.tighten) {
     if (!Reach(M, x0, {}, &B)) {
-      res.status = "infeasible";
+      res.status = MiqpStatus::kInfeasible;
       res.cost = res.bound = kInf;
       res.message =
           "problem (2) is infeasible at this state (proven by the reachable boxes: some step "
@@ -742,8 +636,8 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
   BuildInstance(M, x0, B, &I);
   res.n_binaries = I.nb;
   res.n_rows = I.rows;
-  auto done = [&](const std::string& status, std::vector<int> z, double cost, double bound,
-                  int nodes, const std::string& msg) {
+  auto done = [&](MiqpStatus status, std::vector<int> z, double cost, double bound, int nodes,
+                  const std::string& msg) {
     res.status = status;
     res.z = std::move(z);
     res.cost = cost;
@@ -753,125 +647,63 @@ ExactMiqpResult SolveExactMiqp(const CondensedMiqpModel& M, const VectorXd& x0,
     res.solve_time_s = elapsed();
     return res;
   };
-  double root_bound = std::numeric_limits<double>::quiet_NaN();
-  VectorXd root_y;
-  bool root_ok = false;
-  auto root = [&]() {
-    DaqpOut o = RunDaqp(I, true, kInf, 0);
-    if (o.flag == 1 || o.flag == 2) {
-      root_y = o.x;
-      root_bound = o.fval + I.cnst - I.shift;  // eps delta^2 <= shift: still a lower bound
-      root_ok = true;
-    } else {
-      root_bound = o.flag == -1 ? kInf : -kInf;
-    }
-    return o.flag;
-  };
+  RootRelaxation root;
   if (opt.heuristics) {
-    if (root() == -1)
-      return done("infeasible", {}, kInf, kInf, 1,
+    if (root.Solve(I) == -1)
+      return done(MiqpStatus::kInfeasible, {}, kInf, kInf, 1,
                   "problem (2) is infeasible at this state (its relaxation is)");
-    if (root_ok) {
+    if (root.ok) {
       bool integral = true;
-      for (int j = 0; j < I.nb; ++j)
-        integral &= std::min(root_y(j), 1.0 - root_y(j)) <= 1e-9;
+      for (int j = 0; j < I.nb; ++j) integral &= std::min(root.y(j), 1.0 - root.y(j)) <= 1e-9;
       if (integral)  // the relaxation's optimum is integer feasible: optimal
-        return done("optimal", SequenceOf(I, root_y), root_bound, root_bound, 1, "");
+        return done(MiqpStatus::kOptimal, SequenceOf(I, root.y), root.bound, root.bound, 1, "");
     }
   }
-  // incumbents: the caller's (validated), then two roundings of the root relaxation
-  std::vector<std::vector<int>> tries;
-  for (const auto& z : incumbents) {
-    bool ok = static_cast<int>(z.size()) == M.N;
-    for (int i : z) ok &= i >= 0 && i < M.s;
-    if (ok) tries.push_back(z);
-  }
-  if (opt.heuristics && root_ok) {
-    tries.push_back(SequenceOf(I, root_y));
-    tries.push_back(DomainRounding(M, I, x0, root_y));
-  }
-  std::vector<int> best_z;
-  double best_cost = kInf;
-  SequenceQps seq_qps(M, x0, B);
-  for (size_t a = 0; a < tries.size(); ++a) {
-    if (std::find(tries.begin(), tries.begin() + a, tries[a]) != tries.begin() + a) continue;
-    const double cost = seq_qps.Cost(tries[a]);
-    if (!(cost < kInf)) continue;
-    if (cost < best_cost) {
-      best_cost = cost;
-      best_z = tries[a];
-    }
-  }
-  // local search from the best: change one step's mode at a time (first improvement), a
-  // bounded number of rounds; each try is one QP
-  auto qp_cost = [&](const std::vector<int>& z) {
-    Boxes Bz;  // boxes of this sequence alone: empty ones prove it infeasible without a QP
-    if (!Reach(M, x0, z, &Bz)) return kInf;
-    return seq_qps.Cost(z);
-  };
-  if (opt.heuristics && !best_z.empty()) {
-    for (int round = 0; round < kLocalSearchRounds; ++round) {
-      if (opt.time_limit_s > 0 && elapsed() > 0.5 * opt.time_limit_s) break;
-      bool improved = false;
-      for (int t = 0; t < M.N; ++t) {
-        for (int i : I.possible[t]) {
-          if (i == best_z[t]) continue;
-          std::vector<int> z = best_z;
-          z[t] = i;
-          const double cost = qp_cost(z);
-          if (cost < best_cost - 1e-12 * std::abs(best_cost)) {
-            best_cost = cost;
-            best_z = z;
-            improved = true;
-          }
-        }
-      }
-      if (!improved) break;
-    }
-  }
+  const Incumbent best = FindIncumbent(M, I, x0, B, incumbents, opt, root, elapsed);
   double fval_bound = kInf;
-  if (!best_z.empty()) {
-    if (opt.heuristics && root_ok &&
-        best_cost <= root_bound + 1e-9 * std::max(1.0, std::abs(best_cost)))
-      return done("optimal", best_z, best_cost, best_cost, 1,
+  if (!best.z.empty()) {
+    if (opt.heuristics && root.ok &&
+        best.cost <= root.bound + 1e-9 * std::max(1.0, std::abs(best.cost)))
+      return done(MiqpStatus::kOptimal, best.z, best.cost, best.cost, 1,
                   "an incumbent meets the root relaxation's bound");
     // DAQP's objective 0.5 y'Hy + f'y = J - cnst + shift: prune what cannot beat the incumbent
-    fval_bound = best_cost - I.cnst + I.shift + 1e-7 * std::abs(best_cost) + 1e-9;
+    fval_bound = best.cost - I.cnst + I.shift + 1e-7 * std::abs(best.cost) + 1e-9;
   }
   double tl = 0;
   if (opt.time_limit_s > 0) tl = std::max(opt.time_limit_s - elapsed(), 1e-4);
   DaqpOut o = RunDaqp(I, false, fval_bound, tl);
   const int nodes = o.nodes + (opt.heuristics ? 1 : 0);
-  if (std::isnan(root_bound) && o.flag != 1 && o.flag != -1) root();
+  if (std::isnan(root.bound) && o.flag != 1 && o.flag != -1) root.Solve(I);
   if (o.flag == 1 || o.flag == 5) {
     std::vector<int> z = SequenceOf(I, o.x);
     double cost = o.fval + I.cnst - I.shift;
-    if (!best_z.empty() && best_cost <= cost) {
-      z = best_z;
-      cost = best_cost;
+    if (!best.z.empty() && best.cost <= cost) {
+      z = best.z;
+      cost = best.cost;
     }
-    if (o.flag == 1) return done("optimal", z, cost, cost, nodes, "");
-    return done("time_limit", z, cost, root_bound, nodes,
+    if (o.flag == 1) return done(MiqpStatus::kOptimal, z, cost, cost, nodes, "");
+    return done(MiqpStatus::kTimeLimit, z, cost, root.bound, nodes,
                 "time limit reached; best incumbent returned");
   }
   if (o.flag == -1) {
-    if (!best_z.empty())
-      return done("optimal", best_z, best_cost, best_cost, nodes,
+    if (!best.z.empty())
+      return done(MiqpStatus::kOptimal, best.z, best.cost, best.cost, nodes,
                   "no mode sequence beats the incumbent");
-    return done("infeasible", {}, kInf, kInf, nodes, "problem (2) is infeasible at this state");
+    return done(MiqpStatus::kInfeasible, {}, kInf, kInf, nodes,
+                "problem (2) is infeasible at this state");
   }
   if (o.flag == -7) {
-    if (!best_z.empty())
-      return done("time_limit", best_z, best_cost, root_bound, nodes,
+    if (!best.z.empty())
+      return done(MiqpStatus::kTimeLimit, best.z, best.cost, root.bound, nodes,
                   "time limit reached; best incumbent returned");
-    return done("time_limit", {}, kInf, root_bound, nodes,
+    return done(MiqpStatus::kTimeLimit, {}, kInf, root.bound, nodes,
                 "time limit reached before any feasible mode sequence was found");
   }
   const std::string msg = "DAQP branch and bound failed (exit flag " + std::to_string(o.flag) + ")";
-  if (!best_z.empty())
-    return done("error", best_z, best_cost, root_bound, nodes,
+  if (!best.z.empty())
+    return done(MiqpStatus::kError, best.z, best.cost, root.bound, nodes,
                 msg + "; the best incumbent is feasible but not proven optimal");
-  return done("error", {}, kInf, root_bound, nodes, msg);
+  return done(MiqpStatus::kError, {}, kInf, root.bound, nodes, msg);
 }
 
 }  // namespace modemap

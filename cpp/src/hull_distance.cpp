@@ -12,9 +12,10 @@ namespace {
 // the farthest point of the set: one vertex far away (a legal, ill-conditioned region: 1e5 from
 // the others) must not make the nearest point "optimal" or an edge "dependent" at a distance
 // that is large next to the region itself.
-constexpr double kWeightTol = 1e-12;     // a corral weight at or below this leaves the corral
-constexpr double kOptimalityTol = 1e-12; // |y|^2 - min <y, p_j> <= this * |y| max_S |p_j|: optimal
-constexpr double kDependentTol = 1e-10;  // an edge whose residual is below this (relative) is dependent
+constexpr double kWeightTol = 1e-12;      // a corral weight at or below this leaves the corral
+constexpr double kOptimalityTol = 1e-12;  // |y|^2 - min <y, p_j> <= this * |y| max_S |p_j|: optimal
+// an edge whose residual is below kDependentTol (relative to the edge) is dependent
+constexpr double kDependentTol = 1e-10;
 // Rounding, relative to the points' own magnitude: y = sum w_i p_i and <y, p_j> carry an error of
 // a few eps |p|. Inside is |y| <= tol or within this of the corral's scale (a map scaled by 1e11
 // stays answerable); outside needs <y, p_j> > (tol + this max_j |p_j|) |y| for every j.
@@ -82,11 +83,14 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
       auto q = ws.Q_.col(r);
       q = ws.D_.col(i - 1);
       const double dnorm = q.norm();
-      for (int pass = 0; pass < 2; ++pass)   // modified Gram-Schmidt, reorthogonalized once
+      for (int pass = 0; pass < 2; ++pass)  // modified Gram-Schmidt, reorthogonalized once
         for (int c = 0; c < r; ++c) {
           const double h = ws.Q_.col(c).dot(q);
           q -= h * ws.Q_.col(c);
-          if (pass == 0) ws.R_(c, r) = h; else ws.R_(c, r) += h;
+          if (pass == 0)
+            ws.R_(c, r) = h;
+          else
+            ws.R_(c, r) += h;
         }
       const double res = q.norm();
       if (res <= kDependentTol * dnorm) return false;
@@ -118,16 +122,15 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
     ws.g.head(k).array() -= x.dot(ws.y);
     int jmin = 0;
     const double gmin = ws.g.head(k).minCoeff(&jmin);
-    if (!nearest && gmin > separation_tol * ynorm) {    // separated by more than tol
+    if (!nearest && gmin > separation_tol * ynorm) {  // separated by more than tol
       out.distance = gmin / ynorm;
       return out;
     }
     // the rounding of <y, p_j> is about eps |y| |p_j|: the optimality gap is measured against
     // |y| max_S |p_j| (against max |p_j|^2 a far corral point would stop it early, far from x)
     if (ynorm * ynorm - gmin <= kOptimalityTol * ynorm * std::sqrt(corral_scale2()) ||
-        std::find(S.begin(), S.end(), jmin) != S.end() ||
-        static_cast<int>(S.size()) > n) {
-      out.distance = ynorm;                  // y is the nearest point (up to rounding)
+        std::find(S.begin(), S.end(), jmin) != S.end() || static_cast<int>(S.size()) > n) {
+      out.distance = ynorm;  // y is the nearest point (up to rounding)
       return out;
     }
     ++out.iterations;
@@ -135,7 +138,7 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
     int s = static_cast<int>(S.size());
     ws.w_(s - 1) = 0.0;
     for (bool first = true;; first = false) {  // minor cycle
-      if (!affine(s)) {                      // the new point adds no direction: stop here
+      if (!affine(s)) {                        // the new point adds no direction: stop here
         S.pop_back();
         out.distance = ynorm;
         return out;
@@ -157,14 +160,15 @@ HullDistance NearestInHull(const Eigen::Ref<const Eigen::MatrixXd>& V,
       int keep = 0;
       for (int i = 0; i < s; ++i)
         if (ws.w_(i) > kWeightTol) S[keep] = S[i], ws.w_(keep++) = ws.w_(i);
-      if (keep == 0) {                       // rounding: restart the corral at the best point
+      if (keep == 0) {  // rounding: restart the corral at the best point
         S[0] = jmin, ws.w_(0) = 1.0, keep = 1;
       }
-      const bool dropped_new = first && std::find(S.begin(), S.begin() + keep, jmin) == S.begin() + keep;
+      const bool dropped_new =
+          first && std::find(S.begin(), S.begin() + keep, jmin) == S.begin() + keep;
       S.resize(keep);
       s = keep;
       ws.w_.head(s) /= ws.w_.head(s).sum();
-      if (dropped_new) {                     // the new point left at once: no progress
+      if (dropped_new) {  // the new point left at once: no progress
         out.distance = ynorm;
         return out;
       }
