@@ -560,7 +560,7 @@ RETRY_ROUTES = (("condensed", "daqp"), ("convex-hull", "bnb"), ("bigm", "bnb"),
 
 def solve_miqp(problem, x0, formulation: Optional[str] = None, solver: Optional[str] = None,
                time_limit: Optional[float] = None, verbose: bool = False,
-               incumbents=(), retry: bool = True) -> MiqpResult:
+               incumbents=(), retry: Optional[bool] = None) -> MiqpResult:
     """Solve (2) at x0. Never raises for solver trouble: the status says what happened.
 
     ``formulation`` / ``solver``: None picks the defaults (condensed / daqp; see resolve_choice).
@@ -571,9 +571,14 @@ def solve_miqp(problem, x0, formulation: Optional[str] = None, solver: Optional[
     sequence or a map's candidates (daqp only; each is checked by its QP, so any list is safe).
     ``retry``: when the route fails (status "error"), the other routes of RETRY_ROUTES are tried
     in order; the answer names the failed ones (``failed_routes``, and its message). "error" is
-    returned only when every route failed, with each one's reason.
+    returned only when every route failed, with each one's reason. None (default): retry when the
+    route is the default one (condensed/daqp, what the builder's and the tools' oracle use); any
+    other route answers for itself (a solver asked for by name that is not installed or licensed
+    is an error, not a detour).
     """
     formulation, solver = resolve_choice(formulation, solver)
+    if retry is None:
+        retry = (formulation, solver) == (DEFAULT_FORMULATION, DEFAULT_SOLVER)
     if time_limit is not None and not (np.isfinite(time_limit) and time_limit > 0):
         raise ValueError(f"time_limit must be a positive number of seconds, got {time_limit}")
     x0 = np.asarray(x0, dtype=float).reshape(-1)
