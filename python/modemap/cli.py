@@ -342,7 +342,8 @@ def cmd_inspect(args):
              + (f"; {obj['vertex_form_regions']} in vertex form (conv(vertices), 0 facets)"
                 if obj["vertex_form_regions"] else "")]
     md = mmap.metadata
-    lines.append(f"  built {md.get('created', '?')} by modemap {md.get('tool_version', '?')}: seed "
+    created = md.get("created") or "(no timestamp: --reproducible)"
+    lines.append(f"  built {created} by modemap {md.get('tool_version', '?')}: seed "
                  f"{md.get('seed', '?')}, {md.get('samples', '?')} samples, oracle "
                  f"{(md.get('oracle') or {}).get('oracle', '?')}")
     for k, s in enumerate(mmap.sequences):
