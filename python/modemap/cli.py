@@ -190,7 +190,6 @@ def cmd_build(args):
         raise UsageError(f"--incumbents must be in [0, 1000], got {args.incumbents}")
     if args.support_points is not None and not 0 <= args.support_points <= 10000:
         raise UsageError(f"--support-points must be in [0, 10000], got {args.support_points}")
-    out = check_map_output(args.output)
     lock_output(out)
     phases = Phases(prog="modemap build", enabled=not args.no_progress)
     with phases.phase("loading the system"):
