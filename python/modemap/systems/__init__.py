@@ -11,7 +11,7 @@ import importlib.util
 import traceback
 from pathlib import Path
 
-BUILTIN = ("pendulum", "humanoid")
+BUILTIN = ("pendulum", "humanoid", "pendulum_wall")
 
 
 class SystemFileError(ValueError):

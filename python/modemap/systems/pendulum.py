@@ -12,22 +12,23 @@ STATE_NAMES = ("q [rad]", "qdot [rad/s]")   # angle from the upright, positive t
 INPUT_NAMES = ("tau [N m]",)
 
 
-def system() -> PwaSystem:
+def system(wall_angle: float = WALL_ANGLE) -> PwaSystem:
+    """The pendulum with its wall at angle ``wall_angle`` (rad; the paper's 0.1)."""
     inertia = MASS * LENGTH ** 2
     B = [[0.0], [1.0 / inertia]]
-    free = Polytope.from_box([Q_MIN, -QDOT_MAX, -TORQUE_MAX], [WALL_ANGLE, QDOT_MAX, TORQUE_MAX])
-    contact = Polytope.from_box([WALL_ANGLE, -QDOT_MAX, -TORQUE_MAX], [Q_MAX, QDOT_MAX, TORQUE_MAX])
+    free = Polytope.from_box([Q_MIN, -QDOT_MAX, -TORQUE_MAX], [wall_angle, QDOT_MAX, TORQUE_MAX])
+    contact = Polytope.from_box([wall_angle, -QDOT_MAX, -TORQUE_MAX], [Q_MAX, QDOT_MAX, TORQUE_MAX])
     modes = [
         dict(name="free", A=[[0, 1], [GRAVITY / LENGTH, 0]], B=B, c=[0, 0], domain=free),
         dict(name="wall", A=[[0, 1], [GRAVITY / LENGTH - WALL_STIFFNESS / inertia, 0]], B=B,
-             c=[0, WALL_STIFFNESS * WALL_ANGLE / inertia], domain=contact),
+             c=[0, WALL_STIFFNESS * wall_angle / inertia], domain=contact),
     ]
     return PwaSystem.from_continuous(modes, H, name="pendulum", state_names=STATE_NAMES,
                                      input_names=INPUT_NAMES)
 
 
-def problem() -> MpcProblem:
-    return MpcProblem.from_system(system(), N=10, Q=np.eye(2), R=np.eye(1),
+def problem(wall_angle: float = WALL_ANGLE) -> MpcProblem:
+    return MpcProblem.from_system(system(wall_angle), N=10, Q=np.eye(2), R=np.eye(1),
                                   sample_box=([Q_MIN, -QDOT_MAX], [Q_MAX, QDOT_MAX]), name="pendulum")
 
 
