@@ -56,6 +56,8 @@ def summarize(label, case, res):
         "infeasible": sum(r.status == "infeasible" for r in res),
         "time_limit": sum(r.status == "time_limit" for r in res),
         "error": sum(r.status == "error" for r in res),
+        # answers that needed another route after the first failed (MiqpResult.failed_routes)
+        "retried": sum(bool(getattr(r, "failed_routes", ())) for r in res),
         "median_s": float(np.median(t)), "p95_s": float(np.percentile(t, 95)),
         "max_s": float(t.max()), "median_nodes": float(np.median(nodes)),
         "ms_per_node": float(np.median(1e3 * t / nodes)),
@@ -250,11 +252,13 @@ def main():
         return
     out = [f"{time.strftime('%Y-%m-%d')}; time limit {args.time_limit:g} s; seed {args.seed}; "
            "wall clock of the solve call.", "",
-           "| states | formulation | solver | optimal / infeasible / time-outs / errors | "
-           "median s | p95 s | max s | median nodes | ms per node |", "|---|---|---|---|---|---|---|---|---|"]
+           "| states | formulation | solver | optimal / infeasible / time-outs / errors | retried | "
+           "median s | p95 s | max s | median nodes | ms per node |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         out.append(f"| {r['states']} | {r['formulation']} | {r['solver']} | {r['optimal']} / "
-                   f"{r['infeasible']} / {r['time_limit']} / {r['error']} | {r['median_s']:.4f} | "
+                   f"{r['infeasible']} / {r['time_limit']} / {r['error']} | {r['retried']} | "
+                   f"{r['median_s']:.4f} | "
                    f"{r['p95_s']:.4f} | {r['max_s']:.4f} | {r['median_nodes']:.0f} | "
                    f"{r['ms_per_node']:.3f} |")
     out += ["", "Median per-state ratio, DAQP's own branch and bound on the plain condensed big-M "
