@@ -80,7 +80,17 @@ def write_test_maps(folder) -> dict:
     write_map(mmap, paths["pendulum"])
     write_map(with_vertex_form(mmap), paths["pendulum_vertex"])
     write_map(ModeSequenceMap(mmap.problem, [], {"system": "pendulum"}), paths["empty"])
+    paths["pendulum_wall"] = folder / "pendulum_wall_test.modemap"
+    write_map(pendulum_wall_test_map(), paths["pendulum_wall"])
     return paths
+
+
+def pendulum_wall_test_map(samples=800, seed=0):
+    """A small parametric map (issue 22): the builder on pendulum_wall, state (q, qdot, d)."""
+    from modemap.coverage import build_map
+    from modemap.systems import pendulum_wall
+
+    return build_map(pendulum_wall.problem(), samples, seed=seed, reproducible=True).to_map()
 
 
 if __name__ == "__main__":
@@ -99,7 +109,8 @@ def cached_test_maps() -> dict:
     digest = hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:12]
     folder = ROOT / "build" / "test_maps" / digest
     names = {"pendulum": folder / "pendulum_test.modemap", "empty": folder / "empty.modemap",
-             "pendulum_vertex": folder / "pendulum_vertex_test.modemap"}
+             "pendulum_vertex": folder / "pendulum_vertex_test.modemap",
+             "pendulum_wall": folder / "pendulum_wall_test.modemap"}
     if not all(p.is_file() for p in names.values()):
         write_test_maps(folder)
     return names

@@ -177,3 +177,136 @@ def test_a_user_system_file_with_parameters_solves_like_its_fixed_slices(tmp_pat
                 agree += 1
                 assert b.cost == pytest.approx(a.cost, rel=1e-7, abs=1e-9) and b.z == a.z
     assert agree >= 4
+
+
+@pytest.fixture(scope="module")
+def pw_map(tmp_path_factory):
+    """A small pendulum_wall map (1 500 samples over (x, theta), seconds)."""
+    from modemap.coverage import build_map
+
+    out = tmp_path_factory.mktemp("pw") / "pw.modemap"
+    from modemap.map_file import write_map
+
+    write_map(build_map(pendulum_wall.problem(), 1500, seed=0).to_map(), out)
+    return out
+
+
+def test_a_parametric_map_names_its_parameters_and_round_trips(pw_map):
+    from modemap import core
+    from modemap.map_file import read_map
+
+    m = read_map(pw_map)
+    assert m.problem.parameters.names == ("d [rad]",) and m.problem.n_x == 2
+    np.testing.assert_allclose(m.problem.parameters.lower, [0.07])
+    np.testing.assert_allclose(m.problem.parameters.nominal, [0.1])
+    np.testing.assert_allclose(m.problem.sample_box[1], [0.12, 1.0, 0.11])
+    assert core.load_map(str(pw_map)).n == 3
+    # soundness and coverage at (x, theta): every candidate's QP is feasible; infeasible states
+    # have none
+    from modemap.condensing import condense
+    from modemap.qp import solve_condensed
+
+    prob = pendulum_wall.problem()
+    rng = np.random.default_rng(7)
+    covered = feasible = 0
+    for _ in range(60):
+        z0 = rng.uniform(*prob.sample_box)
+        r = solve_miqp(prob, z0)
+        ks = m.candidates(z0)
+        if r.status != "optimal":
+            assert ks == [], z0
+            continue
+        feasible += 1
+        covered += bool(ks)
+        for k in ks:
+            assert solve_condensed(condense(prob, m.sequences[k].z), z0).solved
+    assert feasible >= 20 and covered >= 0.8 * feasible
+
+
+def test_metadata_parameters_are_validated_by_both_readers(pw_map, tmp_path):
+    import json
+    import struct
+
+    from hostile_maps import with_metadata
+    from modemap import core
+    from modemap.map_file import HEADER, MapFileError, read_map
+
+    data = pw_map.read_bytes()
+    (length,) = struct.unpack_from("<I", data, HEADER.size)
+    meta = json.loads(data[HEADER.size + 4:HEADER.size + 4 + length])
+    for bad, why in (({"names": ["a", "b", "c"], "lower": [0] * 3, "upper": [1] * 3,
+                       "nominal": [0] * 3}, "1 to 2 strings"),
+                     ({"names": ["d"], "lower": [0.2], "upper": [0.1], "nominal": [0.15]},
+                      "lower < upper"),
+                     ({"names": ["d"], "lower": [0.0], "upper": [0.1], "nominal": [0.5]},
+                      "nominal value inside"),
+                     ({"names": [""], "lower": [0.0], "upper": [0.1], "nominal": [0.05]},
+                      "strings of 1 to 64"),
+                     ("x", "not an object")):
+        meta["parameters"] = bad
+        out = with_metadata(data, json.dumps(meta, sort_keys=True))
+        f = tmp_path / "bad.modemap"
+        f.write_bytes(out)
+        with pytest.raises(MapFileError, match=why):
+            read_map(f)
+        with pytest.raises(ValueError, match=why):
+            core.load_map(str(f))
+
+
+def test_the_cli_takes_theta_and_lists_the_parameters(pw_map, capsys):
+    from modemap.cli import main
+
+    assert main(["system", "pendulum_wall"]) == 0
+    assert "parameter theta1 d [rad]: in [0.07, 0.11], nominal 0.1" in capsys.readouterr().out
+    assert main(["solve", "pendulum_wall", "--x0", "0.09,0.3", "--theta", "0.08", "--json"]) == 0
+    import json
+    got = json.loads(capsys.readouterr().out)
+    ref = solve_miqp(pendulum.problem(wall_angle=0.08), [0.09, 0.3])
+    assert got["cost"] == pytest.approx(ref.cost, rel=1e-7)
+    assert got["mode_sequence"] == [i + 1 for i in ref.z]
+    assert main(["query", str(pw_map), "--x0", "0.05,0.1", "--theta", "0.09"]) == 0
+    assert "x0 = [0.05, 0.1, 0.09]" in capsys.readouterr().out
+    assert main(["inspect", str(pw_map)]) == 0
+    assert "parameter theta1 d [rad]" in capsys.readouterr().out
+    assert main(["solve", "pendulum_wall", "--x0", "0,0", "--theta", "0.2"]) == 2
+    assert "outside its box [0.07, 0.11]" in capsys.readouterr().err
+    assert main(["solve", "pendulum_wall", "--x0", "0,0,0.1"]) == 2
+    assert "has 3 entries, system 'pendulum_wall' has 2 states" in capsys.readouterr().err
+    assert main(["solve", "pendulum", "--x0", "0,0", "--theta", "0.1"]) == 2
+    assert "has no parameters" in capsys.readouterr().err
+
+
+def test_the_cpp_controller_steps_at_x_and_theta(pw_map):
+    from modemap import core
+
+    m = core.load_map(str(pw_map))
+    assert (m.n, m.n_theta, list(m.parameter_names)) == (3, 1, ["d [rad]"])
+    ctl = core.Controller(m)
+    prob = pendulum_wall.problem()
+    agree = 0
+    for d in (0.075, 0.1):
+        x = np.array([0.06, 0.3])
+        ctl.reset()
+        r = ctl.step(x, theta=[d])
+        ctl.reset()
+        assert r["u"][0] == ctl.step(np.append(x, d))["u"][0]
+        ex = solve_miqp(prob, prob.state(x, [d]))
+        if r["fallback"] is None and ex.status == "optimal":
+            agree += 1
+            assert r["cost"] >= ex.cost * (1 - 1e-6)   # never better than the exact optimum
+    assert agree >= 1
+    with pytest.raises(ValueError, match=r"parameter 'd \[rad\]' = 0.2 is outside its box"):
+        ctl.step([0.0, 0.0], theta=[0.2])
+    with pytest.raises(ValueError, match="theta has 2 entries, the map has 1"):
+        ctl.step([0.0, 0.0], theta=[0.1, 0.1])
+    with pytest.raises(ValueError, match="non-finite"):
+        ctl.step([0.0, 0.0], theta=[np.nan])
+    fixed = core.Controller(core.load_map(str(pendulum_map_path())))
+    with pytest.raises(ValueError, match="the map has no parameters"):
+        fixed.step([0.0, 0.0], theta=[0.1])
+
+
+def pendulum_map_path():
+    from pathlib import Path
+
+    return Path(__file__).resolve().parents[1] / "maps" / "pendulum.modemap"

@@ -181,6 +181,13 @@ void RegisterMapFile(py::module_& mod) {
                              [](const ModeSequenceMap& mp) { return mp.sequences.size(); })
       .def_readonly("metadata_json", &ModeSequenceMap::metadata_json)
       .def_readonly("sampling_period_s", &ModeSequenceMap::sampling_period_s)
+      .def_readonly("n_theta", &ModeSequenceMap::n_theta,
+                    "number of environment parameters (0: a fixed map); the stored state is "
+                    "(x, theta), theta last (docs/parametric.md)")
+      .def_readonly("parameter_names", &ModeSequenceMap::parameter_names)
+      .def_readonly("theta_lower", &ModeSequenceMap::theta_lower)
+      .def_readonly("theta_upper", &ModeSequenceMap::theta_upper)
+      .def_readonly("theta_nominal", &ModeSequenceMap::theta_nominal)
       .def_property_readonly("sequences",
                              [](const ModeSequenceMap& mp) {
                                py::list out;
@@ -346,12 +353,36 @@ void RegisterController(py::module_& mod) {
            py::arg("report_after_command") = ControllerSettings::kDefaultReportAfterCommand)
       .def(
           "step",
-          [](Controller& c, const py::object& x_in, std::int64_t utime) {
+          [](Controller& c, const py::object& x_in, std::int64_t utime, const py::object& th) {
             DoubleArray x = StateArgument(x_in, "step", false);
             auto buf = x.request();
             const double* data = static_cast<const double*>(buf.ptr);
             int size = static_cast<int>(buf.size);
             const StepResult* r;
+            if (!th.is_none()) {  // a parametric map: x is the physical state, theta apart
+              Eigen::VectorXd theta = ToVector(StateArgument(th, "step", true));
+              const ModeSequenceMap& m = c.map();
+              if (m.n_theta == 0)
+                throw py::value_error(
+                    "Controller.step: theta given, but the map has no "
+                    "parameters");
+              if (theta.size() != m.n_theta)
+                throw py::value_error("Controller.step: theta has " + std::to_string(theta.size()) +
+                                      " entries, the map has " + std::to_string(m.n_theta) +
+                                      " parameters");
+              for (int i = 0; i < m.n_theta; ++i)
+                if (!(theta[i] >= m.theta_lower[i] && theta[i] <= m.theta_upper[i]))
+                  throw py::value_error("Controller.step: parameter '" + m.parameter_names[i] +
+                                        "' = " + py::str(py::float_(theta[i])).cast<std::string>() +
+                                        " is outside its box");
+              const Eigen::VectorXd xv = ToVector(x);
+              {
+                py::gil_scoped_release release;
+                r = &c.Step(xv, theta, utime);
+                c.FinishReport();
+              }
+              return ResultDict(*r);
+            }
             {
               py::gil_scoped_release release;
               r = &c.Step(data, size, utime);
@@ -359,7 +390,7 @@ void RegisterController(py::module_& mod) {
             }
             return ResultDict(*r);
           },
-          py::arg("x"), py::arg("utime") = 0,
+          py::arg("x"), py::arg("utime") = 0, py::arg("theta") = py::none(),
           "One step of Algorithm 1: dict with u, z, cost, n_candidates (all of them if "
           "candidates_complete, else those lazy membership found), qps_solved, qps_pruned, "
           "fallback, status, times (total_time: the step; with report_after_command the report "

@@ -468,6 +468,27 @@ Controller::Controller(std::shared_ptr<const ModeSequenceMap> map,
   if (!map_) throw std::invalid_argument("Controller: map is null");
   settings_.Validate(map_->m);
   impl_ = std::make_unique<Impl>(*map_, settings_);
+  xtheta_ = Eigen::VectorXd::Zero(map_->n);
+}
+
+bool Controller::ThetaValid(const Eigen::Ref<const Eigen::VectorXd>& theta) const {
+  if (map_->n_theta == 0 || theta.size() != map_->n_theta) return false;
+  for (Eigen::Index i = 0; i < theta.size(); ++i)
+    if (!(theta[i] >= map_->theta_lower[i] && theta[i] <= map_->theta_upper[i])) return false;
+  return true;  // (a NaN fails both comparisons)
+}
+
+const StepResult& Controller::Step(const Eigen::Ref<const Eigen::VectorXd>& x,
+                                   const Eigen::Ref<const Eigen::VectorXd>& theta,
+                                   std::int64_t utime) {
+  const int nx = map_->n - map_->n_theta;
+  if (!ThetaValid(theta) || x.size() != nx) {  // refused by the step as a non-finite state
+    xtheta_.setConstant(std::numeric_limits<double>::quiet_NaN());
+    return impl_->Step(xtheta_.data(), map_->n, utime);
+  }
+  xtheta_.head(nx) = x;
+  xtheta_.tail(map_->n_theta) = theta;
+  return impl_->Step(xtheta_.data(), map_->n, utime);
 }
 
 Controller::~Controller() = default;

@@ -156,6 +156,54 @@ std::string CheckFiniteNumbers(const nlohmann::json& j) {
   return "";
 }
 
+constexpr std::size_t kMaxParameterName = 64;  // characters (bytes), as map_file.py
+
+// metadata "parameters" (docs/parametric.md): names (1 to n - 1 strings of 1 to 64 bytes),
+// lower, upper, nominal (that many numbers each, lower < upper, nominal inside); "" when valid
+// or absent, and then the map's parameter fields are set.
+std::string CheckParameters(const nlohmann::json& j, std::uint32_t n, ModeSequenceMap* map) {
+  auto it = j.find("parameters");
+  if (it == j.end() || it->is_null()) return "";
+  const nlohmann::json& par = *it;
+  if (!par.is_object())
+    return "metadata \"parameters\" is not an object {\"names\", \"lower\", \"upper\", "
+           "\"nominal\"}";
+  auto names = par.find("names");
+  if (names == par.end() || !names->is_array() || names->empty() || names->size() >= n)
+    return "metadata \"parameters\" needs \"names\": a list of 1 to " + std::to_string(n - 1) +
+           " strings";
+  for (const auto& v : *names)
+    if (!v.is_string() || v.get<std::string>().empty() ||
+        v.get<std::string>().size() > kMaxParameterName)
+      return "metadata \"parameters\" \"names\" must be strings of 1 to " +
+             std::to_string(kMaxParameterName) + " characters";
+  const std::size_t p = names->size();
+  Eigen::VectorXd vals[3];
+  const char* keys[3] = {"lower", "upper", "nominal"};
+  for (int k = 0; k < 3; ++k) {
+    auto v = par.find(keys[k]);
+    bool ok = v != par.end() && v->is_array() && v->size() == p;
+    if (ok)
+      for (const auto& e : *v) ok = ok && IsNumber(e);
+    if (!ok)
+      return std::string("metadata \"parameters\" needs \"") + keys[k] + "\": a list of " +
+             std::to_string(p) + " numbers";
+    vals[k].resize(static_cast<Eigen::Index>(p));
+    for (std::size_t i = 0; i < p; ++i) vals[k][i] = (*v)[i].get<double>();
+  }
+  for (std::size_t i = 0; i < p; ++i)
+    if (!(vals[0][i] < vals[1][i] && vals[0][i] <= vals[2][i] && vals[2][i] <= vals[1][i]))
+      return "metadata \"parameters\": parameter " + std::to_string(i + 1) +
+             " needs lower < upper and the nominal value inside";
+  map->n_theta = static_cast<int>(p);
+  map->parameter_names.clear();
+  for (const auto& v : *names) map->parameter_names.push_back(v.get<std::string>());
+  map->theta_lower = vals[0];
+  map->theta_upper = vals[1];
+  map->theta_nominal = vals[2];
+  return "";
+}
+
 // Schema of the keys the readers use; "" when valid. Sets *period (0 when absent).
 std::string CheckMetadataSchema(const nlohmann::json& j, std::uint32_t n, double* period) {
   *period = 0.0;
@@ -466,6 +514,7 @@ void ReadMetadata(Reader& rd, std::uint32_t n, ModeSequenceMap* map) {
     Fail(MapError::kMetadata, at, "metadata is not JSON (" + detail + ")");
   }
   why = CheckMetadataSchema(meta, n, &map->sampling_period_s);
+  if (why.empty()) why = CheckParameters(meta, n, map);
   if (!why.empty()) Fail(MapError::kMetadata, at, why);
 }
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from .cli_args import (MAX_SAMPLES, MAX_SIMULATE_STEPS, MAX_TIME_LIMIT,  # noqa: F401
                        MAX_X0_FILE_BYTES, UsageError, check_map_output, check_output_path, emit,
-                       lock_output, release_output_locks,
+                       add_theta_option, lock_output, problem_state, release_output_locks,
                        parse_vector, positive_seconds, read_states_file, seconds_or_none)
 from .coverage import SUPPORT_POINTS_PER_DIM
 from .hybrid_mpc import DEFAULT_FORMULATION, DEFAULT_SOLVER, FORMULATIONS, SOLVERS
@@ -40,8 +40,10 @@ def cmd_system(args):
         "discontinuities": sys_.discontinuities,
         "sample_box": None if prob.sample_box is None else
         {"lower": prob.sample_box[0], "upper": prob.sample_box[1]},
+        "parameters": None if prob.parameters is None else prob.parameters.to_json(),
     }
     lines = [f"system {prob.name}: n = {sys_.n}, m = {sys_.m}, {sys_.n_modes} modes, N = {prob.N}"]
+    lines += _parameter_lines(prob)
     for md in obj["modes"]:
         lines.append(f"  mode {md['index']} ({md['name']}): domain with {md['domain_facets']} facets")
     lines.append(f"  terminal set X_g: {obj['terminal_set_facets']} facets; "
@@ -52,6 +54,19 @@ def cmd_system(args):
         lines.append(f"  warning: {d}")
     emit(args, obj, "\n".join(lines))
     return 0
+
+
+def _parameter_lines(prob) -> list:
+    """The parameters of a parametric problem, one line each (system, inspect)."""
+    par = prob.parameters
+    if par is None:
+        return []
+    out = [f"  state (x, theta): {par.n_x} states, then {len(par.names)} environment "
+           f"parameter(s) (docs/parametric.md)"]
+    for k, nm in enumerate(par.names):
+        out.append(f"  parameter theta{k + 1} {nm}: in [{par.lower[k]:g}, {par.upper[k]:g}], "
+                   f"nominal {par.nominal[k]:g}")
+    return out
 
 
 def add_miqp_options(s, where=""):
@@ -73,7 +88,7 @@ def cmd_solve(args):
     from .systems import load_problem
 
     prob = load_problem(args.system)
-    x0 = parse_vector(args.x0, prob.n)
+    x0 = problem_state(prob, args.x0, args.theta)
     res = solve_miqp(prob, x0, formulation=args.formulation, solver=args.solver,
                      time_limit=args.time_limit)
     obj = res.to_json()
@@ -340,6 +355,7 @@ def cmd_inspect(args):
              f"{verts['max']}"
              + (f"; {obj['vertex_form_regions']} in vertex form (conv(vertices), 0 facets)"
                 if obj["vertex_form_regions"] else "")]
+    lines[2:2] = _parameter_lines(prob)
     md = mmap.metadata
     created = md.get("created") or "(no timestamp: --reproducible)"
     lines.append(f"  built {created} by modemap {md.get('tool_version', '?')}: seed "
@@ -353,19 +369,21 @@ def cmd_inspect(args):
     return 0
 
 
-def _states(args, n):
+def _states(args, prob):
     if (args.x0 is None) == (args.x0_file is None):
         raise UsageError("give exactly one of --x0 and --x0-file")
     if args.x0 is not None:
-        return [parse_vector(args.x0, n)], False
-    return read_states_file(args.x0_file, n), True
+        return [problem_state(prob, args.x0, args.theta)], False
+    if args.theta is not None:
+        raise UsageError("--theta goes with --x0; the rows of --x0-file hold x then theta")
+    return read_states_file(args.x0_file, prob.n), True
 
 
 def cmd_query(args):
     from .map_file import read_map
 
     mmap = read_map(args.map)
-    states, many = _states(args, mmap.problem.n)
+    states, many = _states(args, mmap.problem)
     out, lines = [], []
     for x in states:
         ks = mmap.candidates(x)
@@ -449,7 +467,7 @@ def cmd_simulate(args):
                          f"keeps the whole trajectory; for longer runs use modemap-sim)")
     mmap = read_map(args.map)
     prob = mmap.problem
-    x0 = parse_vector(args.x0, prob.n)
+    x0 = problem_state(prob, args.x0, args.theta)
     if args.max_qps is not None and args.max_qps < 1:
         raise UsageError(f"--max-qps must be >= 1, got {args.max_qps}")
     run = run_closed_loop(prob, _controller(args, mmap), x0, args.steps)
@@ -512,6 +530,7 @@ def _add_solve_command(sub):
     s = sub.add_parser("solve", help="exact hybrid MPC (MIQP, problem (2)) at one state")
     s.add_argument("system", help="built-in name or a Python file defining problem()")
     s.add_argument("--x0", required=True, help="initial state, comma separated")
+    add_theta_option(s)
     add_miqp_options(s)
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_solve)
@@ -617,7 +636,9 @@ def _add_query_command(sub):
     s = sub.add_parser("query", help="candidate mode sequences (1-based) of the map at states")
     s.add_argument("map", help="map file")
     s.add_argument("--x0", help="state, comma separated")
-    s.add_argument("--x0-file", help="CSV with one state per line (JSON output: a list, same order)")
+    add_theta_option(s)
+    s.add_argument("--x0-file", help="CSV with one state per line (JSON output: a list, same "
+                                     "order; a parametric map's rows hold x then theta)")
     s.add_argument("--json", action="store_true", help="print JSON")
     s.set_defaults(func=cmd_query)
 
@@ -641,6 +662,7 @@ def _add_simulate_command(sub):
     s = sub.add_parser("simulate", help="closed loop of the nominal system with Algorithm 1")
     s.add_argument("map", help="map file")
     s.add_argument("--x0", required=True, help="initial state, comma separated")
+    add_theta_option(s)
     s.add_argument("--steps", type=int, default=100, help="control steps (default 100)")
     s.add_argument("--max-qps", type=int, default=None, help="QPs per step (default: all)")
     s.add_argument("--controller", choices=["python", "exact", "cpp"], default="python",
@@ -654,7 +676,7 @@ def _add_simulate_command(sub):
 
 # Options whose value is a comma-separated vector that may start with '-': "--x0 -0.05,0.1" is
 # taken as "--x0=-0.05,0.1" (argparse would read "-0.05,0.1" as an option).
-_VECTOR_OPTIONS = ("--x0", "--at", "--dims")
+_VECTOR_OPTIONS = ("--x0", "--at", "--dims", "--theta")
 _NUMBERS = re.compile(r"^-[0-9.][0-9.,eE+\- ]*$")
 
 

@@ -46,6 +46,34 @@ def parse_vector(text: str, n: int | None = None, what: str = "--x0") -> np.ndar
     return v
 
 
+def problem_state(prob, x_text, theta_text=None, option: str = "--x0") -> np.ndarray:
+    """The problem's state from --x0 (and --theta): x itself for a fixed system; (x, theta) for a
+    parametric one (docs/parametric.md), theta from --theta or, without it, the nominal value.
+    UsageError naming the option for a wrong size, a theta outside Theta, or --theta given to a
+    system without parameters."""
+    par = getattr(prob, "parameters", None)
+    if par is None:
+        if theta_text is not None:
+            raise UsageError(f"--theta given, but system {prob.name!r} has no parameters")
+        return parse_vector(x_text, prob.n, option)
+    x = parse_vector(x_text, None, option)
+    if x.size != par.n_x:
+        raise UsageError(f"{option} has {x.size} entries, system {prob.name!r} has {par.n_x} states "
+                         f"(and the parameters {', '.join(par.names)}, given by --theta)")
+    theta = None if theta_text is None else parse_vector(theta_text, None, "--theta")
+    try:
+        return np.concatenate([x, par.check(theta, what="--theta")])
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def add_theta_option(s):
+    """--theta of the commands that take a state (one definition)."""
+    s.add_argument("--theta", help="environment parameters of a parametric system, comma "
+                                   "separated (default: the system's nominal value; "
+                                   "docs/parametric.md)")
+
+
 def read_states_file(path, n: int | None, option: str = "--x0-file") -> list:
     """The states of a text file, one comma-separated state per line ('#' comments, blank lines
     skipped), each checked by parse_vector (``n``: the state dimension, None: any). Refuses what is

@@ -579,6 +579,8 @@ class MapBuilder:
             "tool_version": __version__,
             "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "sample_box": {"lower": lo.tolist(), "upper": hi.tolist()},
+            **({"parameters": self.problem.parameters.to_json()}
+               if self.problem.parameters is not None else {}),
             **({"sampling_period_s": self.problem.system.sampling_period}
                if self.problem.system.sampling_period else {}),
             "formulation": oracle_info.get("formulation", ""),

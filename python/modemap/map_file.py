@@ -16,7 +16,7 @@ from typing import Optional
 import numpy as np
 
 from .polytope import Polytope, PolytopeStack
-from .problem import MpcProblem
+from .problem import MpcProblem, ParameterSpace
 from .pwa import Mode, PwaSystem
 
 MAGIC = b"MODEMAP\x00"
@@ -364,6 +364,9 @@ def _check_metadata(meta, n: int):
         if not MIN_SAMPLING_PERIOD <= h <= MAX_SAMPLING_PERIOD:
             return (f'metadata "sampling_period_s" = {float(h):.6g} s is outside '
                     f"[{MIN_SAMPLING_PERIOD:g}, {MAX_SAMPLING_PERIOD:g}] s")
+    why = _check_parameters(meta.get("parameters"), n)
+    if why is not None:
+        return why
     box = meta.get("sample_box")
     if box is not None:
         if not isinstance(box, dict):
@@ -377,6 +380,37 @@ def _check_metadata(meta, n: int):
         for i, (lo, hi) in enumerate(zip(box["lower"], box["upper"])):
             if not lo <= hi:
                 return f'metadata "sample_box" has lower > upper in coordinate {i + 1}'
+    return None
+
+
+#: the longest parameter name the readers accept (characters)
+MAX_PARAMETER_NAME = 64
+
+
+def _check_parameters(par, n: int):
+    """metadata "parameters" of a parametric map (docs/parametric.md): {"names": [p strings],
+    "lower": [p], "upper": [p], "nominal": [p]}, 1 <= p < n (theta the last p coordinates of the
+    stored state), lower < upper, nominal in the box. The reason or None."""
+    if par is None:
+        return None
+    if not isinstance(par, dict):
+        return 'metadata "parameters" is not an object {"names", "lower", "upper", "nominal"}'
+    names = par.get("names")
+    if not isinstance(names, list) or not 1 <= len(names) < n:
+        return f'metadata "parameters" needs "names": a list of 1 to {n - 1} strings'
+    if not all(isinstance(v, str) and 0 < len(v) <= MAX_PARAMETER_NAME for v in names):
+        return (f'metadata "parameters" "names" must be strings of 1 to {MAX_PARAMETER_NAME} '
+                f'characters')
+    p = len(names)
+    for key in ("lower", "upper", "nominal"):
+        v = par.get(key)
+        if not isinstance(v, list) or len(v) != p or not all(_is_number(e) for e in v):
+            return f'metadata "parameters" needs "{key}": a list of {p} numbers'
+    for k in range(p):
+        lo, hi, nom = par["lower"][k], par["upper"][k], par["nominal"][k]
+        if not (lo < hi and lo <= nom <= hi):
+            return (f'metadata "parameters": parameter {k + 1} needs lower < upper and the '
+                    f'nominal value inside')
     return None
 
 
@@ -475,7 +509,12 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
     box = metadata.get("sample_box")
     sample_box = None if box is None else (np.array(box["lower"], dtype=float),
                                            np.array(box["upper"], dtype=float))
-    problem = MpcProblem(system, N, Q, R, P, K, Xg, sample_box, system.name)
+    par = metadata.get("parameters")
+    params = None if par is None else ParameterSpace(
+        tuple(par["names"]), np.array(par["lower"], dtype=float),
+        np.array(par["upper"], dtype=float), np.array(par["nominal"], dtype=float),
+        n - len(par["names"]))
+    problem = MpcProblem(system, N, Q, R, P, K, Xg, sample_box, system.name, parameters=params)
     seqs = []
     for k in range(nseq):
         at = rd.pos

@@ -135,6 +135,11 @@ class ParameterSpace:
     nominal: np.ndarray
     n_x: int
 
+    def to_json(self) -> dict:
+        """The map metadata "parameters" (docs/map-format.md)."""
+        return {"names": list(self.names), "lower": self.lower.tolist(),
+                "upper": self.upper.tolist(), "nominal": self.nominal.tolist()}
+
     def check(self, theta, what: str = "theta", tol: float = 0.0) -> np.ndarray:
         """theta as a vector (None: the nominal); ValueError naming the parameter when it has the
         wrong size, is not finite or lies outside Theta (beyond ``tol``)."""

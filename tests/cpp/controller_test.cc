@@ -910,5 +910,57 @@ TEST(ControllerTest, SettingsAreValidated) {
   EXPECT_STREQ(FallbackName(Fallback::kShiftedPlan), "shifted_plan");
 }
 
+// A parametric map (issue 22): Step(x, theta) is the step at the stored state (x, theta); a
+// theta of the wrong size, not finite or outside the box is refused like a bad state, and so is
+// any theta on a fixed map.
+TEST(ControllerTest, ParametricStepTakesThetaApartAndRefusesABadOne) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto pmap = std::make_shared<const ModeSequenceMap>(
+      LoadMap(test::TestMapPath("pendulum_wall_test.modemap")));
+  ASSERT_EQ(pmap->n, 3);
+  ASSERT_EQ(pmap->n_theta, 1);
+  EXPECT_EQ(pmap->parameter_names.at(0), "d [rad]");
+  EXPECT_DOUBLE_EQ(pmap->theta_lower[0], 0.07);
+  EXPECT_DOUBLE_EQ(pmap->theta_upper[0], 0.11);
+  EXPECT_DOUBLE_EQ(pmap->theta_nominal[0], 0.1);
+  Controller a(pmap), b(pmap);
+  Eigen::VectorXd x(2), theta(1), full(3);
+  int solved = 0;
+  for (double d : {0.07, 0.085, 0.1, 0.11}) {
+    for (double q : {-0.05, 0.0, 0.06}) {
+      x << q, 0.2;
+      theta << d;
+      full << q, 0.2, d;
+      a.Reset();
+      b.Reset();
+      const StepResult ra = a.Step(x, theta);
+      const StepResult& rb = b.Step(full);
+      EXPECT_FALSE(ra.state_refused);
+      ASSERT_EQ(ra.u.size(), 1);
+      EXPECT_DOUBLE_EQ(ra.u[0], rb.u[0]);
+      EXPECT_EQ(ra.sequence, rb.sequence);
+      solved += ra.fallback == Fallback::kNone;
+    }
+  }
+  EXPECT_GE(solved, 6);
+  x << 0.0, 0.0;
+  for (double bad : {0.2, 0.0, std::numeric_limits<double>::quiet_NaN()}) {
+    theta << bad;
+    EXPECT_FALSE(a.ThetaValid(theta));
+    EXPECT_TRUE(a.Step(x, theta).state_refused) << bad;
+  }
+  Eigen::VectorXd two(2);
+  two << 0.1, 0.1;
+  EXPECT_TRUE(a.Step(x, two).state_refused);
+  Eigen::VectorXd three(3);
+  three << 0.0, 0.0, 0.0;
+  theta << 0.1;
+  EXPECT_TRUE(a.Step(three, theta).state_refused);  // x has the stored state's size
+  auto fixed = Map();
+  Controller c(fixed);
+  EXPECT_TRUE(c.Step(x, theta).state_refused);  // a fixed map takes no theta
+  EXPECT_FALSE(c.ThetaValid(theta));
+}
+
 }  // namespace
 }  // namespace modemap

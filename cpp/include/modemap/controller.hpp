@@ -224,6 +224,15 @@ class Controller {
   const StepResult& Step(const Eigen::Ref<const Eigen::VectorXd>& x, std::int64_t utime = 0);
   /// Same, for a raw array of `size` doubles (size != n is refused like a bad state).
   const StepResult& Step(const double* x, int size, std::int64_t utime = 0);
+  /// A step of a parametric map (ModeSequenceMap::n_theta > 0, docs/parametric.md) at physical
+  /// state x (n - n_theta entries) and environment parameters theta (n_theta entries): the step
+  /// at the stored state (x, theta). A theta of the wrong size, not finite or outside
+  /// [theta_lower, theta_upper], or any theta on a fixed map, is refused like a bad state
+  /// (state_refused; the fallback chain answers). No allocation.
+  const StepResult& Step(const Eigen::Ref<const Eigen::VectorXd>& x,
+                         const Eigen::Ref<const Eigen::VectorXd>& theta, std::int64_t utime = 0);
+  /// Whether theta is acceptable for Step(x, theta): n_theta entries, finite, inside the box.
+  bool ThetaValid(const Eigen::Ref<const Eigen::VectorXd>& theta) const;
 
   /// For a paced loop: call shortly before the next state is expected (e.g. 0.3-1 ms ahead: long
   /// enough for the warm-up to end before it). Wakes the workers (they spin worker_spin_s from
@@ -269,6 +278,7 @@ class Controller {
   std::shared_ptr<const ModeSequenceMap> map_;
   ControllerSettings settings_;
   std::unique_ptr<Impl> impl_;
+  Eigen::VectorXd xtheta_;  // (x, theta) of Step(x, theta), n entries
 };
 
 }  // namespace modemap

@@ -59,6 +59,12 @@ struct ModeSequenceMap {
   int horizon = 0;  // N
   std::string metadata_json;
   double sampling_period_s = 0.0;  // metadata "sampling_period_s" in [1e-6, 10] s; 0 if absent
+  /// A parametric map (metadata "parameters", docs/parametric.md): the stored state is
+  /// (x, theta) with the n_theta parameters last, theta in [theta_lower, theta_upper]; 0 and
+  /// empty for a fixed map.
+  int n_theta = 0;
+  std::vector<std::string> parameter_names;
+  Eigen::VectorXd theta_lower, theta_upper, theta_nominal;
   std::vector<Mode> modes;
   Eigen::MatrixXd Q, R, P, K;  // cost (2a), DARE solution, LQR gain u = K x
   Polytope terminal_set;       // X_g
