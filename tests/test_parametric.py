@@ -310,3 +310,26 @@ def pendulum_map_path():
     from pathlib import Path
 
     return Path(__file__).resolve().parents[1] / "maps" / "pendulum.modemap"
+
+
+def test_humanoid_env_at_theta_solves_like_the_humanoid_with_the_wall_and_table_moved():
+    """10-D (x, w, t): the wall's x and the table's height; N = 4 keeps the MIQPs small."""
+    from modemap.feasibility import domain_states
+    from modemap.systems import humanoid, humanoid_env
+
+    pe = humanoid_env.problem(N=4)
+    assert (pe.n, pe.n_x, pe.n_theta) == (10, 8, 2)
+    assert [m.name for m in pe.system.modes] == [m.name for m in humanoid.system().modes]
+    # the paper's humanoid is the slice at the nominal theta, except the hand's reach (0.60)
+    paper = humanoid.problem(N=4)
+    np.testing.assert_allclose(pe.P[:8, :8], paper.P)
+    agree = 0
+    for k, (w, t) in enumerate(((0.45, -0.05), (0.55, 0.05), (0.5, 0.0))):
+        pf = humanoid_env.fixed_problem(w, t, N=4)
+        for x in domain_states(pf, 3, np.random.default_rng(40 + k)):
+            a, b = solve_miqp(pf, x, time_limit=60), solve_miqp(pe, pe.state(x, [w, t]), time_limit=60)
+            assert a.status == b.status
+            if a.status == "optimal":
+                agree += 1
+                assert b.cost == pytest.approx(a.cost, rel=1e-7, abs=1e-9) and b.z == a.z
+    assert agree >= 3

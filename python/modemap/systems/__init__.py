@@ -11,7 +11,7 @@ import importlib.util
 import traceback
 from pathlib import Path
 
-BUILTIN = ("pendulum", "humanoid", "pendulum_wall")
+BUILTIN = ("pendulum", "humanoid", "pendulum_wall", "humanoid_env")
 
 
 class SystemFileError(ValueError):

@@ -27,19 +27,33 @@ INPUT_NAMES = ("v_lh,x [m/s]", "v_lh,y [m/s]", "v_rh,x [m/s]", "v_rh,y [m/s]",
                "f_lf,n - f_eq [N]", "f_lf,t [N]", "f_rf,n - f_eq [N]", "f_rf,t [N]")
 
 # Hand regions in world coordinates: a list of (a, b) rows a.q_h <= b, and the contact surface
-# (a, b) with a.q <= b inside the obstacle, or None when the hand is free.
-REGIONS = {
-    "lh": [
-        ("lh0", [((1, 0), 0.5), ((0, -1), 0.5)], None),
-        ("lh1", [((-1, 0), -0.5), ((1, 0), 0.55)], ((-1.0, 0.0), -0.5)),
-    ],
-    "rh": [
-        ("rh0", [((-1, 0), 0.35), ((0, -1), 0.5)], None),
-        ("rh1", [((1, 0), -0.35), ((0, -1), 0.0)], None),
-        ("rh2", [((0, -1), 0.05), ((0, 1), 0.0), ((1, -1), -0.35)], ((0.0, 1.0), 0.0)),
-        ("rh3", [((-1, 0), 0.4), ((1, 0), -0.35), ((-1, 1), 0.35)], ((1.0, 0.0), -0.35)),
-    ],
-}
+# (a, b) with a.q <= b inside the obstacle, or None when the hand is free. The paper's wall is at
+# x = 0.5 (the left hand reaches 0.55), its table's top at y = 0 with its side at x = -0.35;
+# ``regions`` moves them (humanoid_env).
+WALL_X, TABLE_Y, HAND_REACH = 0.5, 0.0, 0.55
+
+
+def regions(wall_x: float = WALL_X, table_y: float = TABLE_Y, reach: float = HAND_REACH) -> dict:
+    """The hand regions with the wall at x = ``wall_x``, the table top at y = ``table_y`` (its
+    side and the diagonal of its corner moving with it) and the left hand's reach ``reach``;
+    the defaults are the paper's."""
+    return {
+        "lh": [
+            ("lh0", [((1, 0), wall_x), ((0, -1), 0.5)], None),
+            ("lh1", [((-1, 0), -wall_x), ((1, 0), reach)], ((-1.0, 0.0), -wall_x)),
+        ],
+        "rh": [
+            ("rh0", [((-1, 0), 0.35), ((0, -1), 0.5)], None),
+            ("rh1", [((1, 0), -0.35), ((0, -1), 0.0 - table_y)], None),
+            ("rh2", [((0, -1), 0.05 - table_y), ((0, 1), table_y), ((1, -1), -0.35 - table_y)],
+             ((0.0, 1.0), table_y)),
+            ("rh3", [((-1, 0), 0.4), ((1, 0), -0.35), ((-1, 1), 0.35 + table_y)],
+             ((1.0, 0.0), -0.35)),
+        ],
+    }
+
+
+REGIONS = regions()
 
 
 class _Rows:
@@ -130,19 +144,28 @@ def _continuous_dynamics(surfaces):
     return A, B, c
 
 
-def system() -> PwaSystem:
+def mode_dicts(region_set=None, keep_empty: bool = False) -> list:
+    """The modes as dicts (name, A, B, c, domain over (x, u)) of the continuous-time model, for
+    every (left region, right region) pair in the paper's order: (lh0, rh0), (lh1, rh0), (lh0,
+    rh1), (lh0, rh2), (lh0, rh3); pairs with an empty domain dropped unless ``keep_empty``."""
+    region_set = REGIONS if region_set is None else region_set
     modes = []
-    # order of the paper: (lh0, rh0), (lh1, rh0), (lh0, rh1), (lh0, rh2), (lh0, rh3)
-    for (rn, rrows, rsurf), (ln, lrows, lsurf) in product(REGIONS["rh"], REGIONS["lh"]):
+    for (rn, rrows, rsurf), (ln, lrows, lsurf) in product(region_set["rh"], region_set["lh"]):
         rows = _Rows()
         _common_constraints(rows)
         _hand_region(rows, "lh", lrows, lsurf)
         _hand_region(rows, "rh", rrows, rsurf)
         domain = rows.polytope()
-        if not domain.is_full_dimensional():
+        if not keep_empty and not domain.is_full_dimensional():
             continue
         A, B, c = _continuous_dynamics({"lh": lsurf, "rh": rsurf})
         modes.append(dict(name=f"{ln},{rn}", A=A, B=B, c=c, domain=domain))
+    return modes
+
+
+def system(wall_x: float = WALL_X, table_y: float = TABLE_Y, reach: float = HAND_REACH) -> PwaSystem:
+    """The paper's humanoid (defaults), or with the wall and the table moved (``regions``)."""
+    modes = mode_dicts(regions(wall_x, table_y, reach))
     # The paper's model is discontinuous where the table top (rh2) meets the table side (rh3):
     # the two contact laws disagree on that diagonal. Keep the model as published, and record it.
     return PwaSystem.from_continuous(modes, H, name="humanoid", allow_discontinuity=True,
@@ -158,13 +181,16 @@ def _cost_matrix():
     return M.T @ M
 
 
-def problem(N: int = 10) -> MpcProblem:
+SAMPLE_BOX = ([-0.3, -0.3, -0.3, -0.3, -0.2, -0.1, -1.0, -1.0],
+              [0.25, 0.3, 0.3, 0.3, 0.2, 0.1, 1.0, 1.0])
+
+
+def problem(N: int = 10, **environment) -> MpcProblem:
     """The paper's problem (horizon N = 10); a shorter ``N`` gives the same system, costs and
-    terminal ingredients with a smaller MIQP (the tests' SCIP cross-check)."""
-    lower = [-0.3, -0.3, -0.3, -0.3, -0.2, -0.1, -1.0, -1.0]
-    upper = [0.25, 0.3, 0.3, 0.3, 0.2, 0.1, 1.0, 1.0]
-    return MpcProblem.from_system(system(), N=N, Q=_cost_matrix(), R=np.eye(N_U),
-                                  sample_box=(lower, upper), name="humanoid")
+    terminal ingredients with a smaller MIQP (the tests' SCIP cross-check). ``environment``:
+    wall_x, table_y, reach of ``system`` (a moved wall or table; default the paper's)."""
+    return MpcProblem.from_system(system(**environment), N=N, Q=_cost_matrix(), R=np.eye(N_U),
+                                  sample_box=SAMPLE_BOX, name="humanoid")
 
 
 #: Push-recovery initial states of the paper's Fig. 7 (paper order).
