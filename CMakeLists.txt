@@ -78,6 +78,18 @@ set_target_properties(modemap::daqp PROPERTIES IMPORTED_LOCATION "${MODEMAP_DAQP
   INTERFACE_INCLUDE_DIRECTORIES "${_modemap_deps_prefix}/include/daqp"
   INTERFACE_LINK_LIBRARIES "m")
 
+# Where the C++ package installs: a prefix's lib/ and include/, or, in the Python wheel, under
+# the package (modemap/lib, modemap/include; relative to the wheel's root, the install prefix).
+include(GNUInstallDirs)
+include(CMakePackageConfigHelpers)
+if(DEFINED SKBUILD)
+  set(MODEMAP_INSTALL_LIBDIR modemap/lib)
+  set(MODEMAP_INSTALL_INCLUDEDIR modemap/include)
+else()
+  set(MODEMAP_INSTALL_LIBDIR ${CMAKE_INSTALL_LIBDIR})
+  set(MODEMAP_INSTALL_INCLUDEDIR ${CMAKE_INSTALL_INCLUDEDIR})
+endif()
+
 add_subdirectory(cpp)
 
 # The message types (modemap_lcmtypes) and the LCM programs (issue 5) against modemap::core.
@@ -91,39 +103,39 @@ endif()
 #                      libraries it links (as modemap::osqp, modemap::daqp), this config
 #   modemap::messages  component `messages`: generated C++ headers of lcm_types/*.lcm + LCM
 #   modemap-sim, modemap-controller   component `programs`
-# Installed (cmake --install BUILD --prefix P [--component C]) and exported from the build tree
-# (-Dmodemap_DIR=BUILD). Not part of the Python wheel, which ships the module and the programs.
-if(NOT DEFINED SKBUILD)
-  include(GNUInstallDirs)
-  include(CMakePackageConfigHelpers)
-  set(_cmake_dir ${CMAKE_INSTALL_LIBDIR}/cmake/modemap)
-  set_target_properties(modemap_core PROPERTIES EXPORT_NAME core)
-  install(TARGETS modemap_core EXPORT modemapTargets
-          ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR} COMPONENT library)
-  install(DIRECTORY cpp/include/modemap DESTINATION ${CMAKE_INSTALL_INCLUDEDIR} COMPONENT library)
-  install(FILES "${MODEMAP_OSQP_LIB}" "${MODEMAP_DAQP_LIB}"
-          DESTINATION ${CMAKE_INSTALL_LIBDIR}/modemap COMPONENT library)
+# Installed (cmake --install BUILD --prefix P [--component C]), exported from the build tree
+# (-Dmodemap_DIR=BUILD), and inside the Python wheel under the package: modemap/include,
+# modemap/lib, the config in modemap/lib/cmake/modemap (`modemap --cmake-dir` prints it).
+set(_cmake_dir ${MODEMAP_INSTALL_LIBDIR}/cmake/modemap)
+set_target_properties(modemap_core PROPERTIES EXPORT_NAME core)
+install(TARGETS modemap_core EXPORT modemapTargets
+        ARCHIVE DESTINATION ${MODEMAP_INSTALL_LIBDIR} COMPONENT library)
+install(DIRECTORY cpp/include/modemap DESTINATION ${MODEMAP_INSTALL_INCLUDEDIR} COMPONENT library)
+install(FILES "${MODEMAP_OSQP_LIB}" "${MODEMAP_DAQP_LIB}"
+        DESTINATION ${MODEMAP_INSTALL_LIBDIR}/modemap COMPONENT library)
+if(NOT DEFINED SKBUILD)  # the wheel has them in modemap/licenses (below)
   install(FILES "${_modemap_deps_prefix}/include/osqp/LICENSE" DESTINATION ${CMAKE_INSTALL_DOCDIR}/osqp
           COMPONENT library)
   install(FILES "${_modemap_deps_prefix}/include/daqp/LICENSE" DESTINATION ${CMAKE_INSTALL_DOCDIR}/daqp
           COMPONENT library)
-  install(EXPORT modemapTargets NAMESPACE modemap:: DESTINATION ${_cmake_dir} COMPONENT library)
-  export(TARGETS modemap_core NAMESPACE modemap:: FILE ${PROJECT_BINARY_DIR}/modemapTargets.cmake)
-  write_basic_package_version_file("${PROJECT_BINARY_DIR}/modemapConfigVersion.cmake"
-    COMPATIBILITY SameMinorVersion)
-  # One template, two configs: the installed one finds the solver libraries beside itself, the
-  # build tree's where they were built.
-  set(MODEMAP_CONFIG_SOLVER_DIR "\${PACKAGE_PREFIX_DIR}/${CMAKE_INSTALL_LIBDIR}/modemap")
-  configure_package_config_file(cmake/modemapConfig.cmake.in
-    "${PROJECT_BINARY_DIR}/install-config/modemapConfig.cmake" INSTALL_DESTINATION ${_cmake_dir})
-  install(FILES "${PROJECT_BINARY_DIR}/install-config/modemapConfig.cmake"
-                "${PROJECT_BINARY_DIR}/modemapConfigVersion.cmake"
-          DESTINATION ${_cmake_dir} COMPONENT library)
-  set(MODEMAP_CONFIG_SOLVER_DIR "${_modemap_deps_prefix}/lib")
-  configure_package_config_file(cmake/modemapConfig.cmake.in
-    "${PROJECT_BINARY_DIR}/modemapConfig.cmake" INSTALL_DESTINATION "${PROJECT_BINARY_DIR}"
-    INSTALL_PREFIX "${PROJECT_BINARY_DIR}")
 endif()
+install(EXPORT modemapTargets NAMESPACE modemap:: DESTINATION ${_cmake_dir} COMPONENT library)
+export(TARGETS modemap_core NAMESPACE modemap:: FILE ${PROJECT_BINARY_DIR}/modemapTargets.cmake)
+write_basic_package_version_file("${PROJECT_BINARY_DIR}/modemapConfigVersion.cmake"
+  COMPATIBILITY SameMinorVersion)
+# One template, two configs: the installed one finds the solver libraries beside itself, the
+# build tree's where they were built. PACKAGE_PREFIX_DIR is the install prefix (the wheel's
+# root: site-packages), computed from the config's own place.
+set(MODEMAP_CONFIG_SOLVER_DIR "\${PACKAGE_PREFIX_DIR}/${MODEMAP_INSTALL_LIBDIR}/modemap")
+configure_package_config_file(cmake/modemapConfig.cmake.in
+  "${PROJECT_BINARY_DIR}/install-config/modemapConfig.cmake" INSTALL_DESTINATION ${_cmake_dir})
+install(FILES "${PROJECT_BINARY_DIR}/install-config/modemapConfig.cmake"
+              "${PROJECT_BINARY_DIR}/modemapConfigVersion.cmake"
+        DESTINATION ${_cmake_dir} COMPONENT library)
+set(MODEMAP_CONFIG_SOLVER_DIR "${_modemap_deps_prefix}/lib")
+configure_package_config_file(cmake/modemapConfig.cmake.in
+  "${PROJECT_BINARY_DIR}/modemapConfig.cmake" INSTALL_DESTINATION "${PROJECT_BINARY_DIR}"
+  INSTALL_PREFIX "${PROJECT_BINARY_DIR}")
 
 if(MODEMAP_BUILD_TESTS)
   find_package(GTest REQUIRED)

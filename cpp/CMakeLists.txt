@@ -20,7 +20,7 @@ add_library(modemap_core STATIC
   src/task_pool.cpp)
 add_library(modemap::core ALIAS modemap_core)
 target_include_directories(modemap_core PUBLIC
-  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:include>)
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:${MODEMAP_INSTALL_INCLUDEDIR}>)
 target_link_libraries(modemap_core PUBLIC Eigen3::Eigen Threads::Threads
                       PRIVATE modemap::osqp modemap::daqp)
 target_compile_options(modemap_core PRIVATE -Wall -Wextra)

@@ -64,8 +64,15 @@ add_custom_command(
 add_custom_target(modemap_lcm_gen ALL DEPENDS ${_headers} ${_pyfiles})
 add_library(modemap_lcmtypes INTERFACE)
 add_dependencies(modemap_lcmtypes modemap_lcm_gen)
+# Installed: include/modemap_lcm/ of a prefix, modemap/lcm_types/cpp/modemap_lcm/ of the wheel
+# (relative to the install prefix, the wheel's root).
+if(DEFINED SKBUILD)
+  set(_installed_include modemap/lcm_types/cpp)
+else()
+  set(_installed_include include)
+endif()
 target_include_directories(modemap_lcmtypes INTERFACE
-  $<BUILD_INTERFACE:${_gen_dir}> $<INSTALL_INTERFACE:include>)
+  $<BUILD_INTERFACE:${_gen_dir}> $<INSTALL_INTERFACE:${_installed_include}>)
 target_link_libraries(modemap_lcmtypes INTERFACE ${_lcm_target})
 set_target_properties(modemap_lcmtypes PROPERTIES EXPORT_NAME messages)
 
@@ -75,6 +82,9 @@ if(DEFINED SKBUILD)
   install(FILES ${_sources} DESTINATION modemap/lcm_types COMPONENT messages)
   install(FILES ${_headers} DESTINATION modemap/lcm_types/cpp/modemap_lcm COMPONENT messages)
   install(FILES ${_pyfiles} DESTINATION modemap/lcm_types/python/modemap_lcm COMPONENT messages)
+  install(TARGETS modemap_lcmtypes EXPORT modemapMessagesTargets COMPONENT messages)
+  install(EXPORT modemapMessagesTargets NAMESPACE modemap::
+          DESTINATION modemap/lib/cmake/modemap COMPONENT messages)
 else()
   include(GNUInstallDirs)
   install(FILES ${_sources} DESTINATION ${CMAKE_INSTALL_DATADIR}/modemap/lcm_types COMPONENT messages)

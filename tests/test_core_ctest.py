@@ -118,3 +118,39 @@ def test_build_tree_is_found_by_an_outside_project(tmp_path):
     build, out = _consumer(tmp_path, "consumer-bt", f"-Dmodemap_DIR={BUILD}")
     assert "messages TRUE" in out
     _check_messages(build)
+
+
+def test_the_python_package_ships_the_cmake_package(tmp_path):
+    """The wheel (here the editable install of it) holds the C++ library, its headers, the solver
+    libraries and modemapConfig.cmake under the package; `modemap --cmake-dir` prints the
+    config's directory, and tests/cpp/consumer finds modemap::core and modemap::messages there
+    (-Dmodemap_DIR=$(modemap --cmake-dir)), links and runs a step and a message round trip."""
+    modemap_cli = Path(sys.executable).parent / "modemap"
+    r = subprocess.run([str(modemap_cli), "--cmake-dir"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    cmake_dir = Path(r.stdout.strip())
+    assert r.stdout.count("\n") == 1 and cmake_dir.is_absolute(), r.stdout
+    assert (cmake_dir / "modemapConfig.cmake").is_file()
+    pkg = cmake_dir.parents[2]                 # modemap/lib/cmake/modemap -> modemap/
+    assert pkg.name == "modemap" and (pkg / "lib" / "libmodemap_core.a").is_file()
+    assert (pkg / "include" / "modemap" / "controller.hpp").is_file()
+    assert {p.name for p in (pkg / "lib" / "modemap").iterdir()} >= {"libosqp.a", "libdaqp.a"}
+    import modemap.resources
+
+    assert modemap.resources.cmake_dir() == cmake_dir
+    build, out = _consumer(tmp_path, "consumer-wheel", f"-Dmodemap_DIR={cmake_dir}")
+    assert "messages TRUE" in out
+    _check_messages(build)
+
+
+def test_cmake_dir_without_a_cmake_package_says_so(monkeypatch, capsys):
+    """An install without the CMake package: exit status 1 and the reason, nothing on stdout."""
+    import modemap.cli
+    import modemap.resources
+
+    monkeypatch.setattr(modemap.resources, "cmake_dir", lambda: None)
+    with pytest.raises(SystemExit) as e:
+        modemap.cli.main(["--cmake-dir"])
+    assert e.value.code == 1
+    out, err = capsys.readouterr()
+    assert out == "" and "no C++ CMake package" in err

@@ -4,7 +4,9 @@
 #      OSQP/DAQP, so the CMake build fetches and checks the pinned sdists itself;
 #   2. `pip wheel` of it, then `pip install` of the wheel into a fresh virtual environment
 #      (non-editable, the dependencies from the package index);
-#   3. `modemap demo pendulum` in an empty directory, and `modemap plot log` of its log.
+#   3. `modemap demo pendulum` in an empty directory, and `modemap plot log` of its log;
+#   4. a C++ consumer (tests/cpp/consumer) configured with -Dmodemap_DIR=$(modemap --cmake-dir)
+#      against the installed wheel's CMake package, built and run in an empty directory.
 # Checks: the source copy gets no build/ directory, the wheel holds the message definitions,
 # their bindings and the default map, and the demo writes nothing inside the installed package.
 # Slow (a full C++ build): tests/test_packaging.py runs it only with MODEMAP_TEST_WHEEL=1.
@@ -53,6 +55,9 @@ need = ["modemap/cli.py", "modemap/lcm_loop/bindings.py", "modemap/maps/pendulum
 need += [f"modemap/lcm_types/{t}.lcm" for t in ("state_t", "command_t", "controller_status_t", "push_t")]
 need += [f"modemap/lcm_types/python/modemap_lcm/{t}.py" for t in ("state_t", "command_t")]
 need += [f"modemap/lcm_types/cpp/modemap_lcm/{t}.hpp" for t in ("state_t", "command_t")]
+need += ["modemap/lib/cmake/modemap/modemapConfig.cmake", "modemap/lib/libmodemap_core.a",
+         "modemap/lib/modemap/libosqp.a", "modemap/lib/modemap/libdaqp.a",
+         "modemap/include/modemap/controller.hpp"]
 missing = [n for n in need if n not in names]
 core = [n for n in names if n.startswith("modemap/core.") and n.endswith(".so")]
 progs = [n for n in names if n.endswith(("/modemap-sim", "/modemap-controller"))]
@@ -91,6 +96,18 @@ from modemap import lcm_loop
 s = state_t(); s.n = 1; s.x = [0.5]
 assert list(lcm_loop.decode_strict(lcm_loop.lcm_types().state_t, s.encode()).x) == [0.5]
 ") || fail "user bindings beside modemap"
+log "a C++ consumer against the wheel's CMake package (-Dmodemap_DIR=\$(modemap --cmake-dir))"
+CMDIR=$("$WORK/venv/bin/modemap" --cmake-dir) || fail "modemap --cmake-dir"
+case "$CMDIR" in "$SITE/"*) ;; *) fail "modemap --cmake-dir is $CMDIR, not inside $SITE";; esac
+mkdir -p "$WORK/run/consumer"
+cp "$ROOT"/tests/cpp/consumer/* "$WORK/run/consumer/"
+(cd "$WORK/run/consumer" && cmake -S . -B b -DCMAKE_BUILD_TYPE=Release -Dmodemap_DIR="$CMDIR" \
+   > configure.log 2>&1 && cmake --build b > build.log 2>&1) \
+  || { tail -30 "$WORK/run/consumer/"*.log; fail "the C++ consumer does not build against the wheel"; }
+"$WORK/run/consumer/b/consumer" "$SITE/maps/pendulum.modemap" | grep -q "fallback none" \
+  || fail "the C++ consumer's step on the wheel's pendulum map"
+[ ! -x "$WORK/run/consumer/b/messages_consumer" ] || "$WORK/run/consumer/b/messages_consumer" > /dev/null \
+  || fail "the C++ consumer's message round trip"
 after=$(find "$SITE" -type f ! -name '*.pyc' | sort | sha256sum)
 [ "$before" = "$after" ] || fail "the demo wrote into the installed package $SITE"
 log "OK: $WHEEL installs and runs outside the checkout (work dir $WORK)"

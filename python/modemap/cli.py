@@ -477,6 +477,25 @@ def cmd_simulate(args):
     return 0 if not run.error else 1
 
 
+class _CmakeDirAction(argparse.Action):
+    """--cmake-dir (as pybind11's --cmakedir): prints resources.cmake_dir() and exits, 0, or 1
+    with the reason when this install has no CMake package."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from .resources import cmake_dir
+
+        d = cmake_dir()
+        if d is None:
+            parser.exit(1, "modemap: error: this install of modemap has no C++ CMake package "
+                           "(modemap/lib/cmake/modemap); reinstall it with pip from the wheel or "
+                           "the source tree\n")
+        print(d)
+        parser.exit(0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="modemap",
@@ -484,6 +503,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "exact hybrid MPC, map building, inspection, simulation and the LCM demo.",
         epilog="Every command that reports numbers takes --json and then prints one JSON object. "
                "SYSTEM is a built-in name (pendulum, humanoid) or a Python file defining problem().")
+    p.add_argument("--cmake-dir", action=_CmakeDirAction,
+                   help="print the directory of the C++ library's CMake package (modemapConfig.cmake) "
+                        "in this install and exit: cmake -Dmodemap_DIR=$(modemap --cmake-dir)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_system_command(sub)
     _add_solve_command(sub)

@@ -3,6 +3,9 @@
 - ``data_path(*parts)``: a file or directory the package ships (``lcm_types/``, ``maps/``): the
   package data under ``modemap/`` of an installed wheel, found through importlib.resources; from
   a source checkout (editable install) the repository's directory of that name. None if absent.
+- ``cmake_dir()``: the CMake package of the C++ library the wheel ships (``modemapConfig.cmake``
+  in ``modemap/lib/cmake/modemap``, with ``modemap/include`` and ``modemap/lib``): what
+  ``modemap --cmake-dir`` prints, for ``-Dmodemap_DIR=...``. None if this install has none.
 - ``cache_dir(*parts)``: a per-user cache for generated files ($MODEMAP_CACHE_DIR, else
   $XDG_CACHE_HOME/modemap, else ~/.cache/modemap), created on demand. Nothing is ever written
   into the installed package.
@@ -35,6 +38,19 @@ def data_path(*parts: str) -> Path | None:
     t = resources.files("modemap").joinpath(*parts)
     if t.is_file() or t.is_dir():
         return Path(str(t))
+    return None
+
+
+def cmake_dir() -> Path | None:
+    """The directory of the installed ``modemapConfig.cmake`` (``find_package(modemap)`` with
+    ``-Dmodemap_DIR=`` it), or None. Looked up in every directory of the package: an editable
+    install has the built files in site-packages and the Python sources in the checkout."""
+    import modemap
+
+    for base in getattr(modemap, "__path__", []):
+        d = Path(base) / "lib" / "cmake" / "modemap"
+        if (d / "modemapConfig.cmake").is_file():
+            return d.resolve()
     return None
 
 
