@@ -519,3 +519,23 @@ def test_non_finite_and_complex_states_are_refused_by_the_library_api():
             with pytest.raises(ValueError, match="complex"):
                 f(x)
     assert cpp.statistics()["steps"] == 3                       # the refused complex calls did not step
+
+
+def test_wrong_size_states_raise_in_candidates_and_are_refused_by_step():
+    """Issue 25 item 7: candidates() / ordered_candidates() of a state of the wrong size or shape
+    answered [] (no candidate: a wrong answer) and now raise ValueError naming x, n and the
+    shape; step() refuses such a state as it refuses NaN (state_refused, the fallback chain, a
+    counted step), the real-time loop's meaning, documented in its docstring."""
+    path = core_maps.cached_test_maps()["pendulum"]
+    cpp = core.Controller(core.load_map(str(path)))
+    for bad, shape in (([0.0], r"\(1,\)"), ([0.0, 0.0, 0.0], r"\(3,\)"), ([[0.0, 0.0]], r"\(1, 2\)"),
+                       (np.zeros((2, 1)), r"\(2, 1\)"), (0.0, r"\(\)")):
+        for f, name in ((cpp.candidates, "candidates"), (cpp.ordered_candidates, "ordered_candidates")):
+            with pytest.raises(ValueError, match=rf"Controller\.{name}: x must be a 1-D state of "
+                                                 rf"n = 2 entries, got shape {shape}"):
+                f(bad)
+    for bad in ([0.0], [0.0, 0.0, 0.0], []):
+        r = cpp.step(bad)
+        assert r["state_refused"] and r["fallback"] is not None and np.all(np.isfinite(r["u"]))
+    assert cpp.statistics()["refused_states"] == 3
+    assert "state_refused" in core.Controller.step.__doc__ and "wrong size" in core.Controller.step.__doc__

@@ -7,6 +7,8 @@
 #include <cmath>
 #include <fstream>
 #include <limits>
+#include <sstream>
+#include <string>
 
 #include "modemap/condensing.hpp"
 #include "modemap/controller.hpp"
@@ -29,10 +31,10 @@ using DoubleArray = py::array_t<double, py::array::c_style | py::array::forcecas
 
 // A state argument of the Controller API as a C-contiguous double array. Refuses a complex x
 // (NumPy's cast to double would drop the imaginary part without a word) and, when `finite` is
-// set, a NaN or Inf entry (candidates / ordered_candidates: "no candidate" would be a wrong
-// answer; step() instead refuses such a state itself and runs its fallback chain, as the real-time
-// loop does). Both as ValueError naming the problem.
-DoubleArray StateArgument(const py::object& x, const char* method, bool finite) {
+// set, a NaN or Inf entry, and with n >= 0 anything but a 1-D array of n entries (candidates /
+// ordered_candidates: "no candidate" would be a wrong answer; step() instead refuses such a state
+// itself and runs its fallback chain, as the real-time loop does). As ValueError naming x.
+DoubleArray StateArgument(const py::object& x, const char* method, bool finite, int n) {
   py::array a = py::module_::import("numpy").attr("asarray")(x);
   if (a.dtype().kind() == 'c')
     throw py::value_error(std::string("Controller.") + method + ": x is complex (dtype " +
@@ -40,6 +42,14 @@ DoubleArray StateArgument(const py::object& x, const char* method, bool finite) 
                           "); a state is real (pass x.real if the imaginary part is meant to "
                           "be zero)");
   DoubleArray d = py::cast<DoubleArray>(a);
+  if (n >= 0 && (d.ndim() != 1 || d.size() != n)) {
+    std::string shape = "(";
+    for (py::ssize_t i = 0; i < d.ndim(); ++i)
+      shape += (i ? ", " : "") + std::to_string(d.shape(i));
+    shape += d.ndim() == 1 ? ",)" : ")";
+    throw py::value_error(std::string("Controller.") + method + ": x must be a 1-D state of n = " +
+                          std::to_string(n) + " entries, got shape " + shape);
+  }
   if (finite) {
     const double* v = d.data();
     for (py::ssize_t i = 0; i < d.size(); ++i)
@@ -157,8 +167,60 @@ py::dict StatisticsDict(const Controller& c) {
   return d;
 }
 
+// The docstrings say what every argument is and its unit: states and inputs in the units of the
+// user's system (the map stores its matrices), times in seconds, modes and stored entries
+// 0-based (the command line and the plots number modes from 1). tests/test_core_docstrings.py
+// checks that every public callable has one and that statistics() documents every key.
+constexpr const char* kStatisticsDoc = R"(Counters since construction or reset(), as a dict:
+
+steps                     step() calls (refused states included)
+refused_states            states refused by step() (wrong size, NaN/Inf)
+uncovered_states          states in no stored region (reliability.md item 6)
+qps_solved                QPs attempted (the shifted sequence's included)
+qps_pruned                QPs skipped by bound pruning (their bound >= a finished QP's cost)
+lazy_stops                steps whose lazy membership stopped before testing every region
+qp_failures               attempted QPs not solved (infeasible, iteration limit, ...)
+fallback_shifted_plan     steps answered by the shifted previous plan (no QP solved)
+fallback_lqr              steps answered by the terminal LQR law u = K x (x in X_g)
+fallback_safe_default     steps answered by the safe default input
+shifted_condensed_online  shifted sequences condensed during a step (cache misses: allocating)
+prepared_qps              QP workspaces set up (stored sequences, shifts, cache)
+distinct_sequences        distinct mode sequences among the stored entries
+prewarms                  prewarm() calls
+unboxed_regions           halfspace-form regions tested row by row at every step (box not certified)
+vertex_form_regions       regions stored by their vertices (membership by a hull query)
+load_separators           separating halfspaces of vertex-form regions found at load
+hull_queries              hull membership queries run (vertex-form regions)
+hull_separated            vertex-form regions proved outside without a query
+hull_corral_hits          vertex-form regions proved inside by their last corral
+workspace_bytes           estimated bytes of the prepared QP workspaces (float)
+shifts_not_prepared       shifts left to on-demand condensing by workspace_memory_mb
+latency_p50               median step time over the last min(steps, 4096) steps, seconds
+latency_p99               99th percentile of the same window, seconds
+latency_max               longest step of the same window, seconds)";
+
+std::string MapRepr(const ModeSequenceMap& mp) {
+  int vertex = 0;
+  for (const auto& s : mp.sequences) vertex += s.vertex_form() ? 1 : 0;
+  std::string r = "<modemap.core.Map n=" + std::to_string(mp.n) + " m=" + std::to_string(mp.m) +
+                  " horizon=" + std::to_string(mp.horizon) +
+                  " modes=" + std::to_string(mp.n_modes()) +
+                  " sequences=" + std::to_string(mp.sequences.size()) + " (" +
+                  std::to_string(vertex) + " in vertex form)";
+  if (mp.sampling_period_s > 0) {
+    std::ostringstream h;
+    h << mp.sampling_period_s;
+    r += " period=" + h.str() + " s";
+  }
+  return r + ">";
+}
+
 void RegisterMapFile(py::module_& mod) {
   static py::exception<MapFileError> map_error(mod, "MapFileError", PyExc_ValueError);
+  map_error.attr("__doc__") =
+      "A map file that cannot be read or breaks the format (a ValueError): the message names the "
+      "problem; .offset is the byte offset of the error in the file (0 when it is not about the "
+      "content), .reason the kind of error.";
   py::register_exception_translator([](std::exception_ptr p) {
     try {
       if (p) std::rethrow_exception(p);
@@ -172,22 +234,35 @@ void RegisterMapFile(py::module_& mod) {
     }
   });
 
-  py::class_<ModeSequenceMap, MapPtr>(mod, "Map", "A loaded, validated map file")
-      .def_readonly("n", &ModeSequenceMap::n)
-      .def_readonly("m", &ModeSequenceMap::m)
-      .def_readonly("horizon", &ModeSequenceMap::horizon)
-      .def_property_readonly("n_modes", &ModeSequenceMap::n_modes)
-      .def_property_readonly("n_sequences",
-                             [](const ModeSequenceMap& mp) { return mp.sequences.size(); })
-      .def_readonly("metadata_json", &ModeSequenceMap::metadata_json)
-      .def_readonly("sampling_period_s", &ModeSequenceMap::sampling_period_s)
-      .def_property_readonly("sequences",
-                             [](const ModeSequenceMap& mp) {
-                               py::list out;
-                               for (const auto& s : mp.sequences)
-                                 out.append(py::tuple(py::cast(s.modes)));
-                               return out;
-                             })
+  py::class_<ModeSequenceMap, MapPtr>(
+      mod, "Map",
+      "A loaded, validated map file (load_map, parse_map; docs/map-format.md): the PWA system, "
+      "the cost, the terminal set X_g and the stored mode sequences with their regions. "
+      "Immutable; states and inputs are in the units of the system it was built from.")
+      .def("__repr__", &MapRepr)
+      .def_readonly("n", &ModeSequenceMap::n, "state dimension")
+      .def_readonly("m", &ModeSequenceMap::m, "input dimension")
+      .def_readonly("horizon", &ModeSequenceMap::horizon, "MPC horizon N (steps)")
+      .def_property_readonly("n_modes", &ModeSequenceMap::n_modes,
+                             "number of modes of the PWA system")
+      .def_property_readonly(
+          "n_sequences", [](const ModeSequenceMap& mp) { return mp.sequences.size(); },
+          "number of stored entries (mode sequence + region); one sequence may have several")
+      .def_readonly("metadata_json", &ModeSequenceMap::metadata_json,
+                    "the metadata JSON text of the file (build settings, system name, state and "
+                    "input names; docs/map-format.md)")
+      .def_readonly("sampling_period_s", &ModeSequenceMap::sampling_period_s,
+                    "sampling period of the discrete-time system in seconds (metadata "
+                    "sampling_period_s), 0.0 if the map does not say")
+      .def_property_readonly(
+          "sequences",
+          [](const ModeSequenceMap& mp) {
+            py::list out;
+            for (const auto& s : mp.sequences) out.append(py::tuple(py::cast(s.modes)));
+            return out;
+          },
+          "list of the stored entries' mode sequences, each a tuple of N 0-based mode indices, "
+          "in map order")
       .def(
           "region",
           [](const ModeSequenceMap& mp, int k) {
@@ -195,43 +270,64 @@ void RegisterMapFile(py::module_& mod) {
             return py::make_tuple(s.region.A, s.region.b, s.vertices);
           },
           py::arg("k"),
-          "(A, b, vertices) of stored entry k; in vertex form A is 0 x n and b empty (the region "
-          "is conv(vertices)).")
+          "region(k) -> (A, b, vertices) of stored entry k (0-based): the region is "
+          "{x : A x <= b} with A rows x n, b rows, and vertices count x n its stored vertices; in "
+          "vertex form A is 0 x n and b empty (the region is conv(vertices)). IndexError for k "
+          "out of range.")
       .def(
           "vertex_form",
           [](const ModeSequenceMap& mp, int k) { return mp.sequences.at(k).vertex_form(); },
-          py::arg("k"), "True when entry k is stored by its vertices alone (format version 2).")
+          py::arg("k"),
+          "vertex_form(k) -> True when stored entry k (0-based) is stored by its vertices alone "
+          "(format version 2), False for the halfspace form A x <= b.")
       .def(
           "contains",
           [](const ModeSequenceMap& mp, int k, const Eigen::VectorXd& x, double tol) {
             const auto& s = mp.sequences.at(k);
-            if (x.size() != mp.n) throw std::invalid_argument("x must have size n");
+            if (x.size() != mp.n)
+              throw std::invalid_argument("x must have size n = " + std::to_string(mp.n) +
+                                          ", got " + std::to_string(x.size()));
             if (!std::isfinite(tol) || tol < 0)
               throw std::invalid_argument("tol must be finite and >= 0");
             return x.allFinite() && s.Contains(x, tol);
           },
           py::arg("k"), py::arg("x"), py::arg("tol") = 1e-9,
-          "StoredSequence::Contains: A x <= b + tol, or dist(x, conv(vertices)) <= tol in "
-          "vertex form.")
-      .def("mode",
-           [](const ModeSequenceMap& mp, int i) {
-             const auto& md = mp.modes.at(i);
-             return py::dict(py::arg("name") = md.name, py::arg("A") = md.A, py::arg("B") = md.B,
-                             py::arg("c") = md.c, py::arg("domain_A") = md.domain.A,
-                             py::arg("domain_b") = md.domain.b);
-           })
-      .def_readonly("Q", &ModeSequenceMap::Q)
-      .def_readonly("R", &ModeSequenceMap::R)
-      .def_readonly("P", &ModeSequenceMap::P)
-      .def_readonly("K", &ModeSequenceMap::K)
-      .def_property_readonly("terminal_set", [](const ModeSequenceMap& mp) {
-        return py::make_tuple(mp.terminal_set.A, mp.terminal_set.b);
-      });
+          "contains(k, x, tol=1e-9) -> whether state x (size n) lies in the region of stored entry "
+          "k (0-based): A x <= b + tol row by row, or in vertex form the Euclidean distance from x "
+          "to conv(vertices) <= tol (tol in the state's units). False for a non-finite x; "
+          "ValueError for a wrong size or a negative tol.")
+      .def(
+          "mode",
+          [](const ModeSequenceMap& mp, int i) {
+            const auto& md = mp.modes.at(i);
+            return py::dict(py::arg("name") = md.name, py::arg("A") = md.A, py::arg("B") = md.B,
+                            py::arg("c") = md.c, py::arg("domain_A") = md.domain.A,
+                            py::arg("domain_b") = md.domain.b);
+          },
+          py::arg("i"),
+          "mode(i) -> dict of mode i (0-based; mode 1 of the paper is 0): name, the discrete-time "
+          "dynamics x+ = A x + B u + c (A n x n, B n x m, c n), and its domain "
+          "domain_A [x; u] <= domain_b over (x, u) (columns n + m). IndexError out of range.")
+      .def_readonly("Q", &ModeSequenceMap::Q, "state stage cost weight, n x n (cost (2a))")
+      .def_readonly("R", &ModeSequenceMap::R, "input stage cost weight, m x m (cost (2a))")
+      .def_readonly("P", &ModeSequenceMap::P,
+                    "terminal cost weight, n x n (the DARE solution of mode 0)")
+      .def_readonly("K", &ModeSequenceMap::K,
+                    "terminal LQR gain, m x n: u = K x in X_g (the controller's LQR fallback)")
+      .def_property_readonly(
+          "terminal_set",
+          [](const ModeSequenceMap& mp) {
+            return py::make_tuple(mp.terminal_set.A, mp.terminal_set.b);
+          },
+          "(A, b) of the terminal set X_g = {x : A x <= b}, A rows x n");
 
   mod.def(
       "load_map",
       [](const std::string& path) { return std::make_shared<ModeSequenceMap>(LoadMap(path)); },
-      py::arg("path"), "Read and validate a map file; raises MapFileError (a ValueError).");
+      py::arg("path"),
+      "load_map(path) -> Map: read and validate the map file at path (str). Raises MapFileError "
+      "(a ValueError) naming the problem: a file that cannot be opened or is too large (offset "
+      "0), or a format error with its byte offset.");
   mod.def(
       "parse_map",
       [](py::bytes data) {
@@ -239,14 +335,18 @@ void RegisterMapFile(py::module_& mod) {
         return std::make_shared<ModeSequenceMap>(
             ParseMap(reinterpret_cast<const std::uint8_t*>(s.data()), s.size()));
       },
-      py::arg("data"));
+      py::arg("data"),
+      "parse_map(data) -> Map: validate the bytes of a whole map file (as load_map does for a "
+      "file); raises MapFileError (a ValueError).");
   mod.def(
       "crc32",
       [](py::bytes data) {
         std::string s = data;
         return Crc32(reinterpret_cast<const std::uint8_t*>(s.data()), s.size());
       },
-      py::arg("data"));
+      py::arg("data"),
+      "crc32(data) -> int: the CRC-32 of bytes data, equal to zlib.crc32 (the map file's "
+      "checksum).");
 }
 
 void RegisterCondensing(py::module_& mod) {
@@ -268,7 +368,11 @@ void RegisterCondensing(py::module_& mod) {
         return d;
       },
       py::arg("map"), py::arg("z"),
-      "Condensed QP (4) of 0-based mode sequence z, as numpy arrays.");
+      "condense(map, z) -> dict: the condensed QP (4) of the mode sequence z (N 0-based mode "
+      "indices) of map, as numpy arrays: cost q_z(u, x) = u'H u + 2 u'(F x + f) + x'Y x + 2 y'x "
+      "+ y0 (H Nm x Nm, F Nm x n, f Nm, Y n x n, y n, y0 float) subject to G u <= w + E x (G "
+      "rows x Nm, w rows, E rows x n: the domain rows of each step, then X_g), u the stacked N "
+      "inputs; also z. ValueError for a wrong length or mode index.");
 
   mod.def(
       "solve_qp",
@@ -298,18 +402,29 @@ void RegisterCondensing(py::module_& mod) {
       py::arg("eps") = QpSettings::kDefaultOsqpEps,
       py::arg("eps_infeasible") = QpSettings::kDefaultOsqpEpsInfeasible,
       py::arg("max_iter") = QpSettings::kDefaultOsqpMaxIter,
-      "One condensed QP solved from scratch (testing helper).");
+      "solve_qp(map, z, x, backend='daqp', ...) -> dict: one condensed QP of sequence z (N "
+      "0-based modes) at state x (size n) solved from scratch (a testing helper). backend "
+      "'daqp' or 'osqp'; polish, eps (absolute = relative tolerance), eps_infeasible and "
+      "max_iter are OSQP's. Keys: status ('solved', 'infeasible', ...), u (the N m stacked "
+      "inputs, None unless solved), cost (q_z(u, x), inf unless solved), iterations, violation "
+      "(max of G u - w - E x). ValueError for a non-finite or wrong-size x.");
 }
 
 void RegisterPwaModel(py::module_& mod) {
-  py::class_<PwaModel>(mod, "PwaModel", "The PWA system of a map, for simulation")
-      .def(py::init<MapPtr>(), py::arg("map"))
+  py::class_<PwaModel>(mod, "PwaModel",
+                       "The PWA system stored in a map, for simulation: x+ = A_i x + B_i u + c_i "
+                       "in the first mode i whose domain contains (x, u).")
+      .def(py::init<MapPtr>(), py::arg("map"),
+           "PwaModel(map): the dynamics of map (a Map, kept alive by the model).")
       .def(
           "active_mode",
           [](const PwaModel& p, const Eigen::VectorXd& x, const Eigen::VectorXd& u, double tol) {
             return p.ActiveMode(x, u, tol);
           },
-          py::arg("x"), py::arg("u"), py::arg("tol") = PwaModel::kDefaultDomainTol)
+          py::arg("x"), py::arg("u"), py::arg("tol") = PwaModel::kDefaultDomainTol,
+          "active_mode(x, u, tol=1e-7) -> the 0-based index of the first mode whose domain "
+          "contains (x, u) (state size n, input size m) within tol (a row violation, in the "
+          "units of the domain's rows), or -1 if none.")
       .def(
           "step",
           [](const PwaModel& p, const Eigen::VectorXd& x, const Eigen::VectorXd& u, double tol) {
@@ -318,13 +433,24 @@ void RegisterPwaModel(py::module_& mod) {
             return py::make_tuple(xn, mode);
           },
           py::arg("x"), py::arg("u"), py::arg("tol") = PwaModel::kDefaultDomainTol,
-          "(x+, mode) of (1); raises ValueError outside every domain.");
-  py::register_exception<std::domain_error>(mod, "OutsideDomainsError", PyExc_ValueError);
+          "step(x, u, tol=1e-7) -> (x+, mode): one sampling period of (1) from state x (size n) "
+          "under input u (size m) in the first active mode (0-based). Raises "
+          "OutsideDomainsError (a ValueError) when (x, u) is in no domain, ValueError for wrong "
+          "sizes or non-finite values.");
+  static py::exception<std::domain_error> outside(mod, "OutsideDomainsError", PyExc_ValueError);
+  outside.attr("__doc__") =
+      "PwaModel.step at an (x, u) outside every mode's domain (a ValueError); the message names "
+      "x and u.";
 }
 
 void RegisterController(py::module_& mod) {
-  py::class_<Controller>(mod, "Controller",
-                         "Algorithm 1 on a map (see cpp/include/modemap/controller.hpp)")
+  py::class_<Controller>(
+      mod, "Controller",
+      "Algorithm 1 on a map, the C++ core modemap-controller runs: per step the stored "
+      "regions containing the state give candidate mode sequences, their condensed QPs are "
+      "solved (the shifted previous plan's first) and the cheapest input is applied; fallbacks "
+      "when none solves. docs/cpp-core.md has the rules; cpp/include/modemap/controller.hpp "
+      "the C++ API.")
       .def(py::init(&MakeController), py::arg("map"), py::arg("max_qps") = 0,
            py::arg("threads") = ControllerSettings::kDefaultThreads, py::arg("backend") = "daqp",
            py::arg("time_budget") = ControllerSettings::kDefaultTimeBudgetS,
@@ -343,11 +469,37 @@ void RegisterController(py::module_& mod) {
            py::arg("lazy_membership") = ControllerSettings::kDefaultLazyMembership,
            py::arg("bound_pruning") = ControllerSettings::kDefaultBoundPruning,
            py::arg("overlap_membership") = ControllerSettings::kDefaultOverlapMembership,
-           py::arg("report_after_command") = ControllerSettings::kDefaultReportAfterCommand)
+           py::arg("report_after_command") = ControllerSettings::kDefaultReportAfterCommand,
+           R"(Controller(map, max_qps=0, threads=1, backend='daqp', ...): condenses and sets up
+the QP of every stored sequence (and of their shifts), starts threads - 1 workers.
+
+map                  a Map (load_map)
+max_qps              QPs per step, the shifted previous sequence's included; 0 = every candidate
+threads              threads solving QPs, the calling one included (>= 1)
+backend              QP solver: 'daqp' or 'osqp'
+time_budget          seconds for the QP phase of a step, no QP starts after it; 0 = none
+prepare_shifts       condense the shifts of every sequence at construction (no online condensing)
+shifted_cache_size   on-demand shifted sequences kept beyond the prepared ones
+safe_input           the input (size m) of the last fallback; None = zero
+osqp_eps             OSQP absolute = relative tolerance
+osqp_polish          OSQP's polish step
+feasibility_tol      a returned u violating G u <= w + E x by more is refused
+osqp_eps_infeasible  OSQP's infeasibility tolerance
+osqp_max_iter        OSQP's iteration limit
+candidate_order      'cost' (by the lower bound J_z(x)), 'interval' or 'map'
+membership_prefilter exact box and hyperplane tests before a region's rows or hull query
+worker_spin          seconds a worker polls for work before it sleeps
+workspace_memory_mb  MB of QP workspaces prepared at construction (shifts beyond: on demand)
+lazy_membership      test membership only until the task list is full (the same QPs)
+bound_pruning        skip a QP whose lower bound cannot beat a finished one (the same plan)
+overlap_membership   with threads > 1: solve while the membership scan goes on
+report_after_command leave report-only membership work for after the command
+
+ValueError naming the first invalid setting; RuntimeError if a solver setup fails.)")
       .def(
           "step",
           [](Controller& c, const py::object& x_in, std::int64_t utime) {
-            DoubleArray x = StateArgument(x_in, "step", false);
+            DoubleArray x = StateArgument(x_in, "step", false, -1);
             auto buf = x.request();
             const double* data = static_cast<const double*>(buf.ptr);
             int size = static_cast<int>(buf.size);
@@ -360,14 +512,35 @@ void RegisterController(py::module_& mod) {
             return ResultDict(*r);
           },
           py::arg("x"), py::arg("utime") = 0,
-          "One step of Algorithm 1: dict with u, z, cost, n_candidates (all of them if "
-          "candidates_complete, else those lazy membership found), qps_solved, qps_pruned, "
-          "fallback, status, times (total_time: the step; with report_after_command the report "
-          "is finished after it, report_time). A state of the wrong size or with NaN/Inf is "
-          "refused by the step itself (state_refused = True) and answered by the fallback chain "
-          "(shifted plan, terminal LQR, safe default), as in the real-time loop; a complex x "
-          "raises ValueError.")
-      .def("reset", &Controller::Reset)
+          R"(step(x, utime=0) -> dict: one step of Algorithm 1 at state x (n numbers, the
+system's units); utime is an opaque time stamp (microseconds by convention) copied into the
+result. Keys:
+
+u                   applied input (size m), always finite
+z                   applied mode sequence (0-based tuple), None after the LQR/default fallback
+cost                its QP cost q_z(u, x); inf after a fallback
+n_candidates        mode sequences whose regions contain x (all if candidates_complete, else
+                    those lazy membership found before it stopped)
+candidates_complete whether n_candidates counts all of them
+qps_solved, qps_pruned, qps_feasible   QPs attempted, skipped by bound pruning, solved
+chosen_index        stored index of the applied sequence; -1 = shifted previous or fallback
+shifted_chosen      the shifted previous sequence won
+state_refused       x had the wrong size or NaN/Inf (then a fallback answers)
+uncovered           x lies in no stored region
+fallback            None, 'shifted_plan', 'lqr' or 'safe_default'
+status              the applied QP's status ('solved', ...; after a fallback the last failure's)
+total_time, membership_time, report_time   seconds: the step, its membership scan, the report
+                    finished after the command (report_after_command)
+qp_times, qp_statuses, qp_costs, qp_indices, qp_bounds   per QP attempted, in order (the
+                    shifted sequence first, index -1): seconds, status, cost, stored index,
+                    lower bound J_z(x)
+
+A state of the wrong size or with NaN/Inf is refused by the step itself (state_refused = True,
+counted) and answered by the fallback chain (shifted plan, terminal LQR, safe default), as in
+the real-time loop; a complex x raises ValueError.)")
+      .def("reset", &Controller::Reset,
+           "reset(): forget the previous plan (the next step is a tau = 0 step) and the "
+           "statistics.")
       .def(
           "prewarm",
           [](Controller& c, double budget_s) {
@@ -375,41 +548,60 @@ void RegisterController(py::module_& mod) {
             c.Prewarm(budget_s);
           },
           py::arg("budget_s") = ControllerSettings::kDefaultPrewarmBudgetS,
-          "Before an expected state in a paced loop: wake the workers, warm the caches by the "
-          "step's work at the predicted state, for at most budget_s seconds "
-          "(Controller::Prewarm).")
+          "prewarm(budget_s=2e-4): before an expected state in a paced loop, wake the workers "
+          "and warm the caches by the step's work at the state the plan predicts, for at most "
+          "budget_s seconds of wall clock (<= 0: only wake the workers). Changes no plan.")
       .def(
           "ordered_candidates",
           [](Controller& c, const py::object& x) {
-            return c.OrderedCandidates(ToVector(StateArgument(x, "ordered_candidates", true)));
+            return c.OrderedCandidates(
+                ToVector(StateArgument(x, "ordered_candidates", true, c.map().n)));
           },
           py::arg("x"),
-          "[(stored index, bound J_z(x))] of a tau = 0 step at x, in the QP order. ValueError "
-          "for a complex or non-finite x.")
+          "ordered_candidates(x) -> [(stored index, bound J_z(x))]: the distinct candidates of a "
+          "tau = 0 step at state x (size n), in the QP order of candidate_order, with their "
+          "lower bounds (cost units). ValueError naming x for a wrong size, a complex or a "
+          "non-finite x.")
       .def_property_readonly(
           "candidate_order",
-          [](const Controller& c) { return CandidateOrderName(c.settings().candidate_order); })
-      .def("set_force_solver_failure", &Controller::SetForceSolverFailure, py::arg("on"))
+          [](const Controller& c) { return CandidateOrderName(c.settings().candidate_order); },
+          "the candidate order setting: 'cost', 'interval' or 'map'")
+      .def("set_force_solver_failure", &Controller::SetForceSolverFailure, py::arg("on"),
+           "set_force_solver_failure(on): testing hook; with on = True every QP solve fails "
+           "(status 'forced_failure'), so the fallbacks answer; False restores the solver.")
       .def(
           "candidates",
           [](const Controller& c, const py::object& x) {
-            return c.Candidates(ToVector(StateArgument(x, "candidates", true)));
+            return c.Candidates(ToVector(StateArgument(x, "candidates", true, c.map().n)));
           },
           py::arg("x"),
-          "Stored indices whose region contains x. ValueError for a complex or non-finite x.")
+          "candidates(x) -> [stored index]: every stored entry whose region contains state x "
+          "(size n), in map order, by the plain test of each region (no prefilter, duplicates "
+          "of a sequence included). ValueError naming x for a wrong size, a complex or a "
+          "non-finite x.")
       .def_property_readonly(
-          "backend", [](const Controller& c) { return QpBackendName(c.settings().backend); })
-      .def_property_readonly("max_qps", [](const Controller& c) { return c.settings().max_qps; })
-      .def_property_readonly("threads", [](const Controller& c) { return c.settings().threads; })
-      .def_property_readonly("lazy_membership",
-                             [](const Controller& c) { return c.settings().lazy_membership; })
-      .def_property_readonly("overlap_membership",
-                             [](const Controller& c) { return c.settings().overlap_membership; })
-      .def_property_readonly("report_after_command",
-                             [](const Controller& c) { return c.settings().report_after_command; })
-      .def_property_readonly("bound_pruning",
-                             [](const Controller& c) { return c.settings().bound_pruning; })
-      .def("statistics", &StatisticsDict);
+          "backend", [](const Controller& c) { return QpBackendName(c.settings().backend); },
+          "the QP solver: 'daqp' or 'osqp'")
+      .def_property_readonly(
+          "max_qps", [](const Controller& c) { return c.settings().max_qps; },
+          "QPs per step (0: every candidate)")
+      .def_property_readonly(
+          "threads", [](const Controller& c) { return c.settings().threads; },
+          "threads solving QPs, the calling one included")
+      .def_property_readonly(
+          "lazy_membership", [](const Controller& c) { return c.settings().lazy_membership; },
+          "whether membership stops once the task list is full")
+      .def_property_readonly(
+          "overlap_membership", [](const Controller& c) { return c.settings().overlap_membership; },
+          "whether workers solve while the membership scan goes on")
+      .def_property_readonly(
+          "report_after_command",
+          [](const Controller& c) { return c.settings().report_after_command; },
+          "whether report-only membership work is left for after the command")
+      .def_property_readonly(
+          "bound_pruning", [](const Controller& c) { return c.settings().bound_pruning; },
+          "whether QPs that cannot beat a finished one are skipped")
+      .def("statistics", &StatisticsDict, kStatisticsDoc);
 }
 
 }  // namespace

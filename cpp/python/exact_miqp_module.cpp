@@ -84,8 +84,13 @@ std::shared_ptr<CondensedMiqpModel> FromDict(const py::dict& d) {
 void RegisterExactMiqp(py::module_& mod) {
   py::class_<CondensedMiqpModel, std::shared_ptr<CondensedMiqpModel>>(
       mod, "CondensedMiqpModel",
-      "The exact hybrid MPC oracle's model (built by modemap.condensed_miqp); solve() per state")
-      .def(py::init(&FromDict), py::arg("model"))
+      "The exact hybrid MPC oracle's model of problem (2) (the MIQP of docs/building-maps.md, "
+      "solved by branch and bound on DAQP): built once per problem by modemap.condensed_miqp, "
+      "then solve() per state.")
+      .def(py::init(&FromDict), py::arg("model"),
+           "CondensedMiqpModel(model): from the dict of arrays modemap.condensed_miqp builds "
+           "(dimensions n, m, N, s, the condensed cost and the big-M rows; not a user format). "
+           "ValueError naming a missing or ill-typed key or an inconsistent dimension.")
       .def(
           "solve",
           [](const CondensedMiqpModel& M, const Eigen::VectorXd& x0, double time_limit,
@@ -113,7 +118,15 @@ void RegisterExactMiqp(py::module_& mod) {
           },
           py::arg("x0"), py::arg("time_limit") = 0.0,
           py::arg("incumbents") = std::vector<std::vector<int>>{}, py::arg("tighten") = true,
-          py::arg("heuristics") = true)
+          py::arg("heuristics") = true,
+          "solve(x0, time_limit=0, incumbents=[], tighten=True, heuristics=True) -> dict: the "
+          "optimal mode sequence of problem (2) at state x0 (size n). time_limit in seconds (0: "
+          "none); incumbents: candidate mode sequences (N 0-based modes each) tried first as "
+          "upper bounds; tighten: the model tightened by the reachable boxes (False: plain big-M "
+          "with domain boxes); heuristics: root relaxation roundings. Keys: status ('optimal', "
+          "'infeasible', 'time_limit', 'error'), z (0-based tuple or None), cost (objective "
+          "(2a), inf if none), bound (proven lower bound), nodes, solve_time_s (seconds), "
+          "message (why, when not optimal), n_binaries, n_rows.")
       .def(
           "reach",
           [](const CondensedMiqpModel& M, const Eigen::VectorXd& x0, const std::vector<int>& prefix,
@@ -140,8 +153,11 @@ void RegisterExactMiqp(py::module_& mod) {
             return d;
           },
           py::arg("x0"), py::arg("prefix") = std::vector<int>{}, py::arg("passes") = 8,
-          "The oracle's reachable boxes at x0 (tests): feasible, alive[t][i], lo/hi[t][i] on "
-          "(x_t, u_t); passes = 1 is the forward pass alone");
+          "reach(x0, prefix=[], passes=8) -> dict: the oracle's reachable boxes from state x0 "
+          "(size n) over solutions whose first modes are prefix (0-based), after at most passes "
+          "forward passes alternating with backward ones (1: forward only); for tests and "
+          "diagnostics. Keys: feasible (False proves no solution exists), alive[t][i] (mode i "
+          "possible at step t), lo[t][i] / hi[t][i] (box on (x_t, u_t), None where not alive).");
 }
 
 }  // namespace modemap

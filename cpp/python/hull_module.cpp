@@ -43,7 +43,10 @@ void RegisterHull(py::module_& mod) {
         return py::make_tuple(h.distance, Eigen::VectorXd(ws.y + x), h.converged);
       },
       py::arg("vertices"), py::arg("x"), py::arg("tol") = 0.0,
-      "(distance, nearest point, converged) of conv(rows of vertices) to x (Wolfe's algorithm)");
+      "hull_nearest(vertices, x, tol=0) -> (distance, nearest point, converged): the Euclidean "
+      "distance from point x (size n) to conv(rows of vertices) (k x n), the nearest point of the "
+      "hull, and whether Wolfe's algorithm converged; tol: stop once the distance is proved <= "
+      "tol (units of x). ValueError for non-finite or mismatched arguments.");
   mod.def(
       "hull_weights",
       [](const Eigen::MatrixXd& V, const Eigen::VectorXd& x, double tol) {
@@ -59,8 +62,11 @@ void RegisterHull(py::module_& mod) {
         return py::make_tuple(h.inside, idx, w);
       },
       py::arg("vertices"), py::arg("x"), py::arg("tol") = 0.0,
-      "(inside, corral indices, convex weights) of the membership query of x in conv(rows of "
-      "vertices): the weights the controller's 'upper' candidate order uses (empty if outside)");
+      "hull_weights(vertices, x, tol=0) -> (inside, corral indices, convex weights): the "
+      "membership query of point x (size n) in conv(rows of vertices) (k x n) within Euclidean "
+      "distance tol: whether x is inside, and the vertices (row indices) and convex weights "
+      "that combine to it, the weights the controller's 'interval' candidate order uses (empty "
+      "if outside).");
   mod.def(
       "hull_upper_bound",
       [](const Eigen::MatrixXd& V, const Eigen::VectorXd& c, const Eigen::VectorXd& x, double tol,
@@ -83,10 +89,12 @@ void RegisterHull(py::module_& mod) {
       },
       py::arg("vertices"), py::arg("values"), py::arg("x"), py::arg("tol") = 0.0,
       py::arg("max_pivots") = -1,
-      "min sum_j w_j values_j over convex weights w with sum_j w_j v_j = x (the convex envelope "
-      "of the values at x; inf outside the hull), from the membership query's corral by at most "
-      "max_pivots simplex pivots (-1: the controller's 8 (n + 1)): the upper bound of the "
-      "controller's 'interval' order");
+      "hull_upper_bound(vertices, values, x, tol=0, max_pivots=-1) -> float: min sum_j w_j "
+      "values_j over convex weights w with sum_j w_j v_j = x, for the rows v_j of vertices "
+      "(k x n) and their values (size k), i.e. the convex envelope of the values at point x "
+      "(size n; inf outside the hull within tol), from the membership query's corral by at most "
+      "max_pivots simplex pivots (-1: the controller's 8 (n + 1)): the upper bound U_z(x) of the "
+      "controller's 'interval' order.");
   mod.def(
       "in_hull",
       [](const Eigen::MatrixXd& V, const RowMatrix& X, double tol) {
@@ -101,7 +109,9 @@ void RegisterHull(py::module_& mod) {
         return out;
       },
       py::arg("vertices"), py::arg("X"), py::arg("tol") = 1e-9,
-      "for each row x of X: is dist(x, conv(rows of vertices)) <= tol?");
+      "in_hull(vertices, X, tol=1e-9) -> bool array: for each row x of X (count x n), whether "
+      "its Euclidean distance to conv(rows of vertices) (k x n) is <= tol (False for a "
+      "non-finite row).");
 }
 
 }  // namespace modemap
