@@ -14,6 +14,7 @@
 #include <iterator>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <utility>
 
 extern "C" {
 #include "api.h"
@@ -34,10 +35,11 @@ constexpr std::uint64_t kMaxFileSize = 1ull << 30;
 constexpr int kMaxJsonDepth = 64;
 constexpr std::size_t kMaxJsonNumberLength = 64;
 constexpr double kMinSamplingPeriod = 1e-6, kMaxSamplingPeriod = 10.0;
-constexpr double kSymmetryTol = 1e-9;       // relative to max(1, max |M|)
-constexpr double kPsdTol = 1e-9;            // lambda_min >= -kPsdTol max(1, lambda_max)
-constexpr double kPdMinRatio = 1e-12;       // R: lambda_min > kPdMinRatio lambda_max > 0
-constexpr double kVertexWorkPerByte = 256;  // rows x vertices x n <= this x region bytes
+constexpr std::size_t kMaxCoordinateName = 64;  // metadata state_names / input_names entries
+constexpr double kSymmetryTol = 1e-9;           // relative to max(1, max |M|)
+constexpr double kPsdTol = 1e-9;                // lambda_min >= -kPsdTol max(1, lambda_max)
+constexpr double kPdMinRatio = 1e-12;           // R: lambda_min > kPdMinRatio lambda_max > 0
+constexpr double kVertexWorkPerByte = 256;      // rows x vertices x n <= this x region bytes
 
 std::array<std::uint32_t, 256> MakeCrcTable() {
   std::array<std::uint32_t, 256> table{};
@@ -157,7 +159,8 @@ std::string CheckFiniteNumbers(const nlohmann::json& j) {
 }
 
 // Schema of the keys the readers use; "" when valid. Sets *period (0 when absent).
-std::string CheckMetadataSchema(const nlohmann::json& j, std::uint32_t n, double* period) {
+std::string CheckMetadataSchema(const nlohmann::json& j, std::uint32_t n, std::uint32_t m,
+                                double* period) {
   *period = 0.0;
   if (!j.is_object()) return "metadata is not a JSON object";
   std::string e = CheckFiniteNumbers(j);
@@ -195,6 +198,26 @@ std::string CheckMetadataSchema(const nlohmann::json& j, std::uint32_t n, double
     for (std::uint32_t i = 0; i < n; ++i)
       if (!(box["lower"][i].get<double>() <= box["upper"][i].get<double>()))
         return "metadata \"sample_box\" has lower > upper in coordinate " + std::to_string(i + 1);
+  }
+  // The coordinates' names ("q [rad]"): dim strings of 1 to kMaxCoordinateName code points.
+  for (const auto& [key, dim] : {std::pair<const char*, std::uint32_t>{"state_names", n},
+                                 std::pair<const char*, std::uint32_t>{"input_names", m}}) {
+    it = j.find(key);
+    if (it == j.end() || it->is_null()) continue;
+    bool strings = it->is_array() && it->size() == dim;
+    for (std::size_t i = 0; strings && i < it->size(); ++i) strings = (*it)[i].is_string();
+    if (!strings)
+      return std::string("metadata \"") + key + "\" is not a list of " + std::to_string(dim) +
+             " strings";
+    for (std::size_t i = 0; i < it->size(); ++i) {
+      const std::string& v = (*it)[i].get_ref<const std::string&>();
+      std::size_t chars = 0;  // code points: the bytes that do not continue a UTF-8 sequence
+      for (unsigned char c : v) chars += (c & 0xC0) != 0x80;
+      if (chars < 1 || chars > kMaxCoordinateName)
+        return std::string("metadata \"") + key + "\" entry " + std::to_string(i + 1) + " has " +
+               std::to_string(chars) + " characters (1 to " + std::to_string(kMaxCoordinateName) +
+               ")";
+    }
   }
   return "";
 }
@@ -449,7 +472,7 @@ Header CheckHeader(const std::uint8_t* data, std::size_t size) {
 }
 
 // The metadata JSON: its characters, its syntax, its schema (sampling_period_s).
-void ReadMetadata(Reader& rd, std::uint32_t n, ModeSequenceMap* map) {
+void ReadMetadata(Reader& rd, std::uint32_t n, std::uint32_t m, ModeSequenceMap* map) {
   map->metadata_json = rd.String("metadata");
   const std::size_t at = kHeaderSize + 4;
   std::string why = ScanMetadata(map->metadata_json);
@@ -465,7 +488,7 @@ void ReadMetadata(Reader& rd, std::uint32_t n, ModeSequenceMap* map) {
       if (static_cast<unsigned char>(ch) >= 0x80 || static_cast<unsigned char>(ch) < 0x20) ch = '?';
     Fail(MapError::kMetadata, at, "metadata is not JSON (" + detail + ")");
   }
-  why = CheckMetadataSchema(meta, n, &map->sampling_period_s);
+  why = CheckMetadataSchema(meta, n, m, &map->sampling_period_s);
   if (!why.empty()) Fail(MapError::kMetadata, at, why);
 }
 
@@ -583,7 +606,7 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
   map.m = static_cast<int>(h.m);
   map.horizon = static_cast<int>(h.N);
   Reader rd(data, size - 4);
-  ReadMetadata(rd, h.n, &map);
+  ReadMetadata(rd, h.n, h.m, &map);
   ReadModes(rd, h, body, &map);
   ReadCostAndTerminalSet(rd, h, &map);
   map.sequences.reserve(std::min<std::size_t>(h.nseq, body / (4 * static_cast<std::size_t>(h.N))));

@@ -581,6 +581,10 @@ class MapBuilder:
             "sample_box": {"lower": lo.tolist(), "upper": hi.tolist()},
             **({"sampling_period_s": self.problem.system.sampling_period}
                if self.problem.system.sampling_period else {}),
+            # the coordinates' names (with their units, "q [rad]") travel with the map: plots
+            # of it label their axes by them (plotting.coordinate_names)
+            **{key: list(names) for key in ("state_names", "input_names")
+               if (names := getattr(self.problem.system, key, None))},
             "formulation": oracle_info.get("formulation", ""),
             "solver": oracle_info.get("solver", ""),
             "oracle": oracle_info,

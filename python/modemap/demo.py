@@ -34,9 +34,16 @@ from .resources import data_path
 SCENARIOS = {
     "pendulum": dict(x0=[0.095, 0.3], push_step=30, push=[0.0, 0.7], steps=400, period_s=0.01),
     "humanoid": dict(x0=[0.0, 0.15, -0.1, 0.15, -0.05, 0.1, -1.0, -0.5], push_step=None,
-                     push=None, steps=100, period_s=0.1, build_samples=300, time_limit=5),
+                     push=None, steps=100, period_s=0.1, build_samples=300, time_limit=5,
+                     start="from the state after the push"),
 }
-SUCCESS_NORM = 0.02   # final |x| below which a push-recovery run counts as recovered
+#: Success of a run (besides healthy programs, no (x, u) outside every domain and few missing
+#: commands): with --tol D, the final distance to the origin is at most D; a built-in scenario's
+#: default D is SUCCESS_NORM; any other system's default rule comes from its map: the final
+#: state lies in the terminal set X_g (A x <= b + TERMINAL_TOL), where the terminal LQR law keeps
+#: it and brings it to the origin (the set the MPC's terminal constraint steers into).
+SUCCESS_NORM = 0.02   # final |x| below which a built-in push-recovery run counts as recovered
+TERMINAL_TOL = 1e-6
 MAX_MISSING_FRACTION = 0.01  # real time: commands that may miss their step in a successful run
 
 
@@ -135,19 +142,24 @@ def cmd_demo(args) -> int:
         sim_exit_code=r["sim_rc"], controller_exit_code=r["controller_rc"],
         log=str(log_path), plot=str(png), wall_time_s=round(wall, 3))
     norm = summary["final_state_norm"]
+    reached, rule = _reached(summary.get("final_state"), norm, args.tol, scen, map_path)
+    summary["success_rule"] = rule
     # Recovered, never outside the domains, programs healthy; on a loaded machine a real-time run
     # may lose a command now and then (reported), which alone does not fail the demo.
-    summary["success"] = bool(r["sim_rc"] in (0, 1) and r["controller_rc"] == 0 and norm is not None
-                              and norm <= args.tol and sim.get("outside_steps") == 0
+    summary["success"] = bool(r["sim_rc"] in (0, 1) and r["controller_rc"] == 0 and reached
+                              and sim.get("outside_steps") == 0
                               and (sim.get("commands_missing") or 0) <= MAX_MISSING_FRACTION * steps)
+    start = (f"push at step {', '.join(str(s) for s, _ in pushes)}" if pushes else
+             scen.get("start") if not args.x0 and scen.get("start") else
+             f"no push, from x0 = {np.round(x0, 4).tolist()}")
     plot_log(r["log"], png, title=f"modemap demo {args.system}: "
-                      f"{'lockstep' if args.lockstep else 'real time'}, "
-                      + (f"push at step {', '.join(str(s) for s, _ in pushes)}" if pushes else
-                         "from the state after the push"), period_s=period_s,
+                      f"{'lockstep' if args.lockstep else 'real time'}, {start}", period_s=period_s,
                       mode_names=names, system=system, metadata=metadata)
     if args.animate:
         gif = out_dir / f"{stem}.gif"
-        _animate(r["log"], gif, map_path, period_s, f"modemap demo {args.system}")
+        spec = args.system if args.system in SCENARIOS or args.system.endswith(".py") else None
+        _animate(r["log"], gif, map_path, period_s, f"modemap demo {args.system}", system_spec=spec,
+                 show_progress=not args.json)
         summary["animation"] = str(gif)
     if args.json:
         print(json.dumps(summary))
@@ -156,7 +168,7 @@ def cmd_demo(args) -> int:
         ms = summary.get("mode_steps") or {}
         print(f"{'SUCCESS' if summary['success'] else 'FAILED'}: {summary['steps']} steps, final state "
               f"{np.round(summary['final_state'], 5).tolist()} (distance to the origin "
-              f"{norm:.2e}, limit {args.tol:g})\n"
+              f"{norm:.2e}; success rule: {rule})\n"
               f"  mode switches {summary['mode_switches']}, contacts made {summary['contacts']}"
               + (f" ({', '.join(f'{k}: {v} steps' for k, v in ms.items())})" if ms else "") + "\n"
               f"  pushes {summary['pushes_applied']}, fallback steps {summary['fallback_steps']}, states outside "
@@ -179,6 +191,11 @@ def cmd_plot_log(args) -> int:
     if not log.states:
         raise ValueError(f"{args.log} holds no decodable MODEMAP_STATE message")
     system, metadata, names = _map_names(args.map) if args.map else (None, None, None)
+    if args.system:
+        from .systems import load_system
+
+        system = load_system(args.system)[0].system
+        names = names or [md.name for md in system.modes]
     plot_log(log, args.output, title=args.title or Path(args.log).name,
              period_s=args.period_ms * 1e-3, mode_names=names, system=system, metadata=metadata)
     s = lcm_loop.summarize(log, names)
@@ -190,14 +207,53 @@ def cmd_plot_log(args) -> int:
     return 0
 
 
-def _animate(log, gif, map_path, period_s, title, dims=(0, 1), fps=25, max_frames=200) -> dict:
+def _reached(final_state, norm, tol, scen, map_path):
+    """(whether the final state meets the success rule, the rule in words): SUCCESS_NORM's
+    comment above."""
+    if norm is None or final_state is None:
+        return False, "no final state"
+    if tol is None and scen:
+        tol = SUCCESS_NORM
+    if tol is not None:
+        return bool(norm <= tol), f"final distance to the origin <= {tol:g}"
+    from .map_file import read_map
+
+    Xg = read_map(map_path).problem.terminal_set
+    x = np.asarray(final_state, float)
+    inside = x.size == Xg.A.shape[1] and bool(np.all(Xg.A @ x <= Xg.b + TERMINAL_TOL))
+    return inside, "final state in the terminal set X_g of the map"
+
+
+def _animate(log, gif, map_path, period_s, title, dims=(0, 1), fps=25, max_frames=200,
+             system_spec=None, show_progress=True, phases=None) -> dict:
+    """The GIF, with a progress display on stderr (a bar on a terminal, else a line every 10 s).
+    Names, units and the drawing function from ``system_spec`` (a built-in name or a system file
+    the user named, systems.load_system) when given; the map gives regions, domains and names."""
+    from .progress import Phases
+
     mmap = None
     if map_path:
         from .map_file import read_map
 
         mmap = read_map(map_path)
-    return animate_log(log, gif, period_s=period_s, mmap=mmap, dims=dims, fps=fps,
-                       max_frames=max_frames, title=title)
+    system = draw = None
+    if system_spec:
+        from .systems import load_system
+
+        problem, draw = load_system(system_spec)
+        system = problem.system
+    if phases is None:
+        phases = Phases(prog="modemap animation", enabled=show_progress)
+    with phases.phase("frames", unit="frames") as ph:
+        def progress(done, total):
+            ph.total = total
+            if ph.bar is not None:
+                ph.bar.total = total
+            ph.update(done)
+
+        return animate_log(log, gif, period_s=period_s, mmap=mmap, dims=dims, fps=fps,
+                           max_frames=max_frames, title=title, system=system, draw=draw,
+                           progress=progress)
 
 
 @_lcm_errors
@@ -212,7 +268,8 @@ def cmd_plot_animation(args) -> int:
     if args.dims:
         dims = tuple(int(v) - 1 for v in args.dims.split(","))
     info = _animate(log, out, args.map, args.period_ms * 1e-3, args.title or Path(args.log).name,
-                    dims=dims, fps=args.fps, max_frames=args.max_frames)
+                    dims=dims, fps=args.fps, max_frames=args.max_frames, system_spec=args.system,
+                    show_progress=not args.json)
     if args.json:
         print(json.dumps(info))
     else:
@@ -239,8 +296,10 @@ def register(sub) -> None:
     s.add_argument("--max-qps", type=int, default=0, help="QPs per step, 0 = all (default)")
     s.add_argument("--rt-priority", type=int, default=0,
                    help="run both programs with SCHED_FIFO at this priority (root; default 0 = off)")
-    s.add_argument("--tol", type=float, default=SUCCESS_NORM,
-                   help=f"success: final distance to the origin at most this (default {SUCCESS_NORM})")
+    s.add_argument("--tol", type=float, default=None,
+                   help=f"success: final distance to the origin at most this (default: "
+                        f"{SUCCESS_NORM} for a built-in scenario; for any other system the final "
+                        f"state in the map's terminal set X_g)")
     s.add_argument("--out-dir", default=str(Path("build") / "demo"),
                    help="where the log, the plot and a built map go (default build/demo under "
                         "the current directory)")
@@ -262,7 +321,9 @@ def register(sub) -> None:
     s = plot_sub.add_parser("log", help="state, input and mode against time of a recorded LCM run")
     s.add_argument("log", help="LCM log (modemap demo --log, lcm-logger)")
     s.add_argument("-o", "--output", required=True, help="PNG to write")
-    s.add_argument("--map", help="map file, to name the modes")
+    s.add_argument("--map", help="map file, to name the modes (and the coordinates, with units)")
+    s.add_argument("--system", help="built-in name or system file (problem()) whose state and "
+                                    "input names label the axes (default: the map's)")
     s.add_argument("--period-ms", type=float, default=10.0, help="sampling period (default 10)")
     s.add_argument("--title", help="figure title")
     s.add_argument("--json", action="store_true", help="print one JSON object")
@@ -273,6 +334,9 @@ def register(sub) -> None:
     s.add_argument("log", help="LCM log (modemap demo --log, lcm-logger)")
     s.add_argument("-o", "--output", required=True, help="GIF to write")
     s.add_argument("--map", help="map file: regions, mode domains, names and units")
+    s.add_argument("--system", help="built-in name or system file (problem(), optionally "
+                                    "draw(ax, x, u)): names and units, and the drawing of the "
+                                    "system beside the plane (never taken from the map)")
     s.add_argument("--dims", help="two 1-based state coordinates of the plane (default 1,2)")
     s.add_argument("--period-ms", type=float, default=10.0, help="sampling period (default 10)")
     s.add_argument("--fps", type=int, default=25, help="frames per second (default 25)")

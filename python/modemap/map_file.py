@@ -17,7 +17,7 @@ import numpy as np
 
 from .polytope import Polytope, PolytopeStack
 from .problem import MpcProblem
-from .pwa import Mode, PwaSystem
+from .pwa import MAX_COORDINATE_NAME, Mode, PwaSystem
 
 MAGIC = b"MODEMAP\x00"
 VERSION = 1                     # every region stored by halfspaces (and vertices)
@@ -31,6 +31,8 @@ MAX_FILE_SIZE = 1 << 30
 MAX_JSON_DEPTH = 64
 MAX_JSON_NUMBER_LENGTH = 64
 MIN_SAMPLING_PERIOD, MAX_SAMPLING_PERIOD = 1e-6, 10.0
+#: metadata "state_names" / "input_names": n / m strings of 1 to MAX_COORDINATE_NAME characters
+#: (Unicode code points), e.g. "q [rad]": the plots' axis labels (pwa.PwaSystem checks the same)
 SYMMETRY_TOL = 1e-9             # relative to max(1, max |M|)
 PSD_TOL = 1e-9                  # lambda_min >= -PSD_TOL max(1, lambda_max)
 PD_MIN_RATIO = 1e-12            # R: lambda_min > PD_MIN_RATIO lambda_max > 0
@@ -350,7 +352,7 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _check_metadata(meta, n: int):
+def _check_metadata(meta, n: int, m: int):
     """Schema of the keys the readers use; the reason or None."""
     if not isinstance(meta, dict):
         return "metadata is not a JSON object"
@@ -377,10 +379,20 @@ def _check_metadata(meta, n: int):
         for i, (lo, hi) in enumerate(zip(box["lower"], box["upper"])):
             if not lo <= hi:
                 return f'metadata "sample_box" has lower > upper in coordinate {i + 1}'
+    for key, dim in (("state_names", n), ("input_names", m)):
+        names = meta.get(key)
+        if names is None:
+            continue
+        if not isinstance(names, list) or len(names) != dim or not all(isinstance(v, str) for v in names):
+            return f'metadata "{key}" is not a list of {dim} strings'
+        for i, v in enumerate(names):
+            if not 1 <= len(v) <= MAX_COORDINATE_NAME:
+                return (f'metadata "{key}" entry {i + 1} has {len(v)} characters (1 to '
+                        f"{MAX_COORDINATE_NAME})")
     return None
 
 
-def _parse_metadata(text: str, n: int):
+def _parse_metadata(text: str, n: int, m: int):
     at = HEADER.size + 4
     why = _scan_metadata(text)
     if why is None:
@@ -393,7 +405,7 @@ def _parse_metadata(text: str, n: int):
             why = str(e) if isinstance(e, ValueError) and str(e).startswith("metadata") else \
                 f"metadata is not JSON ({type(e).__name__}: {e})"
         else:
-            why = _check_metadata(meta, n)
+            why = _check_metadata(meta, n, m)
     if why is not None:
         raise MapFileError(f"map file invalid at byte {at}: {why}")
     return meta
@@ -446,7 +458,7 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
         if val < 1:
             raise MapFileError(f"map file invalid at byte {off}: {what} = {val}, must be >= 1")
     rd = _Reader(data, size - 4)
-    metadata = _parse_metadata(rd.string("metadata"), n)
+    metadata = _parse_metadata(rd.string("metadata"), n, m)
     modes = []
     for i in range(s):
         name = rd.string(f"mode {i + 1} name")
@@ -471,7 +483,9 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
     period = metadata.get("sampling_period_s")
     system = PwaSystem(modes, name=metadata.get("system") or "pwa", validate=False,
                        simplify_domains=False,
-                       sampling_period=None if period is None else float(period))
+                       sampling_period=None if period is None else float(period),
+                       state_names=metadata.get("state_names"),
+                       input_names=metadata.get("input_names"))
     box = metadata.get("sample_box")
     sample_box = None if box is None else (np.array(box["lower"], dtype=float),
                                            np.array(box["upper"], dtype=float))

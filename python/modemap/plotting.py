@@ -465,12 +465,15 @@ def plot_log(log, png, title: str = "", period_s: float = 0.01, mode_names=None,
 
 
 def animate_log(log, path, period_s: float = 0.01, mmap=None, dims=(0, 1), fps: int = 25,
-                max_frames: int = 200, title: str = "") -> dict:
+                max_frames: int = 200, title: str = "", system=None, draw=None,
+                progress=None) -> dict:
     """An animated GIF of a recorded closed loop (matplotlib's Pillow writer): the state moving
     through the plane ``dims`` over the map's regions and mode domains, coloured by its mode, and
-    beside it the system itself if its module defines ``draw(ax, x, u)`` (the pendulum does),
-    else the state against time. At most ``max_frames`` frames (every k-th step). ``log`` as for
-    ``plot_log``."""
+    beside it the system drawn by ``draw(ax, x, u)`` when given (systems.load_system of a system
+    the user names: the pendulum's module defines one; never taken from the map), else the state
+    against time. Names and units from ``system`` (a PwaSystem) when given, else the map's
+    metadata. At most ``max_frames`` frames (every k-th step). ``progress(done, total)`` is
+    called after each frame written. ``log`` as for ``plot_log``."""
     plt = _pyplot()
     from matplotlib.animation import FuncAnimation, PillowWriter
 
@@ -481,18 +484,12 @@ def animate_log(log, path, period_s: float = 0.01, mmap=None, dims=(0, 1), fps: 
     dims = tuple(int(i) for i in dims)
     if len(dims) != 2 or dims[0] == dims[1] or not all(0 <= i < n for i in dims):
         raise ValueError(f"dims must be two different coordinates in 1..{n}")
+    named = system if system is not None and system.n == n else None
     system = mmap.problem.system if mmap is not None and mmap.problem.n == n else None
-    xnames, unames = (coordinate_names(system, mmap.metadata) if system is not None else
+    meta = mmap.metadata if mmap is not None else {}
+    xnames, unames = (coordinate_names(named or system, meta) if (named or system) is not None else
                       ([f"x{i + 1}" for i in range(n)], [f"u{i + 1}" for i in range(U.shape[1])]))
-    mode_names = [md.name for md in system.modes] if system is not None else []
-    draw = None
-    if system is not None:
-        from .systems import BUILTIN
-
-        if system.name in BUILTIN:
-            import importlib
-
-            draw = getattr(importlib.import_module(f"modemap.systems.{system.name}"), "draw", None)
+    mode_names = [md.name for md in (system or named).modes] if (system or named) is not None else []
     t = steps * period_s
     stride = max(1, int(np.ceil(len(X) / max_frames)))
     frames = list(range(0, len(X), stride))
@@ -559,10 +556,12 @@ def animate_log(log, path, period_s: float = 0.01, mmap=None, dims=(0, 1), fps: 
         return [trail, dot, text]
 
     anim = FuncAnimation(fig, update, frames=len(frames), blit=False)
-    anim.save(str(path), writer=PillowWriter(fps=fps))
+    anim.save(str(path), writer=PillowWriter(fps=fps),
+              progress_callback=None if progress is None else (lambda i, total: progress(i + 1, total)))
     plt.close(fig)
     return {"path": str(path), "frames": len(frames), "stride": stride, "fps": fps,
-            "duration_s": round(len(frames) / fps, 2)}
+            "duration_s": round(len(frames) / fps, 2), "system_drawn": draw is not None,
+            "state_names": list(xnames)}
 
 
 def plot_frames(path, runs, draw, taus=(0, 1, 2, 4, 8, 16, 100), period_s: float = 0.1,

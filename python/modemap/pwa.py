@@ -13,6 +13,10 @@ import numpy as np
 
 from .polytope import Polytope, solve_lp
 
+#: state_names / input_names: strings of 1 to this many characters, e.g. "q [rad]" (the map's
+#: metadata carries them; both map readers check the same bound, docs/map-format.md)
+MAX_COORDINATE_NAME = 64
+
 
 class IllPosedSystemError(ValueError):
     """The system definition violates an assumption of the paper (Section II)."""
@@ -80,6 +84,10 @@ class PwaSystem:
                                  ("input_names", self.input_names, self.m)):
             if names is not None and (len(names) != dim or not all(isinstance(v, str) for v in names)):
                 raise IllPosedSystemError(f"{what} must be {dim} strings, got {names!r}")
+            if names is not None and not all(1 <= len(v) <= MAX_COORDINATE_NAME for v in names):
+                raise IllPosedSystemError(f"{what} must be strings of 1 to {MAX_COORDINATE_NAME} "
+                                          f"characters (they travel in the map's metadata), got "
+                                          f"{names!r}")
         self.discontinuities = []
         self._check_dimensions()
         if self.validate:

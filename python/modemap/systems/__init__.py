@@ -48,9 +48,17 @@ def load_problem(name_or_path: str):
 
     @raises SystemFileError (a ValueError) naming the file and the cause for any failure of the
     file: syntax error, failing import, an exception or sys.exit() in the file or in problem()."""
+    return load_system(name_or_path)[0]
+
+
+def load_system(name_or_path: str):
+    """(MpcProblem, drawing function or None) of a built-in system name or a system file: the
+    drawing function is the module's ``draw(ax, x, u)`` if it defines one (the built-in pendulum
+    and humanoid do). The plots take a drawing function from here only, from a system the user
+    names (``--system``), never from a map file. Errors as load_problem."""
     if name_or_path in BUILTIN:
         mod = importlib.import_module(f"modemap.systems.{name_or_path}")
-        return mod.problem()
+        return mod.problem(), _drawing(mod, name_or_path)
     path = Path(name_or_path)
     if not path.is_file():
         raise ValueError(f"unknown system {name_or_path!r}: not one of {', '.join(BUILTIN)} "
@@ -72,4 +80,12 @@ def load_problem(name_or_path: str):
     prob = _run_user_code(path, "problem()", problem)
     if not isinstance(prob, MpcProblem):
         raise SystemFileError(f"problem() in {path} returned {type(prob).__name__}, not an MpcProblem")
-    return prob
+    return prob, _drawing(mod, path)
+
+
+def _drawing(mod, where):
+    draw = getattr(mod, "draw", None)
+    if draw is not None and not callable(draw):
+        raise SystemFileError(f"system file {where}: draw is a {type(draw).__name__}, not a "
+                              f"function draw(ax, x, u)")
+    return draw
