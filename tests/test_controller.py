@@ -214,3 +214,19 @@ def test_vertex_form_map_gives_the_same_closed_loops(mmap):
         assert [s.n_candidates for s in ra.steps] == [s.n_candidates for s in rb.steps]
         np.testing.assert_array_equal(ra.states, rb.states)
         assert rb.cost == ra.cost and all(not s.uncovered for s in rb.steps)
+
+
+def test_cli_simulate_prints_steps_only_with_verbose(capsys):
+    """Issue 25: without --verbose one summary line (naming the controller), with it one line per
+    step before it; --help names the default controller."""
+    from modemap.cli import build_parser, main
+
+    args = ["simulate", str(PENDULUM_MAP), "--x0", "0.095,-0.5", "--steps", "20", "--max-qps", "2"]
+    assert main(args) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 1 and out[0].startswith("python controller: total cost"), out
+    assert main(args + ["--verbose"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 21 and out[0].startswith("t=   0") and "total cost" in out[-1]
+    sim = build_parser()._subparsers._group_actions[0].choices["simulate"]
+    assert "(the default)" in " ".join(sim.format_help().split())

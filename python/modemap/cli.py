@@ -468,9 +468,11 @@ def cmd_simulate(args):
     lines = [f"t={t:4d}  x = {np.round(run.states[t], 5).tolist()}  u = {np.round(run.inputs[t], 5).tolist()}"
              f"  mode {run.modes[t] + 1}  z = {' '.join(map(str, seqs[t])) if seqs[t] else '-'}"
              + (f"  [{run.steps[t].fallback}]" if run.steps[t].fallback else "")
-             for t in range(len(run.steps))]
-    lines.append(f"total cost {run.cost:.6g} over {len(run.steps)} steps; final state "
-                 f"{np.round(run.states[-1], 6).tolist()}; fallbacks {fallbacks or 'none'}")
+             for t in range(len(run.steps))] if args.verbose else []
+    lines.append(f"{args.controller} controller: total cost {run.cost:.6g} over {len(run.steps)} "
+                 f"steps; final state {np.round(run.states[-1], 6).tolist()}; QPs "
+                 f"{sum(s.qps_solved for s in run.steps)}; uncovered steps {obj['uncovered_steps']}; "
+                 f"fallbacks {fallbacks or 'none'}")
     if run.error:
         lines.append(f"stopped early: {run.error}")
     emit(args, obj, "\n".join(lines))
@@ -666,10 +668,15 @@ def _add_simulate_command(sub):
     s.add_argument("--steps", type=int, default=100, help="control steps (default 100)")
     s.add_argument("--max-qps", type=int, default=None, help="QPs per step (default: all)")
     s.add_argument("--controller", choices=["python", "exact", "cpp"], default="python",
-                   help="python reference Algorithm 1, exact hybrid MPC, or modemap.core (C++)")
+                   help="python: the reference Algorithm 1 in Python (the default), exact: exact "
+                        "hybrid MPC at every step, cpp: modemap.core, the C++ controller of "
+                        "modemap-controller")
     s.add_argument("--oracle", choices=["auto", "miqp", "enumeration"], default="auto",
                    help="exact hybrid MPC solver for --controller exact")
     add_miqp_options(s, "for --controller exact with the miqp oracle; ")
+    s.add_argument("--verbose", "-v", action="store_true",
+                   help="print one line per step (t, x, u, mode, sequence, fallback) before the "
+                        "summary")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_simulate)
 
