@@ -102,3 +102,22 @@ def test_perspective_formulation_gives_the_same_optimum(pendulum, fig6_solutions
         assert p.status == "optimal" and p.cost == pytest.approx(r.cost, rel=1e-6)
         # with the binaries fixed, the cone relaxation is exact: the condensed QP's cost
         assert fixed_sequence_objective(pendulum, r.z, x0, "perspective") == pytest.approx(r.cost, rel=1e-6)
+
+
+def test_solve_tells_a_state_outside_every_domain_from_one_that_cannot_reach_x_g(capsys):
+    """Issue 25: `modemap solve` at an infeasible x0 says why: in no mode's domain (the closest
+    mode and the constraint it violates, by how much), or in a domain but with no mode sequence
+    reaching X_g within N steps."""
+    import json
+
+    from modemap.cli import main
+
+    assert main(["solve", "pendulum", "--x0=5,0"]) == 0
+    out = capsys.readouterr().out
+    assert ("x0 lies in no mode's domain: the closest is mode 2 (wall), whose constraint q <= 0.12 "
+            "(row 1 of its domain) x0 violates by 4.88") in out
+    assert main(["solve", "pendulum", "--x0=0.0,0.999", "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["status"] == "infeasible"
+    assert obj["reason"] == ("no mode sequence reaches the terminal set X_g within N = 10 steps from "
+                             "x0 (x0 lies in the domain of mode 1 (free))")

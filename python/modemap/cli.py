@@ -83,6 +83,11 @@ def cmd_solve(args):
                 f"u_0 = {np.round(res.u[0], 6).tolist()}")
     else:
         text = f"status {res.status} ({res.message}), solve time {res.solve_time_s:.3f} s"
+        if res.status == "infeasible":
+            from .hybrid_mpc import explain_infeasible
+
+            obj["reason"] = explain_infeasible(prob, x0)
+            text += f"\n{obj['reason']}"
     emit(args, obj, text)
     return 0 if res.status != "error" else 1
 

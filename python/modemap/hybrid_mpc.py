@@ -669,3 +669,52 @@ def _solve_route(problem, x0, formulation, solver, time_limit, verbose, incumben
     return MiqpResult(status, sol.cost, z, sol.u.reshape(problem.N, problem.m),
                       qp.trajectory(sol.u, x0), elapsed, msg, formulation, solver, solver_cost,
                       nodes, bound)
+
+
+def explain_infeasible(problem, x0) -> str:
+    """Why problem (2) has no solution at x0, in words (``modemap solve``): either x0 lies in no
+    mode's domain -- no input u puts (x0, u) in any D_i; the message names the mode whose
+    state-only rows (those without an input term) x0 violates least, scaled by the rows' norms,
+    and that row -- or some mode admits x0, and then no mode sequence reaches the terminal set
+    X_g within N steps."""
+    from .polytope import solve_lp
+
+    x0 = np.asarray(x0, float)
+    system = problem.system
+    n = system.n
+    names = list(getattr(system, "state_names", None) or [f"x{i + 1}" for i in range(n)])
+    admits = []
+    closest = None          # (scaled violation, mode index, row index, raw violation)
+    for i, md in enumerate(system.modes):
+        D, d = md.domain.A, md.domain.b
+        Dx, Du = D[:, :n], D[:, n:]
+        rhs = d - Dx @ x0
+        state_only = np.all(np.abs(Du) <= 1e-12, axis=1)
+        if np.any(state_only):
+            viol = -rhs[state_only]
+            scale = np.maximum(np.linalg.norm(Dx[state_only], axis=1), 1e-12)
+            k = int(np.argmax(viol / scale))
+            if viol[k] > 1e-9:
+                row = int(np.flatnonzero(state_only)[k])
+                cand = (viol[k] / scale[k], i, row, viol[k])
+                closest = cand if closest is None or cand[0] < closest[0] else closest
+                continue
+        status, _, _ = solve_lp(np.zeros(Du.shape[1]), Du, rhs)
+        if status != "infeasible":
+            admits.append(i)
+    mode_name = lambda i: f"mode {i + 1}" + (f" ({system.modes[i].name})" if system.modes[i].name else "")
+    if admits:
+        return (f"no mode sequence reaches the terminal set X_g within N = {problem.N} steps from "
+                f"x0 (x0 lies in the domain of {', '.join(mode_name(i) for i in admits)})")
+    if closest is None:
+        return ("x0 lies in no mode's domain: no input u puts (x0, u) in any of them (their "
+                "input-dependent rows cannot all hold)")
+    _, i, row, v = closest
+    a = system.modes[i].domain.A[row, :n]
+    short = [nm.split(" [")[0] for nm in names]           # "q [rad]" -> "q"
+    terms = " ".join(f"{'+' if c >= 0 else '-'} {'' if abs(c) == 1 else f'{abs(c):g} '}{short[j]}"
+                     for j, c in enumerate(a) if c != 0)
+    terms = terms[2:] if terms.startswith("+ ") else "-" + terms[2:]
+    return (f"x0 lies in no mode's domain: the closest is {mode_name(i)}, whose constraint "
+            f"{terms} <= {system.modes[i].domain.b[row]:g} (row {row + 1} of its domain) x0 "
+            f"violates by {v:.3g}")
