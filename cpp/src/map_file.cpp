@@ -14,6 +14,7 @@
 #include <iterator>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <utility>
 
 extern "C" {
 #include "api.h"
@@ -34,10 +35,11 @@ constexpr std::uint64_t kMaxFileSize = 1ull << 30;
 constexpr int kMaxJsonDepth = 64;
 constexpr std::size_t kMaxJsonNumberLength = 64;
 constexpr double kMinSamplingPeriod = 1e-6, kMaxSamplingPeriod = 10.0;
-constexpr double kSymmetryTol = 1e-9;       // relative to max(1, max |M|)
-constexpr double kPsdTol = 1e-9;            // lambda_min >= -kPsdTol max(1, lambda_max)
-constexpr double kPdMinRatio = 1e-12;       // R: lambda_min > kPdMinRatio lambda_max > 0
-constexpr double kVertexWorkPerByte = 256;  // rows x vertices x n <= this x region bytes
+constexpr std::size_t kMaxCoordinateName = 64;  // metadata state_names / input_names entries
+constexpr double kSymmetryTol = 1e-9;           // relative to max(1, max |M|)
+constexpr double kPsdTol = 1e-9;                // lambda_min >= -kPsdTol max(1, lambda_max)
+constexpr double kPdMinRatio = 1e-12;           // R: lambda_min > kPdMinRatio lambda_max > 0
+constexpr double kVertexWorkPerByte = 256;      // rows x vertices x n <= this x region bytes
 
 std::array<std::uint32_t, 256> MakeCrcTable() {
   std::array<std::uint32_t, 256> table{};
@@ -156,7 +158,12 @@ std::string CheckFiniteNumbers(const nlohmann::json& j) {
   return "";
 }
 
-constexpr std::size_t kMaxParameterName = 64;  // characters (bytes), as map_file.py
+// Characters of a UTF-8 string (code points: the bytes that do not continue a sequence).
+std::size_t CodePoints(const std::string& v) {
+  std::size_t chars = 0;
+  for (unsigned char c : v) chars += (c & 0xC0) != 0x80;
+  return chars;
+}
 
 // metadata "parameters" (docs/parametric.md): names (1 to n - 1 strings of 1 to 64 bytes),
 // lower, upper, nominal (that many numbers each, lower < upper, nominal inside); "" when valid
@@ -173,10 +180,10 @@ std::string CheckParameters(const nlohmann::json& j, std::uint32_t n, ModeSequen
     return "metadata \"parameters\" needs \"names\": a list of 1 to " + std::to_string(n - 1) +
            " strings";
   for (const auto& v : *names)
-    if (!v.is_string() || v.get<std::string>().empty() ||
-        v.get<std::string>().size() > kMaxParameterName)
+    if (!v.is_string() || CodePoints(v.get<std::string>()) < 1 ||
+        CodePoints(v.get<std::string>()) > kMaxCoordinateName)
       return "metadata \"parameters\" \"names\" must be strings of 1 to " +
-             std::to_string(kMaxParameterName) + " characters";
+             std::to_string(kMaxCoordinateName) + " characters";
   const std::size_t p = names->size();
   Eigen::VectorXd vals[3];
   const char* keys[3] = {"lower", "upper", "nominal"};
@@ -205,7 +212,8 @@ std::string CheckParameters(const nlohmann::json& j, std::uint32_t n, ModeSequen
 }
 
 // Schema of the keys the readers use; "" when valid. Sets *period (0 when absent).
-std::string CheckMetadataSchema(const nlohmann::json& j, std::uint32_t n, double* period) {
+std::string CheckMetadataSchema(const nlohmann::json& j, std::uint32_t n, std::uint32_t m,
+                                double* period) {
   *period = 0.0;
   if (!j.is_object()) return "metadata is not a JSON object";
   std::string e = CheckFiniteNumbers(j);
@@ -243,6 +251,25 @@ std::string CheckMetadataSchema(const nlohmann::json& j, std::uint32_t n, double
     for (std::uint32_t i = 0; i < n; ++i)
       if (!(box["lower"][i].get<double>() <= box["upper"][i].get<double>()))
         return "metadata \"sample_box\" has lower > upper in coordinate " + std::to_string(i + 1);
+  }
+  // The coordinates' names ("q [rad]"): dim strings of 1 to kMaxCoordinateName code points.
+  for (const auto& [key, dim] : {std::pair<const char*, std::uint32_t>{"state_names", n},
+                                 std::pair<const char*, std::uint32_t>{"input_names", m}}) {
+    it = j.find(key);
+    if (it == j.end() || it->is_null()) continue;
+    bool strings = it->is_array() && it->size() == dim;
+    for (std::size_t i = 0; strings && i < it->size(); ++i) strings = (*it)[i].is_string();
+    if (!strings)
+      return std::string("metadata \"") + key + "\" is not a list of " + std::to_string(dim) +
+             " strings";
+    for (std::size_t i = 0; i < it->size(); ++i) {
+      const std::string& v = (*it)[i].get_ref<const std::string&>();
+      const std::size_t chars = CodePoints(v);
+      if (chars < 1 || chars > kMaxCoordinateName)
+        return std::string("metadata \"") + key + "\" entry " + std::to_string(i + 1) + " has " +
+               std::to_string(chars) + " characters (1 to " + std::to_string(kMaxCoordinateName) +
+               ")";
+    }
   }
   return "";
 }
@@ -497,7 +524,7 @@ Header CheckHeader(const std::uint8_t* data, std::size_t size) {
 }
 
 // The metadata JSON: its characters, its syntax, its schema (sampling_period_s).
-void ReadMetadata(Reader& rd, std::uint32_t n, ModeSequenceMap* map) {
+void ReadMetadata(Reader& rd, std::uint32_t n, std::uint32_t m, ModeSequenceMap* map) {
   map->metadata_json = rd.String("metadata");
   const std::size_t at = kHeaderSize + 4;
   std::string why = ScanMetadata(map->metadata_json);
@@ -513,7 +540,7 @@ void ReadMetadata(Reader& rd, std::uint32_t n, ModeSequenceMap* map) {
       if (static_cast<unsigned char>(ch) >= 0x80 || static_cast<unsigned char>(ch) < 0x20) ch = '?';
     Fail(MapError::kMetadata, at, "metadata is not JSON (" + detail + ")");
   }
-  why = CheckMetadataSchema(meta, n, &map->sampling_period_s);
+  why = CheckMetadataSchema(meta, n, m, &map->sampling_period_s);
   if (why.empty()) why = CheckParameters(meta, n, map);
   if (!why.empty()) Fail(MapError::kMetadata, at, why);
 }
@@ -632,7 +659,7 @@ ModeSequenceMap ParseMap(const std::uint8_t* data, std::size_t size) {
   map.m = static_cast<int>(h.m);
   map.horizon = static_cast<int>(h.N);
   Reader rd(data, size - 4);
-  ReadMetadata(rd, h.n, &map);
+  ReadMetadata(rd, h.n, h.m, &map);
   ReadModes(rd, h, body, &map);
   ReadCostAndTerminalSet(rd, h, &map);
   map.sequences.reserve(std::min<std::size_t>(h.nseq, body / (4 * static_cast<std::size_t>(h.N))));

@@ -98,6 +98,11 @@ def cmd_solve(args):
                 f"u_0 = {np.round(res.u[0], 6).tolist()}")
     else:
         text = f"status {res.status} ({res.message}), solve time {res.solve_time_s:.3f} s"
+        if res.status == "infeasible":
+            from .hybrid_mpc import explain_infeasible
+
+            obj["reason"] = explain_infeasible(prob, x0)
+            text += f"\n{obj['reason']}"
     emit(args, obj, text)
     return 0 if res.status != "error" else 1
 
@@ -486,13 +491,34 @@ def cmd_simulate(args):
     lines = [f"t={t:4d}  x = {np.round(run.states[t], 5).tolist()}  u = {np.round(run.inputs[t], 5).tolist()}"
              f"  mode {run.modes[t] + 1}  z = {' '.join(map(str, seqs[t])) if seqs[t] else '-'}"
              + (f"  [{run.steps[t].fallback}]" if run.steps[t].fallback else "")
-             for t in range(len(run.steps))]
-    lines.append(f"total cost {run.cost:.6g} over {len(run.steps)} steps; final state "
-                 f"{np.round(run.states[-1], 6).tolist()}; fallbacks {fallbacks or 'none'}")
+             for t in range(len(run.steps))] if args.verbose else []
+    lines.append(f"{args.controller} controller: total cost {run.cost:.6g} over {len(run.steps)} "
+                 f"steps; final state {np.round(run.states[-1], 6).tolist()}; QPs "
+                 f"{sum(s.qps_solved for s in run.steps)}; uncovered steps {obj['uncovered_steps']}; "
+                 f"fallbacks {fallbacks or 'none'}")
     if run.error:
         lines.append(f"stopped early: {run.error}")
     emit(args, obj, "\n".join(lines))
     return 0 if not run.error else 1
+
+
+class _CmakeDirAction(argparse.Action):
+    """--cmake-dir (as pybind11's --cmakedir): prints resources.cmake_dir() and exits, 0, or 1
+    with the reason when this install has no CMake package."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from .resources import cmake_dir
+
+        d = cmake_dir()
+        if d is None:
+            parser.exit(1, "modemap: error: this install of modemap has no C++ CMake package "
+                           "(modemap/lib/cmake/modemap); reinstall it with pip from the wheel or "
+                           "the source tree\n")
+        print(d)
+        parser.exit(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -502,6 +528,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "exact hybrid MPC, map building, inspection, simulation and the LCM demo.",
         epilog="Every command that reports numbers takes --json and then prints one JSON object. "
                "SYSTEM is a built-in name (pendulum, humanoid) or a Python file defining problem().")
+    p.add_argument("--cmake-dir", action=_CmakeDirAction,
+                   help="print the directory of the C++ library's CMake package (modemapConfig.cmake) "
+                        "in this install and exit: cmake -Dmodemap_DIR=$(modemap --cmake-dir)")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_system_command(sub)
     _add_solve_command(sub)
@@ -666,10 +695,15 @@ def _add_simulate_command(sub):
     s.add_argument("--steps", type=int, default=100, help="control steps (default 100)")
     s.add_argument("--max-qps", type=int, default=None, help="QPs per step (default: all)")
     s.add_argument("--controller", choices=["python", "exact", "cpp"], default="python",
-                   help="python reference Algorithm 1, exact hybrid MPC, or modemap.core (C++)")
+                   help="python: the reference Algorithm 1 in Python (the default), exact: exact "
+                        "hybrid MPC at every step, cpp: modemap.core, the C++ controller of "
+                        "modemap-controller")
     s.add_argument("--oracle", choices=["auto", "miqp", "enumeration"], default="auto",
                    help="exact hybrid MPC solver for --controller exact")
     add_miqp_options(s, "for --controller exact with the miqp oracle; ")
+    s.add_argument("--verbose", "-v", action="store_true",
+                   help="print one line per step (t, x, u, mode, sequence, fallback) before the "
+                        "summary")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_simulate)
 
