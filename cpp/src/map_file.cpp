@@ -24,8 +24,11 @@ namespace modemap {
 namespace {
 
 constexpr std::size_t kHeaderSize = 48;
+// Map format versions (docs/versioning.md): one integer, raised on any change a previous reader
+// would misread; this reader reads 1..kFormatVersion and refuses a newer one, naming it.
 constexpr std::uint32_t kVersion = 1;            // every region by halfspaces (and vertices)
 constexpr std::uint32_t kVersionVertexForm = 2;  // a region may be conv(vertices) alone (0 rows)
+constexpr std::uint32_t kFormatVersion = kVersionVertexForm;  // the newest this reader reads
 constexpr char kMagic[8] = {'M', 'O', 'D', 'E', 'M', 'A', 'P', '\0'};
 constexpr double kVertexTol = 1e-6;
 // The bounds of docs/map-format.md, "Validation"; python/modemap/map_file.py has the same.
@@ -394,6 +397,16 @@ std::uint32_t Crc32(const std::uint8_t* data, std::size_t size, std::uint32_t cr
 
 namespace {
 
+// Why a format version is refused: the Python reader's words (map_file.version_refusal).
+std::string VersionRefusal(std::uint32_t version) {
+  const std::string k = std::to_string(kFormatVersion);
+  if (version == 0)
+    return "map format version 0 does not exist (versions start at 1; this modemap reads 1.." + k +
+           ")";
+  return "map format version " + std::to_string(version) +
+         " is newer than this modemap reads (1.." + k + "); upgrade modemap";
+}
+
 // The fixed header (kHeaderSize bytes) and the checksum, checked before anything is read.
 struct Header {
   std::uint32_t version, n, m, s, N, nseq;
@@ -409,11 +422,7 @@ Header CheckHeader(const std::uint8_t* data, std::size_t size) {
   if (std::memcmp(data, kMagic, 8) != 0)
     Fail(MapError::kMagic, 0, "wrong magic, expected \"MODEMAP\\0\"");
   std::uint32_t version = ReadU32(data + 8);
-  if (version != kVersion && version != kVersionVertexForm) {
-    Fail(MapError::kVersion, 8,
-         "format version " + std::to_string(version) + ", this reader supports " +
-             std::to_string(kVersion) + " and " + std::to_string(kVersionVertexForm));
-  }
+  if (version < 1 || version > kFormatVersion) Fail(MapError::kVersion, 8, VersionRefusal(version));
   std::uint64_t file_size = ReadU64(data + 16);
   if (file_size != size) {
     bool truncated = size < file_size;
@@ -543,7 +552,7 @@ StoredSequence ReadSequence(Reader& rd, const Header& h, std::uint32_t k) {
              std::to_string(s) + " modes");
   }
   const std::size_t rat = rd.pos();
-  seq.region = rd.ReadPolytope(tag + " region", n, h.version == kVersionVertexForm);
+  seq.region = rd.ReadPolytope(tag + " region", n, h.version >= kVersionVertexForm);
   std::size_t vat = rd.pos();
   seq.vertices = rd.Matrix(tag + " vertices", -1, ln);
   if (seq.vertices.rows() == 0)

@@ -315,16 +315,18 @@ def _stats(values):
 def cmd_inspect(args):
     import struct
 
-    from .map_file import read_map
+    from .map_file import file_version, lowest_version, read_map
 
     mmap = read_map(args.map)
     prob = mmap.problem
     with open(args.map, "rb") as f:
         data = f.read()
     (crc,) = struct.unpack_from("<I", data, len(data) - 4)
+    version = file_version(data)
     facets = _stats(s.n_facets for s in mmap.sequences)
     verts = _stats(len(s.vertices) for s in mmap.sequences)
     obj = {"path": args.map, "size": os.path.getsize(args.map), "checksum": f"{crc:08x}",
+           "format_version": version, "lowest_format_version": lowest_version(mmap),
            "n": prob.n, "m": prob.m, "n_modes": prob.system.n_modes, "horizon": prob.N,
            "mode_names": [md.name for md in prob.system.modes],
            "terminal_set_facets": prob.terminal_set.n_facets,
@@ -332,7 +334,8 @@ def cmd_inspect(args):
            "vertex_form_regions": sum(s.region is None for s in mmap.sequences),
            "mode_sequences": [[i + 1 for i in s.z] for s in mmap.sequences],
            "mode_numbering": "1-based", "metadata": mmap.metadata}
-    lines = [f"{args.map}: {obj['size']} bytes, crc32 {obj['checksum']}",
+    lines = [f"{args.map}: {obj['size']} bytes, crc32 {obj['checksum']}, map format version "
+             f"{version}",
              f"  system {prob.name}: n = {prob.n}, m = {prob.m}, {prob.system.n_modes} modes, "
              f"N = {prob.N}, X_g with {obj['terminal_set_facets']} facets",
              f"  {len(mmap.sequences)} mode sequences; facets min/mean/max {facets['min']}/"

@@ -20,9 +20,13 @@ from .problem import MpcProblem
 from .pwa import Mode, PwaSystem
 
 MAGIC = b"MODEMAP\x00"
+# Map format versions (docs/versioning.md): one integer, raised on any change a previous reader
+# would misread. This reader reads every version from 1 to FORMAT_VERSION and refuses a newer
+# one naming it; the writer writes the lowest version that can represent the map.
 VERSION = 1                     # every region stored by halfspaces (and vertices)
 VERSION_VERTEX_FORM = 2         # a region may be stored by its vertices alone (0 rows)
-VERSIONS = (VERSION, VERSION_VERTEX_FORM)
+FORMAT_VERSION = VERSION_VERTEX_FORM    # the newest version this modemap reads and writes
+VERSIONS = tuple(range(1, FORMAT_VERSION + 1))
 HEADER = struct.Struct("<8sIIQIIIIII")  # 48 bytes
 VERTEX_TOL = 1e-6
 # The bounds of docs/map-format.md, "Validation"; cpp/src/map_file.cpp has the same.
@@ -157,6 +161,51 @@ def with_vertex_form(mmap: ModeSequenceMap) -> ModeSequenceMap:
     return ModeSequenceMap(mmap.problem, seqs, dict(mmap.metadata))
 
 
+def with_halfspace_form(mmap: ModeSequenceMap) -> ModeSequenceMap:
+    """The same map with every vertex-form entry given halfspaces: the canonical facets of
+    conv(vertices) (Qhull in a child process, modemap.convex_hull), the stored vertices kept.
+    Written as format version 1 (when no entry is left in vertex form). ValueError naming the
+    entry when a hull cannot be computed (e.g. vertices spanning less than R^n)."""
+    from .convex_hull import HullFailure, canonical_hull, canonical_vertices, hull_server
+
+    seqs = []
+    for k, s in enumerate(mmap.sequences):
+        if s.region is not None:
+            seqs.append(s)
+            continue
+        V = canonical_vertices(s.vertices)
+        try:
+            eq, idx = hull_server().hull(V)
+        except HullFailure as e:
+            raise ValueError(f"sequence {k}: the hull of its {len(V)} vertices cannot be computed "
+                             f"({str(e).splitlines()[0] if str(e) else 'Qhull failed'}), so it "
+                             f"has no halfspace form (format version 1)") from None
+        D, d = canonical_hull(canonical_vertices(V[idx]), eq)
+        seqs.append(StoredSequence(s.z, Polytope(D, d), np.array(s.vertices, dtype=float)))
+    return ModeSequenceMap(mmap.problem, seqs, dict(mmap.metadata))
+
+
+def lowest_version(mmap: ModeSequenceMap) -> int:
+    """The lowest map format version that can represent ``mmap`` (what the writer writes)."""
+    return VERSION_VERTEX_FORM if mmap.vertex_form else VERSION
+
+
+def version_refusal(version: int) -> str:
+    """Why a reader refuses format ``version`` (the C++ reader's words are the same)."""
+    if version == 0:
+        return (f"map format version 0 does not exist (versions start at 1; this modemap reads "
+                f"1..{FORMAT_VERSION})")
+    return (f"map format version {version} is newer than this modemap reads "
+            f"(1..{FORMAT_VERSION}); upgrade modemap")
+
+
+def file_version(data: bytes) -> Optional[int]:
+    """The format version in a map file's header (None if it has no modemap header)."""
+    if len(data) < 12 or data[:8] != MAGIC:
+        return None
+    return struct.unpack_from("<I", data, 8)[0]
+
+
 # writing ----------------------------------------------------------------------------------
 def _matrix(buf, M):
     M = np.atleast_2d(np.asarray(M, dtype="<f8"))
@@ -179,9 +228,11 @@ def _string(buf, s: str):
     buf.write(data)
 
 
-def to_bytes(mmap: ModeSequenceMap) -> bytes:
-    """The file's bytes: format version 1 when every entry has halfspaces (the bytes of a
-    version-1 map are unchanged), version 2 when some entry is in vertex form."""
+def to_bytes(mmap: ModeSequenceMap, version: Optional[int] = None) -> bytes:
+    """The file's bytes in the lowest format version that can represent the map (docs/
+    versioning.md): version 1 when every entry has halfspaces (the bytes of a version-1 map are
+    unchanged), version 2 when some entry is in vertex form. ``version`` asks for a given one
+    (ValueError if it cannot hold the map or this modemap does not know it)."""
     prob = mmap.problem
     sys = prob.system
     n, m = sys.n, sys.m
@@ -207,14 +258,21 @@ def to_bytes(mmap: ModeSequenceMap) -> bytes:
         _matrix(body, V)
     payload = body.getvalue()
     size = HEADER.size + len(payload) + 4
-    version = VERSION_VERTEX_FORM if mmap.vertex_form else VERSION
+    version = lowest_version(mmap) if version is None else version
+    if version not in VERSIONS:
+        raise ValueError(version_refusal(version))
+    if version < lowest_version(mmap):
+        raise ValueError(f"map format version {version} cannot hold this map: it has vertex-form "
+                         f"regions (version {VERSION_VERTEX_FORM}); convert them first "
+                         f"(with_halfspace_form)")
     head = HEADER.pack(MAGIC, version, 0, size, n, m, sys.n_modes, prob.N, len(mmap.sequences), 0)
     data = head + payload
     return data + struct.pack("<I", zlib.crc32(data) & 0xFFFFFFFF)
 
 
-def write_map(mmap: ModeSequenceMap, path) -> int:
-    """Write atomically (temporary file in the same folder, then rename). Returns the size."""
+def write_map(mmap: ModeSequenceMap, path, version: Optional[int] = None) -> int:
+    """Write atomically (temporary file in the same folder, then rename). Returns the size.
+    ``version``: as in ``to_bytes`` (default: the lowest that can represent the map)."""
     path = Path(path)
     try:
         st = os.stat(path)
@@ -223,7 +281,7 @@ def write_map(mmap: ModeSequenceMap, path) -> int:
     else:
         if not stat.S_ISREG(st.st_mode):   # the rename would replace a device, FIFO, ...
             raise MapFileError(f"{path} exists and is not a regular file; refusing to replace it")
-    data = to_bytes(mmap)
+    data = to_bytes(mmap, version)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -429,8 +487,7 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
     if magic != MAGIC:
         raise MapFileError(f"map file invalid at byte 0: wrong magic {magic!r}, expected {MAGIC!r}")
     if version not in VERSIONS:
-        raise MapFileError(f"map file invalid at byte 8: format version {version}, this reader "
-                           f"supports {VERSION} and {VERSION_VERTEX_FORM}")
+        raise MapFileError(f"map file invalid at byte 8: {version_refusal(version)}")
     if size != len(data):
         kind = "truncated" if len(data) < size else "has trailing bytes"
         raise MapFileError(f"map file {kind}: header at byte 16 says {size} bytes, file has {len(data)}")
@@ -483,7 +540,7 @@ def from_bytes(data: bytes) -> ModeSequenceMap:
         if max(z) >= s:
             rd.fail(f"sequence {k} uses mode index {max(z)}, the system has {s} modes", at)
         region, rat = rd.polytope(f"sequence {k} region", n,
-                                  vertex_form=version == VERSION_VERTEX_FORM)
+                                  vertex_form=version >= VERSION_VERTEX_FORM)
         vat = rd.pos
         V = rd.matrix(f"sequence {k} vertices", None, n)
         if V.shape[0] == 0:
