@@ -33,4 +33,8 @@ if(MODEMAP_BUILD_TESTS)
   target_link_libraries(modemap_lcm_decode_test PRIVATE modemap::core modemap_lcmtypes)
   target_compile_options(modemap_lcm_decode_test PRIVATE -Wall -Wextra)
   add_test(NAME lcm_decode COMMAND modemap_lcm_decode_test)
+  # The state input rule (state_filter.hpp) as properties over random message sequences.
+  add_executable(modemap_state_filter_test state_filter_test.cpp)
+  target_compile_options(modemap_state_filter_test PRIVATE -Wall -Wextra)
+  add_test(NAME state_filter COMMAND modemap_state_filter_test)
 endif()

@@ -25,6 +25,7 @@
 #include <vector>
 
 #include "modemap/latency_window.hpp"
+#include "state_filter.hpp"
 
 namespace modemap_programs {
 
@@ -149,6 +150,42 @@ inline std::int32_t ReadBigEndianI32(const std::uint8_t* p) {
                                    (std::uint32_t(p[2]) << 8) | std::uint32_t(p[3]));
 }
 
+// The LCM fingerprint of an encoded message: its first 8 bytes, big-endian (0 if shorter).
+inline std::uint64_t Fingerprint(const void* data, int size) {
+  const auto* bytes = static_cast<const std::uint8_t*>(data);
+  std::uint64_t hash = 0;
+  for (int i = 0; i < 8 && i < size; ++i) hash = (hash << 8) | bytes[i];
+  return size >= 8 ? hash : 0;
+}
+
+// docs/versioning.md: a message on a modemap channel whose fingerprint is no known version of the
+// channel's type (a released type is never changed in place; a new version is a new type, which
+// the programs list here when they learn it). Every type is at version 1 today, so the known
+// versions are the generated types themselves. The words are the Python log reader's
+// (modemap.lcm_loop.unknown_message_report). Counted by the caller; printed for the first
+// `quiet_after` ones (all with `verbose`), never fatal.
+inline void ReportUnknownVersion(const char* prog, const char* channel, const char* type,
+                                 const void* data, int size, long count, bool verbose,
+                                 long quiet_after = 20) {
+  if (!verbose && count > quiet_after) return;
+  if (size < 8)
+    std::fprintf(stderr,
+                 "%s: message on %s is not a modemap %s of any known version (%d bytes, shorter "
+                 "than a fingerprint)\n",
+                 prog, channel, type, size);
+  else
+    std::fprintf(stderr,
+                 "%s: message on %s is not a modemap %s of any known version (fingerprint "
+                 "0x%016llx)\n",
+                 prog, channel, type, static_cast<unsigned long long>(Fingerprint(data, size)));
+  if (!verbose && count == quiet_after)
+    std::fprintf(stderr, "%s: (further unknown messages on %s are counted, not printed)\n", prog,
+                 channel);
+}
+inline bool IsUnknownVersion(DecodeError e) {
+  return e == DecodeError::kFingerprint || e == DecodeError::kTooShort;
+}
+
 // `length_offset`: byte offset (fingerprint included) of the message's array length field, which
 // precedes its only array, of `elem_size`-byte elements.
 template <typename Msg>
@@ -202,11 +239,7 @@ DecodeError DecodeStrict(const void* data, int size, const ArrayLayout& l, Msg* 
 
 // ---------------------------------------------------------------------------------------------
 // Overflow-safe time arithmetic: a - b saturated to the int64 range (utime is sender-controlled).
-inline std::int64_t SatSub(std::int64_t a, std::int64_t b) {
-  std::int64_t r;
-  if (__builtin_sub_overflow(a, b, &r)) return b < 0 ? INT64_MAX : INT64_MIN;
-  return r;
-}
+inline std::int64_t SatSub(std::int64_t a, std::int64_t b) { return SaturatingSub(a, b); }
 
 // ---------------------------------------------------------------------------------------------
 // Latency statistics over a fixed window: the library's (one implementation).

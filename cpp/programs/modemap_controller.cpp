@@ -286,8 +286,7 @@ class ControllerNode {
         std::fprintf(stderr, "modemap-controller: LCM failed\n");
         return mp::kExitLcm;
       }
-      if (prewarm_at_ns >= 0 && !pending_valid_ && !pending_refused_ &&
-          mp::SteadyNs() >= prewarm_at_ns) {
+      if (prewarm_at_ns >= 0 && !gate_.pending() && mp::SteadyNs() >= prewarm_at_ns) {
         // allocation-free; done a quarter of the lead before the state is due (less if this
         // wake-up came late); the workers then spin until the state
         const std::int64_t due_ns = prewarm_at_ns + prewarm_lead_ns;
@@ -301,28 +300,25 @@ class ControllerNode {
                                                 std::max(min_lead_ns, max_lead_ns));
         }
       }
-      if (pending_valid_ || pending_refused_) {
+      if (gate_.pending()) {
         // HandleFor drained the queue: only the newest valid state of a burst is used; refused
         // states were counted on arrival and the newest gets its own (fallback) answer only when
         // no valid state came with it and no command went out within the last period (at most
         // one command per period answers refused input: a flood is counted, not answered).
-        bool answered = true;
-        if (pending_valid_) {
-          if (pending_refused_) ++refused_unanswered_;  // the valid state's answer supersedes it
-          Process(*pending_valid_, valid_recv_ns_, nullptr);
+        // (state_filter.hpp, AnswerGate)
+        const auto answer = gate_.Decide(mp::SteadyNs(), last_publish_ns_, period_ns);
+        if (answer == Gate::Answer::kValid) {
+          Process(gate_.valid(), gate_.valid_recv_ns(), nullptr);
           if (prewarm) {
             prewarm_lead_ns = prewarm_ns;
-            prewarm_at_ns = valid_recv_ns_ + period_ns - prewarm_ns;
+            prewarm_at_ns = gate_.valid_recv_ns() + period_ns - prewarm_ns;
           }
-        } else if (mp::SteadyNs() - last_publish_ns_ >= period_ns) {
-          Process(*pending_refused_, refused_recv_ns_, refused_reason_);
-        } else {
-          ++refused_unanswered_;
-          answered = false;
+        } else if (answer == Gate::Answer::kRefused) {
+          Process(gate_.refused(), gate_.refused_recv_ns(), gate_.refused_reason());
         }
-        pending_valid_.reset();
-        pending_refused_.reset();
-        if (answered) next_idle_ns = mp::SteadyNs() + (have_state_ ? timeout_ns : period_ns);
+        gate_.Clear();
+        if (answer != Gate::Answer::kNone)
+          next_idle_ns = mp::SteadyNs() + (filter_.have_state() ? timeout_ns : period_ns);
       } else if (mp::SteadyNs() >= next_idle_ns) {
         Idle();
         // Absolute schedule: one period later; after a stall, restart from now (no burst).
@@ -339,13 +335,15 @@ class ControllerNode {
         stderr,
         "modemap-controller: stopping after %ld steps: %ld deadline misses, %ld periods "
         "skipped, %ld fallbacks, %ld states outside the map, refused %ld stale / %ld from the "
-        "future / %ld out of order / %ld wrong size / %ld non-finite, %ld bad messages, %ld "
+        "future / %ld out of order / %ld wrong size / %ld non-finite, %ld bad messages (%ld of "
+        "no known message version), %ld "
         "stream restarts (%ld refused: the stream was not silent for %.1f ms), %ld refused states "
         "not answered (a command went out within the period); step latency p50 %.1f us, p99 %.1f "
         "us, max %.1f us; QPs solved %ld\n",
-        steps_, misses_, periods_skipped_, fallbacks_, outside_map_, stale_, future_, out_of_order_,
-        wrong_size_, nonfinite_, bad_messages_, restarts_, restarts_refused_,
-        o_.restart_silence_s * 1e3, refused_unanswered_, latency_.Percentile(0.5),
+        steps_, misses_, PeriodsSkipped(), fallbacks_, outside_map_, filter_.stale(),
+        filter_.future(), filter_.out_of_order(), filter_.wrong_size(), filter_.nonfinite(),
+        bad_messages_, unknown_versions_, filter_.restarts(), filter_.restarts_refused(),
+        o_.restart_silence_s * 1e3, gate_.refused_unanswered(), latency_.Percentile(0.5),
         latency_.Percentile(0.99), latency_.Max(), static_cast<long>(s.qps_solved));
     return mp::kExitOk;
   }
@@ -357,84 +355,38 @@ class ControllerNode {
     auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, state_layout_, &st);
     if (err != mp::DecodeError::kOk) {
       ++bad_messages_;
-      if (o_.verbose)
+      if (mp::IsUnknownVersion(err)) {  // docs/versioning.md: named by channel and fingerprint
+        ++unknown_versions_;
+        mp::ReportUnknownVersion("modemap-controller", mp::kStateChannel, "state_t", rbuf->data,
+                                 static_cast<int>(rbuf->data_size), unknown_versions_, o_.verbose);
+      } else if (o_.verbose)
         std::fprintf(stderr,
                      "modemap-controller: dropped a bad MODEMAP_STATE message of %u bytes (%s)\n",
                      rbuf->data_size, mp::DecodeErrorMessage(err));
       return;
     }
-    const char* refused = Check(st, recv);
-    if (refused) {
-      if (pending_refused_) ++refused_unanswered_;  // superseded by a newer one before an answer
-      pending_refused_ = std::move(st);
-      refused_recv_ns_ = recv;
-      refused_reason_ = refused;
+    const long restarts_refused = filter_.restarts_refused();
+    const std::int64_t previous_seq = filter_.last_seq();
+    const mp::StateVerdict v =
+        filter_.Check(st.seq, st.utime, st.n, st.x.data(), st.x.size(), mp::WallUs(), recv);
+    if (v.refused) {
+      if (filter_.restarts_refused() > restarts_refused &&
+          (filter_.restarts_refused() <= 20 || o_.verbose))
+        std::fprintf(stderr,
+                     "modemap-controller: refused a stream restart (seq %ld after %ld): the "
+                     "stream was silent for %.1f ms only (--restart-silence-ms %.1f)\n",
+                     static_cast<long>(st.seq), static_cast<long>(filter_.last_seq()),
+                     filter_.last_silence_ns() * 1e-6, o_.restart_silence_s * 1e3);
+      gate_.OfferRefused(std::move(st), recv, v.refused);
       return;
     }
-    have_state_ = true;
-    last_seq_ = st.seq;
-    last_utime_ = st.utime;
-    last_accepted_ns_ = recv;
-    if (pending_valid_) ++periods_skipped_;  // superseded before it could be used
-    pending_valid_ = std::move(st);
-    valid_recv_ns_ = recv;
-  }
-
-  // Refusal reason of a decoded state received at recv_ns (CLOCK_MONOTONIC), or nullptr if it
-  // is valid (reliability.md items 3, 12 and 21). O(n) work, no allocation.
-  const char* Check(const modemap_lcm::state_t& st, std::int64_t recv_ns) {
-    if (st.n != n_ || static_cast<int>(st.x.size()) != n_) {
-      ++wrong_size_;
-      return "wrong state dimension";
-    }
-    for (double v : st.x)
-      if (!std::isfinite(v)) {
-        ++nonfinite_;
-        return "non-finite state";
-      }
-    // Times are sender-controlled: every difference saturates instead of overflowing.
-    const std::int64_t age_us = mp::SatSub(mp::WallUs(), st.utime);
-    if (o_.max_state_age_s > 0 && age_us > static_cast<std::int64_t>(o_.max_state_age_s * 1e6)) {
-      ++stale_;
-      return "state stale";
-    }
-    // From the future: refused, and it does not advance the ordering (one forged utime must not
-    // make every later genuine state "out of order").
-    if (-age_us > static_cast<std::int64_t>(o_.max_future_s * 1e6)) {
-      ++future_;
-      return "state from the future (utime ahead of this clock)";
-    }
-    if (have_state_) {
-      const std::int64_t dseq = mp::SatSub(st.seq, last_seq_);
-      if (st.utime < last_utime_ || dseq == 0) {  // older (reordered, replayed) or a duplicate
-        ++out_of_order_;
-        return "state out of order";
-      }
-      if (dseq >= 1 && dseq <= o_.max_seq_jump) return nullptr;
-      // Not older, with seq dropping (a sender restarting at 0) or jumping far ahead (a forged
-      // seq, e.g. INT64_MAX or random): a new stream. While the current stream is alive (a state
-      // accepted less than --restart-silence-ms ago) it is refused, so that a flood of forged
-      // states cannot take over; after that silence it is accepted, counted, and Algorithm 1
-      // starts over as at tau = 0. (LCM has no authentication: a sender that reads the stream
-      // can send the next seq; see docs/reliability.md item 21.)
-      const std::int64_t silent_ns = mp::SatSub(recv_ns, last_accepted_ns_);
-      if (silent_ns < restart_silence_ns_) {
-        if (restarts_refused_ < 20 || o_.verbose)
-          std::fprintf(stderr,
-                       "modemap-controller: refused a stream restart (seq %ld after %ld): the "
-                       "stream was silent for %.1f ms only (--restart-silence-ms %.1f)\n",
-                       static_cast<long>(st.seq), static_cast<long>(last_seq_), silent_ns * 1e-6,
-                       o_.restart_silence_s * 1e3);
-        ++restarts_refused_;
-        return "stream restart refused (the current stream is not silent)";
-      }
-      if (restarts_ < 20 || o_.verbose)
+    if (v.restart) {
+      if (filter_.restarts() <= 20 || o_.verbose)
         std::fprintf(stderr, "modemap-controller: state stream restarted (seq %ld after %ld)\n",
-                     static_cast<long>(st.seq), static_cast<long>(last_seq_));
+                     static_cast<long>(st.seq), static_cast<long>(previous_seq));
       reset_pending_ = true;
-      restarts_++;
     }
-    return nullptr;
+    gate_.OfferValid(std::move(st), recv);
   }
 
   // Answers one state: Algorithm 1 if it was accepted (refused == nullptr), else the core's
@@ -447,14 +399,14 @@ class ControllerNode {
       r = &controller_->Step(Eigen::Map<const Eigen::VectorXd>(st.x.data(), n_), st.utime);
       if (o_.inject_delay_s > 0)
         mp::SleepUntilNs(mp::SteadyNs() + static_cast<std::int64_t>(o_.inject_delay_s * 1e9));
-    } else if (have_state_) {
+    } else if (filter_.have_state()) {
       r = &controller_->Step(nan_state_, st.utime);
     }
     Publish(r, st.seq, st.utime, recv_ns, !refused, refused);
   }
 
   void Idle() {
-    if (!have_state_) {
+    if (!filter_.have_state()) {
       Publish(nullptr, -1, 0, mp::SteadyNs(), false, "no state yet");
     } else {
       const modemap::StepResult& r = controller_->Step(nan_state_, 0);
@@ -492,8 +444,8 @@ class ControllerNode {
 
     status_.utime = mp::WallUs();
     status_.seq = seq_;
-    status_.state_seq = have_state_ ? last_seq_ : -1;
-    status_.have_state = have_state_;
+    status_.state_seq = filter_.have_state() ? filter_.last_seq() : -1;
+    status_.have_state = filter_.have_state();
     status_.state_fresh = fresh;
     status_.source = source;
     status_.chosen_index = r ? r->chosen_index : -1;
@@ -526,15 +478,15 @@ class ControllerNode {
     status_.latency_max_us = latency_.Max();
     status_.steps = steps_;
     status_.deadline_misses = misses_;
-    status_.periods_skipped = periods_skipped_;
+    status_.periods_skipped = PeriodsSkipped();
     status_.fallbacks = fallbacks_;
     status_.outside_map = outside_map_;
-    status_.states_stale = stale_ + future_;  // the message type has one counter for both
+    status_.states_stale = filter_.stale() + filter_.future();  // one counter for both
     // (a refused restart is a seq that does not continue the stream: counted as out of order; the
     // stopping summary has the two apart)
-    status_.states_out_of_order = out_of_order_ + restarts_refused_;
-    status_.states_wrong_size = wrong_size_;
-    status_.states_nonfinite = nonfinite_;
+    status_.states_out_of_order = filter_.out_of_order() + filter_.restarts_refused();
+    status_.states_wrong_size = filter_.wrong_size();
+    status_.states_nonfinite = filter_.nonfinite();
     status_.bad_messages = bad_messages_;
     lc_->publish(mp::kStatusChannel, &status_);
     if (o_.verbose)
@@ -553,23 +505,26 @@ class ControllerNode {
   lcm::LCM* lc_;
   int n_ = 0, m_ = 0;
   Eigen::VectorXd nan_state_, safe_input_;
-  std::optional<modemap_lcm::state_t> pending_valid_, pending_refused_;
-  std::int64_t valid_recv_ns_ = 0, refused_recv_ns_ = 0;
-  const char* refused_reason_ = nullptr;
+  // Idle periods skipped after a stall, and valid states superseded in a burst before their use.
+  long PeriodsSkipped() const { return periods_skipped_ + gate_.superseded(); }
+
+  using Gate = mp::AnswerGate<modemap_lcm::state_t>;
+  mp::StateFilter filter_{
+      mp::StateFilterOptions{map_->n, o_.max_state_age_s, o_.max_future_s, o_.max_seq_jump,
+                             static_cast<std::int64_t>(o_.restart_silence_s * 1e9)}};
+  Gate gate_;
   bool reset_pending_ = false;
-  bool have_state_ = false;
-  std::int64_t last_seq_ = -1, last_utime_ = 0, seq_ = 0;
+  std::int64_t seq_ = 0;
   long steps_ = 0, misses_ = 0, periods_skipped_ = 0, fallbacks_ = 0, outside_map_ = 0;
-  long restarts_ = 0, future_ = 0, restarts_refused_ = 0, refused_unanswered_ = 0;
-  // CLOCK_MONOTONIC of the last accepted state and of the last published command
-  std::int64_t last_accepted_ns_ = 0, last_publish_ns_ = INT64_MIN / 2;
-  const std::int64_t restart_silence_ns_ = static_cast<std::int64_t>(o_.restart_silence_s * 1e9);
+  // CLOCK_MONOTONIC of the last published command
+  std::int64_t last_publish_ns_ = INT64_MIN / 2;
   const mp::ArrayLayout state_layout_ =
       mp::DeriveArrayLayout<modemap_lcm::state_t>([](modemap_lcm::state_t& m, int k) {
         m.n = k;
         m.x.resize(k);
       });
-  long stale_ = 0, out_of_order_ = 0, wrong_size_ = 0, nonfinite_ = 0, bad_messages_ = 0;
+  long bad_messages_ = 0;
+  long unknown_versions_ = 0;  // of bad_messages_: a fingerprint of no known state_t version
   modemap_lcm::command_t command_;
   modemap_lcm::controller_status_t status_;
   mp::LatencyWindow latency_;

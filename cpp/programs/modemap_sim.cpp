@@ -448,7 +448,12 @@ class Sim {
     if (err != mp::DecodeError::kOk || cmd.m != m_ || static_cast<int>(cmd.u.size()) != m_ ||
         !Eigen::Map<const Eigen::VectorXd>(cmd.u.data(), cmd.u.size()).allFinite()) {
       ++bad_messages_;
-      if (!o_.quiet)
+      if (mp::IsUnknownVersion(err)) {  // docs/versioning.md: named by channel and fingerprint
+        ++unknown_versions_;
+        if (!o_.quiet)
+          mp::ReportUnknownVersion("modemap-sim", mp::kCommandChannel, "command_t", rbuf->data,
+                                   static_cast<int>(rbuf->data_size), unknown_versions_, false);
+      } else if (!o_.quiet)
         std::fprintf(stderr, "modemap-sim: dropped a bad MODEMAP_COMMAND message (%s)\n",
                      err != mp::DecodeError::kOk ? mp::DecodeErrorMessage(err)
                                                  : "wrong size or non-finite u");
@@ -468,8 +473,14 @@ class Sim {
     auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, push_layout_, &p);
     if (err != mp::DecodeError::kOk) {
       ++bad_messages_;
-      std::fprintf(stderr, "modemap-sim: dropped a bad MODEMAP_PUSH message (%s)\n",
-                   mp::DecodeErrorMessage(err));
+      if (mp::IsUnknownVersion(err)) {
+        ++unknown_versions_;
+        mp::ReportUnknownVersion("modemap-sim", mp::kPushChannel, "push_t", rbuf->data,
+                                 static_cast<int>(rbuf->data_size), unknown_versions_, false);
+      } else {
+        std::fprintf(stderr, "modemap-sim: dropped a bad MODEMAP_PUSH message (%s)\n",
+                     mp::DecodeErrorMessage(err));
+      }
       return;
     }
     // size, finiteness and the bound: checked when applied (ApplyPush), refused and counted there
@@ -509,9 +520,10 @@ class Sim {
         stderr,
         "modemap-sim: %ld steps, final state %s (norm %.3g), %ld mode switches, %ld pushes, "
         "%ld pushes refused, %ld steps outside every domain, %ld commands missing, %ld late, %ld "
-        "bad messages; state->command latency p50 %.1f us, p99 %.1f us, max %.1f us\n",
+        "bad messages (%ld of no known message version); state->command latency p50 %.1f us, p99 "
+        "%.1f us, max %.1f us\n",
         steps, VecStr(x).c_str(), x.norm(), mode_switches_, pushes_, pushes_refused_,
-        outside_steps_, missing_, late_, bad_messages_, p50, p99, mx);
+        outside_steps_, missing_, late_, bad_messages_, unknown_versions_, p50, p99, mx);
     if (o_.json) {
       auto num = [](double v) {
         return std::isfinite(v) ? std::to_string(v) : std::string("null");
@@ -523,12 +535,13 @@ class Sim {
           "\"final_state_norm\": %s, \"mode_switches\": %ld, \"pushes\": %ld, \"pushes_refused\": "
           "%ld, "
           "\"outside_steps\": %ld, \"commands_missing\": %ld, \"commands_late\": %ld, "
-          "\"bad_messages\": %ld, \"sim_overruns\": %ld, \"e2e_latency_p50_us\": %s, "
+          "\"bad_messages\": %ld, \"unknown_versions\": %ld, \"sim_overruns\": %ld, "
+          "\"e2e_latency_p50_us\": %s, "
           "\"e2e_latency_p99_us\": %s, \"e2e_latency_max_us\": %s, \"lockstep\": %s, "
           "\"period_s\": %s, \"speed\": %s}\n",
           exit_code == 0 ? "true" : "false", exit_code, steps, xs.c_str(), num(x.norm()).c_str(),
           mode_switches_, pushes_, pushes_refused_, outside_steps_, missing_, late_, bad_messages_,
-          sim_overruns_, num(p50).c_str(), num(p99).c_str(), num(mx).c_str(),
+          unknown_versions_, sim_overruns_, num(p50).c_str(), num(p99).c_str(), num(mx).c_str(),
           o_.lockstep ? "true" : "false", num(o_.period_s).c_str(), num(o_.speed).c_str());
       std::fflush(stdout);
     }
@@ -559,6 +572,7 @@ class Sim {
        pushes_refused_ = 0;
   double push_bound_ = 0.0;  // |x_i| after a push (kPushBoundFactor x the domains' scale)
   long bad_messages_ = 0, sim_overruns_ = 0;
+  long unknown_versions_ = 0;  // of bad_messages_: a fingerprint of no known message version
   const mp::ArrayLayout command_layout_ =
       mp::DeriveArrayLayout<modemap_lcm::command_t>([](modemap_lcm::command_t& m, int k) {
         m.m = k;

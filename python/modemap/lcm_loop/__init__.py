@@ -1,6 +1,7 @@
 """The LCM closed loop from Python, one module per concern (docs/lcm.md):
 
 - ``bindings``: the message classes of lcm_types/*.lcm (``lcm_types()``), strict decoding,
+  the known versions of each channel's type (``MESSAGE_VERSIONS``, docs/versioning.md),
   encoders for tests and tools, ``LcmUnavailable``;
 - ``network``: ``lcm_network()``, a private network namespace where udpm multicast works without
   touching the machine's network, and ``new_lcm()``;
@@ -11,9 +12,11 @@
 The names below are re-exported so that ``from modemap import lcm_loop`` gives all of them; the
 log plot is ``modemap.plotting.plot_log``.
 """
-from .bindings import (COMMAND_CHANNEL, LCM_PACKAGE, PUSH_CHANNEL, SOURCES, STATE_CHANNEL,  # noqa: F401
-                       STATUS_CHANNEL, TYPE_NAMES, LcmUnavailable, _lcm_gen, decode_strict,
-                       encode_push, encode_state, lcm_module, lcm_types, lcm_types_dir)
+from .bindings import (COMMAND_CHANNEL, LCM_PACKAGE, MESSAGE_VERSIONS, PUSH_CHANNEL,  # noqa: F401
+                       SOURCES, STATE_CHANNEL, STATUS_CHANNEL, TYPE_NAMES, LcmUnavailable,
+                       _lcm_gen, decode_strict, encode_push, encode_state, fingerprint,
+                       lcm_module, lcm_types, lcm_types_dir, message_version,
+                       unknown_message_report)
 from .logs import LoopLog, decode_events, read_log, summarize, trajectory  # noqa: F401
 from .loop import replay_states, run_loop  # noqa: F401
 from .network import (DEFAULT_URL, _NO_NETWORK_HELP, _host_has_multicast_route, lcm_network,  # noqa: F401

@@ -26,6 +26,18 @@ TYPE_NAMES = ("state_t", "command_t", "controller_status_t", "push_t")
 LCM_PACKAGE = "modemap_lcm"
 STATE_CHANNEL, COMMAND_CHANNEL = "MODEMAP_STATE", "MODEMAP_COMMAND"
 STATUS_CHANNEL, PUSH_CHANNEL = "MODEMAP_STATUS", "MODEMAP_PUSH"
+#: Every released version of the message on each modemap channel (docs/versioning.md, "LCM
+#: types"): channel -> ((type name, version, fingerprint), ...), the current one first. A released
+#: type is never changed in place (its fingerprint would change and old logs would no longer
+#: decode): a change is a new type (state_v2_t, ...) added here as a new version of its channel,
+#: and the old one stays, so the log reader still decodes it. tests/test_versioning.py recomputes
+#: the fingerprints from the generated bindings and compares them with this table and the docs.
+MESSAGE_VERSIONS = {
+    STATE_CHANNEL: (("state_t", 1, 0xfe9b5b7a9e0f1ef1),),
+    COMMAND_CHANNEL: (("command_t", 1, 0xcd9dbc86d4a883e5),),
+    STATUS_CHANNEL: (("controller_status_t", 1, 0xd59670113cbc2ee4),),
+    PUSH_CHANNEL: (("push_t", 1, 0x00a7f6f8252fa02a),),
+}
 #: command_t.source / controller_status_t.source.
 SOURCES = {0: "qp", 1: "shifted_plan", 2: "lqr", 3: "safe_default"}
 
@@ -122,6 +134,33 @@ def decode_strict(cls, data: bytes):
     if buf.tell() != len(data):
         return None  # trailing bytes
     return msg
+
+
+def fingerprint(data: bytes):
+    """The LCM fingerprint (the first 8 bytes, big-endian) of an encoded message; None if shorter."""
+    return int.from_bytes(data[:8], "big") if len(data) >= 8 else None
+
+
+def message_version(channel: str, data: bytes):
+    """(type name, version) of a message on a modemap channel by its fingerprint, or None for a
+    fingerprint of no known version (or a message shorter than a fingerprint)."""
+    fp = fingerprint(data)
+    for name, version, known in MESSAGE_VERSIONS.get(channel, ()):
+        if fp == known:
+            return name, version
+    return None
+
+
+def unknown_message_report(channel: str, data: bytes) -> str:
+    """What the readers say about a message on a modemap channel that is no known version of its
+    type (the C++ programs print the same words, cpp/programs/lcm_util.hpp)."""
+    name = MESSAGE_VERSIONS[channel][0][0]
+    fp = fingerprint(data)
+    if fp is None:
+        return (f"message on {channel} is not a modemap {name} of any known version "
+                f"({len(data)} bytes, shorter than a fingerprint)")
+    return (f"message on {channel} is not a modemap {name} of any known version "
+            f"(fingerprint 0x{fp:016x})")
 
 
 def encode_state(x, seq: int, utime: int | None = None, n: int | None = None) -> bytes:

@@ -12,14 +12,20 @@ from pathlib import Path
 import numpy as np
 
 from ..simulation import Trajectory
-from .bindings import (COMMAND_CHANNEL, PUSH_CHANNEL, STATE_CHANNEL, STATUS_CHANNEL, decode_strict,
-                       lcm_module, lcm_types)
+from .bindings import (COMMAND_CHANNEL, MESSAGE_VERSIONS, PUSH_CHANNEL, STATE_CHANNEL,
+                       STATUS_CHANNEL, decode_strict, fingerprint, lcm_module, lcm_types,
+                       message_version, unknown_message_report)
 
 
 @dataclass
 class LoopLog:
     """A closed-loop run decoded: messages per channel in arrival order, with their receive time
-    (us), and the count of messages that did not decode (per channel)."""
+    (us), and the count of messages that did not decode (per channel). Of those, the ones whose
+    fingerprint is no known version of the channel's type (docs/versioning.md) are also counted
+    by (channel, fingerprint) in ``unknown_versions`` (fingerprint None: shorter than 8 bytes),
+    with one report line each in ``reports``. Messages of a known older version of a type (none
+    yet: every type is at version 1) are decoded with their own class into ``older_versions``,
+    keyed by (channel, type name)."""
 
     states: list = field(default_factory=list)
     commands: list = field(default_factory=list)
@@ -27,6 +33,9 @@ class LoopLog:
     pushes: list = field(default_factory=list)
     times: dict = field(default_factory=lambda: {"state": [], "command": [], "status": [], "push": []})
     undecodable: dict = field(default_factory=dict)
+    unknown_versions: dict = field(default_factory=dict)
+    reports: list = field(default_factory=list)
+    older_versions: dict = field(default_factory=dict)
 
     def trajectory(self) -> Trajectory:
         """``trajectory(self)``: what the plots take."""
@@ -46,10 +55,26 @@ def decode_events(events) -> LoopLog:
     kinds = {STATE_CHANNEL: ("state", t.state_t, "states"), COMMAND_CHANNEL: ("command", t.command_t, "commands"),
              STATUS_CHANNEL: ("status", t.controller_status_t, "statuses"), PUSH_CHANNEL: ("push", t.push_t, "pushes")}
     log = LoopLog()
+    current = {channel: versions[0][0] for channel, versions in MESSAGE_VERSIONS.items()}
     for stamp, channel, data in events:
         if channel not in kinds:
             continue
         key, cls, attr = kinds[channel]
+        known = message_version(channel, data)
+        if known is None:  # no version of this channel's type: reported, counted, skipped
+            log.undecodable[channel] = log.undecodable.get(channel, 0) + 1
+            k = (channel, fingerprint(data))
+            if k not in log.unknown_versions:
+                log.reports.append(unknown_message_report(channel, data))
+            log.unknown_versions[k] = log.unknown_versions.get(k, 0) + 1
+            continue
+        if known[0] != current[channel]:  # a known older version: its own class
+            older = decode_strict(getattr(t, known[0]), data)
+            if older is None:
+                log.undecodable[channel] = log.undecodable.get(channel, 0) + 1
+            else:
+                log.older_versions.setdefault((channel, known[0]), []).append((stamp, older))
+            continue
         msg = decode_strict(cls, data)
         if msg is None:
             log.undecodable[channel] = log.undecodable.get(channel, 0) + 1
@@ -138,6 +163,8 @@ def summarize(log: LoopLog, mode_names=None) -> dict:
         "outside_map": int(last.outside_map) if last else 0,
         "bad_messages": int(last.bad_messages) if last else 0,
         "undecodable_in_log": dict(log.undecodable),
+        "unknown_versions_in_log": [f"{r} x {n}" for r, n in
+                                    zip(log.reports, log.unknown_versions.values())],
     }
     if mode_names:
         out["mode_steps"] = {mode_names[i]: int(np.count_nonzero(used == i)) for i in range(len(mode_names))}
