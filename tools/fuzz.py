@@ -1,9 +1,12 @@
 #!/usr/bin/env python3
-"""Fuzz the parsers of untrusted input (issue 11): the C++ map loader and the strict LCM decoders
-with libFuzzer (clang, ASan + UBSan), the Python map reader with atheris (differential against the
-C++ reader). The seed corpus is the crafted-file corpus of tests/hostile_maps.py and one encoded
-message of each LCM type; new inputs go to build/fuzz/corpus/<target>/, crashes to
-build/fuzz/artifacts/.
+"""Fuzz the parsers of untrusted input (issues 11, 26): the C++ map loader and the strict LCM
+decoders with libFuzzer (clang, ASan + UBSan), the Python map reader with atheris (differential
+against the C++ reader), and the controller's state input rule (cpp/programs/state_filter.hpp,
+its invariants in state_order_check.hpp) with libFuzzer. The seed corpus is the crafted-file
+corpus of tests/hostile_maps.py with the reference maps of both format versions (tests/data;
+version 2: vertex form), one encoded message of each LCM type, random state sequences; the map
+targets report how often they loaded a vertex-form map (a run that never does fails). New inputs
+go to build/fuzz/corpus/<target>/, crashes to build/fuzz/artifacts/.
 
     .venv/bin/python tools/fuzz.py                 # every target, 60 s each
     .venv/bin/python tools/fuzz.py map --seconds 600
@@ -28,7 +31,11 @@ TARGETS = {
     "map": "C++ map loader modemap::ParseMap (libFuzzer)",
     "lcm": "strict LCM decoders of state_t, command_t, push_t (libFuzzer)",
     "python": "Python map reader, differential against modemap.core.parse_map (atheris)",
+    "order": "the controller's state input rule, cpp/programs/state_filter.hpp (libFuzzer)",
 }
+# Branches each target must reach in a run (a "[reached] WHAT: N" line on its stderr): format
+# version 2, the vertex form, in both readers.
+REACHED = {"map": "vertex-form map loaded", "python": "vertex-form map loaded by both readers"}
 MAX_LEN = 65536
 
 
@@ -70,11 +77,17 @@ def build(target: str) -> Path:
                 ROOT / "cpp" / "src" / "hull_distance.cpp"]
         flags += ["-I", str(DEPS / "include" / "daqp")]
         libs = [str(DEPS / "lib" / "libdaqp.a"), "-lm"]
+    elif target == "order":
+        srcs = [ROOT / "tests" / "fuzz" / "state_order_fuzz.cpp"]
+        flags += ["-I", str(ROOT / "cpp" / "programs")]
+        libs = []
     else:
         srcs = [ROOT / "tests" / "fuzz" / "lcm_decode_fuzz.cpp"]
         flags += ["-I", str(ROOT / "cpp" / "programs"), "-I", str(_lcm_headers())]
         libs = []
     newest = max(p.stat().st_mtime for p in srcs + [ROOT / "cpp" / "programs" / "lcm_util.hpp",
+                                                   ROOT / "cpp" / "programs" / "state_filter.hpp",
+                                                   ROOT / "cpp" / "programs" / "state_order_check.hpp",
                                                    ROOT / "cpp" / "include" / "modemap" / "map_file.hpp"])
     if exe.is_file() and exe.stat().st_mtime > newest:
         return exe
@@ -100,6 +113,18 @@ def seed_corpus(target: str) -> Path:
         for name, data, _ in hostile_maps.cases():
             if len(data) <= MAX_LEN:
                 (d / f"seed-{name}").write_bytes(data)
+        # the committed reference maps of both format versions (version 2: vertex form)
+        for p in sorted((ROOT / "tests" / "data").glob("*.modemap")):
+            (d / f"seed-{p.stem}").write_bytes(p.read_bytes())
+    elif target == "order":
+        import random
+
+        rng = random.Random(26)
+        for k in range(8):  # genuine states among forgeries, and (0xff) arbitrary sequences
+            head = b"\xff" if k >= 6 else b""
+            body = b"".join(bytes([0 if i % 3 == 0 else rng.randrange(256)])
+                            + rng.randbytes(25) for i in range(60))
+            (d / f"seed-{k}").write_bytes(head + body)
     else:
         sys.path.insert(0, str(ROOT / "python"))
         from modemap import lcm_loop
@@ -139,6 +164,9 @@ def run(target: str, seconds: float, rss_mb: int) -> dict:
     crash = re.search(r"(Test unit written to|artifact_prefix.*?)(\S+)", out)
     res = {"target": target, "rc": r.returncode, "runs": runs, "seconds": seconds, "cov": cov,
            "corpus": len(list(corpus.iterdir())), "tail": out[-3000:]}
+    if target in REACHED:
+        hits = re.findall(rf"\[reached\] {re.escape(REACHED[target])}: (\d+)", out)
+        res["reached"] = int(hits[-1]) if hits else 0
     if r.returncode != 0:
         res["artifact"] = crash.group(2) if crash else None
     return res
@@ -165,10 +193,15 @@ def main(argv=None) -> int:
     for t in args.targets or list(TARGETS):
         r = run(t, args.seconds, args.rss_limit_mb)
         # a target with no coverage feedback fuzzes blind (uninstrumented code): a defect too
-        ok = r["rc"] == 0 and r["cov"] > 0
+        # and a map target that never loaded a vertex-form map (format version 2) missed its branch
+        reached = r.get("reached", 1) > 0
+        ok = r["rc"] == 0 and r["cov"] > 0 and reached
         bad += not ok
-        verdict = ("ok" if ok else "BLIND: no coverage feedback (is the target instrumented?)"
-                   if r["rc"] == 0 else "BUG: " + str(r.get("artifact")))
+        verdict = ("ok" if ok else "BUG: " + str(r.get("artifact")) if r["rc"] != 0
+                   else "BLIND: no coverage feedback (is the target instrumented?)" if not r["cov"]
+                   else f"MISSED: never reached '{REACHED[t]}'")
+        if "reached" in r:
+            verdict += f" ({REACHED[t]}: {r['reached']})"
         print(f"{t:8s} {r['runs']:>10d} {r['seconds']:>8g} {r['corpus']:>7d} {r['cov']:>6d}  "
               f"{verdict}", flush=True)
         if not ok:

@@ -47,17 +47,36 @@ def _repair(data: bytes) -> bytes:
 def test_one_input(data: bytes):
     data = _repair(data)
     try:
-        map_file.from_bytes(data)
+        pmap = map_file.from_bytes(data)
         py = None
     except map_file.MapFileError as e:
         py = str(e)
     try:
-        core.parse_map(data)
+        cmap = core.parse_map(data)
         cpp = None
     except core.MapFileError as e:
         cpp = str(e)
     if (py is None) != (cpp is None):
         raise AssertionError(f"readers disagree: Python {py!r}, C++ {cpp!r}")
+    if py is None:
+        # format version 2: the vertex-form entries (0 rows, conv(vertices)) are the same in both
+        forms = [s.region is None for s in pmap.sequences]
+        if forms != [bool(cmap.vertex_form(k)) for k in range(len(forms))]:
+            raise AssertionError("readers disagree on which regions are in vertex form")
+        if any(forms):
+            _reached("vertex-form map loaded by both readers")
+    elif data[8:12] == b"\x02\x00\x00\x00" and " sequence " in py:
+        _reached("version-2 map refused in a sequence by both readers")
+
+
+_COUNTS = {}
+
+
+def _reached(what):
+    """Counts a branch of interest; printed at 1, 2, 4, ... (tools/fuzz.py reads the last)."""
+    n = _COUNTS[what] = _COUNTS.get(what, 0) + 1
+    if n & (n - 1) == 0:
+        print(f"[reached] {what}: {n}", file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":
