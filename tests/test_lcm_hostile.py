@@ -432,3 +432,22 @@ def test_the_simulator_refuses_absurd_and_wrong_size_pushes(url):
     assert sim.stderr.count("push refused") == 5
     assert "exceeds the bound" in sim.stderr and "entries" in sim.stderr
     assert "5 pushes refused" in sim.stderr
+
+
+def test_a_state_of_no_known_version_is_reported_by_fingerprint(url):
+    """docs/versioning.md: a message on MODEMAP_STATE whose fingerprint is no known state_t
+    version is counted in bad_messages and named by channel and fingerprint; the genuine stream
+    goes on."""
+    with lcm_loop.Recorder(url) as rec, _controller(url) as ctl:
+        assert rec.wait_for(lambda ev: any(c == STATUS_CHANNEL for _, c, _ in ev), 5.0)
+        ses = Session(rec)
+        good = lcm_loop.encode_state([0.05, 0.0], seq=1)
+        rec.publish(STATE_CHANNEL, bytes.fromhex("0123456789abcdef") + good[8:])
+        rec.publish(STATE_CHANNEL, b"abc")
+        c, s = ses.answer(good, 1)
+        assert s.state_fresh and c.source == 0 and s.bad_messages == 2
+        assert ctl.running()
+    assert ("message on MODEMAP_STATE is not a modemap state_t of any known version "
+            "(fingerprint 0x0123456789abcdef)") in ctl.stderr
+    assert "(3 bytes, shorter than a fingerprint)" in ctl.stderr
+    assert "2 bad messages (2 of no known message version)" in ctl.stderr
