@@ -182,11 +182,17 @@ def test_the_simulator_drops_malformed_commands(url, pendulum_map):
             for data in bad:
                 rec.publish(COMMAND_CHANNEL, data)
             end = time.monotonic() + 60
-            while sim.stderr.count("dropped a bad MODEMAP_COMMAND") < len(bad) and time.monotonic() < end:
+            # a state_t on the command channel has another fingerprint: reported as a message of
+            # no known command_t version (docs/versioning.md), the others as bad commands
+            reported = lambda: (sim.stderr.count("dropped a bad MODEMAP_COMMAND")  # noqa: E731
+                                + sim.stderr.count("message on MODEMAP_COMMAND is not a modemap "
+                                                   "command_t of any known version"))
+            while reported() < len(bad) and time.monotonic() < end:
                 time.sleep(0.02)
         finally:
             sim.stop()
-    assert sim.stderr.count("dropped a bad MODEMAP_COMMAND") == len(bad), sim.stderr[-2000:]
+    assert reported() == len(bad), sim.stderr[-2000:]
+    assert sim.stderr.count("of any known version") == 1
     summary = json.loads(sim.stdout.strip().splitlines()[-1])
     assert summary["bad_messages"] == len(bad)
 
