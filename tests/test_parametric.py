@@ -333,3 +333,45 @@ def test_humanoid_env_at_theta_solves_like_the_humanoid_with_the_wall_and_table_
                 agree += 1
                 assert b.cost == pytest.approx(a.cost, rel=1e-7, abs=1e-9) and b.z == a.z
     assert agree >= 3
+
+
+def test_the_regions_reach_the_faces_of_theta_and_the_slice_is_drawn_there(pw_map, tmp_path, capsys):
+    """theta is given exactly: its box is not tightened by the LP margin, so the inner
+    approximations reach d = 0.07 and d = 0.11 (with the margin they stopped 1e-6 short and the
+    map covered nothing at Theta's faces)."""
+    from modemap.cli import main
+    from modemap.map_file import read_map
+
+    m = read_map(pw_map)
+    lo = min(s.vertices[:, 2].min() for s in m.sequences)
+    hi = max(s.vertices[:, 2].max() for s in m.sequences)
+    assert (lo, hi) == (0.07, 0.11)
+    assert all(0.07 <= v <= 0.11 for s in m.sequences for v in s.vertices[:, 2])
+    covered = {d: sum(bool(m.candidates([0.0, 0.0, d])) for _ in [0]) for d in (0.07, 0.11)}
+    assert covered == {0.07: 1, 0.11: 1}          # the origin at both faces
+    for d in ("0.07", "0.11", "0.09"):
+        out = tmp_path / f"cov{d}.png"
+        assert main(["plot", "coverage", str(pw_map), "-o", str(out), "--theta", d]) == 0
+        drawn = int(capsys.readouterr().out.split(": ")[1].split(" of ")[0])
+        assert drawn >= 3 and out.stat().st_size > 10_000
+    assert main(["plot", "coverage", str(pw_map), "-o", str(tmp_path / "x.png"),
+                 "--theta", "0.2"]) == 2
+    assert "outside its box" in capsys.readouterr().err
+
+
+def test_draw_puts_the_wall_and_the_table_where_theta_says():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from modemap.systems import humanoid_env
+
+    fig, ax = plt.subplots()
+    art = pendulum_wall.draw(ax, [0.05, 0.0, 0.08], [1.0])
+    wall_line = art[1].get_xdata()
+    assert wall_line[0] == pytest.approx(np.sin(0.08))
+    art = humanoid_env.draw(ax, np.r_[np.zeros(8), 0.45, 0.03])
+    wall, table = art[0], art[1]
+    assert wall.get_x() == pytest.approx(0.45)
+    assert table.get_y() + table.get_height() == pytest.approx(0.03)
+    plt.close(fig)

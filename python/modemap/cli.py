@@ -418,8 +418,28 @@ def cmd_plot_coverage(args):
             raise UsageError(f"--dims must be two different integers in 1..{mmap.problem.n}, got "
                              f"{args.dims!r}")
         dims = tuple(int(v) - 1 for v in d)
-    at = None if args.at is None else parse_vector(args.at, mmap.problem.n, "--at")
-    info = plot_coverage(mmap, args.output, dims=dims, at=at, label_sequences=args.labels)
+    prob = mmap.problem
+    at = None if args.at is None else parse_vector(args.at, prob.n, "--at")
+    title = None
+    if prob.parameters is not None:   # the slice of the map at theta (default the nominal)
+        par = prob.parameters
+        if args.theta is not None and args.at is not None:
+            raise UsageError("--theta and --at both set theta; give --at's x part and --theta")
+        if at is None:
+            theta = None if args.theta is None else parse_vector(args.theta, None, "--theta")
+            try:
+                theta = par.check(theta, what="--theta")
+            except ValueError as e:
+                raise UsageError(str(e)) from None
+            at = np.concatenate([np.zeros(par.n_x), theta])
+        if any(d >= par.n_x for d in dims):
+            raise UsageError(f"--dims must name states (1..{par.n_x}); theta is set by --theta")
+        title = (f"{prob.name}: the map at " + ", ".join(
+            f"{nm} = {v:g}" for nm, v in zip(par.names, at[par.n_x:])))
+    elif args.theta is not None:
+        raise UsageError(f"--theta given, but map {args.map} has no parameters")
+    info = plot_coverage(mmap, args.output, dims=dims, at=at, label_sequences=args.labels,
+                         title=title)
     emit(args, info, f"wrote {args.output}: {info['drawn']} of {info['sequences']} regions drawn")
     return 0
 
@@ -684,6 +704,8 @@ def _add_plot_command(sub):
     s.add_argument("-o", "--output", required=True, help="PNG to write")
     s.add_argument("--dims", help="two 1-based state coordinates to draw (default 1,2)")
     s.add_argument("--at", help="for n > 2: the state the slice passes through (default 0)")
+    s.add_argument("--theta", help="a parametric map: draw its slice at these parameters "
+                                   "(default the nominal; docs/parametric.md)")
     s.add_argument("--labels", action="store_true", help="write each region's mode sequence")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.set_defaults(func=cmd_plot_coverage)

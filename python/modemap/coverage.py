@@ -194,7 +194,10 @@ class MapBuilder:
     def _lifted(self, z) -> LiftedPolytope:
         lp = self.lifted.get(z)
         if lp is None:
-            lp = self.lifted[z] = LiftedPolytope(condense(self.problem, z), stats=self.approx_stats)
+            par = self.problem.parameters
+            lp = self.lifted[z] = LiftedPolytope(
+                condense(self.problem, z), stats=self.approx_stats,
+                parameter_box=None if par is None else (par.n_x, par.lower, par.upper))
         return lp
 
     def _add_entry(self, z, approx, proven=True) -> int:

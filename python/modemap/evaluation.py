@@ -21,24 +21,29 @@ PAPER_BUDGETS = (1, 2, 5, 10, 0)
 
 
 def feasible_states(problem, count: int, seed: int = 0, time_limit: Optional[float] = None,
-                    progress=None, max_solves: Optional[int] = None):
+                    progress=None, max_solves: Optional[int] = None, theta=None,
+                    infeasible_out: Optional[list] = None):
     """``count`` seeded domain states at which problem (2) is feasible, with their exact
     solutions (modemap.hybrid_mpc.solve_miqp). Returns (states, results, n_infeasible).
     ``max_solves``: stop after that many MIQPs even with fewer states (a system feasible almost
-    nowhere in its box would otherwise keep drawing)."""
+    nowhere in its box would otherwise keep drawing). ``theta``: a parametric problem's states
+    at that theta (domain_states). ``infeasible_out``: a list that receives the states proven
+    infeasible (for soundness checks)."""
     from .hybrid_mpc import solve_miqp
 
     rng = np.random.default_rng(seed)
     states, results, infeasible = [], [], 0
     solves = 0
     while len(states) < count and (max_solves is None or solves < max_solves):
-        for x in domain_states(problem, max(8, count - len(states)), rng):
+        for x in domain_states(problem, max(8, count - len(states)), rng, theta=theta):
             if max_solves is not None and solves >= max_solves:
                 break
             solves += 1
             r = solve_miqp(problem, x, time_limit=time_limit)
             if r.z is None:
                 infeasible += r.status == "infeasible"
+                if infeasible_out is not None and r.status == "infeasible":
+                    infeasible_out.append(x)
                 continue
             states.append(x)
             results.append(r)

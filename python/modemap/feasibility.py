@@ -222,12 +222,18 @@ class DomainSampler:
         return ok, lps, secs
 
 
-def domain_states(problem, count: int, rng: np.random.Generator, max_draws: int = 10 ** 7):
+def domain_states(problem, count: int, rng: np.random.Generator, max_draws: int = 10 ** 7,
+                  theta=None):
     """``count`` states uniform in the problem's sample box among those some domain admits
-    (exists i, u with (x, u) in D_i; exact, DomainSampler)."""
+    (exists i, u with (x, u) in D_i; exact, DomainSampler). ``theta``: a parametric problem's
+    states at that theta (x uniform in its box), instead of theta uniform over Theta."""
     if problem.sample_box is None:
         raise ValueError("the problem has no sample_box to draw test states from")
     lo, hi = problem.sample_box
+    if theta is not None:
+        t = problem.parameters.check(theta)
+        lo, hi = lo.copy(), hi.copy()
+        lo[problem.n_x:] = hi[problem.n_x:] = t
     sampler = DomainSampler(problem, np.random.default_rng(rng.integers(2 ** 32)))
     out, drawn = [], 0
     while len(out) < count:

@@ -146,17 +146,29 @@ def _new_highs():
 class LiftedPolytope:
     """C_z in (u, x) with normalized, tightened rows; LPs max a'x over it (the u part is free)."""
 
-    def __init__(self, qp, margin: float = LIFTED_MARGIN, stats: Optional[ApproximationStats] = None):
+    def __init__(self, qp, margin: float = LIFTED_MARGIN, stats: Optional[ApproximationStats] = None,
+                 parameter_box=None):
         C = qp.lifted_polytope()
         norms = np.linalg.norm(C.A, axis=1)
         keep = norms > 1e-12
         # a zero row 0 <= w_k with w_k < 0 makes C_z empty; keep it so the LP says infeasible
         norms = np.where(keep, norms, 1.0)
         self.A = C.A / norms[:, None]
-        self.b = C.b / norms - margin * keep
-        self._margin = margin * keep          # b + _margin: the rows of C_z itself
         self.n_u = qp.n_u
         self.n = qp.n
+        # A parametric problem (docs/parametric.md): theta is given exactly, so its box is not
+        # tightened (the regions reach the faces of Theta) and argmax clips an LP solution's
+        # theta into the box (a move of at most HiGHS' tolerance, far inside the margin of the
+        # other rows): parameter_box = (first theta coordinate of x, lower, upper).
+        self._theta = None
+        if parameter_box is not None:
+            j0, lo, hi = parameter_box
+            self._theta = (int(j0), np.asarray(lo, float), np.asarray(hi, float))
+            on = np.abs(self.A) > 0
+            theta_only = ~on[:, :self.n_u + j0].any(axis=1) & on[:, self.n_u + j0:].any(axis=1)
+            keep = keep & ~theta_only
+        self.b = C.b / norms - margin * keep
+        self._margin = margin * keep          # b + _margin: the rows of C_z itself
         self.stats = stats if stats is not None else ApproximationStats()
         self._model = None
 
@@ -199,10 +211,13 @@ class LiftedPolytope:
             out = self._argmax_highs(c)
             if out is None:        # ambiguous status: ask scipy's HiGHS wrapper (presolve on)
                 out = self._argmax_linprog(c)
-            return out
         finally:
             self.stats.lp_time_s += time.perf_counter() - t0
             self.stats.lps += 1
+        if self._theta is not None and out[0] == "optimal":
+            j0, lo, hi = self._theta
+            out[1][j0:] = np.clip(out[1][j0:], lo, hi)
+        return out
 
     def ray(self, x0, d) -> tuple:
         """(status, t*): the largest t with x0 + t d in the projection of C_z (an LP in (u, t))."""

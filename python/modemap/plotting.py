@@ -36,6 +36,15 @@ def polygon_2d(D, d, dims=(0, 1), at=None):
     x_rest = np.zeros(len(rest)) if at is None else np.asarray(at, float)[rest]
     A2 = D[:, dims]
     b2 = d - D[:, rest] @ x_rest if rest else d
+    # rows flat in the slice's plane (e.g. a face of a parametric map's Theta at the slice's
+    # theta): each holds everywhere on it or nowhere (within the readers' tolerance)
+    scale = np.maximum(np.linalg.norm(D, axis=1), 1e-300)
+    flat = np.linalg.norm(A2, axis=1) <= 1e-12 * scale
+    if np.any(b2[flat] < -1e-9 * scale[flat]):
+        return None
+    A2, b2 = A2[~flat], b2[~flat]
+    if not len(b2):
+        return None
     center, r = Polytope(A2, b2).chebyshev()
     if center is None or r <= 1e-12:
         return None

@@ -206,12 +206,13 @@ FEET = {"lf": np.array([0.2, -0.5]), "rf": np.array([-0.2, -0.5])}
 LIMB_BOXES = {"lh": ((0.2, -0.2), (0.4, 0.2)), "rh": ((-0.4, -0.2), (-0.2, 0.2))}
 
 
-def draw(ax, x, u=None):
+def draw(ax, x, u=None, wall_x: float = WALL_X, table_y: float = TABLE_Y):
     """The humanoid at state x on matplotlib axes ``ax`` (world coordinates, metres), as in the
     paper's Fig. 7: the body, the limbs to the hands and the feet, each hand's limb box (where the
     hand may be relative to the body), the wall and the table, the floor, the friction cones at
     the feet (and at a hand in contact), and with ``u`` the contact forces of the feet. Returns
-    the artists (modemap plot animation removes them between frames)."""
+    the artists (modemap plot animation removes them between frames). ``wall_x``, ``table_y``:
+    the wall and the table where humanoid_env's theta puts them (default the paper's)."""
     from matplotlib.patches import Polygon, Rectangle
 
     x = np.asarray(x, dtype=float)
@@ -219,8 +220,10 @@ def draw(ax, x, u=None):
     hands = {"lh": QBAR["lh"] + x[0:2], "rh": QBAR["rh"] + x[2:4]}
     art = []
     # environment: floor, wall (left hand, x >= 0.5), table (right hand: top y <= 0, side x <= -0.35)
-    art.append(ax.add_patch(Rectangle((0.5, -0.55), 0.12, 1.0, fc="0.85", ec="0.3", hatch="///")))
-    art.append(ax.add_patch(Rectangle((-0.75, -0.5), 0.40, 0.5, fc="0.85", ec="0.3", hatch="\\\\")))
+    art.append(ax.add_patch(Rectangle((wall_x, -0.55), 0.12, 1.0, fc="0.85", ec="0.3",
+                                      hatch="///")))
+    art.append(ax.add_patch(Rectangle((-0.75, -0.5), 0.40, 0.5 + table_y, fc="0.85", ec="0.3",
+                                      hatch="\\\\")))
     art.append(ax.plot([-0.75, 0.62], [-0.5, -0.5], color="0.3", lw=2)[0])
     # limb boxes relative to the body
     for hand, (lo, hi) in LIMB_BOXES.items():
@@ -241,11 +244,11 @@ def draw(ax, x, u=None):
 
     for foot, p in FEET.items():
         add_cone(p, (0.0, 1.0))
-    if hands["lh"][0] >= 0.5:       # on the wall (inside normal -x): the cone opens into the room
+    if hands["lh"][0] >= wall_x:    # on the wall (inside normal -x): the cone opens into the room
         add_cone(hands["lh"], (-1.0, 0.0))
-    if hands["rh"][1] <= 0.0 and hands["rh"][0] - hands["rh"][1] <= -0.35:
+    if hands["rh"][1] <= table_y and hands["rh"][0] - hands["rh"][1] <= -0.35 - table_y:
         add_cone(hands["rh"], (0.0, 1.0))            # on the table top
-    elif hands["rh"][0] <= -0.35 and hands["rh"][1] - hands["rh"][0] <= 0.35:
+    elif hands["rh"][0] <= -0.35 and hands["rh"][1] - hands["rh"][0] <= 0.35 + table_y:
         add_cone(hands["rh"], (1.0, 0.0))            # on the table side
     # limbs and body
     for hand, col in (("lh", "tab:orange"), ("rh", "tab:green")):

@@ -53,3 +53,11 @@ def fixed_problem(w: float, t: float, N: int = 10) -> MpcProblem:
 def problem(N: int = 10) -> MpcProblem:
     return MpcProblem.from_system(system(), N=N, Q=humanoid._cost_matrix(), R=np.eye(humanoid.N_U),
                                   sample_box=humanoid.SAMPLE_BOX, name="humanoid_env")
+
+
+def draw(ax, x, u=None):
+    """The humanoid at the state (x, w, t) with the wall and the table where theta puts them
+    (humanoid.draw)."""
+    x = np.asarray(x, dtype=float)
+    return humanoid.draw(ax, x[:humanoid.N_X], u, wall_x=float(x[humanoid.N_X]),
+                         table_y=float(x[humanoid.N_X + 1]))

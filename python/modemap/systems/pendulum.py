@@ -36,13 +36,14 @@ def problem(wall_angle: float = WALL_ANGLE) -> MpcProblem:
 FIG6_STATES = [np.array([0.095, -0.5 + 0.05 * i]) for i in range(17)]
 
 
-def draw(ax, x, u=None):
+def draw(ax, x, u=None, wall_angle: float = WALL_ANGLE):
     """The pendulum at state x on matplotlib axes ``ax`` (modemap plot animation): the upper part
     of the rod and the bob, and the wall the tip touches at q = WALL_ANGLE (a vertical surface
-    at horizontal distance LENGTH sin(WALL_ANGLE) from the pivot)."""
+    at horizontal distance LENGTH sin(WALL_ANGLE) from the pivot; ``wall_angle``: where
+    pendulum_wall's theta puts it)."""
     q = float(x[0])
     tip = LENGTH * np.array([np.sin(q), np.cos(q)])
-    xw = LENGTH * np.sin(WALL_ANGLE)
+    xw = LENGTH * np.sin(wall_angle)
     artists = [ax.fill_between([xw, xw + 0.06], 0.75, 1.1, color="0.8", hatch="///", ec="0.4", lw=0),
                ax.plot([xw, xw], [0.75, 1.1], color="0.3", lw=2)[0],
                ax.plot([0, tip[0]], [0, tip[1]], color="tab:blue", lw=3)[0],

@@ -6,6 +6,7 @@ import numpy as np
 from ..polytope import Polytope
 from ..problem import MpcProblem
 from ..pwa import PwaSystem
+from . import pendulum
 from .pendulum import (GRAVITY, H, INPUT_NAMES, LENGTH, MASS, Q_MAX, Q_MIN, QDOT_MAX,
                        STATE_NAMES, TORQUE_MAX, WALL_ANGLE, WALL_STIFFNESS)
 
@@ -37,3 +38,9 @@ def problem() -> MpcProblem:
     return MpcProblem.from_system(system(), N=10, Q=np.eye(2), R=np.eye(1),
                                   sample_box=([Q_MIN, -QDOT_MAX], [Q_MAX, QDOT_MAX]),
                                   name="pendulum_wall")
+
+
+def draw(ax, x, u=None):
+    """The pendulum at the state (q, qdot, d) with the wall at the angle d (pendulum.draw)."""
+    x = np.asarray(x, dtype=float)
+    return pendulum.draw(ax, x[:2], u, wall_angle=float(x[2]))
