@@ -150,6 +150,8 @@ py::dict StatisticsDict(const Controller& c) {
   d["hull_separated"] = s.hull_separated;
   d["hull_corral_hits"] = s.hull_corral_hits;
   d["workspace_bytes"] = s.workspace_bytes;
+  d["load_qp_solves"] = s.load_qp_solves;
+  d["load_dual_cuts"] = s.load_dual_cuts;
   d["shifts_not_prepared"] = s.shifts_not_prepared;
   d["latency_p50"] = s.latency_p50_s;
   d["latency_p99"] = s.latency_p99_s;

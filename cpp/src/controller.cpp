@@ -104,6 +104,7 @@ struct Controller::Impl final : CandidateSink {
   Clock::time_point step_start;
 
   // Statistics.
+  double plan_bytes = 0.0;  // the step buffers above (estimated)
   ControllerStatistics stats;
   HullCounters hull;
   LatencyWindow latencies{ControllerSettings::kLatencyWindow};
@@ -438,6 +439,8 @@ struct Controller::Impl final : CandidateSink {
   void Reset() {
     FinishReport();
     plan.Clear();
+    plan_bytes =
+        8.0 * (static_cast<double>(map.sequences.size() + 1) * 6 + N * m + n * 3 + m) + 4.0 * N * 2;
     stats = ControllerStatistics();
     hull = HullCounters();
     latencies.Clear();
@@ -453,7 +456,11 @@ struct Controller::Impl final : CandidateSink {
     s.hull_queries = hull.queries;
     s.hull_separated = hull.separated;
     s.hull_corral_hits = hull.corral_hits;
-    s.workspace_bytes = store.workspace_bytes();
+    // Everything built at load (docs/cpp-core.md, "Memory").
+    s.workspace_bytes = store.workspace_bytes() + static_cast<double>(index.bytes()) +
+                        static_cast<double>(scan.bytes()) + plan_bytes;
+    s.load_qp_solves = store.load_work().qp_solves;
+    s.load_dual_cuts = store.load_work().cuts;
     s.shifts_not_prepared = store.shifts_not_prepared();
     s.latency_p50_s = latencies.Percentile(0.50);
     s.latency_p99_s = latencies.Percentile(0.99);
@@ -467,7 +474,16 @@ Controller::Controller(std::shared_ptr<const ModeSequenceMap> map,
     : map_(std::move(map)), settings_(settings) {
   if (!map_) throw std::invalid_argument("Controller: map is null");
   settings_.Validate(map_->m);
-  impl_ = std::make_unique<Impl>(*map_, settings_);
+  try {
+    impl_ = std::make_unique<Impl>(*map_, settings_);
+  } catch (const OutOfMemoryError&) {
+    throw;
+  } catch (const std::bad_alloc&) {
+    throw OutOfMemoryError(
+        "out of memory building the controller (region index, candidate scan, task pool or "
+        "step buffers; " +
+        std::to_string(map_->sequences.size()) + " regions)");
+  }
 }
 
 Controller::~Controller() = default;

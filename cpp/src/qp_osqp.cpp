@@ -103,6 +103,11 @@ class OsqpWorkspace final : public QpWorkspace {
       work_ = nullptr;
       throw std::runtime_error("OSQP setup failed (error " + std::to_string(flag) + ")");
     }
+    // OSQP's own data, estimated: its copies of P and A, the KKT matrix (P + A + rows) and its
+    // LDL' factor (about twice the KKT's entries), 16 bytes an entry, and ~20 vectors of n + m.
+    const double nnz = static_cast<double>(P_.x.size() + A_.x.size());
+    osqp_bytes_ = static_cast<std::size_t>(16.0 * (2.0 * nnz + 3.0 * (nnz + rows)) +
+                                           8.0 * 20.0 * (nu + rows));
     // osqp_setup copied P and A (copy_csc_mat): our CSC buffers are no longer needed.
     P_ = Csc();
     A_ = Csc();
@@ -222,7 +227,16 @@ class OsqpWorkspace final : public QpWorkspace {
     return false;
   }
 
+  std::size_t bytes() const override {
+    return sizeof(*this) + osqp_bytes_ +
+           8 * (L_.size() + Mt_.size() + v_.size() + up_.size() + lam_.size() + S_.size() +
+                MA_.size() + q_.size() + l_.size() + u_bound_.size() + u_.size() + rhs_.size() +
+                lin_.size() + scratch_.size()) +
+           4 * active_.size();
+  }
+
   Csc P_, A_;
+  std::size_t osqp_bytes_ = 0;
   Eigen::MatrixXd L_, Mt_;
   Eigen::VectorXd v_, up_;
   std::vector<double> lam_, S_, MA_;

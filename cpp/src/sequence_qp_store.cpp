@@ -3,6 +3,8 @@
 #include <algorithm>
 #include <exception>
 #include <mutex>
+#include <new>
+#include <string>
 #include <thread>
 
 #include "hot_path.hpp"
@@ -33,8 +35,15 @@ SequenceQpStore::SequenceQpStore(const ModeSequenceMap& map,
   for (int k = 0; k < nseq; ++k) {
     SequenceQp* p = Find(map.sequences[k].modes.data());
     if (!p) {
-      owned_.push_back(Prepare(map.sequences[k].modes));
-      workspace_bytes_ += EstimateBytes(map.sequences[k].modes.data());
+      try {
+        owned_.push_back(Prepare(map.sequences[k].modes));
+      } catch (const std::bad_alloc&) {
+        throw OutOfMemoryError("out of memory preparing the QP of stored sequence " +
+                               std::to_string(k + 1) + " of " + std::to_string(nseq) + " (" +
+                               std::to_string(owned_.size()) + " QPs prepared, " +
+                               std::to_string(workspace_bytes_ / 1e6) + " MB)");
+      }
+      workspace_bytes_ += owned_.back()->bytes;
       p = owned_.back().get();
       AddIndex(p);
       first_region[p] = k;
@@ -46,9 +55,23 @@ SequenceQpStore::SequenceQpStore(const ModeSequenceMap& map,
   distinct_ = static_cast<int>(owned_.size());
   regions_of_.assign(nseq, {});
   for (int k = 0; k < nseq; ++k) regions_of_[owner_[k]].push_back(k);
-  if (settings_.prepare_shifts) PrepareShifts();
+  // The per-region tables and the hash index (~4 words a node).
+  workspace_bytes_ += static_cast<double>(nseq) *
+                          (sizeof(SequenceQp*) + 2 * sizeof(int) + sizeof(std::vector<int>)) +
+                      static_cast<double>(settings_.cache_size) * sizeof(void*);
+  if (settings_.prepare_shifts) {
+    try {
+      PrepareShifts();
+    } catch (const std::bad_alloc&) {
+      throw OutOfMemoryError("out of memory preparing the shifted sequences' QPs (" +
+                             std::to_string(owned_.size()) + " QPs prepared, " +
+                             std::to_string(workspace_bytes_ / 1e6) + " MB)");
+    }
+  }
   cache_.reserve(settings_.cache_size);
 }
+
+double SequenceQpStore::IndexBytes() const { return 48.0 * static_cast<double>(index_.size()); }
 
 // Breadth first: shift^1 of every stored sequence, then shift^2, ... within the budget.
 void SequenceQpStore::PrepareShifts() {
@@ -59,34 +82,48 @@ void SequenceQpStore::PrepareShifts() {
     for (std::size_t k = 0; k < distinct; ++k) {
       ShiftSequence(owned_[k]->z().data(), N_, step, z.data());
       if (Find(z.data())) continue;
-      const double bytes = EstimateBytes(z.data());
-      if (workspace_bytes_ + bytes > budget) {
+      // EstimateBytes bounds what Prepare keeps: the budget bounds the allocation.
+      if (workspace_bytes_ + EstimateBytes(z.data()) + 48.0 > budget) {
         ++shifts_not_prepared_;
         continue;
       }
       owned_.push_back(Prepare(z));
       AddIndex(owned_.back().get());
-      workspace_bytes_ += bytes;
+      workspace_bytes_ += owned_.back()->bytes + 48.0;
     }
   }
 }
 
-// Estimated memory of the prepared QP of z: condensed matrices (G, E, T, H, F, ...), the
-// solver's copies (DAQP: M = G R^-1, bounds, factors; OSQP: the KKT system, about twice).
+// An upper bound of what Prepare keeps for z (SequenceQp::bytes): DAQP: the CondensedQp without
+// G and E (H, F, K: Nm x (Nm + 2n); T: rows x n; vectors), the workspace (L: Nm x Nm; DAQP's M:
+// rows x Nm before compaction, its O(Nm^2 / 2 + rows) arrays; ours O(Nm + rows)). OSQP: the
+// whole CondensedQp, the polish data (L^-1 G', Nm x rows; 3 Nm x Nm) and OSQP's own (its
+// estimate, OsqpWorkspace::bytes).
 double SequenceQpStore::EstimateBytes(const int* z) const {
-  const int n = map_.n, m = map_.m;
-  double rows = map_.terminal_set.rows(), nu = static_cast<double>(N_) * m;
+  const double n = map_.n, nu = static_cast<double>(N_) * map_.m;
+  double rows = map_.terminal_set.rows();
   for (int t = 0; t < N_; ++t) rows += map_.modes[z[t]].domain.rows();
   double doubles =
-      2.0 * rows * nu + 2.0 * rows * n + 3.0 * nu * nu + 2.0 * nu * n + 8.0 * rows + n * n;
-  if (settings_.backend == QpBackend::kOsqp) doubles *= 2.0;
-  return 8.0 * doubles + 1024.0;
+      rows * nu + rows * n + 2.5 * nu * nu + 3.0 * nu * n + 3.0 * n * n + 16.0 * rows + 16.0 * nu;
+  if (settings_.backend == QpBackend::kOsqp) {
+    const double nnz = rows * nu + nu * nu;  // dense upper bound of P and A
+    doubles = 2.0 * rows * nu + 2.0 * rows * n + 4.0 * nu * nu + 3.0 * nu * n + 3.0 * n * n +
+              (2.0 * (5.0 * nnz + 3.0 * rows) + 20.0 * (nu + rows)) + 16.0 * rows + 16.0 * nu;
+  }
+  return 8.0 * doubles + 4096.0;
 }
 
 std::unique_ptr<SequenceQp> SequenceQpStore::Prepare(const std::vector<int>& z) const {
   auto qp = std::make_shared<CondensedQp>(Condense(map_, z));
   auto p = std::make_unique<SequenceQp>();
-  p->ws = MakeQpWorkspace(settings_.backend, std::move(qp), settings_.qp);
+  p->ws = MakeQpWorkspace(settings_.backend, qp, settings_.qp);
+  if (settings_.backend == QpBackend::kDaqp) {
+    // The DAQP workspace solves from its own LDP rows (qp_daqp.cpp): G and E are not read again
+    // by it, the bounds (T, t) or the controller.
+    qp->G.resize(0, 0);
+    qp->E.resize(0, 0);
+  }
+  p->bytes = static_cast<double>(sizeof(SequenceQp) + qp->bytes() + p->ws->bytes());
   return p;
 }
 
@@ -115,15 +152,15 @@ void SequenceQpStore::RemoveIndex(SequenceQp* p) {
 MODEMAP_HOT SequenceQp* SequenceQpStore::Lookup(const int* z, std::int64_t* condensed_online) {
   if (SequenceQp* p = Find(z)) return p;
   ++*condensed_online;
-  workspace_bytes_ += EstimateBytes(z);
   auto p = Prepare(std::vector<int>(z, z + N_));
+  workspace_bytes_ += p->bytes;
   if (static_cast<int>(cache_.size()) < settings_.cache_size) {
     cache_.push_back(std::move(p));
     AddIndex(cache_.back().get());
     return cache_.back().get();
   }
   RemoveIndex(cache_[cache_next_].get());
-  workspace_bytes_ -= EstimateBytes(cache_[cache_next_]->z().data());
+  workspace_bytes_ -= cache_[cache_next_]->bytes;
   cache_[cache_next_] = std::move(p);
   SequenceQp* out = cache_[cache_next_].get();
   AddIndex(out);
@@ -136,6 +173,7 @@ void SequenceQpStore::BuildBounds(int threads, std::vector<Eigen::VectorXd>* ver
   if (vertex_costs) vertex_costs->assign(nseq, Eigen::VectorXd());
   std::exception_ptr error;
   std::mutex error_mu;
+  std::vector<SequenceBoundWork> done(threads);
   auto work = [&](int t) {
     try {
       std::vector<const Eigen::MatrixXd*> vertices;
@@ -144,8 +182,19 @@ void SequenceQpStore::BuildBounds(int threads, std::vector<Eigen::VectorXd>* ver
         if (owner_[o] != o) continue;  // o is not the first region of its sequence
         vertices.clear();
         for (int k : regions_of_[o]) vertices.push_back(&map_.sequences[k].vertices);
-        BuildSequenceBound(stored_[o]->ws->shared_qp(), vertices, settings_.qp, &stored_[o]->bound,
-                           vertex_costs ? &costs : nullptr);
+        SequenceQp* p = stored_[o];
+        try {
+          if (settings_.backend == QpBackend::kDaqp) {  // its own workspace (reset after)
+            BuildSequenceBound(p->ws.get(), vertices, &p->bound, vertex_costs ? &costs : nullptr,
+                               &done[t]);
+          } else {  // OSQP: a DAQP workspace for the multipliers (G is kept for OSQP)
+            BuildSequenceBound(p->ws->shared_qp(), vertices, settings_.qp, &p->bound,
+                               vertex_costs ? &costs : nullptr, &done[t]);
+          }
+        } catch (const std::bad_alloc&) {
+          throw OutOfMemoryError("out of memory computing the bounds of stored sequence " +
+                                 std::to_string(o + 1));
+        }
         if (vertex_costs)
           for (std::size_t r = 0; r < regions_of_[o].size(); ++r)
             (*vertex_costs)[regions_of_[o][r]] = std::move(costs[r]);
@@ -160,6 +209,11 @@ void SequenceQpStore::BuildBounds(int threads, std::vector<Eigen::VectorXd>* ver
   work(0);
   for (auto& th : pool) th.join();
   if (error) std::rethrow_exception(error);
+  for (const SequenceBoundWork& d : done) {
+    load_work_.qp_solves += d.qp_solves;
+    load_work_.cuts += d.cuts;
+  }
+  for (const auto& p : owned_) workspace_bytes_ += static_cast<double>(p->bound.bytes());
 }
 
 void SequenceQpStore::SetForceFailure(bool on) {

@@ -14,7 +14,8 @@ One step at state x:
        the unconstrained minimum of the candidate's condensed QP,
        J_z(x) = x'S_z x + 2 s_z'x + r_z, S_z = Y - F'H^-1 F, s_z = y - F'H^-1 f, r_z = y0 - f'H^-1 f,
        raised by the sequence's dual cuts (``dual_cut``, ``dual_cuts``: the multipliers of its
-       QP at the anchors v + DUAL_CUT_ANCHOR (mean - v) of the stored vertices v of its entries),
+       QP at the anchors v + DUAL_CUT_ANCHOR (mean - v) of up to MAX_CUTS_PER_REGION stored
+       vertices v of each entry),
        the candidates whose unconstrained minimizer -H^-1 (F x + f) is feasible first
        (T_z x <= t_z + MEMBERSHIP_TOL, T_z = -(G H^-1 F + E), t_z = w + G H^-1 f: their J_z(x) is
        their QP cost), ties by map index. In the "cost" and "interval" orders L_z(x) is the
@@ -74,6 +75,15 @@ FALLBACKS = (None, "shifted_plan", "lqr", "safe_default")
 CANDIDATE_ORDERS = ("cost", "interval", "map")
 DEFAULT_ORDER = "cost"       # ControllerSettings::kDefaultCandidateOrder
 DUAL_CUT_ANCHOR = 0.3        # kDualCutAnchor (cpp/src/controller.cpp)
+MAX_CUTS_PER_REGION = 64      # kMaxDualCutsPerRegion (cpp/include/modemap/sequence_bound.hpp)
+
+
+def cut_vertices(count: int) -> list:
+    """The stored vertices (indices, map order) of an entry with ``count`` vertices whose anchors
+    give its dual cuts: all up to MAX_CUTS_PER_REGION, else floor(i count / MAX_CUTS_PER_REGION)
+    for i < MAX_CUTS_PER_REGION (modemap::CutVertices)."""
+    k = min(count, MAX_CUTS_PER_REGION)
+    return [i * count // k for i in range(k)]
 CUT_ORDERS = ("interval", "cost")   # the orders whose bound has the dual cuts
 
 
@@ -215,8 +225,9 @@ class ReferenceController:
 
     def dual_cuts(self, z):
         """(A, b): the dual cuts (``dual_cut``) of stored sequence z from the multipliers of its
-        QPs at the anchors v + DUAL_CUT_ANCHOR (mean - v) of the stored vertices v of all its
-        entries (mean: the entry's vertex mean; those with a multiplier > 0), so
+        QPs at the anchors v + DUAL_CUT_ANCHOR (mean - v) of the stored vertices v at
+        ``cut_vertices`` of all its entries (mean: the entry's vertex mean; those with a
+        multiplier > 0), so
         J_z(x) + max(0, max_i A_i x - b_i) <= its QP cost at every x, exactly at the anchors."""
         z = tuple(int(i) for i in z)
         if z not in self._cuts:
@@ -244,12 +255,13 @@ class ReferenceController:
 
     def _anchor_multipliers(self, k) -> list:
         """The multipliers (None where not solved) of stored entry k's QP at the anchors
-        v + DUAL_CUT_ANCHOR (mean - v) of its vertices v (mean: their mean)."""
+        v + DUAL_CUT_ANCHOR (mean - v) of its vertices v at ``cut_vertices`` (mean: the mean of
+        all its vertices)."""
         if k not in self._anchor_lams:
             qp, V = self.stored_qps[k], self.map.sequences[k].vertices
             mean = V.mean(axis=0) if len(V) else None
-            self._anchor_lams[k] = [solve_condensed(qp, v + DUAL_CUT_ANCHOR * (mean - v)).lam
-                                    for v in V]
+            self._anchor_lams[k] = [solve_condensed(qp, V[i] + DUAL_CUT_ANCHOR * (mean - V[i])).lam
+                                    for i in cut_vertices(len(V))]
         return self._anchor_lams[k]
 
     def upper_bound(self, k, x, envelope: bool = True) -> float:

@@ -52,6 +52,17 @@ class CandidateScan {
                 std::vector<Eigen::VectorXd> vertex_costs);
 
   CandidateOrder order() const { return order_; }
+  /// Bytes held: the vertex costs, the per-region tables, the region cache (RegionCache::bytes)
+  /// and the envelope workspace (estimated like the hull's).
+  std::size_t bytes() const {
+    std::size_t b = cache_.bytes() +
+                    4 * (candidates_.size() + regions_in_.size() + seen_.size() +
+                         surv_stamp_.size() + sep_stamp_.size()) +
+                    8 * (bound_.size() + upper_.size()) + sizeof(OrderKey) * order_buf_.capacity();
+    for (const Eigen::VectorXd& c : vertex_costs_) b += 8 * c.size() + sizeof(c);
+    const std::size_t n = index_.dim(), v = index_.max_vertices();
+    return b + 16 * (n + 2) * (v + n + 2);
+  }
   /// The candidates of the last scan (a region index each: the first region of its sequence
   /// that contains x), in the candidate order.
   const std::vector<int>& candidates() const { return candidates_; }

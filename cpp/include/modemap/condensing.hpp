@@ -3,6 +3,7 @@
 #pragma once
 
 #include <Eigen/Dense>
+#include <cstddef>
 #include <vector>
 
 #include "modemap/map_file.hpp"
@@ -40,6 +41,13 @@ struct CondensedQp {
   double r = 0.0;
   RowMatrix T;        // rows x n
   Eigen::VectorXd t;  // rows
+
+  /// Bytes held by the matrices and vectors (and the struct).
+  std::size_t bytes() const {
+    return sizeof(*this) + 4 * z.size() +
+           8 * (H.size() + F.size() + f.size() + Y.size() + y.size() + G.size() + w.size() +
+                E.size() + K.size() + k.size() + S.size() + s.size() + T.size() + t.size());
+  }
 
   bool HasUnconstrainedMinimum() const { return K.rows() == H.rows() && T.rows() == G.rows(); }
 

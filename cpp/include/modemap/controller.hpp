@@ -195,8 +195,17 @@ struct ControllerStatistics {
   /// Vertex-form regions proved to contain x by the corral of their last "inside" answer (at
   /// most n + 1 of their vertices), without a query on all their vertices.
   std::int64_t hull_corral_hits = 0;
-  /// Estimated bytes of the prepared workspaces (condensed matrices and solver data).
+  /// Bytes held by what the load built (docs/cpp-core.md, "Memory"): the prepared QPs (their
+  /// condensed matrices and solver workspaces, the solver's internal copies included; DAQP's
+  /// counted from its allocation sizes, OSQP's estimated), the shifted cache's QPs, the dual
+  /// cuts, the hash index, the region index (rows, boxes, axes, load separators), the region
+  /// cache, the vertex costs and the step buffers. Not the map itself.
   double workspace_bytes = 0.0;
+  /// QP solves at load (vertex costs and dual-cut anchors, BuildSequenceBound): at most
+  /// (vertices + kMaxDualCutsPerRegion) per region, linear in the map.
+  std::int64_t load_qp_solves = 0;
+  /// Dual cuts kept at load (at most kMaxDualCutsPerRegion per region).
+  std::int64_t load_dual_cuts = 0;
   /// Shifts of stored sequences left to on-demand condensing by workspace_memory_mb.
   int shifts_not_prepared = 0;
   // Latency of the last min(steps, kLatencyWindow) steps, seconds.

@@ -4,6 +4,7 @@
 #pragma once
 
 #include <Eigen/Dense>
+#include <cstddef>
 #include <memory>
 #include <string>
 
@@ -91,6 +92,14 @@ class QpWorkspace {
   /// The multipliers (>= 0, one per row of G u <= w + E x) of the last kSolved solve, or nullptr
   /// when the backend does not report them (OSQP) or the last solve did not succeed.
   virtual const Eigen::VectorXd* multipliers() const { return nullptr; }
+  /// The dual cut (a, b) of the last kSolved solve's multipliers (DualCut, condensing.hpp),
+  /// formed without G (the DAQP backend's LDP rows); false, a and b unspecified, when there are
+  /// no multipliers or the cut is not finite. Precondition: a.size() == qp().F.cols().
+  virtual bool DualCut(Eigen::Ref<Eigen::VectorXd> /*a*/, double* /*b*/) const { return false; }
+  /// Forgets the warm start (the next solve starts from an empty working set / zero).
+  virtual void ResetWarmStart() {}
+  /// Bytes this workspace holds beyond its CondensedQp (the solver's internal copies included).
+  virtual std::size_t bytes() const = 0;
   /// The testing hook QpSettings::force_failure, switched after setup: every Solve() returns
   /// kForcedFailure without calling the solver (its warm start is kept) while it is on.
   void set_force_failure(bool on) { settings_.force_failure = on; }

@@ -53,6 +53,12 @@ class RegionIndex {
   /// Halfspace regions whose vertex box was not certified (tested row by row at every step).
   int unboxed_regions() const { return unboxed_; }
   int load_separators() const { return static_cast<int>(load_sep_h_.size()); }
+  /// Bytes held (rows, boxes, axes, separators).
+  std::size_t bytes() const {
+    return 8 * (rows_A_.size() + rows_b_.size() + box_lo_.size() + box_hi_.size() + axes_.size() +
+                axes_lo_.size() + axes_hi_.size() + load_sep_d_.size() + load_sep_h_.size()) +
+           4 * (region_start_.size() + sep_start_.size()) + vertex_form_.size();
+  }
 
   /// The vertex box (with prefilter), O(n): true proves x outside region k.
   bool BoxOutside(int k, const Eigen::VectorXd& x) const {
@@ -133,6 +139,16 @@ class RegionCache {
   /// and convex weights of a fresh hull query at x (a function of x and the region only), and
   /// the cached corral is not used for it.
   RegionCache(const RegionIndex& index, bool record_weights);
+
+  /// Bytes held (separators, corrals, weights; the hull workspace estimated as (n + 2) x
+  /// (max vertices + n + 2) doubles, twice).
+  std::size_t bytes() const {
+    std::size_t b = 8 * (sep_d_.size() + sep_h_.size() + weight_w_.size()) +
+                    4 * (corral_count_.size() + weight_idx_.size() + weights_count_.size());
+    for (const Eigen::MatrixXd& V : corral_V_) b += 8 * V.size() + sizeof(V);
+    const std::size_t n = index_.dim(), v = index_.max_vertices();
+    return b + 16 * (n + 2) * (v + n + 2);
+  }
 
   /// The cheap exact tests after the box: region k's last separating hyperplane, then
   /// RegionIndex::AxesOrSeparatorOutside. True proves x outside (counted in separated).

@@ -12,6 +12,7 @@
 
 #include <Eigen/Dense>
 #include <cmath>
+#include <cstdint>
 #include <limits>
 #include <memory>
 #include <vector>
@@ -39,6 +40,7 @@ class SequenceBound {
     cut_b_ = std::move(b);
   }
   int cuts() const { return static_cast<int>(cut_b_.size()); }
+  std::size_t bytes() const { return 8 * (cut_a_.size() + cut_b_.size()); }
 
   /// L_z(x) for the QP `qp` (J_z(x) without cuts). `below` only saves work: when
   /// J_z(x) >= below the cuts (which only raise it) are not evaluated, so
@@ -88,19 +90,51 @@ class SequenceBound {
   Eigen::Index last_failed_ = -1;  // see Tight
 };
 
-/// At load, for one sequence with QP `qp`: its dual cuts, from the multipliers of the QP at the
-/// anchors (kDualCutAnchor) of the vertices of each of its regions (`vertices`, in map order),
-/// into *bound; and, when `vertex_costs` is not null, the QP's cost at each vertex (+inf where it
-/// is not solved) into (*vertex_costs)[r] for region r of `vertices`. Solved by a DAQP
-/// workspace of its own whatever the backend (exact, deterministic costs; the controller's
-/// workspaces keep their state), each region's vertices along a nearest-neighbour chain (each
-/// QP warm-starts from a nearby one's active set; the chain changes only the work, up to the
-/// solver's rounding). A function of the map and the QP settings only.
+/// The most dual cuts one region gives (its anchors at CutVertices): a cut per vertex made
+/// L_z(x) cost O(vertices) per evaluation at run time and the load quadratic in practice; 64
+/// keeps every cut of 90 % of the humanoid map's regions (median 33 vertices, 90th percentile
+/// 126) and bounds a sequence's cuts by 64 x its regions. Mirrored by
+/// python/modemap/controller.py MAX_CUTS_PER_REGION.
+constexpr int kMaxDualCutsPerRegion = 64;
+
+/// The vertices (indices into a region's `count` stored vertices, in map order) whose anchors
+/// give the region's dual cuts: all when count <= kMaxDualCutsPerRegion, else
+/// floor(i count / kMaxDualCutsPerRegion) for i < kMaxDualCutsPerRegion (evenly along the
+/// stored order).
+std::vector<Eigen::Index> CutVertices(Eigen::Index count);
+
+/// The rows of V sorted by their projection on the principal axis of V (the eigenvector of the
+/// largest eigenvalue of its scatter matrix; stable: ties in index order): the order the load
+/// solves a region's vertices in, so that each QP warm-starts from a nearby one's active set.
+/// O(V n^2 + V log V), deterministic.
+std::vector<Eigen::Index> PrincipalAxisOrder(const Eigen::MatrixXd& V);
+
+/// The work of BuildSequenceBound, added up over calls (ControllerStatistics::load_qp_solves,
+/// load_dual_cuts).
+struct SequenceBoundWork {
+  std::int64_t qp_solves = 0;
+  std::int64_t cuts = 0;
+};
+
+/// At load, for one sequence whose QP the DAQP workspace `ws` solves: its dual cuts, from the
+/// multipliers of the QP at the anchors (kDualCutAnchor) of the CutVertices of each of its
+/// regions (`vertices`, in map order), into *bound; and, when `vertex_costs` is not null, the
+/// QP's cost at each vertex (+inf where it is not solved) into (*vertex_costs)[r] for region r
+/// of `vertices`. Each region's vertices are solved in PrincipalAxisOrder (the order changes only
+/// the work, up to the solver's rounding): per region at most V + kMaxDualCutsPerRegion QP
+/// solves (V with vertex costs), O(V log V) besides. The workspace's warm start is reset at the
+/// end. A function of the map and the QP settings only. `work`, when not null, is added to.
+void BuildSequenceBound(QpWorkspace* ws, const std::vector<const Eigen::MatrixXd*>& vertices,
+                        SequenceBound* bound, std::vector<Eigen::VectorXd>* vertex_costs,
+                        SequenceBoundWork* work = nullptr);
+
+/// The same with a DAQP workspace of its own for `qp`.
 /// @throws std::runtime_error if the solver's setup fails.
 void BuildSequenceBound(const std::shared_ptr<const CondensedQp>& qp,
                         const std::vector<const Eigen::MatrixXd*>& vertices,
                         const QpSettings& settings, SequenceBound* bound,
-                        std::vector<Eigen::VectorXd>* vertex_costs);
+                        std::vector<Eigen::VectorXd>* vertex_costs,
+                        SequenceBoundWork* work = nullptr);
 
 /// The kInterval key of a cost known to lie in [lo, hi] (0 <= lo: the costs are sums of
 /// squares): the geometric mean sqrt(lo hi), the midpoint on the log scale: the upper bounds

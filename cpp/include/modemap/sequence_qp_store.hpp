@@ -6,6 +6,8 @@
 #include <Eigen/Dense>
 #include <cstdint>
 #include <memory>
+#include <new>
+#include <string>
 #include <unordered_map>
 #include <vector>
 
@@ -21,6 +23,8 @@ struct SequenceQp {
   /// A stored sequence's first region in map order; -1: not a stored sequence (a shift).
   int owner_region = -1;
   SequenceBound bound;  // dual cuts only for stored sequences (SequenceQpStore::BuildBounds)
+  /// What the QP holds: its CondensedQp and workspace (QpWorkspace::bytes), without the cuts.
+  double bytes = 0.0;
 
   const std::vector<int>& z() const { return ws->qp().z; }
   /// L_z(x) (SequenceBound::Evaluate).
@@ -30,6 +34,16 @@ struct SequenceQp {
   }
   /// The unconstrained minimizer is feasible at x (SequenceBound::Tight).
   bool Tight(const Eigen::VectorXd& x, double tol) { return bound.Tight(ws->qp(), x, tol); }
+};
+
+/// An allocation failure at load, with what was being done (Python: MemoryError).
+class OutOfMemoryError : public std::bad_alloc {
+ public:
+  explicit OutOfMemoryError(std::string what) : what_(std::move(what)) {}
+  const char* what() const noexcept override { return what_.c_str(); }
+
+ private:
+  std::string what_;
 };
 
 /// Settings of the store (the controller's, ControllerSettings).
@@ -77,11 +91,17 @@ class SequenceQpStore {
 
   int prepared() const { return static_cast<int>(owned_.size() + cache_.size()); }
   int distinct() const { return distinct_; }
-  double workspace_bytes() const { return workspace_bytes_; }
+  /// Bytes held by the prepared QPs (SequenceQp::bytes), their cuts, the hash index and the
+  /// per-region tables.
+  double workspace_bytes() const { return workspace_bytes_ + IndexBytes(); }
+  /// The QP solves and dual cuts of BuildBounds.
+  const SequenceBoundWork& load_work() const { return load_work_; }
+  /// An upper bound of the bytes Prepare keeps for sequence z (the budget's test).
+  double EstimateBytes(const int* z) const;
   int shifts_not_prepared() const { return shifts_not_prepared_; }
 
  private:
-  double EstimateBytes(const int* z) const;
+  double IndexBytes() const;
   std::unique_ptr<SequenceQp> Prepare(const std::vector<int>& z) const;
   void AddIndex(SequenceQp* p);
   void RemoveIndex(SequenceQp* p);
@@ -100,6 +120,7 @@ class SequenceQpStore {
   int distinct_ = 0;
   double workspace_bytes_ = 0.0;
   int shifts_not_prepared_ = 0;
+  SequenceBoundWork load_work_;
 };
 
 }  // namespace modemap
