@@ -252,47 +252,69 @@ def loss_table(args, mmap_py):
 
 
 _MEMORY_CHILD = r"""
-import json, sys
+import json, sys, time
 import modemap.core as core
 def rss():
     for line in open("/proc/self/status"):
         if line.startswith("VmRSS"):
             return int(line.split()[1]) * 1024
-path, backend, shifts, budget = sys.argv[1], sys.argv[2], sys.argv[3] == "1", float(sys.argv[4])
+path, backend, shifts, budget, order = (sys.argv[1], sys.argv[2], sys.argv[3] == "1",
+                                        sys.argv[4], sys.argv[5])
+t = time.perf_counter()
 m = core.load_map(path)
+t_read = time.perf_counter() - t
 before = rss()
-c = core.Controller(m, backend=backend, prepare_shifts=shifts, workspace_memory_mb=budget)
+kw = dict(backend=backend, prepare_shifts=shifts, candidate_order=order)
+if budget != "default":
+    kw["workspace_memory_mb"] = float(budget)
+t = time.perf_counter()
+c = core.Controller(m, **kw)
+t_build = time.perf_counter() - t
 after = rss()
 st = c.statistics()
 print(json.dumps(dict(rss_mb=(after - before) / 1e6, estimate_mb=st["workspace_bytes"] / 1e6,
                       prepared=st["prepared_qps"], distinct=st["distinct_sequences"],
-                      shifts_left=st["shifts_not_prepared"], sets=m.n_sequences)))
+                      shifts_left=st["shifts_not_prepared"], sets=m.n_sequences,
+                      read_s=t_read, build_s=t_build, solves=st.get("load_qp_solves"),
+                      cuts=st.get("load_dual_cuts"))))
 """
 
 
-def memory_table(maps, budget_mb):
-    """Controller memory (RSS growth of a fresh process over Controller construction) by map,
-    backend and prepare_shifts."""
+def memory_table(maps, budget_mb, python=None, backends=("daqp", "osqp"), orders=("cost",),
+                 shift_modes=(False, True)):
+    """Controller start-up and memory by map: the file's size, the seconds to read it and to
+    build the controller, the RSS growth of a fresh process over Controller construction, the
+    reported workspace_bytes, the QPs prepared and the load's QP solves and dual cuts; by
+    backend, prepare_shifts and candidate order. `python`: the interpreter of the build to
+    measure (another checkout's, for a before/after table)."""
     import os
     import subprocess
 
-    print("| map | file [MB] | sets | distinct sequences | backend | prepare_shifts | QPs prepared | "
-          "shifts left to the cache | RSS [MB] | estimate [MB] | RSS / file |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    py = python or sys.executable
+    print(f"interpreter: {py}; workspace_memory_mb: {budget_mb}")
+    print("| map | file [MB] | sets | backend | order | prepare_shifts | QPs prepared | "
+          "shifts left | read [s] | start-up [s] | start-up [s/MB] | RSS [MB] | estimate [MB] | "
+          "load QP solves | load cuts |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for path in maps:
         size = os.path.getsize(path) / 1e6
-        for backend in ("daqp", "osqp"):
-            for shifts in (False, True):
-                out = subprocess.run([sys.executable, "-c", _MEMORY_CHILD, path, backend,
-                                      "1" if shifts else "0", str(budget_mb)],
-                                     capture_output=True, text=True, timeout=3600)
-                if out.returncode != 0:
-                    print(f"| {Path(path).name} | {size:.2f} | failed: {out.stderr.strip()[-200:]} |")
-                    continue
-                r = json.loads(out.stdout)
-                print(f"| {Path(path).name} | {size:.2f} | {r['sets']} | {r['distinct']} | {backend} | "
-                      f"{'yes' if shifts else 'no'} | {r['prepared']} | {r['shifts_left']} | "
-                      f"{r['rss_mb']:.1f} | {r['estimate_mb']:.1f} | {r['rss_mb'] / size:.0f} |")
+        for backend in backends:
+            for order in orders:
+                for shifts in shift_modes:
+                    out = subprocess.run([py, "-c", _MEMORY_CHILD, path, backend,
+                                          "1" if shifts else "0", str(budget_mb), order],
+                                         capture_output=True, text=True, timeout=3600)
+                    if out.returncode != 0:
+                        print(f"| {Path(path).name} | {size:.2f} | failed "
+                              f"({out.returncode}): {out.stderr.strip()[-200:]} |")
+                        continue
+                    r = json.loads(out.stdout)
+                    na = lambda v: "n/a" if v is None else str(v)  # noqa: E731
+                    print(f"| {Path(path).name} | {size:.2f} | {r['sets']} | {backend} | {order} | "
+                          f"{'yes' if shifts else 'no'} | {r['prepared']} | {r['shifts_left']} | "
+                          f"{r['read_s']:.3f} | {r['build_s']:.2f} | {r['build_s'] / size:.2f} | "
+                          f"{r['rss_mb']:.1f} | {r['estimate_mb']:.1f} | {na(r['solves'])} | "
+                          f"{na(r['cuts'])} |", flush=True)
     return 0
 
 
@@ -532,8 +554,16 @@ def parse_args(argv=None):
                          "real-time controller would on a shared machine")
     ap.add_argument("--memory", nargs="*", metavar="MAP",
                     help="only the memory table, for these maps (default --map)")
-    ap.add_argument("--workspace-memory-mb", type=float, default=1024.0,
-                    help="the controller's budget for shifts prepared at load (--memory)")
+    ap.add_argument("--workspace-memory-mb", default="default",
+                    help="the controller's budget for shifts prepared at load (--memory; "
+                         "default: the controller's default)")
+    ap.add_argument("--memory-python", default=None,
+                    help="the interpreter whose modemap.core --memory measures (another "
+                         "checkout's .venv/bin/python for a before/after table)")
+    ap.add_argument("--memory-backends", default="daqp,osqp", help="--memory: backends")
+    ap.add_argument("--memory-orders", default="cost",
+                    help="--memory: candidate orders (interval: vertex costs at load)")
+    ap.add_argument("--memory-shifts", default="no,yes", help="--memory: prepare_shifts values")
     ap.add_argument("--region-forms", action="store_true",
                     help="only the table of the map as stored against its vertex-form copy")
     ap.add_argument("--forms-max-qps", type=int, default=0,
@@ -628,7 +658,11 @@ def main(argv=None):
     args = parse_args(argv)
     settings = controller_settings(args)
     if args.memory is not None:
-        return memory_table(args.memory or [args.map], args.workspace_memory_mb)
+        return memory_table(args.memory or [args.map], args.workspace_memory_mb,
+                            python=args.memory_python,
+                            backends=tuple(args.memory_backends.split(",")),
+                            orders=tuple(args.memory_orders.split(",")),
+                            shift_modes=tuple(v == "yes" for v in args.memory_shifts.split(",")))
     if args.rt:
         import os
 

@@ -25,8 +25,30 @@ constexpr int kPrewarmQps = 2;
 
 double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
 
-SequenceQpStoreSettings StoreSettings(const ControllerSettings& s) {
+// An upper bound of the bytes the load keeps besides the prepared QPs (counted in
+// workspace_bytes, so the budget leaves room for them): the dual cuts (at most
+// kMaxDualCutsPerRegion of n + 1 doubles a region), the vertex costs (kInterval), the region
+// index and cache (rows, boxes, axes, separators, corrals: 4 (rows + vertices + 2n + 64) (n + 1)
+// doubles a region, a generous bound of RegionIndex::bytes + RegionCache::bytes) and the step
+// buffers.
+double LoadReserveBytes(const ModeSequenceMap& map, const ControllerSettings& s) {
+  const double n = map.n;
+  double bytes = 0.0, max_vertices = 1.0;
+  for (const StoredSequence& sq : map.sequences) {
+    const double v = static_cast<double>(sq.vertices.rows());
+    max_vertices = std::max(max_vertices, v);
+    bytes += 8.0 * std::min(v, static_cast<double>(kMaxDualCutsPerRegion)) * (n + 1.0);
+    if (s.candidate_order == CandidateOrder::kInterval) bytes += 8.0 * v + 32.0;
+    bytes += 32.0 * (sq.region.rows() + v + 2.0 * n + 64.0) * (n + 1.0) + 64.0;  // (+ index)
+  }
+  const double regions = static_cast<double>(map.sequences.size()) + 1.0;
+  return bytes + 32.0 * (n + 2.0) * (max_vertices + n + 2.0) +
+         8.0 * (6.0 * regions + map.horizon * map.m + 3.0 * n + map.m) + 8.0 * map.horizon;
+}
+
+SequenceQpStoreSettings StoreSettings(const ModeSequenceMap& map, const ControllerSettings& s) {
   SequenceQpStoreSettings out;
+  out.reserved_bytes = LoadReserveBytes(map, s);
   out.backend = s.backend;
   out.qp = s.qp;
   out.prepare_shifts = s.prepare_shifts;
@@ -115,7 +137,7 @@ struct Controller::Impl final : CandidateSink {
         n(mp.n),
         m(mp.m),
         N(mp.horizon),
-        store(mp, StoreSettings(s)),
+        store(mp, StoreSettings(mp, s)),
         index(mp, s.membership_tol, s.membership_prefilter),
         scan(index, &store, s.candidate_order, BuildBounds(&store, s)),
         pool(s.threads, s.worker_spin_s, s.bound_pruning,

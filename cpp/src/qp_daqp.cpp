@@ -9,13 +9,14 @@
 //   - a row whose G and T rows are the exact negatives of an earlier one's is merged into that
 //     row as its lower bound (DAQP's two-sided rows: bl = -(t_j - T_j x)); its multiplier is
 //     DAQP's negative one.
-// DAQP copies A into its own normalized M at setup; our copy is released right after, so the
-// workspace holds one rows x Nm matrix (DAQP's), and G itself is not needed by a solve (the
-// store releases it, SequenceQpStore). Recovering d is a triangular solve, the feasibility check
-// is max over the rows of (A v - bu, bl - A v) from DAQP's M (rows rescaled), and the dual cut
-// (DualCut) is formed from A as well. A solve rewrites only the bounds (DAQP_UPDATE_d, O(rows))
-// and starts from the previous working set. Where t - T x >= 0, d = 0 is the solution and DAQP is
-// not called (its working set is emptied: the solution's).
+// The rows of A are scaled to unit norm (as DAQP normalizes them), so DAQP's M, its normalized
+// copy made at setup, equals A: it is freed and DAQP solves from A (it reads the problem's A in
+// its refinement too), so the workspace holds one rows x Nm matrix, and G itself is not needed
+// by a solve (the store releases it, SequenceQpStore). Recovering d is a triangular solve, the
+// feasibility check is max over the rows of (A v - bu, bl - A v) (in the original rows' units),
+// and the dual cut (DualCut) is formed from A as well. A solve rewrites only the bounds
+// (DAQP_UPDATE_d, O(rows)) and starts from the previous working set. Where t - T x >= 0, d = 0 is
+// the solution and DAQP is not called (its working set is emptied: the solution's).
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
@@ -112,14 +113,21 @@ class DaqpWorkspace final : public QpWorkspace {
     mult_ = Eigen::VectorXd::Zero(rows_);
     d_ = Eigen::VectorXd::Zero(nu_);
     av_ = Eigen::VectorXd::Zero(mc_);
+    // A' = L^-1 G_c' / sqrt(2), column-major nu x mc: the row-major mc x nu A DAQP reads; each
+    // row scaled to unit norm (row_scale_, its bounds with it) as DAQP would normalize it.
+    A_.resize(nu_, mc_);
+    for (int c = 0; c < mc_; ++c) A_.col(c) = q.G.row(up_[c]).transpose();
+    L_.triangularView<Eigen::Lower>().solveInPlace(A_);
+    A_ *= std::sqrt(0.5);
+    row_scale_.resize(mc_);
+    for (int c = 0; c < mc_; ++c) {
+      const double norm = A_.col(c).norm();
+      row_scale_[c] = norm > 0.0 && std::isfinite(norm) ? 1.0 / norm : 1.0;
+      A_.col(c) *= row_scale_[c];
+    }
+    problem_ = MakeDaqpProblem(nu_, mc_, 0, /*H=*/nullptr, /*f=*/nullptr, A_.data(), bu_.data(),
+                               bl_.data(), sense_.data());
     {
-      // A' = L^-1 G_c' / sqrt(2), column-major nu x mc: the row-major mc x nu A DAQP reads.
-      Eigen::MatrixXd At(nu_, mc_);
-      for (int c = 0; c < mc_; ++c) At.col(c) = q.G.row(up_[c]).transpose();
-      L_.triangularView<Eigen::Lower>().solveInPlace(At);
-      At *= std::sqrt(0.5);
-      problem_ = MakeDaqpProblem(nu_, mc_, 0, /*H=*/nullptr, /*f=*/nullptr, At.data(), bu_.data(),
-                                 bl_.data(), sense_.data());
       std::lock_guard<std::mutex> lock(daqp_setup_mu);
       {  // the claim (see daqp_setup_mu)
         std::vector<char> claim(DaqpSetupBytes(nu_, mc_), 1);
@@ -142,13 +150,20 @@ class DaqpWorkspace final : public QpWorkspace {
         throw std::runtime_error("DAQP setup failed (exit flag " + std::to_string(flag) + ")");
       }
       *work_->settings = saved;
-      problem_.A = nullptr;  // At is released: DAQP solves from its own M
     }
+    // DAQP's M is its normalized copy of A: A itself, as its rows have unit norm. DAQP solves
+    // from ours (it reads A, the problem's, in its refinement as well): one copy, not two.
+    std::free(work_->M);
+    work_->M = A_.data();
+    for (int c = 0; c < mc_; ++c) work_->scaling[c] = 1.0;
     primal_tol_ = work_->settings->primal_tol;
   }
 
   ~DaqpWorkspace() override {
-    if (work_) FreeDaqpWorkspace(work_);
+    if (work_) {
+      work_->M = nullptr;  // A_'s
+      FreeDaqpWorkspace(work_);
+    }
   }
 
   // DAQP's multipliers of the rows G d <= t - T x are those of G u <= w + E x (the same rows,
@@ -157,9 +172,11 @@ class DaqpWorkspace final : public QpWorkspace {
 
   std::size_t bytes() const override {
     const std::size_t n = nu_, m = mc_;
-    return sizeof(*this) + 8 * (L_.size() + mult_.size() + d_.size() + av_.size()) +
+    // DAQP's own arrays without its M (freed: it solves from A_).
+    return sizeof(*this) + DaqpSetupBytes(n, m) - 8 * n * m +
+           8 * (L_.size() + A_.size() + row_scale_.size() + mult_.size() + d_.size() + av_.size()) +
            8 * (bu_.size() + bl_.size() + x_.size() + lam_.size()) +
-           4 * (sense_.size() + up_.size() + lo_.size() + zero_.size()) + DaqpSetupBytes(n, m) +
+           4 * (sense_.size() + up_.size() + lo_.size() + zero_.size()) +
            8 * (u_.size() + rhs_.size() + lin_.size() + scratch_.size());
   }
 
@@ -173,9 +190,7 @@ class DaqpWorkspace final : public QpWorkspace {
     for (int c = 0; c < mc_; ++c) {
       const double lu = mult_[up_[c]], ll = lo_[c] >= 0 ? mult_[lo_[c]] : 0.0;
       if (lu == 0.0 && ll == 0.0) continue;
-      const double lc = (lu - ll) / work_->scaling[c];
-      g +=
-          lc * Eigen::Map<const Eigen::VectorXd>(work_->M + static_cast<std::size_t>(c) * nu_, nu_);
+      g += ((lu - ll) / row_scale_[c]) * A_.col(c);  // (G R^-1) row c = A_ row c / scale
       a.noalias() += (lu - ll) * q.T.row(up_[c]).transpose();
       lt += lu * q.t[up_[c]] + (lo_[c] >= 0 ? ll * q.t[lo_[c]] : 0.0);
     }
@@ -211,9 +226,9 @@ class DaqpWorkspace final : public QpWorkspace {
       if (rhs_[i] < -primal_tol_) return QpStatus::kInfeasible;
       violation = std::max(violation, -rhs_[i]);
     }
-    for (int c = 0; c < mc_; ++c) {
-      bu_[c] = rhs_[up_[c]];
-      bl_[c] = lo_[c] >= 0 ? -rhs_[lo_[c]] : -DAQP_INF;
+    for (int c = 0; c < mc_; ++c) {  // (rows scaled by row_scale_)
+      bu_[c] = row_scale_[c] * rhs_[up_[c]];
+      bl_[c] = lo_[c] >= 0 ? -row_scale_[c] * rhs_[lo_[c]] : -DAQP_INF;
     }
     if (!settings_.warm_start) daqp_deactivate_constraints(work_);
     int flag = daqp_update_ldp(DAQP_UPDATE_d, work_, &problem_);
@@ -231,15 +246,10 @@ class DaqpWorkspace final : public QpWorkspace {
       case DAQP_EXIT_SOFT_OPTIMAL:
       case DAQP_EXIT_OPTIMAL_INEXACT: {
         const Eigen::Map<const Eigen::VectorXd> v(x_.data(), nu_);
-        // A v from DAQP's normalized M (row c scaled by scaling[c]).
-        const Eigen::Map<
-            const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>
-            M(work_->M, mc_, nu_);
-        av_.noalias() = M * v;
-        for (int c = 0; c < mc_; ++c) {
-          const double y = av_[c] / work_->scaling[c];
-          violation = std::max(violation, y - bu_[c]);
-          if (lo_[c] >= 0) violation = std::max(violation, bl_[c] - y);
+        av_.noalias() = A_.transpose() * v;
+        for (int c = 0; c < mc_; ++c) {  // in the original rows' units
+          violation = std::max(violation, (av_[c] - bu_[c]) / row_scale_[c]);
+          if (lo_[c] >= 0) violation = std::max(violation, (bl_[c] - av_[c]) / row_scale_[c]);
         }
         // d = R^-1 v, R = sqrt(2) L'
         d_ = v * std::sqrt(0.5);
@@ -247,9 +257,9 @@ class DaqpWorkspace final : public QpWorkspace {
         lin_ += d_;  // u = u*(x) + d
         for (int c = 0; c < mc_; ++c) {
           if (lam_[c] > 0.0)
-            mult_[up_[c]] = lam_[c];
+            mult_[up_[c]] = row_scale_[c] * lam_[c];
           else if (lam_[c] < 0.0 && lo_[c] >= 0)
-            mult_[lo_[c]] = -lam_[c];
+            mult_[lo_[c]] = -row_scale_[c] * lam_[c];
         }
         const QpStatus st = Accept(lin_.data(), violation, bound + 0.5 * v.squaredNorm());
         mult_valid_ = st == QpStatus::kSolved;
@@ -270,6 +280,8 @@ class DaqpWorkspace final : public QpWorkspace {
  private:
   int nu_ = 0, rows_ = 0, mc_ = 0;
   Eigen::MatrixXd L_;                // H = L L'
+  Eigen::MatrixXd A_;                // nu x mc: the LDP rows (unit norm), DAQP's M
+  Eigen::VectorXd row_scale_;        // A_'s row c = row_scale_[c] (G R^-1) row c
   std::vector<int> up_, lo_, zero_;  // compact row -> original rows; the zero rows
   std::vector<c_float> bu_, bl_, x_, lam_;
   std::vector<int> sense_;

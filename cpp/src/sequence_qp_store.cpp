@@ -83,7 +83,7 @@ void SequenceQpStore::PrepareShifts() {
       ShiftSequence(owned_[k]->z().data(), N_, step, z.data());
       if (Find(z.data())) continue;
       // EstimateBytes bounds what Prepare keeps: the budget bounds the allocation.
-      if (workspace_bytes_ + EstimateBytes(z.data()) + 48.0 > budget) {
+      if (workspace_bytes_ + settings_.reserved_bytes + EstimateBytes(z.data()) + 48.0 > budget) {
         ++shifts_not_prepared_;
         continue;
       }
@@ -95,7 +95,7 @@ void SequenceQpStore::PrepareShifts() {
 }
 
 // An upper bound of what Prepare keeps for z (SequenceQp::bytes): DAQP: the CondensedQp without
-// G and E (H, F, K: Nm x (Nm + 2n); T: rows x n; vectors), the workspace (L: Nm x Nm; DAQP's M:
+// G, E and H (F, K: Nm x 2n; T: rows x n; vectors), the workspace (L: Nm x Nm; DAQP's M:
 // rows x Nm before compaction, its O(Nm^2 / 2 + rows) arrays; ours O(Nm + rows)). OSQP: the
 // whole CondensedQp, the polish data (L^-1 G', Nm x rows; 3 Nm x Nm) and OSQP's own (its
 // estimate, OsqpWorkspace::bytes).
@@ -104,7 +104,7 @@ double SequenceQpStore::EstimateBytes(const int* z) const {
   double rows = map_.terminal_set.rows();
   for (int t = 0; t < N_; ++t) rows += map_.modes[z[t]].domain.rows();
   double doubles =
-      rows * nu + rows * n + 2.5 * nu * nu + 3.0 * nu * n + 3.0 * n * n + 16.0 * rows + 16.0 * nu;
+      rows * nu + rows * n + 1.5 * nu * nu + 3.0 * nu * n + 3.0 * n * n + 16.0 * rows + 16.0 * nu;
   if (settings_.backend == QpBackend::kOsqp) {
     const double nnz = rows * nu + nu * nu;  // dense upper bound of P and A
     doubles = 2.0 * rows * nu + 2.0 * rows * n + 4.0 * nu * nu + 3.0 * nu * n + 3.0 * n * n +
@@ -118,10 +118,11 @@ std::unique_ptr<SequenceQp> SequenceQpStore::Prepare(const std::vector<int>& z) 
   auto p = std::make_unique<SequenceQp>();
   p->ws = MakeQpWorkspace(settings_.backend, qp, settings_.qp);
   if (settings_.backend == QpBackend::kDaqp) {
-    // The DAQP workspace solves from its own LDP rows (qp_daqp.cpp): G and E are not read again
-    // by it, the bounds (T, t) or the controller.
+    // The DAQP workspace solves from its own LDP rows and Cholesky factor (qp_daqp.cpp): G, E
+    // and H are not read again by it, the bounds (S, s, r, T, t) or the controller.
     qp->G.resize(0, 0);
     qp->E.resize(0, 0);
+    qp->H.resize(0, 0);
   }
   p->bytes = static_cast<double>(sizeof(SequenceQp) + qp->bytes() + p->ws->bytes());
   return p;

@@ -1,5 +1,6 @@
 #include "modemap/sequence_bound.hpp"
 
+#include <algorithm>
 #include <cmath>
 
 #include "test_util.h"
@@ -67,6 +68,52 @@ TEST(SequenceBoundTest, IntervalMidpointAndCorralUpperBound) {
   const int idx_inf[] = {1};
   const double w1[] = {1.0};
   EXPECT_TRUE(std::isinf(UpperFromWeights(inf, idx_inf, w1, 1)));
+}
+
+// The load's work is linear in a region's vertices: V vertex costs and at most
+// kMaxDualCutsPerRegion anchors (issue 26: a nearest-neighbour chain and a cut per vertex), with
+// the cuts at CutVertices (evenly along the stored order) and the solve order a permutation.
+TEST(SequenceBoundTest, LoadWorkIsLinearInTheVertices) {
+  EXPECT_EQ(CutVertices(3), (std::vector<Eigen::Index>{0, 1, 2}));
+  const std::vector<Eigen::Index> cuts = CutVertices(1000);
+  ASSERT_EQ(cuts.size(), static_cast<std::size_t>(kMaxDualCutsPerRegion));
+  EXPECT_EQ(cuts.front(), 0);
+  for (std::size_t i = 1; i < cuts.size(); ++i) EXPECT_GT(cuts[i], cuts[i - 1]);
+  EXPECT_LT(cuts.back(), 1000);
+  // Points on a line in 3-D, shuffled: the principal-axis order sorts them along it.
+  Eigen::MatrixXd line(6, 3);
+  const double at[] = {3.0, -1.0, 4.0, 1.0, -5.0, 9.0};
+  for (int i = 0; i < 6; ++i) line.row(i) = at[i] * Eigen::RowVector3d(1.0, 2.0, -0.5);
+  std::vector<Eigen::Index> order = PrincipalAxisOrder(line);
+  if (at[order.front()] > at[order.back()]) std::reverse(order.begin(), order.end());
+  EXPECT_EQ(order, (std::vector<Eigen::Index>{4, 1, 3, 0, 2, 5}));
+
+  MODEMAP_REQUIRE_MAP(path);
+  const ModeSequenceMap map = LoadMap(path);
+  const StoredSequence& sq = map.sequences[0];
+  auto qp = std::make_shared<CondensedQp>(Condense(map, sq.modes));
+  for (int copies : {1, 10, 40}) {  // a region of copies x its vertices (mixed: convex weights)
+    const Eigen::Index V = sq.vertices.rows() * copies;
+    Eigen::MatrixXd many(V, sq.vertices.cols());
+    for (Eigen::Index i = 0; i < V; ++i) {
+      const Eigen::Index a = i % sq.vertices.rows(),
+                         b = (i / sq.vertices.rows()) % sq.vertices.rows();
+      const double t = static_cast<double>(i) / static_cast<double>(V);
+      many.row(i) = (1.0 - t) * sq.vertices.row(a) + t * sq.vertices.row(b);
+    }
+    SequenceBound bound;
+    std::vector<Eigen::VectorXd> costs;
+    SequenceBoundWork work;
+    BuildSequenceBound(qp, {&many}, QpSettings(), &bound, &costs, &work);
+    const std::int64_t anchors = std::min<Eigen::Index>(V, kMaxDualCutsPerRegion);
+    EXPECT_EQ(work.qp_solves, V + anchors);
+    EXPECT_LE(work.cuts, anchors);
+    EXPECT_EQ(bound.cuts(), work.cuts);
+    ASSERT_EQ(costs[0].size(), V);
+    SequenceBoundWork cuts_only;
+    BuildSequenceBound(qp, {&many}, QpSettings(), &bound, nullptr, &cuts_only);
+    EXPECT_EQ(cuts_only.qp_solves, anchors);
+  }
 }
 
 }  // namespace

@@ -56,7 +56,7 @@ struct ControllerSettings {
   static constexpr double kDefaultWorkerSpinS = 500e-6;
   /// Prewarm()'s default budget (for a lead of 250-300 us).
   static constexpr double kDefaultPrewarmBudgetS = 200e-6;
-  static constexpr double kDefaultWorkspaceMemoryMb = 1024.0;
+  static constexpr double kDefaultWorkspaceMemoryMb = 128.0;
   static constexpr bool kDefaultLazyMembership = true;
   static constexpr bool kDefaultBoundPruning = true;
   static constexpr bool kDefaultOverlapMembership = true;

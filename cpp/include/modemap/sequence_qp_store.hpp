@@ -53,7 +53,10 @@ struct SequenceQpStoreSettings {
   /// Prepare the QPs of shift^k(z), k = 1..N, of every stored z (breadth first) while the
   /// estimated memory stays under workspace_memory_mb.
   bool prepare_shifts = true;
-  double workspace_memory_mb = 1024.0;
+  double workspace_memory_mb = 128.0;  // (ControllerSettings::kDefaultWorkspaceMemoryMb)
+  /// Bytes the rest of the load will keep (the controller's bound of them): the shifts are
+  /// prepared while the prepared QPs + these stay within workspace_memory_mb.
+  double reserved_bytes = 0.0;
   /// Shifted sequences condensed on demand kept (FIFO eviction); >= 1.
   int cache_size = 256;
 };
