@@ -15,7 +15,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 core = pytest.importorskip("modemap.core", reason="the C++ extension modemap.core is not built")
 HUMANOID = ROOT / "maps" / "humanoid.modemap"
 PENDULUM = ROOT / "maps" / "pendulum.modemap"
-MAX_CUTS_PER_REGION = 64  # kMaxDualCutsPerRegion
+MAX_CUTS_PER_REGION = 1024  # kMaxDualCutsPerRegion
 
 
 def _vertex_map(tmp_path, src, vertices):
@@ -27,12 +27,13 @@ def _vertex_map(tmp_path, src, vertices):
 
 
 def test_load_work_is_linear_in_the_vertices(tmp_path):
-    """One region of V vertices: at most V + 64 QP solves at load in the interval order (the
-    vertex costs and the dual-cut anchors), at most 64 in the cost order, at most 64 cuts; and
+    """One region of V vertices: at most V + 1024 QP solves at load in the interval order (the
+    vertex costs and the dual-cut anchors), at most 1024 in the cost order, at most 1024 cuts; and
     the same cuts (so the same bounds) whatever V's growth did to the order (before: a
     nearest-neighbour chain, O(V^2), and a cut per vertex)."""
     from modemap.controller import cut_vertices
 
+    M = MAX_CUTS_PER_REGION
     for V in (200, 1000, 5000):
         m = _vertex_map(tmp_path, PENDULUM, V)
         for order, most in (("interval", V + MAX_CUTS_PER_REGION), ("cost", MAX_CUTS_PER_REGION)):
@@ -41,7 +42,7 @@ def test_load_work_is_linear_in_the_vertices(tmp_path):
             assert st["load_dual_cuts"] <= MAX_CUTS_PER_REGION
         st = core.Controller(m, candidate_order="map").statistics()
         assert st["load_qp_solves"] == 0 and st["load_dual_cuts"] == 0
-        assert cut_vertices(V) == [i * V // 64 for i in range(64)]
+        assert cut_vertices(V) == (list(range(V)) if V <= M else [i * V // M for i in range(M)])
     assert cut_vertices(5) == [0, 1, 2, 3, 4]
 
 

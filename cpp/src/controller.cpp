@@ -112,7 +112,7 @@ struct Controller::Impl final : CandidateSink {
   // Step state (sized at construction).
   StepResult result;
   Eigen::VectorXd x_buf, prewarm_x, safe_input;
-  std::vector<int> shift_buf, prewarm_regions;
+  std::vector<int> shift_buf, next_shift_buf, prewarm_regions;
   // report_after_command: the report work the last step left (FinishReport).
   enum PendingReport { kNoReport, kReportProof, kReportScan };
   PendingReport pending_report = kNoReport;
@@ -148,6 +148,7 @@ struct Controller::Impl final : CandidateSink {
     prewarm_x = Eigen::VectorXd::Zero(n);
     x_buf = Eigen::VectorXd::Zero(n);
     shift_buf.assign(N, 0);
+    next_shift_buf.assign(N, 0);
     safe_input = s.safe_input.size() ? s.safe_input : Eigen::VectorXd::Zero(m);
     result.u = Eigen::VectorXd::Zero(m);
     result.sequence.reserve(N);
@@ -208,7 +209,7 @@ struct Controller::Impl final : CandidateSink {
   }
 
   MODEMAP_HOT const StepResult& Step(const double* x_raw, int size, std::int64_t utime) {
-    FinishReport();
+    FinishReport(/*after_command=*/false);  // (a caller's own FinishReport prepared the shift)
     step_start = Clock::now();
     ClearResult(utime);
     ++stats.steps;
@@ -366,6 +367,7 @@ struct Controller::Impl final : CandidateSink {
   // after its command (report_after_command), timed in report_time_s; else part of the step's
   // membership.
   MODEMAP_HOT void FinishReport(bool after_command = true) {
+    if (after_command) PrepareNextShift();
     if (pending_report == kNoReport) return;
     const auto t0 = Clock::now();
     StepResult& r = result;
@@ -384,11 +386,26 @@ struct Controller::Impl final : CandidateSink {
     r.report_time_s = after_command ? Seconds(Clock::now() - t0) : 0.0;
   }
 
+  // After the command (the loop's idle time until the next state): the QP of the plan's shifted
+  // sequence, which the next step solves first, condensed now if neither prepared at load nor
+  // cached, so that a memory budget too small for every shift (workspace_memory_mb) does not put
+  // the condensing on the next step's critical path. Counted in shifted_condensed_online; a
+  // failing setup is left to the next step (which reports it as it always did).
+  void PrepareNextShift() {
+    if (!plan.valid()) return;
+    plan.Shifted(next_shift_buf.data());
+    if (store.Find(next_shift_buf.data())) return;
+    try {
+      store.Lookup(next_shift_buf.data(), &stats.shifted_condensed_online);
+    } catch (const std::exception&) {
+    }
+  }
+
   void Prewarm(double budget_s) {
     ++stats.prewarms;
     const auto start = Clock::now();
     WakeWorkers();
-    FinishReport();  // (before the warm-up: it shares its buffers; its time counts in the budget)
+    FinishReport(/*after_command=*/false);  // (before the warm-up: it shares its buffers)
     if (std::isnan(budget_s)) budget_s = ControllerSettings::kDefaultPrewarmBudgetS;
     if (!(budget_s > 0.0)) return;  // too late for any warm-up: the workers are awake
     budget_s = std::min(budget_s, 1.0);
@@ -459,7 +476,7 @@ struct Controller::Impl final : CandidateSink {
   }
 
   void Reset() {
-    FinishReport();
+    FinishReport(/*after_command=*/false);
     plan.Clear();
     plan_bytes =
         8.0 * (static_cast<double>(map.sequences.size() + 1) * 6 + N * m + n * 3 + m) + 4.0 * N * 2;

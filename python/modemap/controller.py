@@ -75,7 +75,7 @@ FALLBACKS = (None, "shifted_plan", "lqr", "safe_default")
 CANDIDATE_ORDERS = ("cost", "interval", "map")
 DEFAULT_ORDER = "cost"       # ControllerSettings::kDefaultCandidateOrder
 DUAL_CUT_ANCHOR = 0.3        # kDualCutAnchor (cpp/src/controller.cpp)
-MAX_CUTS_PER_REGION = 64      # kMaxDualCutsPerRegion (cpp/include/modemap/sequence_bound.hpp)
+MAX_CUTS_PER_REGION = 1024    # kMaxDualCutsPerRegion (cpp/include/modemap/sequence_bound.hpp)
 
 
 def cut_vertices(count: int) -> list:

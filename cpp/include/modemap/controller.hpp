@@ -260,9 +260,14 @@ class Controller {
   /// allocation-free; never throws.
   void Prewarm(double budget_s = ControllerSettings::kDefaultPrewarmBudgetS);
 
-  /// Finishes the last step's report (report_after_command; a no-op if none is pending): its
-  /// candidates, candidates_complete and uncovered become final in the StepResult that Step()
-  /// returned. Step(), Prewarm() and Reset() call it first if the caller did not.
+  /// Call after the command went out: finishes the last step's report (report_after_command;
+  /// nothing if none is pending): its candidates, candidates_complete and uncovered become final
+  /// in the StepResult that Step() returned. It also condenses the QP of the plan's shifted
+  /// sequence (which the next step solves first) when it is neither prepared at load nor
+  /// cached, so that a memory budget too small for every shift (workspace_memory_mb) keeps that
+  /// work off the next step (then it allocates; counted in shifted_condensed_online). Step(),
+  /// Prewarm() and Reset() finish a pending report first if the caller did not (without that
+  /// condensing: they stay as they were).
   void FinishReport();
 
   /// Forgets the previous plan (the next step is a tau = 0 step) and the statistics.

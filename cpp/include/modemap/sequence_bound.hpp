@@ -91,11 +91,12 @@ class SequenceBound {
 };
 
 /// The most dual cuts one region gives (its anchors at CutVertices): a cut per vertex made
-/// L_z(x) cost O(vertices) per evaluation at run time and the load quadratic in practice; 64
-/// keeps every cut of 90 % of the humanoid map's regions (median 33 vertices, 90th percentile
-/// 126) and bounds a sequence's cuts by 64 x its regions. Mirrored by
+/// L_z(x) cost O(vertices) per evaluation at run time; 1024 keeps every cut of every region of
+/// the humanoid map (at most 623 vertices; a cap of 64 cut the cuts of 86 of its 360 regions
+/// and the 10-QP steps then solved 2.6 QPs instead of 1.9, p50 0.6x) and bounds a sequence's
+/// cuts by 1024 x its regions (an evaluation of 1024 cuts in 8-D: ~9 000 flops). Mirrored by
 /// python/modemap/controller.py MAX_CUTS_PER_REGION.
-constexpr int kMaxDualCutsPerRegion = 64;
+constexpr int kMaxDualCutsPerRegion = 1024;
 
 /// The vertices (indices into a region's `count` stored vertices, in map order) whose anchors
 /// give the region's dual cuts: all when count <= kMaxDualCutsPerRegion, else
