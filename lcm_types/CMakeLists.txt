@@ -7,7 +7,8 @@
 # Without LCM the messages and the programs are skipped with a message (the library and the
 # Python module still build).
 
-set(MODEMAP_LCM_TYPES state_t command_t controller_status_t push_t)
+set(MODEMAP_LCM_TYPES state_t command_t controller_status_t push_t environment_t
+    environment_status_t)
 set(_gen_dir ${CMAKE_CURRENT_BINARY_DIR}/gen)
 
 find_package(PkgConfig QUIET)

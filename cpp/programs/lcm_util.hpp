@@ -34,6 +34,10 @@ constexpr const char* kStateChannel = "MODEMAP_STATE";
 constexpr const char* kCommandChannel = "MODEMAP_COMMAND";
 constexpr const char* kStatusChannel = "MODEMAP_STATUS";
 constexpr const char* kPushChannel = "MODEMAP_PUSH";
+// Parametric maps (docs/parametric.md): theta from whoever knows the world, and what the
+// controller's step used.
+constexpr const char* kEnvironmentChannel = "MODEMAP_ENVIRONMENT";
+constexpr const char* kEnvironmentStatusChannel = "MODEMAP_ENVIRONMENT_STATUS";
 
 // Exit codes shared by both programs (docs/lcm.md).
 constexpr int kExitOk = 0;           // run succeeded (or stopped by SIGINT/SIGTERM, controller)

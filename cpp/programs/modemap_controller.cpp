@@ -18,7 +18,13 @@
 //    deadline miss; states that queued up meanwhile are not worked off in a burst: only the newest
 //    is used and the others are counted as skipped periods;
 //  - when the state stream stops (no valid state for --state-timeout-ms) the fallback runs once
-//    per period and the status says so (state_fresh = false).
+//    per period and the status says so (state_fresh = false);
+//  - a parametric map (docs/parametric.md): state_t carries the physical state x (n - n_theta
+//    entries) and environment_t on MODEMAP_ENVIRONMENT the parameters theta, accepted by the
+//    same rule (StateFilter, with the box Theta); a step uses the latest valid theta whose utime
+//    is not after its state's and at most --max-theta-age-ms older, else --theta or the map's
+//    nominal theta, and environment_status_t on MODEMAP_ENVIRONMENT_STATUS says which. For a
+//    fixed map every environment_t is refused and counted.
 #include <Eigen/Dense>
 #include <algorithm>
 #include <array>
@@ -35,6 +41,8 @@
 #include "modemap/map_file.hpp"
 #include "modemap_lcm/command_t.hpp"
 #include "modemap_lcm/controller_status_t.hpp"
+#include "modemap_lcm/environment_status_t.hpp"
+#include "modemap_lcm/environment_t.hpp"
 #include "modemap_lcm/state_t.hpp"
 
 namespace mp = modemap_programs;
@@ -83,6 +91,11 @@ options:
                            3/4 T), so the step after a sleep is not a cold one; auto: T adapts
                            to the prewarm's own duration, twice the longest of the last 32 plus
                            100 us, within [300 us, period / 4] (default auto; 0: off)
+  --theta V,V,...          parametric map: theta used while no valid environment_t is recent
+                           enough (default: the map's nominal theta); inside the map's box
+  --max-theta-age-ms T     parametric map: an environment_t older than T before the state (by
+                           their utimes) counts as unknown (then --theta or the nominal theta)
+                           (default: 5 periods)
   --safe-input V,V,...     the safe default input; (x = 0, u) must lie in a mode's domain
                            (default: zero)
   --max-steps N            exit after N control steps, N >= 0 (default 0 = run until a signal)
@@ -114,6 +127,8 @@ struct Options {
   double state_timeout_s = 0.0;
   double prewarm_s = -1.0;  // < 0: auto
   std::vector<double> safe_input;
+  std::vector<double> theta;
+  double max_theta_age_s = -1.0;  // < 0: 5 periods
   long max_steps = 0;
   double inject_delay_s = 0.0;
   std::string lcm_url;
@@ -192,6 +207,12 @@ Options ParseOptions(int argc, char** argv) {
         if (!(o.prewarm_s >= 0 && o.prewarm_s <= 1.0))
           throw mp::UsageError("--prewarm-us must be in [0, 1000000] or auto");
       }
+    } else if (name == "--theta") {
+      o.theta = mp::ParseVector(a.Value(), "--theta");
+    } else if (name == "--max-theta-age-ms") {
+      o.max_theta_age_s = mp::ParseDouble(a.Value(), "--max-theta-age-ms") * 1e-3;
+      if (!(o.max_theta_age_s >= 0 && o.max_theta_age_s <= 3600))
+        throw mp::UsageError("--max-theta-age-ms must be in [0, 3600000]");
     } else if (name == "--safe-input") {
       o.safe_input = mp::ParseVector(a.Value(), "--safe-input");
     } else if (name == "--inject-step-delay-ms") {
@@ -246,7 +267,17 @@ class ControllerNode {
         latency_(modemap::ControllerSettings::kLatencyWindow) {
     n_ = map_->n;
     m_ = map_->m;
+    p_ = map_->n_theta;
     nan_state_ = Eigen::VectorXd::Constant(n_, NAN);
+    theta_ = Eigen::VectorXd::Constant(p_, NAN);
+    default_theta_ = p_ > 0 ? map_->theta_nominal : Eigen::VectorXd();
+    default_source_ = 2;
+    if (!o_.theta.empty()) {
+      default_theta_ = Eigen::Map<const Eigen::VectorXd>(o_.theta.data(), p_);
+      default_source_ = 1;
+    }
+    env_status_.p = p_;
+    env_status_.theta.resize(p_);
     safe_input_ = Eigen::VectorXd::Zero(m_);
     if (!o_.safe_input.empty())
       safe_input_ = Eigen::Map<const Eigen::VectorXd>(o_.safe_input.data(), m_);
@@ -257,6 +288,8 @@ class ControllerNode {
     // LCM drops silently beyond 30 queued messages by default: a burst of garbage (or a stall)
     // must be counted message by message, not lost uncounted.
     lc_->subscribe(mp::kStateChannel, &ControllerNode::OnState, this)
+        ->setQueueCapacity(mp::kQueueCapacity);
+    lc_->subscribe(mp::kEnvironmentChannel, &ControllerNode::OnEnvironment, this)
         ->setQueueCapacity(mp::kQueueCapacity);
   }
 
@@ -345,6 +378,17 @@ class ControllerNode {
         bad_messages_, unknown_versions_, filter_.restarts(), filter_.restarts_refused(),
         o_.restart_silence_s * 1e3, gate_.refused_unanswered(), latency_.Percentile(0.5),
         latency_.Percentile(0.99), latency_.Max(), static_cast<long>(s.qps_solved));
+    if (p_ > 0 || env_fixed_map_ > 0 || env_bad_ > 0)
+      std::fprintf(stderr,
+                   "modemap-controller: environment: %ld accepted, refused %ld stale / %ld from "
+                   "the future / %ld out of order / %ld wrong size / %ld non-finite / %ld outside "
+                   "the box / %ld on a fixed map, %ld bad messages; %ld steps at an unknown theta "
+                   "(--theta or nominal), %ld theta changes, %ld fresh starts\n",
+                   env_filter_.accepted(), env_filter_.stale(), env_filter_.future(),
+                   env_filter_.out_of_order() + env_filter_.restarts_refused(),
+                   env_filter_.wrong_size(), env_filter_.nonfinite(), env_filter_.outside(),
+                   env_fixed_map_, env_bad_, steps_theta_unknown_,
+                   static_cast<long>(s.theta_changes), static_cast<long>(s.fresh_starts));
     return mp::kExitOk;
   }
 
@@ -389,6 +433,61 @@ class ControllerNode {
     gate_.OfferValid(std::move(st), recv);
   }
 
+  // environment_t: decoded strictly, refused on a fixed map, else the state rule with the box.
+  void OnEnvironment(const lcm::ReceiveBuffer* rbuf, const std::string&) {
+    const std::int64_t recv = mp::SteadyNs();
+    modemap_lcm::environment_t env;
+    auto err = mp::DecodeStrict(rbuf->data, rbuf->data_size, env_layout_, &env);
+    if (err != mp::DecodeError::kOk) {
+      ++env_bad_;
+      if (mp::IsUnknownVersion(err)) {
+        ++unknown_versions_;
+        mp::ReportUnknownVersion("modemap-controller", mp::kEnvironmentChannel, "environment_t",
+                                 rbuf->data, static_cast<int>(rbuf->data_size), unknown_versions_,
+                                 o_.verbose);
+      } else if (o_.verbose)
+        std::fprintf(stderr,
+                     "modemap-controller: dropped a bad MODEMAP_ENVIRONMENT message of %u bytes "
+                     "(%s)\n",
+                     rbuf->data_size, mp::DecodeErrorMessage(err));
+      return;
+    }
+    if (p_ == 0) {
+      if (++env_fixed_map_ <= 20 || o_.verbose)
+        std::fprintf(stderr,
+                     "modemap-controller: environment_t refused: the map is fixed (no "
+                     "parameters)\n");
+      return;
+    }
+    const mp::StateVerdict v = env_filter_.Check(env.seq, env.utime, env.p, env.theta.data(),
+                                                 env.theta.size(), mp::WallUs(), recv);
+    if (v.refused) {
+      if (env_filter_.checked() - env_filter_.accepted() <= 20 || o_.verbose)
+        std::fprintf(stderr, "modemap-controller: environment_t seq %ld refused: %s\n",
+                     static_cast<long>(env.seq), v.refused);
+      return;
+    }
+    theta_history_.Add(env.seq, env.utime, env.theta.data());
+  }
+
+  // The theta of a step at a state of this utime: the newest accepted environment_t not after it
+  // and at most --max-theta-age-ms older, else the default (--theta or nominal).
+  void ChooseTheta(std::int64_t state_utime) {
+    const auto e = theta_history_.Select(state_utime, max_theta_age_us_);
+    if (e) {
+      theta_ = Eigen::Map<const Eigen::VectorXd>(e->theta, p_);
+      theta_source_ = 0;
+      env_seq_ = e->seq;
+      theta_age_us_ = static_cast<double>(mp::SatSub(state_utime, e->utime));
+    } else {
+      theta_ = default_theta_;
+      theta_source_ = default_source_;
+      env_seq_ = -1;
+      theta_age_us_ = NAN;
+      ++steps_theta_unknown_;
+    }
+  }
+
   // Answers one state: Algorithm 1 if it was accepted (refused == nullptr), else the core's
   // fallback chain in the same step (or the safe default while no state was ever accepted).
   void Process(const modemap_lcm::state_t& st, std::int64_t recv_ns, const char* refused) {
@@ -396,16 +495,33 @@ class ControllerNode {
     if (!refused) {
       if (reset_pending_) controller_->Reset();
       reset_pending_ = false;
-      r = &controller_->Step(Eigen::Map<const Eigen::VectorXd>(st.x.data(), n_), st.utime);
+      if (p_ > 0) {
+        ChooseTheta(st.utime);
+        r = &controller_->Step(Eigen::Map<const Eigen::VectorXd>(st.x.data(), n_ - p_), theta_,
+                               st.utime);
+      } else {
+        r = &controller_->Step(Eigen::Map<const Eigen::VectorXd>(st.x.data(), n_), st.utime);
+      }
       if (o_.inject_delay_s > 0)
         mp::SleepUntilNs(mp::SteadyNs() + static_cast<std::int64_t>(o_.inject_delay_s * 1e9));
     } else if (filter_.have_state()) {
+      NoTheta();
       r = &controller_->Step(nan_state_, st.utime);
+    } else {
+      NoTheta();
     }
     Publish(r, st.seq, st.utime, recv_ns, !refused, refused);
   }
 
+  void NoTheta() {
+    theta_.setConstant(NAN);
+    theta_source_ = -1;
+    env_seq_ = -1;
+    theta_age_us_ = NAN;
+  }
+
   void Idle() {
+    NoTheta();
     if (!filter_.have_state()) {
       Publish(nullptr, -1, 0, mp::SteadyNs(), false, "no state yet");
     } else {
@@ -489,6 +605,29 @@ class ControllerNode {
     status_.states_nonfinite = filter_.nonfinite();
     status_.bad_messages = bad_messages_;
     lc_->publish(mp::kStatusChannel, &status_);
+    if (p_ > 0) {
+      env_status_.utime = mp::WallUs();
+      env_status_.seq = seq_;
+      env_status_.environment_seq = env_seq_;
+      env_status_.theta_source = theta_source_;
+      env_status_.theta_age_us = theta_age_us_;
+      env_status_.theta_changed = r && fresh && r->theta_changed;
+      env_status_.fresh_start = r && fresh && r->fresh_start;
+      Eigen::Map<Eigen::VectorXd>(env_status_.theta.data(), p_) = theta_;
+      env_status_.environments_accepted = env_filter_.accepted();
+      env_status_.environments_stale = env_filter_.stale() + env_filter_.future();
+      env_status_.environments_out_of_order =
+          env_filter_.out_of_order() + env_filter_.restarts_refused();
+      env_status_.environments_wrong_size = env_filter_.wrong_size();
+      env_status_.environments_nonfinite = env_filter_.nonfinite();
+      env_status_.environments_outside = env_filter_.outside();
+      env_status_.environments_bad = env_bad_;
+      env_status_.steps_theta_unknown = steps_theta_unknown_;
+      const auto s = controller_->Statistics();
+      env_status_.theta_changes = s.theta_changes;
+      env_status_.fresh_starts = s.fresh_starts;
+      lc_->publish(mp::kEnvironmentStatusChannel, &env_status_);
+    }
     if (o_.verbose)
       std::fprintf(stderr,
                    "modemap-controller: step %ld state %ld source %d u0 %.6g cost %.6g qps %d "
@@ -503,15 +642,35 @@ class ControllerNode {
   std::shared_ptr<const modemap::ModeSequenceMap> map_;
   modemap::Controller* controller_;
   lcm::LCM* lc_;
-  int n_ = 0, m_ = 0;
+  int n_ = 0, m_ = 0, p_ = 0;  // p_: the map's n_theta
   Eigen::VectorXd nan_state_, safe_input_;
+  // Parametric maps: the theta of the current step and where it came from (environment_status_t).
+  Eigen::VectorXd theta_, default_theta_;
+  int theta_source_ = -1, default_source_ = 2;
+  std::int64_t env_seq_ = -1;
+  double theta_age_us_ = NAN;
+  long steps_theta_unknown_ = 0, env_bad_ = 0, env_fixed_map_ = 0;
   // Idle periods skipped after a stall, and valid states superseded in a burst before their use.
   long PeriodsSkipped() const { return periods_skipped_ + gate_.superseded(); }
 
   using Gate = mp::AnswerGate<modemap_lcm::state_t>;
   mp::StateFilter filter_{
-      mp::StateFilterOptions{map_->n, o_.max_state_age_s, o_.max_future_s, o_.max_seq_jump,
+      mp::StateFilterOptions{map_->n - map_->n_theta, o_.max_state_age_s, o_.max_future_s,
+                             o_.max_seq_jump,
                              static_cast<std::int64_t>(o_.restart_silence_s * 1e9)}};
+  // environment_t: the same rule, with the box Theta (one implementation, state_filter.hpp)
+  mp::StateFilter env_filter_{mp::StateFilterOptions{
+      map_->n_theta, o_.max_state_age_s, o_.max_future_s, o_.max_seq_jump,
+      static_cast<std::int64_t>(o_.restart_silence_s * 1e9), map_->theta_lower.data(),
+      map_->theta_upper.data()}};
+  mp::ThetaHistory theta_history_{map_->n_theta, 64};
+  const std::int64_t max_theta_age_us_ = static_cast<std::int64_t>(o_.max_theta_age_s * 1e6);
+  modemap_lcm::environment_status_t env_status_;
+  const mp::ArrayLayout env_layout_ = mp::DeriveArrayLayout<modemap_lcm::environment_t>(
+      [](modemap_lcm::environment_t& m, int k) {
+        m.p = k;
+        m.theta.resize(k);
+      });
   Gate gate_;
   bool reset_pending_ = false;
   std::int64_t seq_ = 0;
@@ -550,6 +709,21 @@ int main(int argc, char** argv) {
     if (o.deadline_s <= 0) o.deadline_s = o.period_s;
     if (o.state_timeout_s <= 0) o.state_timeout_s = 3 * o.period_s;
     if (o.restart_silence_s < 0) o.restart_silence_s = std::max(5 * o.period_s, 0.05);
+    if (o.max_theta_age_s < 0) o.max_theta_age_s = 5 * o.period_s;
+    if (!o.theta.empty()) {
+      if (map->n_theta == 0)
+        throw mp::UsageError("--theta: the map is fixed (it has no parameters)");
+      if (static_cast<int>(o.theta.size()) != map->n_theta)
+        throw mp::UsageError("--theta has " + std::to_string(o.theta.size()) +
+                             " entries, the map has " + std::to_string(map->n_theta) +
+                             " parameters");
+      for (int i = 0; i < map->n_theta; ++i)
+        if (!(o.theta[i] >= map->theta_lower[i] && o.theta[i] <= map->theta_upper[i]))
+          throw mp::UsageError("--theta: theta" + std::to_string(i + 1) + " (" +
+                               map->parameter_names[i] + ") = " + mp::Shown(o.theta[i]) +
+                               " is outside [" + mp::Shown(map->theta_lower[i]) + ", " +
+                               mp::Shown(map->theta_upper[i]) + "]");
+    }
     if (!o.safe_input.empty() && static_cast<int>(o.safe_input.size()) != map->m)
       throw mp::UsageError("--safe-input has " + std::to_string(o.safe_input.size()) +
                            " entries, the map's input dimension is " + std::to_string(map->m));

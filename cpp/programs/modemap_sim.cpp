@@ -6,7 +6,10 @@
 // period divided by --speed, holding the last input when the answer is late or missing. Pushes
 // (state increments) come from --push STEP:dx1,... and from MODEMAP_PUSH; a push of the wrong
 // size, non-finite, or whose result exceeds the push bound (kPushBoundFactor x the largest scale
-// of the map's domains) is refused and counted, so the state stays finite. See docs/lcm.md.
+// of the map's domains) is refused and counted, so the state stays finite. A parametric map
+// (docs/parametric.md): the world's theta (--theta, changed by --environment STEP:theta) is the
+// constant last part of the stored state; each step publishes environment_t (theta) on
+// MODEMAP_ENVIRONMENT, then state_t with the physical state x alone. See docs/lcm.md.
 #include <unistd.h>
 
 #include <Eigen/Dense>
@@ -26,6 +29,7 @@
 #include "modemap/map_file.hpp"
 #include "modemap/pwa_model.hpp"
 #include "modemap_lcm/command_t.hpp"
+#include "modemap_lcm/environment_t.hpp"
 #include "modemap_lcm/push_t.hpp"
 #include "modemap_lcm/state_t.hpp"
 
@@ -52,7 +56,12 @@ options:
   --lockstep              publish, wait for the command answering that state, step (deterministic)
   --speed F               real-time mode: run F times faster than the sampling period (default 1)
   --period-ms T           sampling period (default: the map's metadata sampling_period_s, else 10)
-  --push STEP:D,D,...     add the state increment D to x before publishing state STEP (repeatable)
+  --push STEP:D,D,...     add the state increment D to x before publishing state STEP (repeatable;
+                          a parametric map: D of the physical state x)
+  --theta V,V,...         parametric map: the world's parameters at step 0 (default: the map's
+                          nominal theta); inside the map's box
+  --environment STEP:V,.. parametric map: the world's parameters from step STEP on (repeatable);
+                          each step publishes environment_t before state_t
   --command-timeout-ms T  lockstep: wait this long for a command before counting it missing
                           (default 1000)
   --max-missing K         stop after K consecutive missing commands (default 5; 0 = never)
@@ -79,6 +88,8 @@ struct Options {
   double speed = 1.0;
   double period_s = 0.0;
   std::multimap<long, std::vector<double>> pushes;
+  std::vector<double> theta;
+  std::map<long, std::vector<double>> environment;
   double command_timeout_s = 1.0;
   long max_missing = 5;
   double start_timeout_s = 5.0;
@@ -123,6 +134,16 @@ Options ParseOptions(int argc, char** argv) {
       long step = mp::ParseInt(v.substr(0, colon), "--push STEP");
       if (step < 0) throw mp::UsageError("--push STEP must be >= 0");
       o.pushes.emplace(step, mp::ParseVector(v.substr(colon + 1), "--push increment"));
+    } else if (name == "--theta") {
+      o.theta = mp::ParseVector(a.Value(), "--theta");
+    } else if (name == "--environment") {
+      const std::string v = a.Value();
+      auto colon = v.find(':');
+      if (colon == std::string::npos)
+        throw mp::UsageError("--environment expects STEP:V,V,..., got '" + v + "'");
+      long step = mp::ParseInt(v.substr(0, colon), "--environment STEP");
+      if (step < 0) throw mp::UsageError("--environment STEP must be >= 0");
+      o.environment[step] = mp::ParseVector(v.substr(colon + 1), "--environment theta");
     } else if (name == "--command-timeout-ms") {
       o.command_timeout_s = mp::ParseDouble(a.Value(), "--command-timeout-ms") * 1e-3;
       if (!(o.command_timeout_s > 0)) throw mp::UsageError("--command-timeout-ms must be > 0");
@@ -187,6 +208,10 @@ class Sim {
       : o_(o), map_(std::move(map)), model_(map_), lc_(lc) {
     n_ = map_->n;
     m_ = map_->m;
+    p_ = map_->n_theta;
+    nx_ = n_ - p_;
+    theta_ = p_ > 0 ? Eigen::VectorXd(map_->theta_nominal) : Eigen::VectorXd();
+    if (p_ > 0 && !o_.theta.empty()) theta_ = Eigen::Map<const Eigen::VectorXd>(o_.theta.data(), p_);
     lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this)
         ->setQueueCapacity(mp::kQueueCapacity);
     lc_->subscribe(mp::kPushChannel, &Sim::OnPush, this)->setQueueCapacity(mp::kQueueCapacity);
@@ -222,6 +247,10 @@ class Sim {
         break;
       }
       const bool pushed = ApplyPushes(k, &x);
+      if (p_ > 0) {
+        ApplyEnvironment(k, &x);
+        PublishEnvironment();
+      }
       std::int64_t published_ns = 0;
       const modemap_lcm::state_t st = PublishState(k, x, pushed, &published_ns);
       if (k >= o_.steps) {
@@ -267,7 +296,8 @@ class Sim {
       return false;
     }
     *csv << "step,utime";
-    for (int i = 0; i < n_; ++i) *csv << ",x" << i;
+    for (int i = 0; i < nx_; ++i) *csv << ",x" << i;
+    for (int i = 0; i < p_; ++i) *csv << ",theta" << i;
     for (int i = 0; i < m_; ++i) *csv << ",u" << i;
     *csv << ",mode,outside,pushed,command,source,latency_us\n";
     return true;
@@ -284,14 +314,35 @@ class Sim {
     return pushed;
   }
 
+  // The world's theta from step k on (--environment), written into the stored state (x, theta).
+  void ApplyEnvironment(long k, Eigen::VectorXd* x) {
+    auto it = o_.environment.find(k);
+    if (it != o_.environment.end()) {
+      theta_ = Eigen::Map<const Eigen::VectorXd>(it->second.data(), p_);
+      ++environment_changes_;
+      if (!o_.quiet)
+        std::fprintf(stderr, "modemap-sim: step %ld: theta = %s\n", k, VecStr(theta_).c_str());
+    }
+    x->tail(p_) = theta_;
+  }
+
+  void PublishEnvironment() {
+    modemap_lcm::environment_t env;
+    env.utime = mp::WallUs();
+    env.seq = environment_seq_++;
+    env.p = p_;
+    env.theta.assign(theta_.data(), theta_.data() + p_);
+    lc_->publish(mp::kEnvironmentChannel, &env);
+  }
+
   modemap_lcm::state_t PublishState(long k, const Eigen::VectorXd& x, bool pushed,
                                     std::int64_t* published_ns) {
     modemap_lcm::state_t st;
     st.utime = mp::WallUs();
     st.seq = k;
     st.step = k;
-    st.n = n_;
-    st.x.assign(x.data(), x.data() + n_);
+    st.n = nx_;  // a parametric map: the physical state only (theta is in environment_t)
+    st.x.assign(x.data(), x.data() + nx_);
     st.mode = mode_;
     st.outside = outside_;
     st.pushed = pushed;
@@ -419,12 +470,13 @@ class Sim {
   }
 
   bool ApplyPush(Eigen::VectorXd* x, const std::vector<double>& dx, const char* from) {
-    if (static_cast<int>(dx.size()) != n_)
+    if (static_cast<int>(dx.size()) != nx_)
       return RefusePush(from, std::to_string(dx.size()) + " entries, the state dimension is " +
-                                  std::to_string(n_));
-    const Eigen::Map<const Eigen::VectorXd> d(dx.data(), n_);
+                                  std::to_string(nx_));
+    const Eigen::Map<const Eigen::VectorXd> d(dx.data(), nx_);
     if (!d.allFinite()) return RefusePush(from, "non-finite increment " + VecStr(d));
-    const Eigen::VectorXd pushed = *x + d;
+    Eigen::VectorXd pushed = *x;
+    pushed.head(nx_) += d;
     if (!pushed.allFinite() || pushed.cwiseAbs().maxCoeff() > push_bound_) {
       char buf[64];
       std::snprintf(buf, sizeof buf, "%.3g", push_bound_);
@@ -436,7 +488,7 @@ class Sim {
     ++pushes_;
     if (!o_.quiet)
       std::fprintf(stderr, "modemap-sim: %s push %s applied, x = %s\n", from,
-                   VecStr(Eigen::Map<const Eigen::VectorXd>(dx.data(), n_)).c_str(),
+                   VecStr(Eigen::Map<const Eigen::VectorXd>(dx.data(), nx_)).c_str(),
                    VecStr(*x).c_str());
     return true;
   }
@@ -511,7 +563,8 @@ class Sim {
     csv << '\n';
   }
 
-  void Summary(long steps, const Eigen::VectorXd& x, int exit_code) {
+  void Summary(long steps, const Eigen::VectorXd& stored, int exit_code) {
+    const Eigen::VectorXd x = stored.head(nx_);  // the physical state (theta apart)
     const bool any = latencies_.count() > 0;
     double p50 = any ? latencies_.Percentile(0.5) : NAN,
            p99 = any ? latencies_.Percentile(0.99) : NAN;
@@ -528,8 +581,9 @@ class Sim {
       auto num = [](double v) {
         return std::isfinite(v) ? std::to_string(v) : std::string("null");
       };
-      std::string xs;
+      std::string xs, ts;
       for (int i = 0; i < x.size(); ++i) xs += (i ? "," : "") + num(x[i]);
+      for (int i = 0; i < p_; ++i) ts += (i ? "," : "") + num(theta_[i]);
       std::printf(
           "{\"success\": %s, \"exit_code\": %d, \"steps\": %ld, \"final_state\": [%s], "
           "\"final_state_norm\": %s, \"mode_switches\": %ld, \"pushes\": %ld, \"pushes_refused\": "
@@ -538,11 +592,13 @@ class Sim {
           "\"bad_messages\": %ld, \"unknown_versions\": %ld, \"sim_overruns\": %ld, "
           "\"e2e_latency_p50_us\": %s, "
           "\"e2e_latency_p99_us\": %s, \"e2e_latency_max_us\": %s, \"lockstep\": %s, "
-          "\"period_s\": %s, \"speed\": %s}\n",
+          "\"period_s\": %s, \"speed\": %s, \"final_theta\": [%s], \"environment_changes\": "
+          "%ld}\n",
           exit_code == 0 ? "true" : "false", exit_code, steps, xs.c_str(), num(x.norm()).c_str(),
           mode_switches_, pushes_, pushes_refused_, outside_steps_, missing_, late_, bad_messages_,
           unknown_versions_, sim_overruns_, num(p50).c_str(), num(p99).c_str(), num(mx).c_str(),
-          o_.lockstep ? "true" : "false", num(o_.period_s).c_str(), num(o_.speed).c_str());
+          o_.lockstep ? "true" : "false", num(o_.period_s).c_str(), num(o_.speed).c_str(),
+          ts.c_str(), environment_changes_);
       std::fflush(stdout);
     }
   }
@@ -551,8 +607,11 @@ class Sim {
   std::shared_ptr<const modemap::ModeSequenceMap> map_;
   modemap::PwaModel model_;
   lcm::LCM* lc_;
-  int n_ = 0, m_ = 0;
+  int n_ = 0, m_ = 0, p_ = 0, nx_ = 0;  // stored state n = nx_ + p_ (p_ = the map's n_theta)
   Eigen::VectorXd u_hold_;
+  Eigen::VectorXd theta_;  // the world's parameters now (parametric map)
+  std::int64_t environment_seq_ = 0;
+  long environment_changes_ = 0;
   std::int64_t awaiting_seq_ = -1;
   std::optional<modemap_lcm::command_t> answer_;
   std::int64_t answer_ns_ = 0;
@@ -605,21 +664,43 @@ int main(int argc, char** argv) {
   }
   if (o.period_s <= 0) o.period_s = map->sampling_period_s;  // validated by the loader
   if (o.period_s <= 0) o.period_s = 0.01;
+  const int nx = map->n - map->n_theta;
   Eigen::VectorXd x0 = Eigen::VectorXd::Zero(map->n);
   if (!o.x0.empty()) {
-    if (static_cast<int>(o.x0.size()) != map->n) {
+    if (static_cast<int>(o.x0.size()) != nx) {
       std::fprintf(stderr,
-                   "modemap-sim: error: --x0 has %zu entries, the map's state dimension is %d\n",
-                   o.x0.size(), map->n);
+                   "modemap-sim: error: --x0 has %zu entries, the map's state dimension is %d%s\n",
+                   o.x0.size(), nx,
+                   map->n_theta > 0 ? " (the physical state; theta is --theta)" : "");
       return mp::kExitUsage;
     }
-    x0 = Eigen::Map<const Eigen::VectorXd>(o.x0.data(), map->n);
+    x0.head(nx) = Eigen::Map<const Eigen::VectorXd>(o.x0.data(), nx);
+  }
+  try {
+    auto check_theta = [&](const std::vector<double>& t, const std::string& what) {
+      if (map->n_theta == 0) throw mp::UsageError(what + ": the map is fixed (it has no parameters)");
+      if (static_cast<int>(t.size()) != map->n_theta)
+        throw mp::UsageError(what + " has " + std::to_string(t.size()) + " entries, the map has " +
+                             std::to_string(map->n_theta) + " parameters");
+      for (int i = 0; i < map->n_theta; ++i)
+        if (!(t[i] >= map->theta_lower[i] && t[i] <= map->theta_upper[i]))
+          throw mp::UsageError(what + ": theta" + std::to_string(i + 1) + " (" +
+                               map->parameter_names[i] + ") = " + mp::Shown(t[i]) +
+                               " is outside [" + mp::Shown(map->theta_lower[i]) + ", " +
+                               mp::Shown(map->theta_upper[i]) + "]");
+    };
+    if (!o.theta.empty()) check_theta(o.theta, "--theta");
+    for (const auto& [step, t] : o.environment)
+      check_theta(t, "--environment " + std::to_string(step));
+  } catch (const mp::UsageError& e) {
+    std::fprintf(stderr, "modemap-sim: error: %s\n", e.what());
+    return mp::kExitUsage;
   }
   for (const auto& [step, dx] : o.pushes) {
-    if (static_cast<int>(dx.size()) != map->n) {
+    if (static_cast<int>(dx.size()) != nx) {
       std::fprintf(stderr,
                    "modemap-sim: error: --push %ld has %zu entries, the state dimension is %d\n",
-                   step, dx.size(), map->n);
+                   step, dx.size(), nx);
       return mp::kExitUsage;
     }
   }

@@ -5,6 +5,9 @@
 //  - StateFilter: is a decoded state (seq, utime, n, x) accepted, or refused and why; the
 //    ordering (seq +1..max_seq_jump, utime not older), stream restarts only after the restart
 //    silence, the counters;
+//  - the same StateFilter accepts environment_t messages (theta of a parametric map; the box
+//    Theta as `lower`/`upper`: a theta outside it is refused too), and ThetaHistory keeps the
+//    accepted ones for "the latest theta not newer than this state and not too old";
 //  - AnswerGate: of the states that arrived since the last drain, which one gets a command now
 //    (the newest valid one; else the newest refused one, unless a command went out within the
 //    last period), with the superseded and unanswered ones counted.
@@ -12,11 +15,13 @@
 // the message (seq, utime): every difference saturates instead of overflowing.
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
 #include <optional>
 #include <utility>
+#include <vector>
 
 namespace modemap_programs {
 
@@ -33,6 +38,10 @@ struct StateFilterOptions {
   double max_future_s = 0.1;            // utime ahead of the wall clock by more: from the future
   long max_seq_jump = 1000;             // seq ahead by more (or dropping): a new stream
   std::int64_t restart_silence_ns = 0;  // a new stream is accepted only after this silence
+  // Environment parameters: the box [lower, upper] (n entries each, kept by the caller); a value
+  // outside it (or NaN) is refused. nullptr: no box (states).
+  const double* lower = nullptr;
+  const double* upper = nullptr;
 };
 
 // The verdict on one state: refused == nullptr if accepted; restart: accepted as a new stream
@@ -69,12 +78,13 @@ class StateFilter {
   // For a refused restart: how long the current stream had been silent.
   std::int64_t last_silence_ns() const { return last_silence_ns_; }
 
-  // Every checked state is counted once: checked = accepted + the six refusals.
+  // Every checked state is counted once: checked = accepted + the seven refusals.
   long checked() const { return checked_; }
   long accepted() const { return accepted_; }
   long restarts() const { return restarts_; }  // of accepted: new streams
   long wrong_size() const { return wrong_size_; }
   long nonfinite() const { return nonfinite_; }
+  long outside() const { return outside_; }  // outside the box (environment parameters only)
   long stale() const { return stale_; }
   long future() const { return future_; }
   long out_of_order() const { return out_of_order_; }
@@ -92,6 +102,12 @@ class StateFilter {
         ++nonfinite_;
         return "non-finite state";
       }
+    if (o_.lower && o_.upper)
+      for (std::size_t i = 0; i < size; ++i)
+        if (!(x[i] >= o_.lower[i] && x[i] <= o_.upper[i])) {
+          ++outside_;
+          return "outside the map's parameter box";
+        }
     const std::int64_t age_us = SaturatingSub(wall_us, utime);
     if (o_.max_state_age_s > 0 && age_us > static_cast<std::int64_t>(o_.max_state_age_s * 1e6)) {
       ++stale_;
@@ -129,8 +145,52 @@ class StateFilter {
   bool have_state_ = false;
   std::int64_t last_seq_ = -1, last_utime_ = 0, last_accepted_ns_ = 0, last_silence_ns_ = 0;
   long checked_ = 0, accepted_ = 0, restarts_ = 0;
-  long wrong_size_ = 0, nonfinite_ = 0, stale_ = 0, future_ = 0, out_of_order_ = 0,
+  long wrong_size_ = 0, nonfinite_ = 0, outside_ = 0, stale_ = 0, future_ = 0, out_of_order_ = 0,
        restarts_refused_ = 0;
+};
+
+// The environment parameters accepted by a StateFilter, newest last, in a ring of fixed capacity
+// (allocated once): Select(state_utime, max_age_us) is the newest entry whose utime is not after
+// the state's and at most max_age_us older (max_age_us < 0: no age bound), or nullptr (theta
+// unknown: the caller uses its default). Accepted entries have non-decreasing utimes (the
+// filter refuses older ones), so the newest qualifying entry is found walking back.
+class ThetaHistory {
+ public:
+  struct Entry {
+    std::int64_t seq = 0, utime = 0;
+    const double* theta = nullptr;  // p values, valid until the entry is overwritten
+  };
+
+  ThetaHistory(int p, int capacity) : p_(p), cap_(capacity), seq_(capacity), utime_(capacity),
+                                      theta_(static_cast<std::size_t>(capacity) * p) {}
+
+  void Add(std::int64_t seq, std::int64_t utime, const double* theta) {
+    const int slot = static_cast<int>(count_ % cap_);
+    seq_[slot] = seq;
+    utime_[slot] = utime;
+    for (int i = 0; i < p_; ++i) theta_[static_cast<std::size_t>(slot) * p_ + i] = theta[i];
+    ++count_;
+  }
+
+  std::optional<Entry> Select(std::int64_t state_utime, std::int64_t max_age_us) const {
+    const long kept = std::min<long>(count_, cap_);
+    for (long back = 1; back <= kept; ++back) {
+      const int slot = static_cast<int>((count_ - back) % cap_);
+      if (utime_[slot] > state_utime) continue;  // newer than the state: not yet
+      if (max_age_us >= 0 && SaturatingSub(state_utime, utime_[slot]) > max_age_us)
+        return std::nullopt;  // the newest not after the state is too old (older ones too)
+      return Entry{seq_[slot], utime_[slot], &theta_[static_cast<std::size_t>(slot) * p_]};
+    }
+    return std::nullopt;
+  }
+
+  long added() const { return count_; }
+
+ private:
+  int p_, cap_;
+  std::vector<std::int64_t> seq_, utime_;
+  std::vector<double> theta_;
+  long count_ = 0;
 };
 
 // Which of the states received since the last decision gets an answer (a command) now.

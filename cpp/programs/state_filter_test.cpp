@@ -105,10 +105,84 @@ void FixedCases() {
          f.future() == 1);
 }
 
+// Environment parameters (issue 22): the same StateFilter with the box Theta, and ThetaHistory's
+// choice, over 300 random sequences of 1000 environment messages (NaN, outside the box, wrong p,
+// older, duplicates, jumps, from the future) and states at random utimes: every refusal is
+// counted once, a theta outside the box or non-finite is never accepted, and the theta chosen
+// for a state is the newest accepted one not after it and not older than the bound (a brute
+// force over the kept entries), else none.
+void EnvironmentParameters() {
+  const double lower[2] = {0.07, -1.0}, upper[2] = {0.11, 1.0};
+  const std::int64_t wall0 = 1700000000000000, ms = 1000000;
+  const int cap = 16;
+  long accepted = 0, refused = 0, chosen = 0, unknown = 0;
+  for (unsigned seed = 0; seed < 300; ++seed) {
+    std::mt19937_64 rng(5000 + seed);
+    std::uniform_real_distribution<double> unit(0, 1);
+    mp::StateFilter f(mp::StateFilterOptions{2, 0.1, 0.1, 1000, 50 * ms, lower, upper});
+    mp::ThetaHistory h(2, cap);
+    struct Kept {
+      std::int64_t seq, utime;
+      double t0, t1;
+    };
+    std::vector<Kept> kept;
+    std::int64_t seq = 0, t_ms = 0;
+    for (int k = 0; k < 1000; ++k) {
+      t_ms += static_cast<std::int64_t>(rng() % 12);
+      seq += rng() % 10 == 0 ? static_cast<std::int64_t>(rng() % 3000) - 1000 : 1;
+      double th[3] = {0.07 + 0.04 * unit(rng), 2 * unit(rng) - 1, 0.0};
+      if (rng() % 15 == 0) th[rng() % 2] = std::nan("");
+      if (rng() % 15 == 0) th[0] = rng() % 2 ? 0.2 : 0.0;  // outside the box
+      const std::int32_t p = rng() % 25 == 0 ? static_cast<std::int32_t>(rng() % 4) : 2;
+      const std::int64_t utime_ms = t_ms + static_cast<std::int64_t>(rng() % 300) - 150;
+      const mp::StateVerdict v = f.Check(seq, wall0 + utime_ms * 1000, p, th,
+                                         static_cast<std::size_t>(p < 3 ? p : 3),
+                                         wall0 + t_ms * 1000, t_ms * ms);
+      if (v.refused) {
+        ++refused;
+      } else {
+        ++accepted;
+        EXPECT(p == 2 && std::isfinite(th[0]) && std::isfinite(th[1]));
+        EXPECT(th[0] >= lower[0] && th[0] <= upper[0] && th[1] >= lower[1] && th[1] <= upper[1]);
+        EXPECT(kept.empty() || wall0 + utime_ms * 1000 >= kept.back().utime);
+        h.Add(seq, wall0 + utime_ms * 1000, th);
+        kept.push_back({seq, wall0 + utime_ms * 1000, th[0], th[1]});
+      }
+      // A state at a random utime near now, the age bound 30 ms (or none)
+      const std::int64_t state_utime =
+          wall0 + (t_ms + static_cast<std::int64_t>(rng() % 80) - 60) * 1000;
+      const std::int64_t max_age = rng() % 5 == 0 ? -1 : 30000;
+      const auto got = h.Select(state_utime, max_age);
+      const Kept* want = nullptr;
+      const std::size_t first = kept.size() > cap ? kept.size() - cap : 0;
+      for (std::size_t i = kept.size(); i-- > first;)
+        if (kept[i].utime <= state_utime) {
+          if (max_age < 0 || state_utime - kept[i].utime <= max_age) want = &kept[i];
+          break;
+        }
+      EXPECT(got.has_value() == (want != nullptr));
+      if (got && want) {
+        EXPECT(got->seq == want->seq && got->utime == want->utime);
+        EXPECT(got->theta[0] == want->t0 && got->theta[1] == want->t1);
+        ++chosen;
+      } else {
+        ++unknown;
+      }
+    }
+    EXPECT(f.checked() == f.accepted() + f.wrong_size() + f.nonfinite() + f.outside() +
+                              f.stale() + f.future() + f.out_of_order() + f.restarts_refused());
+    EXPECT(f.outside() > 0 && f.nonfinite() > 0 && f.wrong_size() > 0);
+  }
+  std::printf("environment: %ld accepted, %ld refused; theta chosen for %ld states, unknown for "
+              "%ld; all as the brute force\n",
+              accepted, refused, chosen, unknown);
+}
+
 }  // namespace
 
 int main() {
   FixedCases();
+  EnvironmentParameters();
   GenuineStreamAmongBlindForgeries();
   ArbitrarySequences();
   if (failures) {

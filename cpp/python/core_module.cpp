@@ -91,6 +91,8 @@ py::dict ResultDict(const StepResult& r) {
   d["shifted_chosen"] = r.shifted_chosen;
   d["state_refused"] = r.state_refused;
   d["uncovered"] = r.uncovered;
+  d["theta_changed"] = r.theta_changed;
+  d["fresh_start"] = r.fresh_start;
   d["fallback"] = FallbackObject(r.fallback);
   d["status"] = QpStatusMessage(r.status);
   d["total_time"] = r.total_time_s;
@@ -149,6 +151,8 @@ py::dict StatisticsDict(const Controller& c) {
   d["fallback_shifted_plan"] = s.fallback_shifted_plan;
   d["fallback_lqr"] = s.fallback_lqr;
   d["fallback_safe_default"] = s.fallback_safe_default;
+  d["theta_changes"] = s.theta_changes;
+  d["fresh_starts"] = s.fresh_starts;
   d["shifted_condensed_online"] = s.shifted_condensed_online;
   d["prepared_qps"] = s.prepared_qps;
   d["distinct_sequences"] = s.distinct_sequences;
@@ -183,6 +187,8 @@ qp_failures               attempted QPs not solved (infeasible, iteration limit,
 fallback_shifted_plan     steps answered by the shifted previous plan (no QP solved)
 fallback_lqr              steps answered by the terminal LQR law u = K x (x in X_g)
 fallback_safe_default     steps answered by the safe default input
+theta_changes             parametric map: accepted steps whose theta differed from the last one
+fresh_starts              of those: the shifted sequence infeasible at the new theta, plan dropped
 shifted_condensed_online  shifted sequences condensed during a step (cache misses: allocating)
 prepared_qps              QP workspaces set up (stored sequences, shifts, cache)
 distinct_sequences        distinct mode sequences among the stored entries
@@ -563,6 +569,9 @@ chosen_index        stored index of the applied sequence; -1 = shifted previous 
 shifted_chosen      the shifted previous sequence won
 state_refused       x had the wrong size or NaN/Inf (then a fallback answers)
 uncovered           x lies in no stored region
+theta_changed       parametric map: theta differs from the previous accepted step's
+fresh_start         theta changed and the shifted sequence's QP was infeasible at the new
+                    theta: the old plan was dropped (a tau = 0 step; no fallback uses it)
 fallback            None, 'shifted_plan', 'lqr' or 'safe_default'
 status              the applied QP's status ('solved', ...; after a fallback the last failure's)
 total_time, membership_time, report_time   seconds: the step, its membership scan, the report

@@ -90,6 +90,9 @@ struct Controller::Impl final : CandidateSink {
   // Step state (sized at construction).
   StepResult result;
   Eigen::VectorXd x_buf, prewarm_x, safe_input;
+  // Parametric maps: theta of the last accepted state (theta_changed).
+  Eigen::VectorXd last_theta;
+  bool have_theta = false;
   std::vector<int> shift_buf, prewarm_regions;
   // report_after_command: the report work the last step left (FinishReport).
   enum PendingReport { kNoReport, kReportProof, kReportScan };
@@ -124,6 +127,7 @@ struct Controller::Impl final : CandidateSink {
     prewarm_regions.reserve(mp.sequences.size());
     prewarm_x = Eigen::VectorXd::Zero(n);
     x_buf = Eigen::VectorXd::Zero(n);
+    last_theta = Eigen::VectorXd::Zero(mp.n_theta);
     shift_buf.assign(N, 0);
     safe_input = s.safe_input.size() ? s.safe_input : Eigen::VectorXd::Zero(m);
     result.u = Eigen::VectorXd::Zero(m);
@@ -177,6 +181,8 @@ struct Controller::Impl final : CandidateSink {
     r.shifted_chosen = false;
     r.state_refused = false;
     r.uncovered = false;
+    r.theta_changed = false;
+    r.fresh_start = false;
     r.fallback = Fallback::kNone;
     r.status = QpStatus::kNotSolved;
     r.membership_time_s = 0.0;
@@ -199,6 +205,14 @@ struct Controller::Impl final : CandidateSink {
       return result;
     }
     for (int i = 0; i < n; ++i) x_buf[i] = x_raw[i];
+    if (map.n_theta > 0) {
+      // Theorem 1 holds while theta is constant; a change is handled in ApplyCheapest.
+      const auto theta = x_buf.tail(map.n_theta);
+      result.theta_changed = have_theta && theta != last_theta;
+      if (result.theta_changed) ++stats.theta_changes;
+      last_theta = theta;
+      have_theta = true;
+    }
     pool.NewStep(&x_buf, step_start, settings.time_budget_s);
 
     // The shifted previous sequence (condensed here on a cache miss, outside membership_time).
@@ -301,6 +315,20 @@ struct Controller::Impl final : CandidateSink {
     }
     stats.qps_solved += r.qps_solved;
     stats.qps_pruned += r.qps_pruned;
+    if (r.theta_changed && plan.valid()) {
+      // A new theta: the shifted sequence is kept only if its QP (solved at the new (x, theta),
+      // theta being part of the stored state) is feasible; otherwise this is a fresh start
+      // (tau = 0): the plan of the old theta is dropped, so that no fallback applies its inputs.
+      bool shifted_feasible = false;
+      for (int i = 0; i < pool.size(); ++i)
+        shifted_feasible = shifted_feasible || (pool.index(i) < 0 && !pool.pruned(i) &&
+                                                pool.status(i) == QpStatus::kSolved);
+      if (!shifted_feasible) {
+        plan.Clear();
+        r.fresh_start = true;
+        ++stats.fresh_starts;
+      }
+    }
     if (best < 0) {
       ApplyFallbacks(&x_buf);
       return;
@@ -438,6 +466,7 @@ struct Controller::Impl final : CandidateSink {
   void Reset() {
     FinishReport();
     plan.Clear();
+    have_theta = false;
     stats = ControllerStatistics();
     hull = HullCounters();
     latencies.Clear();

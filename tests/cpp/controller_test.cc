@@ -962,5 +962,67 @@ TEST(ControllerTest, ParametricStepTakesThetaApartAndRefusesABadOne) {
   EXPECT_FALSE(c.ThetaValid(theta));
 }
 
+// Issue 22: Theorem 1 holds while theta is constant. When theta changes, the shifted sequence
+// (whose QP the step solves at the new (x, theta), theta being part of the stored state) is kept
+// only if that QP is feasible; otherwise the step is a fresh start: the old plan is dropped, so
+// the fallback chain never applies inputs planned for the old theta. A state jump at the same
+// theta keeps today's rule (the previous plan stays the first fallback).
+TEST(ControllerTest, ThetaChangeKeepsTheShiftedPlanOnlyIfFeasibleAtTheNewTheta) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto pmap = std::make_shared<const ModeSequenceMap>(
+      LoadMap(test::TestMapPath("pendulum_wall_test.modemap")));
+  Controller c(pmap);
+  Eigen::VectorXd x(2), theta(1);
+  x << 0.05, 0.1;
+  theta << 0.1;
+  ASSERT_EQ(c.Step(x, theta).fallback, Fallback::kNone);
+  EXPECT_FALSE(c.Step(x, theta).theta_changed);  // same theta: no change
+  // Every QP fails from now on: nothing is feasible, the fallback chain answers.
+  c.SetForceSolverFailure(true);
+  const StepResult& same = c.Step(x, theta);
+  EXPECT_FALSE(same.theta_changed);
+  EXPECT_FALSE(same.fresh_start);
+  EXPECT_EQ(same.fallback, Fallback::kShiftedPlan);  // the plan of this theta is still valid
+  theta << 0.08;
+  const StepResult& moved = c.Step(x, theta);
+  EXPECT_TRUE(moved.theta_changed);
+  EXPECT_TRUE(moved.fresh_start);
+  EXPECT_NE(moved.fallback, Fallback::kShiftedPlan);  // the old theta's plan is never applied
+  EXPECT_EQ(c.Statistics().theta_changes, 1);
+  EXPECT_EQ(c.Statistics().fresh_starts, 1);
+  c.SetForceSolverFailure(false);
+
+  // With real QPs, over states and theta changes: fresh_start exactly when theta changed and the
+  // shifted sequence's QP was not solved; the shifted sequence, when feasible, competes as usual.
+  int fresh = 0, kept = 0;
+  for (double q : {-0.04, 0.0, 0.04, 0.075, 0.09}) {
+    for (double d0 : {0.07, 0.09, 0.11}) {
+      for (double d1 : {0.07, 0.085, 0.11}) {
+        c.Reset();
+        x << q, 0.3;
+        theta << d0;
+        if (c.Step(x, theta).fallback != Fallback::kNone) continue;
+        theta << d1;
+        const StepResult& r = c.Step(x, theta);
+        EXPECT_EQ(r.theta_changed, d0 != d1);
+        bool shifted_solved = false;
+        for (std::size_t i = 0; i < r.qp_indices.size(); ++i)
+          shifted_solved = shifted_solved ||
+                           (r.qp_indices[i] < 0 && r.qp_statuses[i] == QpStatus::kSolved);
+        EXPECT_EQ(r.fresh_start, d0 != d1 && !shifted_solved) << q << " " << d0 << " " << d1;
+        if (r.fresh_start) {
+          ++fresh;
+          EXPECT_FALSE(r.shifted_chosen);
+          EXPECT_NE(r.fallback, Fallback::kShiftedPlan);
+        } else if (d0 != d1) {
+          ++kept;
+        }
+      }
+    }
+  }
+  EXPECT_GT(kept, 0);
+  std::printf("theta changes: %d kept the shifted sequence, %d fresh starts\n", kept, fresh);
+}
+
 }  // namespace
 }  // namespace modemap

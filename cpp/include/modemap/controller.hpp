@@ -144,6 +144,13 @@ struct StepResult {
   bool shifted_chosen = false;  // the shifted previous sequence won
   bool state_refused = false;   // x had the wrong size or NaN/Inf
   bool uncovered = false;       // x lies in no stored region (reliability.md item 6)
+  /// Parametric map (n_theta > 0): theta (the last n_theta coordinates of the stored state)
+  /// differs from that of the previous accepted state (docs/parametric.md).
+  bool theta_changed = false;
+  /// theta changed and the shifted previous sequence's QP was not feasible at the new (x, theta):
+  /// the previous plan was dropped before the fallbacks, so the step is a tau = 0 step (its
+  /// inputs, planned for the old theta, are never applied).
+  bool fresh_start = false;
   Fallback fallback = Fallback::kNone;
   /// Status of the applied QP; after a fallback, the last failing QP's status (kNotSolved if
   /// no QP ran).
@@ -173,6 +180,8 @@ struct ControllerStatistics {
   std::int64_t fallback_shifted_plan = 0;
   std::int64_t fallback_lqr = 0;
   std::int64_t fallback_safe_default = 0;
+  std::int64_t theta_changes = 0;  // accepted steps whose theta differed from the previous one
+  std::int64_t fresh_starts = 0;   // of those: the plan dropped (StepResult::fresh_start)
   std::int64_t shifted_condensed_online = 0;  // cache misses (allocating steps)
   int prepared_qps = 0;                       // workspaces set up (stored + shifts + cache)
   int distinct_sequences = 0;                 // distinct mode sequences among the stored ones

@@ -12,9 +12,11 @@
 The names below are re-exported so that ``from modemap import lcm_loop`` gives all of them; the
 log plot is ``modemap.plotting.plot_log``.
 """
-from .bindings import (COMMAND_CHANNEL, LCM_PACKAGE, MESSAGE_VERSIONS, PUSH_CHANNEL,  # noqa: F401
-                       SOURCES, STATE_CHANNEL, STATUS_CHANNEL, TYPE_NAMES, LcmUnavailable,
-                       _lcm_gen, decode_strict, encode_push, encode_state, fingerprint,
+from .bindings import (COMMAND_CHANNEL, ENVIRONMENT_CHANNEL,  # noqa: F401
+                       ENVIRONMENT_STATUS_CHANNEL, LCM_PACKAGE, MESSAGE_VERSIONS, PUSH_CHANNEL,
+                       SOURCES, STATE_CHANNEL, STATUS_CHANNEL, THETA_SOURCES, TYPE_NAMES,
+                       LcmUnavailable, _lcm_gen, decode_strict, encode_environment, encode_push,
+                       encode_state, fingerprint,
                        lcm_module, lcm_types, lcm_types_dir, message_version,
                        unknown_message_report)
 from .logs import LoopLog, decode_events, read_log, summarize, trajectory  # noqa: F401

@@ -22,10 +22,13 @@ from pathlib import Path
 
 from ..resources import cache_dir, data_path
 
-TYPE_NAMES = ("state_t", "command_t", "controller_status_t", "push_t")
+TYPE_NAMES = ("state_t", "command_t", "controller_status_t", "push_t", "environment_t",
+              "environment_status_t")
 LCM_PACKAGE = "modemap_lcm"
 STATE_CHANNEL, COMMAND_CHANNEL = "MODEMAP_STATE", "MODEMAP_COMMAND"
 STATUS_CHANNEL, PUSH_CHANNEL = "MODEMAP_STATUS", "MODEMAP_PUSH"
+#: Parametric maps (docs/parametric.md): theta of the world, and the theta each step used.
+ENVIRONMENT_CHANNEL, ENVIRONMENT_STATUS_CHANNEL = "MODEMAP_ENVIRONMENT", "MODEMAP_ENVIRONMENT_STATUS"
 #: Every released version of the message on each modemap channel (docs/versioning.md, "LCM
 #: types"): channel -> ((type name, version, fingerprint), ...), the current one first. A released
 #: type is never changed in place (its fingerprint would change and old logs would no longer
@@ -37,7 +40,11 @@ MESSAGE_VERSIONS = {
     COMMAND_CHANNEL: (("command_t", 1, 0xcd9dbc86d4a883e5),),
     STATUS_CHANNEL: (("controller_status_t", 1, 0xd59670113cbc2ee4),),
     PUSH_CHANNEL: (("push_t", 1, 0x00a7f6f8252fa02a),),
+    ENVIRONMENT_CHANNEL: (("environment_t", 1, 0xa6d6de2ae660a8aa),),
+    ENVIRONMENT_STATUS_CHANNEL: (("environment_status_t", 1, 0x9dfc92b5216a3061),),
 }
+#: environment_status_t.theta_source.
+THETA_SOURCES = {0: "environment", 1: "command_line", 2: "nominal", -1: "none"}
 #: command_t.source / controller_status_t.source.
 SOURCES = {0: "qp", 1: "shifted_plan", 2: "lqr", 3: "safe_default"}
 
@@ -103,12 +110,12 @@ _types = None
 
 
 class _Types:
-    """Namespace of the four message classes."""
+    """Namespace of the message classes."""
 
 
 def lcm_types():
     """The message classes as a namespace: ``.state_t``, ``.command_t``, ``.controller_status_t``,
-    ``.push_t``."""
+    ``.push_t``, ``.environment_t``, ``.environment_status_t``."""
     global _types
     if _types is not None:
         return _types
@@ -180,3 +187,14 @@ def encode_push(dx, seq: int = 0) -> bytes:
     p.utime, p.seq, p.dx = time.time_ns() // 1000, seq, list(dx)
     p.n = len(p.dx)
     return p.encode()
+
+
+def encode_environment(theta, seq: int, utime: int | None = None, p: int | None = None) -> bytes:
+    """An environment_t (the parameters theta of a parametric map) as the simulator sends it."""
+    t = lcm_types()
+    e = t.environment_t()
+    e.utime = time.time_ns() // 1000 if utime is None else utime
+    e.seq = seq
+    e.theta = [float(v) for v in theta]
+    e.p = len(e.theta) if p is None else p
+    return e.encode()

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from ..simulation import Trajectory
-from .bindings import (COMMAND_CHANNEL, MESSAGE_VERSIONS, PUSH_CHANNEL, STATE_CHANNEL,
-                       STATUS_CHANNEL, decode_strict, fingerprint, lcm_module, lcm_types,
+from .bindings import (COMMAND_CHANNEL, ENVIRONMENT_CHANNEL, ENVIRONMENT_STATUS_CHANNEL,
+                       MESSAGE_VERSIONS, PUSH_CHANNEL, STATE_CHANNEL, STATUS_CHANNEL, decode_strict, fingerprint, lcm_module, lcm_types,
                        message_version, unknown_message_report)
 
 
@@ -25,13 +25,19 @@ class LoopLog:
     by (channel, fingerprint) in ``unknown_versions`` (fingerprint None: shorter than 8 bytes),
     with one report line each in ``reports``. Messages of a known older version of a type (none
     yet: every type is at version 1) are decoded with their own class into ``older_versions``,
-    keyed by (channel, type name)."""
+    keyed by (channel, type name). A parametric map's run also has ``environments``
+    (environment_t: the world's theta, from the simulator or a perception node) and
+    ``environment_statuses`` (environment_status_t: the theta each controller step used, its source
+    and age, and the environment counters)."""
 
     states: list = field(default_factory=list)
     commands: list = field(default_factory=list)
     statuses: list = field(default_factory=list)
     pushes: list = field(default_factory=list)
-    times: dict = field(default_factory=lambda: {"state": [], "command": [], "status": [], "push": []})
+    environments: list = field(default_factory=list)
+    environment_statuses: list = field(default_factory=list)
+    times: dict = field(default_factory=lambda: {"state": [], "command": [], "status": [], "push": [],
+                                                 "environment": [], "environment_status": []})
     undecodable: dict = field(default_factory=dict)
     unknown_versions: dict = field(default_factory=dict)
     reports: list = field(default_factory=list)
@@ -53,7 +59,10 @@ class LoopLog:
 def decode_events(events) -> LoopLog:
     t = lcm_types()
     kinds = {STATE_CHANNEL: ("state", t.state_t, "states"), COMMAND_CHANNEL: ("command", t.command_t, "commands"),
-             STATUS_CHANNEL: ("status", t.controller_status_t, "statuses"), PUSH_CHANNEL: ("push", t.push_t, "pushes")}
+             STATUS_CHANNEL: ("status", t.controller_status_t, "statuses"), PUSH_CHANNEL: ("push", t.push_t, "pushes"),
+             ENVIRONMENT_CHANNEL: ("environment", t.environment_t, "environments"),
+             ENVIRONMENT_STATUS_CHANNEL: ("environment_status", t.environment_status_t,
+                                          "environment_statuses")}
     log = LoopLog()
     current = {channel: versions[0][0] for channel, versions in MESSAGE_VERSIONS.items()}
     for stamp, channel, data in events:
