@@ -654,20 +654,19 @@ class ControllerNode {
   long PeriodsSkipped() const { return periods_skipped_ + gate_.superseded(); }
 
   using Gate = mp::AnswerGate<modemap_lcm::state_t>;
-  mp::StateFilter filter_{
-      mp::StateFilterOptions{map_->n - map_->n_theta, o_.max_state_age_s, o_.max_future_s,
-                             o_.max_seq_jump,
-                             static_cast<std::int64_t>(o_.restart_silence_s * 1e9)}};
+  mp::StateFilter filter_{mp::StateFilterOptions{
+      map_->n - map_->n_theta, o_.max_state_age_s, o_.max_future_s, o_.max_seq_jump,
+      static_cast<std::int64_t>(o_.restart_silence_s * 1e9)}};
   // environment_t: the same rule, with the box Theta (one implementation, state_filter.hpp)
-  mp::StateFilter env_filter_{mp::StateFilterOptions{
-      map_->n_theta, o_.max_state_age_s, o_.max_future_s, o_.max_seq_jump,
-      static_cast<std::int64_t>(o_.restart_silence_s * 1e9), map_->theta_lower.data(),
-      map_->theta_upper.data()}};
+  mp::StateFilter env_filter_{
+      mp::StateFilterOptions{map_->n_theta, o_.max_state_age_s, o_.max_future_s, o_.max_seq_jump,
+                             static_cast<std::int64_t>(o_.restart_silence_s * 1e9),
+                             map_->theta_lower.data(), map_->theta_upper.data()}};
   mp::ThetaHistory theta_history_{map_->n_theta, 64};
   const std::int64_t max_theta_age_us_ = static_cast<std::int64_t>(o_.max_theta_age_s * 1e6);
   modemap_lcm::environment_status_t env_status_;
-  const mp::ArrayLayout env_layout_ = mp::DeriveArrayLayout<modemap_lcm::environment_t>(
-      [](modemap_lcm::environment_t& m, int k) {
+  const mp::ArrayLayout env_layout_ =
+      mp::DeriveArrayLayout<modemap_lcm::environment_t>([](modemap_lcm::environment_t& m, int k) {
         m.p = k;
         m.theta.resize(k);
       });

@@ -211,7 +211,8 @@ class Sim {
     p_ = map_->n_theta;
     nx_ = n_ - p_;
     theta_ = p_ > 0 ? Eigen::VectorXd(map_->theta_nominal) : Eigen::VectorXd();
-    if (p_ > 0 && !o_.theta.empty()) theta_ = Eigen::Map<const Eigen::VectorXd>(o_.theta.data(), p_);
+    if (p_ > 0 && !o_.theta.empty())
+      theta_ = Eigen::Map<const Eigen::VectorXd>(o_.theta.data(), p_);
     lc_->subscribe(mp::kCommandChannel, &Sim::OnCommand, this)
         ->setQueueCapacity(mp::kQueueCapacity);
     lc_->subscribe(mp::kPushChannel, &Sim::OnPush, this)->setQueueCapacity(mp::kQueueCapacity);
@@ -668,17 +669,17 @@ int main(int argc, char** argv) {
   Eigen::VectorXd x0 = Eigen::VectorXd::Zero(map->n);
   if (!o.x0.empty()) {
     if (static_cast<int>(o.x0.size()) != nx) {
-      std::fprintf(stderr,
-                   "modemap-sim: error: --x0 has %zu entries, the map's state dimension is %d%s\n",
-                   o.x0.size(), nx,
-                   map->n_theta > 0 ? " (the physical state; theta is --theta)" : "");
+      std::fprintf(
+          stderr, "modemap-sim: error: --x0 has %zu entries, the map's state dimension is %d%s\n",
+          o.x0.size(), nx, map->n_theta > 0 ? " (the physical state; theta is --theta)" : "");
       return mp::kExitUsage;
     }
     x0.head(nx) = Eigen::Map<const Eigen::VectorXd>(o.x0.data(), nx);
   }
   try {
     auto check_theta = [&](const std::vector<double>& t, const std::string& what) {
-      if (map->n_theta == 0) throw mp::UsageError(what + ": the map is fixed (it has no parameters)");
+      if (map->n_theta == 0)
+        throw mp::UsageError(what + ": the map is fixed (it has no parameters)");
       if (static_cast<int>(t.size()) != map->n_theta)
         throw mp::UsageError(what + " has " + std::to_string(t.size()) + " entries, the map has " +
                              std::to_string(map->n_theta) + " parameters");

@@ -161,8 +161,12 @@ class ThetaHistory {
     const double* theta = nullptr;  // p values, valid until the entry is overwritten
   };
 
-  ThetaHistory(int p, int capacity) : p_(p), cap_(capacity), seq_(capacity), utime_(capacity),
-                                      theta_(static_cast<std::size_t>(capacity) * p) {}
+  ThetaHistory(int p, int capacity)
+      : p_(p),
+        cap_(capacity),
+        seq_(capacity),
+        utime_(capacity),
+        theta_(static_cast<std::size_t>(capacity) * p) {}
 
   void Add(std::int64_t seq, std::int64_t utime, const double* theta) {
     const int slot = static_cast<int>(count_ % cap_);

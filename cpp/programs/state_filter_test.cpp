@@ -135,9 +135,9 @@ void EnvironmentParameters() {
       if (rng() % 15 == 0) th[0] = rng() % 2 ? 0.2 : 0.0;  // outside the box
       const std::int32_t p = rng() % 25 == 0 ? static_cast<std::int32_t>(rng() % 4) : 2;
       const std::int64_t utime_ms = t_ms + static_cast<std::int64_t>(rng() % 300) - 150;
-      const mp::StateVerdict v = f.Check(seq, wall0 + utime_ms * 1000, p, th,
-                                         static_cast<std::size_t>(p < 3 ? p : 3),
-                                         wall0 + t_ms * 1000, t_ms * ms);
+      const mp::StateVerdict v =
+          f.Check(seq, wall0 + utime_ms * 1000, p, th, static_cast<std::size_t>(p < 3 ? p : 3),
+                  wall0 + t_ms * 1000, t_ms * ms);
       if (v.refused) {
         ++refused;
       } else {
@@ -169,13 +169,14 @@ void EnvironmentParameters() {
         ++unknown;
       }
     }
-    EXPECT(f.checked() == f.accepted() + f.wrong_size() + f.nonfinite() + f.outside() +
-                              f.stale() + f.future() + f.out_of_order() + f.restarts_refused());
+    EXPECT(f.checked() == f.accepted() + f.wrong_size() + f.nonfinite() + f.outside() + f.stale() +
+                              f.future() + f.out_of_order() + f.restarts_refused());
     EXPECT(f.outside() > 0 && f.nonfinite() > 0 && f.wrong_size() > 0);
   }
-  std::printf("environment: %ld accepted, %ld refused; theta chosen for %ld states, unknown for "
-              "%ld; all as the brute force\n",
-              accepted, refused, chosen, unknown);
+  std::printf(
+      "environment: %ld accepted, %ld refused; theta chosen for %ld states, unknown for "
+      "%ld; all as the brute force\n",
+      accepted, refused, chosen, unknown);
 }
 
 }  // namespace

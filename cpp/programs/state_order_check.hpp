@@ -144,8 +144,7 @@ class StateOrderModel {
     if (awaiting_genuine_ >= 0) Fail("a genuine state was not answered");
     const StateFilter& f = filter_;
     if (f.checked() != f.accepted() + f.wrong_size() + f.nonfinite() + f.outside() + f.stale() +
-                           f.future() +
-                           f.out_of_order() + f.restarts_refused())
+                           f.future() + f.out_of_order() + f.restarts_refused())
       Fail("the filter's counters do not add up");
     if (f.checked() != offered_) Fail("a state was not checked exactly once");
     if (f.accepted() != gate_.valid_answered() + gate_.superseded())

@@ -995,32 +995,33 @@ TEST(ControllerTest, ThetaChangeKeepsTheShiftedPlanOnlyIfFeasibleAtTheNewTheta) 
   // With real QPs, over states and theta changes: fresh_start exactly when theta changed and the
   // shifted sequence's QP was not solved; the shifted sequence, when feasible, competes as usual.
   int fresh = 0, kept = 0;
-  for (double q : {-0.04, 0.0, 0.04, 0.075, 0.09}) {
-    for (double d0 : {0.07, 0.09, 0.11}) {
-      for (double d1 : {0.07, 0.085, 0.11}) {
-        c.Reset();
-        x << q, 0.3;
-        theta << d0;
-        if (c.Step(x, theta).fallback != Fallback::kNone) continue;
-        theta << d1;
-        const StepResult& r = c.Step(x, theta);
-        EXPECT_EQ(r.theta_changed, d0 != d1);
-        bool shifted_solved = false;
-        for (std::size_t i = 0; i < r.qp_indices.size(); ++i)
-          shifted_solved = shifted_solved ||
-                           (r.qp_indices[i] < 0 && r.qp_statuses[i] == QpStatus::kSolved);
-        EXPECT_EQ(r.fresh_start, d0 != d1 && !shifted_solved) << q << " " << d0 << " " << d1;
-        if (r.fresh_start) {
-          ++fresh;
-          EXPECT_FALSE(r.shifted_chosen);
-          EXPECT_NE(r.fallback, Fallback::kShiftedPlan);
-        } else if (d0 != d1) {
-          ++kept;
+  for (double q : {-0.04, 0.0, 0.04, 0.06, 0.075, 0.09})
+    for (double v : {0.0, 0.25, 0.5})
+      for (double d0 : {0.07, 0.09, 0.11}) {
+        for (double d1 : {0.07, 0.085, 0.11}) {
+          c.Reset();
+          x << q, v;
+          theta << d0;
+          if (c.Step(x, theta).fallback != Fallback::kNone) continue;
+          theta << d1;
+          const StepResult& r = c.Step(x, theta);
+          EXPECT_EQ(r.theta_changed, d0 != d1);
+          bool shifted_solved = false;
+          for (std::size_t i = 0; i < r.qp_indices.size(); ++i)
+            shifted_solved =
+                shifted_solved || (r.qp_indices[i] < 0 && r.qp_statuses[i] == QpStatus::kSolved);
+          EXPECT_EQ(r.fresh_start, d0 != d1 && !shifted_solved) << q << " " << d0 << " " << d1;
+          if (r.fresh_start) {
+            ++fresh;
+            EXPECT_FALSE(r.shifted_chosen);
+            EXPECT_NE(r.fallback, Fallback::kShiftedPlan);
+          } else if (d0 != d1) {
+            ++kept;
+          }
         }
       }
-    }
-  }
   EXPECT_GT(kept, 0);
+  EXPECT_GT(fresh, 0);  // e.g. (0.06, 0.25) planned at d = 0.09, the wall moved to 0.07
   std::printf("theta changes: %d kept the shifted sequence, %d fresh starts\n", kept, fresh);
 }
 
