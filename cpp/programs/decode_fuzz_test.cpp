@@ -7,6 +7,7 @@
 
 #include "lcm_util.hpp"
 #include "modemap_lcm/command_t.hpp"
+#include "modemap_lcm/environment_t.hpp"
 #include "modemap_lcm/push_t.hpp"
 #include "modemap_lcm/state_t.hpp"
 
@@ -51,8 +52,13 @@ const mp::ArrayLayout kPushLayout =
       m.n = k;
       m.dx.resize(k);
     });
+const mp::ArrayLayout kEnvironmentLayout =
+    mp::DeriveArrayLayout<modemap_lcm::environment_t>([](modemap_lcm::environment_t& m, int k) {
+      m.p = k;
+      m.theta.resize(k);
+    });
 const int kStateLen = kStateLayout.length_offset, kCommandLen = kCommandLayout.length_offset,
-          kPushLen = kPushLayout.length_offset;
+          kPushLen = kPushLayout.length_offset, kEnvironmentLen = kEnvironmentLayout.length_offset;
 
 // The derived offset must be where the generated encoder writes the length: for several lengths
 // and distinctive values in every other field, the big-endian int32 there equals the length.
@@ -174,6 +180,13 @@ int main() {
     m.n = k;
     m.dx.assign(k, -1.0);
   });
+  CheckLayout<modemap_lcm::environment_t>(kEnvironmentLayout,
+                                          [](modemap_lcm::environment_t& m, int k) {
+                                            m.utime = 0x0102030405060708;
+                                            m.seq = -1;
+                                            m.p = k;
+                                            m.theta.assign(k, -1.0);
+                                          });
   // Overflow-safe differences of sender-controlled times.
   EXPECT(mp::SatSub(0, INT64_MIN) == INT64_MAX);
   EXPECT(mp::SatSub(INT64_MIN, 1) == INT64_MIN);
@@ -183,6 +196,12 @@ int main() {
   Fuzz<modemap_lcm::state_t>(good, kStateLen, &rng);
   Fuzz<modemap_lcm::command_t>(Encode(cmd), kCommandLen, &rng);
   Fuzz<modemap_lcm::push_t>(Encode(push), kPushLen, &rng);
+  modemap_lcm::environment_t env;
+  env.utime = 1;
+  env.seq = 0;
+  env.p = 1;
+  env.theta = {0.1};
+  Fuzz<modemap_lcm::environment_t>(Encode(env), kEnvironmentLen, &rng);
   if (failures == 0) std::printf("lcm decode: all checks passed\n");
   return failures == 0 ? 0 : 1;
 }
