@@ -287,3 +287,23 @@ def test_environment_messages_in_logs(tmp_path):
     assert log.undecodable == {ENVIRONMENT_CHANNEL: 1}
     assert "message on MODEMAP_ENVIRONMENT is not a modemap environment_t" in log.reports[0]
     assert lcm_loop.THETA_SOURCES[0] == "environment"
+
+
+def test_demo_pendulum_wall_moves_the_wall(wall_map, url, tmp_path):
+    """`modemap demo pendulum_wall` (its scenario: the wall moved to 0.07 at step 5, 200 steps; here with the
+    test map, in lockstep) runs, succeeds, and names the change in its summary."""
+    import json
+    import os
+
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "modemap.cli", "demo", "pendulum_wall", "--map",
+                        wall_map, "--lockstep", "--out-dir", str(out), "--json"],
+                       capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "MODEMAP_LCM_URL": url})
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["success"] and summary["outside_domain_steps"] == 0
+    assert summary["environment"] == ["5:0.07"] and summary["theta"] == "0.1"
+    log = lcm_loop.read_log(out / "pendulum_wall.lcmlog")
+    assert [e.theta[0] for e in log.environments][4:6] == [0.1, 0.07]
+    assert (out / "pendulum_wall.png").is_file()

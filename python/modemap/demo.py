@@ -36,6 +36,11 @@ SCENARIOS = {
     "humanoid": dict(x0=[0.0, 0.15, -0.1, 0.15, -0.05, 0.1, -1.0, -0.5], push_step=None,
                      push=None, steps=100, period_s=0.1, build_samples=300, time_limit=5,
                      start="from the state after the push"),
+    # Parametric (issue 22): the pendulum swinging towards the wall at d = 0.1 rad, the wall
+    # moved to 0.07 rad at step 5 (environment_t over LCM; docs/parametric.md).
+    "pendulum_wall": dict(x0=[0.05, 0.5], push_step=None, push=None, steps=200, period_s=0.01,
+                          build_samples=1500, theta=[0.1], environment=[(5, [0.07])],
+                          start="no push"),
 }
 #: Success of a run (besides healthy programs, no (x, u) outside every domain and few missing
 #: commands): with --tol D, the final distance to the origin is at most D; a built-in scenario's
@@ -113,6 +118,17 @@ def cmd_demo(args) -> int:
         pushes = []
     else:
         pushes = [(scen["push_step"], scen["push"])]
+    # Parametric maps: the world's theta at start and its changes (modemap-sim --theta,
+    # --environment), the scenario's unless given.
+    theta = args.theta or (",".join(repr(float(v)) for v in scen["theta"]) if scen.get("theta")
+                           else None)
+    if args.environment:
+        environment = list(args.environment)
+    else:
+        environment = [f"{st}:" + ",".join(repr(float(v)) for v in t)
+                       for st, t in scen.get("environment", [])]
+    env_args = (["--theta", theta] if theta else []) + \
+        [a for e in environment for a in ("--environment", e)]
     stem = Path(args.system).stem  # a built-in name, or a system file's name without .py
     log_path = Path(args.log) if args.log else out_dir / f"{stem}.lcmlog"
     png = Path(args.plot) if args.plot else out_dir / f"{stem}.png"
@@ -125,7 +141,7 @@ def cmd_demo(args) -> int:
         rt = ["--rt-priority", args.rt_priority] if args.rt_priority else []
         r = lcm_loop.run_loop(str(map_path), x0, steps, pushes, lockstep=args.lockstep, speed=args.speed,
                               threads=args.threads, max_qps=args.max_qps, log_path=log_path,
-                              sim_args=rt, controller_args=rt)
+                              sim_args=rt + env_args, controller_args=rt)
     except lcm_loop.LcmUnavailable as e:
         print(f"modemap: error: {e}", file=sys.stderr)
         return 2
@@ -152,6 +168,11 @@ def cmd_demo(args) -> int:
     start = (f"push at step {', '.join(str(s) for s, _ in pushes)}" if pushes else
              scen.get("start") if not args.x0 and scen.get("start") else
              f"no push, from x0 = {np.round(x0, 4).tolist()}")
+    if environment:  # a parametric run: the world's changes
+        start += "; theta " + (f"{theta} then " if theta else "") + ", ".join(
+            f"{e.split(':')[1]} from step {e.split(':')[0]}" for e in environment)
+        summary["theta"] = theta
+        summary["environment"] = environment
     plot_log(r["log"], png, title=f"modemap demo {args.system}: "
                       f"{'lockstep' if args.lockstep else 'real time'}, {start}", period_s=period_s,
                       mode_names=names, system=system, metadata=metadata)
@@ -292,6 +313,12 @@ def register(sub) -> None:
     s.add_argument("--push", action="append", metavar="STEP:D,D,...",
                    help="push(es) instead of the scenario's (repeatable)")
     s.add_argument("--no-push", action="store_true", help="no push")
+    s.add_argument("--theta", metavar="V,V,...",
+                   help="parametric map: the world's parameters at start (default: the "
+                        "scenario's, else the map's nominal)")
+    s.add_argument("--environment", action="append", metavar="STEP:V,V,...",
+                   help="parametric map: the world's parameters from step STEP on, instead of "
+                        "the scenario's (repeatable)")
     s.add_argument("--threads", type=int, default=2, help="controller threads (default 2)")
     s.add_argument("--max-qps", type=int, default=0, help="QPs per step, 0 = all (default)")
     s.add_argument("--rt-priority", type=int, default=0,
