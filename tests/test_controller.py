@@ -154,10 +154,20 @@ def test_fallbacks_in_order(mmap):
     empty = ReferenceController(type(mmap)(prob, [], mmap.metadata))
     r = empty.step(x)
     assert r.fallback == "lqr" and np.allclose(r.u, prob.K @ x)
-    # after a valid step, a refused state (NaN) applies the shifted plan's next input
+    # a bad state raises ValueError naming x and changes nothing (issue 25: one rule for the
+    # library API); a period without a usable state is answered by fallback(): after a valid
+    # step, the shifted plan's next input
     ctl.reset()
     ok = ctl.step(np.array([0.05, 0.2]))
-    r = ctl.step(np.array([np.nan, 0.0]))
+    plan = (ctl.plan_z, ctl.plan_u.copy(), ctl.plan_remaining)
+    for bad, what in (([np.nan, 0.0], r"x\[0\] is not finite \(nan\)"),
+                      ([0.0, -np.inf], r"x\[1\] is not finite \(-inf\)"),
+                      ([0.0, 0.0, 0.0], "x has 3 entries, the map's state has 2")):
+        with pytest.raises(ValueError, match=what):
+            ctl.step(np.array(bad))
+    assert ctl.plan_z == plan[0] and ctl.plan_remaining == plan[2]
+    np.testing.assert_array_equal(ctl.plan_u, plan[1])
+    r = ctl.fallback()
     assert r.state_refused and r.fallback == "shifted_plan"
     assert r.z == ok.z[1:] + (0,)
     assert np.allclose(r.u, ctl.plan_u[0])

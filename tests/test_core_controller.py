@@ -165,10 +165,13 @@ def test_uncovered_state_and_nan_fall_back():
     assert r["uncovered"] and r["n_candidates"] == 0 and r["fallback"] == "safe_default"
     np.testing.assert_array_equal(r["u"], [0.5])
     cpp.reset()
-    r = cpp.step(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match=r"x has a non-finite entry \(x\[0\] = nan\)"):
+        cpp.step(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match=r"x must be a 1-D state of n = 2 entries, got shape \(3,\)"):
+        cpp.step(np.zeros(3))
+    r = cpp.fallback()  # no usable state: without a plan, the safe default
     assert r["state_refused"] and r["fallback"] == "safe_default"
-    r = cpp.step(np.zeros(3))
-    assert r["state_refused"]
+    np.testing.assert_array_equal(r["u"], [0.5])
     # uncovered but inside X_g: the terminal LQR law
     m = read_map(path)
     Xg = m.problem.terminal_set
@@ -502,7 +505,7 @@ def test_qp_bounds_are_below_qp_costs(map_path, order):
 
 def test_non_finite_and_complex_states_are_refused_by_the_library_api():
     """Issue 26: candidates([nan, 0]) returned every sequence; a complex x lost its imaginary part.
-    step() keeps its documented meaning for a non-finite state (refused, the fallback chain)."""
+    Issue 25: step() follows the same rule (ValueError naming x)."""
     path = core_maps.cached_test_maps()["pendulum"]
     cpp = core.Controller(core.load_map(str(path)))
     assert cpp.candidates(np.array([0.0, 0.0]))                  # a covered state has candidates
@@ -512,30 +515,68 @@ def test_non_finite_and_complex_states_are_refused_by_the_library_api():
                 f(np.array(bad))
             with pytest.raises(ValueError, match="non-finite"):
                 f(list(bad))
-        r = cpp.step(np.array(bad))
-        assert r["state_refused"] and r["fallback"] is not None
+        with pytest.raises(ValueError, match=r"Controller\.step: x has a non-finite entry"):
+            cpp.step(np.array(bad))
     for f in (cpp.step, cpp.candidates, cpp.ordered_candidates):
         for x in (np.array([0.05 + 1j, 0.0]), np.array([0.05, 0.0], dtype=complex), [0.05 + 0.5j, 0.0]):
             with pytest.raises(ValueError, match="complex"):
                 f(x)
-    assert cpp.statistics()["steps"] == 3                       # the refused complex calls did not step
+    assert cpp.statistics()["steps"] == 0                       # the refused calls did not step
 
 
-def test_wrong_size_states_raise_in_candidates_and_are_refused_by_step():
+def test_wrong_size_states_raise_in_candidates_and_step():
     """Issue 25 item 7: candidates() / ordered_candidates() of a state of the wrong size or shape
     answered [] (no candidate: a wrong answer) and now raise ValueError naming x, n and the
-    shape; step() refuses such a state as it refuses NaN (state_refused, the fallback chain, a
-    counted step), the real-time loop's meaning, documented in its docstring."""
+    shape; step() follows the same rule (issue 25: one rule for the library API; it used to
+    answer a silent safe default) and changes nothing: no step counted, the plan kept (the next
+    step is the one without the bad call)."""
     path = core_maps.cached_test_maps()["pendulum"]
     cpp = core.Controller(core.load_map(str(path)))
+    plain = core.Controller(core.load_map(str(path)))
     for bad, shape in (([0.0], r"\(1,\)"), ([0.0, 0.0, 0.0], r"\(3,\)"), ([[0.0, 0.0]], r"\(1, 2\)"),
-                       (np.zeros((2, 1)), r"\(2, 1\)"), (0.0, r"\(\)")):
-        for f, name in ((cpp.candidates, "candidates"), (cpp.ordered_candidates, "ordered_candidates")):
+                       (np.zeros((2, 1)), r"\(2, 1\)"), (0.0, r"\(\)"), ([], r"\(0,\)")):
+        for f, name in ((cpp.candidates, "candidates"), (cpp.ordered_candidates, "ordered_candidates"),
+                        (cpp.step, "step")):
             with pytest.raises(ValueError, match=rf"Controller\.{name}: x must be a 1-D state of "
                                                  rf"n = 2 entries, got shape {shape}"):
                 f(bad)
-    for bad in ([0.0], [0.0, 0.0, 0.0], []):
-        r = cpp.step(bad)
-        assert r["state_refused"] and r["fallback"] is not None and np.all(np.isfinite(r["u"]))
-    assert cpp.statistics()["refused_states"] == 3
-    assert "state_refused" in core.Controller.step.__doc__ and "wrong size" in core.Controller.step.__doc__
+    assert cpp.statistics()["steps"] == 0 and cpp.statistics()["refused_states"] == 0
+    x0 = np.array([0.095, 0.0])
+    a, b = cpp.step(x0), plain.step(x0)
+    with pytest.raises(ValueError):
+        cpp.step([0.0, 0.0, 0.0])
+    a, b = cpp.step(0.9 * x0), plain.step(0.9 * x0)
+    assert a["u"] == b["u"] and a["z"] == b["z"] and a["shifted_chosen"] == b["shifted_chosen"]
+    assert cpp.statistics()["steps"] == 2
+    doc = core.Controller.step.__doc__
+    assert "ValueError naming x" in doc and "wrong size" in doc and "fallback()" in doc
+
+
+def test_fallback_answers_a_period_without_a_state():
+    """fallback(): what modemap-controller sends in a period with no usable state, the chain
+    a refused state got before issue 25: the shifted plan while it lasts, then the safe default;
+    counted in steps and refused_states; the same as the Python reference's fallback()."""
+    path = core_maps.cached_test_maps()["pendulum"]
+    mmap = read_map(path)
+    cpp = core.Controller(core.load_map(str(path)), max_qps=0, threads=1)
+    from modemap.controller import ReferenceController
+
+    ref = ReferenceController(mmap)
+    r = cpp.fallback(utime=7)
+    assert r["state_refused"] and r["fallback"] == "safe_default" and r["n_candidates"] == 0
+    assert r["qps_solved"] == 0 and np.isinf(r["cost"]) and r["z"] is None
+    assert ref.fallback().fallback == "safe_default"
+    x = np.array([0.095, 0.0])
+    ok, rok = cpp.step(x), ref.step(x)
+    assert ok["fallback"] is None and ok["z"] == rok.z
+    N = mmap.problem.N
+    for k in range(1, N + 1):
+        f, rf = cpp.fallback(), ref.fallback()
+        assert f["state_refused"] and rf.state_refused
+        assert f["fallback"] == rf.fallback == ("shifted_plan" if k < N else "safe_default"), k
+        assert f["z"] == rf.z
+        np.testing.assert_allclose(f["u"], rf.u, atol=1e-6)
+    st = cpp.statistics()
+    assert st["steps"] == N + 2 and st["refused_states"] == N + 1
+    assert st["fallback_shifted_plan"] == N - 1 and st["fallback_safe_default"] == 2
+    assert "fallback(utime=0)" in core.Controller.fallback.__doc__

@@ -246,7 +246,6 @@ class ControllerNode {
         latency_(modemap::ControllerSettings::kLatencyWindow) {
     n_ = map_->n;
     m_ = map_->m;
-    nan_state_ = Eigen::VectorXd::Constant(n_, NAN);
     safe_input_ = Eigen::VectorXd::Zero(m_);
     if (!o_.safe_input.empty())
       safe_input_ = Eigen::Map<const Eigen::VectorXd>(o_.safe_input.data(), m_);
@@ -400,7 +399,7 @@ class ControllerNode {
       if (o_.inject_delay_s > 0)
         mp::SleepUntilNs(mp::SteadyNs() + static_cast<std::int64_t>(o_.inject_delay_s * 1e9));
     } else if (filter_.have_state()) {
-      r = &controller_->Step(nan_state_, st.utime);
+      r = &controller_->Fallback(st.utime);
     }
     Publish(r, st.seq, st.utime, recv_ns, !refused, refused);
   }
@@ -409,7 +408,7 @@ class ControllerNode {
     if (!filter_.have_state()) {
       Publish(nullptr, -1, 0, mp::SteadyNs(), false, "no state yet");
     } else {
-      const modemap::StepResult& r = controller_->Step(nan_state_, 0);
+      const modemap::StepResult& r = controller_->Fallback(0);
       Publish(&r, -1, 0, mp::SteadyNs(), false, "no state received (stream stopped?)");
     }
   }
@@ -504,7 +503,7 @@ class ControllerNode {
   modemap::Controller* controller_;
   lcm::LCM* lc_;
   int n_ = 0, m_ = 0;
-  Eigen::VectorXd nan_state_, safe_input_;
+  Eigen::VectorXd safe_input_;
   // Idle periods skipped after a stall, and valid states superseded in a burst before their use.
   long PeriodsSkipped() const { return periods_skipped_ + gate_.superseded(); }
 

@@ -32,34 +32,35 @@ using DoubleArray = py::array_t<double, py::array::c_style | py::array::forcecas
 // A state argument of the Controller API as a C-contiguous double array. Refuses a complex x
 // (NumPy's cast to double would drop the imaginary part without a word) and, when `finite` is
 // set, a NaN or Inf entry, and with n >= 0 anything but a 1-D array of n entries (candidates /
-// ordered_candidates: "no candidate" would be a wrong answer; step() instead refuses such a state
-// itself and runs its fallback chain, as the real-time loop does). As ValueError naming x.
-DoubleArray StateArgument(const py::object& x, const char* method, bool finite, int n) {
+// ordered_candidates: "no candidate" would be a wrong answer; step: one rule for the library API,
+// issue 25). As ValueError naming x (or `name`).
+DoubleArray StateArgument(const py::object& x, const char* method, bool finite, int n,
+                          const char* name = "x") {
   py::array a = py::module_::import("numpy").attr("asarray")(x);
+  const std::string what = std::string("Controller.") + method + ": " + name;
   if (a.dtype().kind() == 'c')
-    throw py::value_error(std::string("Controller.") + method + ": x is complex (dtype " +
-                          py::str(a.dtype()).cast<std::string>() +
-                          "); a state is real (pass x.real if the imaginary part is meant to "
-                          "be zero)");
+    throw py::value_error(what + " is complex (dtype " + py::str(a.dtype()).cast<std::string>() +
+                          "); a state is real (pass " + name +
+                          ".real if the imaginary part is meant to be zero)");
   DoubleArray d = py::cast<DoubleArray>(a);
   if (n >= 0 && (d.ndim() != 1 || d.size() != n)) {
     std::string shape = "(";
     for (py::ssize_t i = 0; i < d.ndim(); ++i)
       shape += (i ? ", " : "") + std::to_string(d.shape(i));
     shape += d.ndim() == 1 ? ",)" : ")";
-    throw py::value_error(std::string("Controller.") + method + ": x must be a 1-D state of n = " +
-                          std::to_string(n) + " entries, got shape " + shape);
+    throw py::value_error(what + " must be a 1-D state of n = " + std::to_string(n) +
+                          " entries, got shape " + shape);
   }
   if (finite) {
     const double* v = d.data();
     for (py::ssize_t i = 0; i < d.size(); ++i)
       if (!std::isfinite(v[i]))
-        throw py::value_error(std::string("Controller.") + method +
-                              ": x has a non-finite entry (x[" + std::to_string(i) + "] = " +
-                              (std::isnan(v[i]) ? "nan"
-                               : v[i] > 0       ? "inf"
-                                                : "-inf") +
-                              "); a state must be finite");
+        throw py::value_error(
+            what + " has a non-finite entry (" + name + "[" + std::to_string(i) + "] = " +
+            (std::isnan(v[i]) ? "nan"
+             : v[i] > 0       ? "inf"
+                              : "-inf") +
+            (std::string(name) == "x" ? "); a state must be finite" : "); it must be finite"));
   }
   return d;
 }
@@ -173,8 +174,8 @@ py::dict StatisticsDict(const Controller& c) {
 // checks that every public callable has one and that statistics() documents every key.
 constexpr const char* kStatisticsDoc = R"(Counters since construction or reset(), as a dict:
 
-steps                     step() calls (refused states included)
-refused_states            states refused by step() (wrong size, NaN/Inf)
+steps                     step() and fallback() calls (a step() that raised is none)
+refused_states            fallback() calls: periods with no usable state
 uncovered_states          states in no stored region (reliability.md item 6)
 qps_solved                QPs attempted (the shifted sequence's included)
 qps_pruned                QPs skipped by bound pruning (their bound >= a finished QP's cost)
@@ -508,18 +509,16 @@ ValueError naming the first invalid setting; RuntimeError if a solver setup fail
       .def(
           "step",
           [](Controller& c, const py::object& x_in, std::int64_t utime, const py::object& th) {
-            DoubleArray x = StateArgument(x_in, "step", false, -1);
-            auto buf = x.request();
-            const double* data = static_cast<const double*>(buf.ptr);
-            int size = static_cast<int>(buf.size);
+            const ModeSequenceMap& m = c.map();
             const StepResult* r;
             if (!th.is_none()) {  // a parametric map: x is the physical state, theta apart
-              Eigen::VectorXd theta = ToVector(StateArgument(th, "step", true, -1));
-              const ModeSequenceMap& m = c.map();
               if (m.n_theta == 0)
                 throw py::value_error(
                     "Controller.step: theta given, but the map has no "
                     "parameters");
+              const Eigen::VectorXd xv =
+                  ToVector(StateArgument(x_in, "step", true, m.n - m.n_theta));
+              Eigen::VectorXd theta = ToVector(StateArgument(th, "step", true, -1, "theta"));
               if (theta.size() != m.n_theta)
                 throw py::value_error("Controller.step: theta has " + std::to_string(theta.size()) +
                                       " entries, the map has " + std::to_string(m.n_theta) +
@@ -529,7 +528,6 @@ ValueError naming the first invalid setting; RuntimeError if a solver setup fail
                   throw py::value_error("Controller.step: parameter '" + m.parameter_names[i] +
                                         "' = " + py::str(py::float_(theta[i])).cast<std::string>() +
                                         " is outside its box");
-              const Eigen::VectorXd xv = ToVector(x);
               {
                 py::gil_scoped_release release;
                 r = &c.Step(xv, theta, utime);
@@ -537,9 +535,10 @@ ValueError naming the first invalid setting; RuntimeError if a solver setup fail
               }
               return ResultDict(*r);
             }
+            DoubleArray x = StateArgument(x_in, "step", true, m.n);
             {
               py::gil_scoped_release release;
-              r = &c.Step(data, size, utime);
+              r = &c.Step(x.data(), static_cast<int>(x.size()), utime);
               c.FinishReport();  // (report_after_command: after the command, as a loop would)
             }
             return ResultDict(*r);
@@ -561,7 +560,7 @@ candidates_complete whether n_candidates counts all of them
 qps_solved, qps_pruned, qps_feasible   QPs attempted, skipped by bound pruning, solved
 chosen_index        stored index of the applied sequence; -1 = shifted previous or fallback
 shifted_chosen      the shifted previous sequence won
-state_refused       x had the wrong size or NaN/Inf (then a fallback answers)
+state_refused       False (True only in fallback()'s result: no usable state)
 uncovered           x lies in no stored region
 fallback            None, 'shifted_plan', 'lqr' or 'safe_default'
 status              the applied QP's status ('solved', ...; after a fallback the last failure's)
@@ -571,9 +570,26 @@ qp_times, qp_statuses, qp_costs, qp_indices, qp_bounds   per QP attempted, in or
                     shifted sequence first, index -1): seconds, status, cost, stored index,
                     lower bound J_z(x)
 
-A state of the wrong size or with NaN/Inf is refused by the step itself (state_refused = True,
-counted) and answered by the fallback chain (shifted plan, terminal LQR, safe default), as in
-the real-time loop; a complex x raises ValueError.)")
+One rule for the library API (docs/reliability.md item 25): an x of the wrong size or shape,
+with a NaN/Inf entry or complex raises ValueError naming x (and the entry), and nothing changes
+(no step is counted, the plan stays). A loop with no usable state in a period calls fallback().)")
+      .def(
+          "fallback",
+          [](Controller& c, std::int64_t utime) {
+            const StepResult* r;
+            {
+              py::gil_scoped_release release;
+              r = &c.Fallback(utime);
+              c.FinishReport();
+            }
+            return ResultDict(*r);
+          },
+          py::arg("utime") = 0,
+          R"(fallback(utime=0) -> dict: no usable state this period (none arrived, or the caller
+refused the one that did): the fallback chain without a state, as modemap-controller answers
+such a period: the shifted previous plan while it lasts, else the safe default input (the
+terminal LQR law needs a state). The keys of step(), with state_refused = True, n_candidates = 0
+and no QP; counted in statistics() as a step and in refused_states. Never raises.)")
       .def("reset", &Controller::Reset,
            "reset(): forget the previous plan (the next step is a tau = 0 step) and the "
            "statistics.")

@@ -5,8 +5,10 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <stdexcept>
+#include <string>
 
 #include "hot_path.hpp"
 #include "modemap/candidate_scan.hpp"
@@ -184,20 +186,12 @@ struct Controller::Impl final : CandidateSink {
     r.report_time_s = 0.0;
   }
 
-  MODEMAP_HOT const StepResult& Step(const double* x_raw, int size, std::int64_t utime) {
+  // A step at x_raw: n finite entries (checked by Controller::Step).
+  MODEMAP_HOT const StepResult& Step(const double* x_raw, std::int64_t utime) {
     FinishReport();
     step_start = Clock::now();
     ClearResult(utime);
     ++stats.steps;
-    bool x_valid = size == n && x_raw != nullptr;
-    for (int i = 0; x_valid && i < n; ++i) x_valid = std::isfinite(x_raw[i]);
-    if (!x_valid) {
-      result.state_refused = true;
-      ++stats.refused_states;
-      ApplyFallbacks(nullptr);
-      Finish();
-      return result;
-    }
     for (int i = 0; i < n; ++i) x_buf[i] = x_raw[i];
     pool.NewStep(&x_buf, step_start, settings.time_budget_s);
 
@@ -229,6 +223,19 @@ struct Controller::Impl final : CandidateSink {
       pool.Run();
     }
     ApplyCheapest();
+    Finish();
+    return result;
+  }
+
+  // No usable state this period (Controller::Fallback): the fallback chain without a state.
+  MODEMAP_HOT const StepResult& Fallback(std::int64_t utime) {
+    FinishReport();
+    step_start = Clock::now();
+    ClearResult(utime);
+    ++stats.steps;
+    result.state_refused = true;
+    ++stats.refused_states;
+    ApplyFallbacks(nullptr);
     Finish();
     return result;
   }
@@ -478,28 +485,80 @@ bool Controller::ThetaValid(const Eigen::Ref<const Eigen::VectorXd>& theta) cons
   return true;  // (a NaN fails both comparisons)
 }
 
+namespace {
+
+// The error path of Step's argument checks (it may allocate: the message).
+std::string Shown(double v) {
+  if (std::isnan(v)) return "nan";
+  if (std::isinf(v)) return v > 0 ? "inf" : "-inf";
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.17g", v);
+  return buf;
+}
+
+[[noreturn]] void ThrowSize(const char* name, Eigen::Index size, const std::string& expected) {
+  throw std::invalid_argument(std::string("Controller::Step: ") + name + " has " +
+                              std::to_string(size) + (size == 1 ? " entry, " : " entries, ") +
+                              expected);
+}
+
+// Throws unless v[0, size) is finite, naming the first entry that is not ("x[1]").
+void CheckFinite(const char* name, const double* v, Eigen::Index size) {
+  for (Eigen::Index i = 0; i < size; ++i)
+    if (!std::isfinite(v[i]))
+      throw std::invalid_argument(std::string("Controller::Step: ") + name + "[" +
+                                  std::to_string(i) + "] is not finite (" + Shown(v[i]) + ")");
+}
+
+}  // namespace
+
 const StepResult& Controller::Step(const Eigen::Ref<const Eigen::VectorXd>& x,
                                    const Eigen::Ref<const Eigen::VectorXd>& theta,
                                    std::int64_t utime) {
-  const int nx = map_->n - map_->n_theta;
-  if (!ThetaValid(theta) || x.size() != nx) {  // refused by the step as a non-finite state
-    xtheta_.setConstant(std::numeric_limits<double>::quiet_NaN());
-    return impl_->Step(xtheta_.data(), map_->n, utime);
-  }
+  const ModeSequenceMap& mp = *map_;
+  const int nx = mp.n - mp.n_theta;
+  if (mp.n_theta == 0)
+    throw std::invalid_argument(
+        "Controller::Step: theta given, but the map has no parameters (a fixed map: call "
+        "Step(x))");
+  if (theta.size() != mp.n_theta)
+    ThrowSize("theta", theta.size(),
+              "the map has " + std::to_string(mp.n_theta) +
+                  (mp.n_theta == 1 ? " parameter" : " parameters"));
+  if (x.size() != nx)
+    ThrowSize("x", x.size(),
+              "the map's physical state has " + std::to_string(nx) +
+                  " (n = " + std::to_string(mp.n) + " with " + std::to_string(mp.n_theta) +
+                  (mp.n_theta == 1 ? " parameter)" : " parameters)"));
+  CheckFinite("x", x.data(), x.size());
+  CheckFinite("theta", theta.data(), theta.size());
+  for (int i = 0; i < mp.n_theta; ++i)
+    if (!(theta[i] >= mp.theta_lower[i] && theta[i] <= mp.theta_upper[i]))
+      throw std::invalid_argument(
+          "Controller::Step: theta[" + std::to_string(i) + "], parameter '" +
+          (i < static_cast<int>(mp.parameter_names.size()) ? mp.parameter_names[i]
+                                                           : std::string("?")) +
+          "' = " + Shown(theta[i]) + " is outside its box [" + Shown(mp.theta_lower[i]) + ", " +
+          Shown(mp.theta_upper[i]) + "]");
   xtheta_.head(nx) = x;
-  xtheta_.tail(map_->n_theta) = theta;
-  return impl_->Step(xtheta_.data(), map_->n, utime);
+  xtheta_.tail(mp.n_theta) = theta;
+  return impl_->Step(xtheta_.data(), utime);
 }
 
 Controller::~Controller() = default;
 
 const StepResult& Controller::Step(const Eigen::Ref<const Eigen::VectorXd>& x, std::int64_t utime) {
-  return impl_->Step(x.data(), static_cast<int>(x.size()), utime);
+  return Step(x.data(), static_cast<int>(x.size()), utime);
 }
 
 const StepResult& Controller::Step(const double* x, int size, std::int64_t utime) {
-  return impl_->Step(x, size, utime);
+  if (size != map_->n) ThrowSize("x", size, "the map's state has " + std::to_string(map_->n));
+  if (x == nullptr && size > 0) throw std::invalid_argument("Controller::Step: x is null");
+  CheckFinite("x", x, size);
+  return impl_->Step(x, utime);
 }
+
+const StepResult& Controller::Fallback(std::int64_t utime) { return impl_->Fallback(utime); }
 
 void Controller::Reset() { impl_->Reset(); }
 

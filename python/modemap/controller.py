@@ -4,7 +4,10 @@ The C++ controller (cpp/src/controller.cpp, ``modemap.core``) is checked against
 the logic is spelled out step by step and mirrors it field for field.
 
 One step at state x:
-  1. A state of the wrong size or with NaN/Inf is refused (``state_refused``); a fallback runs.
+  1. A state of the wrong size or with NaN/Inf raises ValueError naming x, and nothing changes
+     (the library API's one rule, docs/reliability.md item 25). A period with no usable state
+     (none arrived, or the caller refused it) is answered by ``fallback()``: step 5 without a
+     state (``state_refused`` set), what modemap-controller sends then.
   2. Candidates: the stored sequences whose region contains x (A x <= b + MEMBERSHIP_TOL; for a
      vertex-form region, conv(vertices), dist(x, conv(vertices)) <= MEMBERSHIP_TOL); a
      sequence stored with several regions counts once, named by the first of them (map order)
@@ -143,7 +146,7 @@ class ControlStep:
     chosen_index: int = -1          # stored index of the applied sequence; -1: shifted or fallback
     shifted_chosen: bool = False    # the shifted previous sequence won
     uncovered: bool = False         # x lies in no stored region
-    state_refused: bool = False     # x had the wrong size or NaN/Inf
+    state_refused: bool = False     # fallback(): no usable state this period (step never sets it)
     qp_indices: list = field(default_factory=list)  # per QP attempted: stored index, -1 = shifted
     qp_costs: list = field(default_factory=list)    # per QP attempted: cost, inf unless solved
     qp_bounds: list = field(default_factory=list)   # per QP attempted: its bound J_z(x)
@@ -321,10 +324,16 @@ class ReferenceController:
         return out
 
     def step(self, x) -> ControlStep:
+        """One step at state x (module docstring). ValueError naming x for a state of the wrong
+        size or with a NaN/Inf entry; the controller is then unchanged."""
         x = np.asarray(x, dtype=float).reshape(-1)
-        if x.size != self.n or not np.all(np.isfinite(x)):
-            r = ControlStep(self.safe_input.copy(), None, np.inf, 0, 0, state_refused=True)
-            return self._fallback(r, None)
+        if x.size != self.n:
+            raise ValueError(f"ReferenceController.step: x has {x.size} entries, the map's state "
+                             f"has {self.n}")
+        bad = np.flatnonzero(~np.isfinite(x))
+        if bad.size:
+            raise ValueError(f"ReferenceController.step: x[{bad[0]}] is not finite "
+                             f"({float(x[bad[0]])}); a state must be finite")
         cands = self._ordered(x)
         shifted = None if self.plan_z is None else self.plan_z[1:] + (0,)
         # shifted first: its QP before membership; a sequence whose bound is at or above its
@@ -401,6 +410,14 @@ class ReferenceController:
         key = lambda kb: (not self._bounds[tuple(self.map.sequences[kb[0]].z)].tight(x), kb[1])
         last = key(others[q - 1])
         return sum(1 for c in others if key(c) <= last), False
+
+    def fallback(self) -> ControlStep:
+        """No usable state this period (none arrived, or the caller refused the one that did):
+        the fallbacks of step 5 without a state -- the shifted previous plan while it lasts, else
+        the safe default (the terminal LQR law needs a state) -- with ``state_refused`` set, as
+        modemap-controller answers such a period (modemap.core's ``Controller.fallback()``)."""
+        r = ControlStep(self.safe_input.copy(), None, np.inf, 0, 0, state_refused=True)
+        return self._fallback(r, None)
 
     def _fallback(self, r: ControlStep, x) -> ControlStep:
         r.cost, r.chosen_index, r.shifted_chosen = np.inf, -1, False

@@ -6,6 +6,9 @@
 #include <cstdlib>
 #include <limits>
 #include <new>
+#include <stdexcept>
+#include <string>
+#include <vector>
 
 #include "modemap/pwa_model.hpp"
 #include "test_util.h"
@@ -243,6 +246,13 @@ TEST(ControllerTest, PreparedStepsDoNotAllocate) {
         if (mode < 0) break;
         x = model.StepMode(mode, x, u);
       }
+      // Periods without a state (the LCM program's Fallback()): the shifted plan, then the
+      // safe default, allocation-free too.
+      g_allocations = 0;
+      g_counting = true;
+      for (int k = 0; k <= map->horizon; ++k) c.Fallback(k);
+      g_counting = false;
+      EXPECT_EQ(g_allocations.load(), 0) << QpBackendName(cs.backend) << " Fallback()";
     }
     EXPECT_EQ(c.Statistics().shifted_condensed_online, 0);
     EXPECT_GT(c.Statistics().prewarms, 5);  // since the last Reset()
@@ -385,20 +395,85 @@ TEST(ControllerTest, ReportAfterCommandGivesTheSameCommandAndReport) {
   EXPECT_GT(scans, 10);  // candidates counted after the command
 }
 
-TEST(ControllerTest, RefusesNanAndWrongSize) {
+// The message of the std::invalid_argument `f` throws ("" if it throws none).
+template <typename F>
+std::string ThrownMessage(F&& f) {
+  try {
+    f();
+  } catch (const std::invalid_argument& e) {
+    return e.what();
+  }
+  return "";
+}
+
+TEST(ControllerTest, StepThrowsForNanAndWrongSizeAndChangesNothing) {
   MODEMAP_REQUIRE_MAP(path);
   auto map = Map();
   Controller c(map);
-  const StepResult& r = c.Step(Eigen::Vector2d(std::nan(""), 0.0));
+  EXPECT_EQ(ThrownMessage([&] { c.Step(Eigen::Vector2d(0.0, std::nan(""))); }),
+            "Controller::Step: x[1] is not finite (nan)");
+  EXPECT_EQ(ThrownMessage([&] { c.Step(Eigen::Vector2d(-INFINITY, 0.0)); }),
+            "Controller::Step: x[0] is not finite (-inf)");
+  EXPECT_EQ(ThrownMessage([&] { c.Step(Eigen::Vector3d(0.0, 0.0, 0.0)); }),
+            "Controller::Step: x has 3 entries, the map's state has 2");
+  const double one = 0.0;
+  EXPECT_EQ(ThrownMessage([&] { c.Step(&one, 1); }),
+            "Controller::Step: x has 1 entry, the map's state has 2");
+  EXPECT_EQ(ThrownMessage([&] { c.Step(nullptr, 2); }), "Controller::Step: x is null");
+  EXPECT_EQ(c.Statistics().steps, 0);  // a throw is no step
+  EXPECT_EQ(c.Statistics().refused_states, 0);
+  // With a plan, a throw leaves it (and the last result) as they were: the next step is the same
+  // as without the bad call.
+  Controller plain(map);
+  const StepResult& first = c.Step(Fig6States()[3]);
+  plain.Step(Fig6States()[3]);
+  const std::vector<int> sequence = first.sequence;
+  EXPECT_THROW(c.Step(Eigen::Vector2d(0.0, INFINITY)), std::invalid_argument);
+  EXPECT_EQ(first.sequence, sequence);
+  const Eigen::VectorXd x1 = Fig6States()[3] * 0.9;
+  const StepResult& a = c.Step(x1);
+  const StepResult& b = plain.Step(x1);
+  EXPECT_EQ(a.u, b.u);
+  EXPECT_EQ(a.sequence, b.sequence);
+  EXPECT_EQ(a.shifted_chosen, b.shifted_chosen);
+  EXPECT_EQ(c.Statistics().steps, 2);
+}
+
+TEST(ControllerTest, FallbackAnswersAPeriodWithoutAState) {
+  MODEMAP_REQUIRE_MAP(path);
+  auto map = Map();
+  ControllerSettings s;
+  s.safe_input = Eigen::VectorXd::Constant(1, 0.25);
+  Controller c(map, s);
+  // No plan: the safe default (the terminal LQR law needs a state).
+  const StepResult& r = c.Fallback(42);
   EXPECT_TRUE(r.state_refused);
   EXPECT_EQ(r.fallback, Fallback::kSafeDefault);
-  EXPECT_TRUE(r.u.allFinite());
-  const StepResult& r2 = c.Step(Eigen::Vector3d(0.0, 0.0, 0.0));
-  EXPECT_TRUE(r2.state_refused);
-  // With a plan, a refused state gets the shifted plan (it needs no state).
-  c.Step(Fig6States()[3]);
-  EXPECT_EQ(c.Step(Eigen::Vector2d(0.0, INFINITY)).fallback, Fallback::kShiftedPlan);
-  EXPECT_EQ(c.Statistics().refused_states, 3);
+  EXPECT_EQ(r.utime, 42);
+  EXPECT_EQ(r.u[0], 0.25);
+  EXPECT_EQ(r.candidates, 0);
+  EXPECT_EQ(r.qps_solved, 0);
+  EXPECT_TRUE(std::isinf(r.cost));
+  // With a plan: its remaining inputs, shifted, for N - 1 periods; then the safe default.
+  const StepResult& ok = c.Step(Fig6States()[3]);
+  ASSERT_EQ(ok.fallback, Fallback::kNone);
+  const std::vector<int> z = ok.sequence;
+  const int N = map->horizon;
+  for (int k = 1; k < N; ++k) {
+    const StepResult& f = c.Fallback();
+    EXPECT_TRUE(f.state_refused);
+    ASSERT_EQ(f.fallback, Fallback::kShiftedPlan) << k;
+    std::vector<int> shifted(z.begin() + k, z.end());
+    shifted.resize(z.size(), 0);
+    EXPECT_EQ(f.sequence, shifted) << k;
+  }
+  EXPECT_EQ(c.Fallback().fallback, Fallback::kSafeDefault);
+  EXPECT_EQ(c.Statistics().refused_states, N + 1);
+  EXPECT_EQ(c.Statistics().steps, N + 2);
+  EXPECT_EQ(c.Statistics().fallback_shifted_plan, N - 1);
+  EXPECT_EQ(c.Statistics().fallback_safe_default, 2);
+  // After it, a step at a state is a tau = 0 step again.
+  EXPECT_FALSE(c.Step(Fig6States()[3]).shifted_chosen);
 }
 
 TEST(ControllerTest, ShiftedSequencesAreCondensedOnDemandAndCached) {
@@ -947,18 +1022,32 @@ TEST(ControllerTest, ParametricStepTakesThetaApartAndRefusesABadOne) {
   for (double bad : {0.2, 0.0, std::numeric_limits<double>::quiet_NaN()}) {
     theta << bad;
     EXPECT_FALSE(a.ThetaValid(theta));
-    EXPECT_TRUE(a.Step(x, theta).state_refused) << bad;
+    const std::string what = ThrownMessage([&] { a.Step(x, theta); });
+    if (std::isnan(bad))
+      EXPECT_EQ(what, "Controller::Step: theta[0] is not finite (nan)");
+    else
+      EXPECT_NE(what.find("theta[0], parameter 'd [rad]' = "), std::string::npos) << what;
+    if (!std::isnan(bad)) EXPECT_NE(what.find("is outside its box ["), std::string::npos) << what;
   }
   Eigen::VectorXd two(2);
   two << 0.1, 0.1;
-  EXPECT_TRUE(a.Step(x, two).state_refused);
+  EXPECT_EQ(ThrownMessage([&] { a.Step(x, two); }),
+            "Controller::Step: theta has 2 entries, the map has 1 parameter");
   Eigen::VectorXd three(3);
   three << 0.0, 0.0, 0.0;
   theta << 0.1;
-  EXPECT_TRUE(a.Step(three, theta).state_refused);  // x has the stored state's size
+  EXPECT_EQ(ThrownMessage([&] { a.Step(three, theta); }),
+            "Controller::Step: x has 3 entries, the map's physical state has 2 (n = 3 with 1 "
+            "parameter)");  // x has the stored state's size
+  x << 0.0, NAN;
+  EXPECT_EQ(ThrownMessage([&] { a.Step(x, theta); }), "Controller::Step: x[1] is not finite (nan)");
+  x << 0.0, 0.0;
   auto fixed = Map();
   Controller c(fixed);
-  EXPECT_TRUE(c.Step(x, theta).state_refused);  // a fixed map takes no theta
+  EXPECT_NE(ThrownMessage([&] {
+              c.Step(x, theta);
+            }).find("Controller::Step: theta given, but the map has no parameters"),
+            std::string::npos);  // a fixed map takes no theta
   EXPECT_FALSE(c.ThetaValid(theta));
 }
 

@@ -1,7 +1,9 @@
 // Algorithm 1 of the paper: the real-time controller on a mode-sequence map.
 //
 // Contract of a step at state x (Step):
-// - A state of the wrong size or with NaN/Inf is refused (state_refused); never a throw.
+// - A state of the wrong size or with NaN/Inf (or a bad theta) throws std::invalid_argument
+//   naming the argument, before anything changes. A loop with no usable state in a period (none
+//   arrived, or it refused the one that did) calls Fallback() instead (reliability.md item 25).
 // - The candidates are the distinct mode sequences with a stored region that contains x: the
 //   rows A x <= b + membership_tol (halfspace form) or dist(x, conv(vertices)) <= membership_tol
 //   (vertex form). Every prefilter on the way is exact: it changes the work, never a result.
@@ -13,10 +15,10 @@
 // - u_0 of the cheapest solved QP is applied (ties: the earlier QP in that order) and becomes the
 //   plan; if none was solved the fallbacks run in order: the shifted previous plan, the terminal
 //   LQR law u = K x in X_g, the safe default input (reliability.md item 5).
-// - With time_budget_s = 0 the result is a function of the input sequence (Step and Prewarm
-//   calls) and the settings; without bound_pruning also of nothing else (thread count).
+// - With time_budget_s = 0 the result is a function of the input sequence (Step, Fallback and
+//   Prewarm calls) and the settings; without bound_pruning also of nothing else (thread count).
 // - After construction nothing allocates (prepare_shifts within workspace_memory_mb; an online
-//   shift is condensed on a cache miss and counted); Step/Reset from one thread at a time.
+//   shift is condensed on a cache miss and counted); Step/Fallback/Reset from one thread at a time.
 // Prewarm() warms the caches at the predicted state and changes no result; FinishReport()
 // finishes the report-only work report_after_command leaves.
 //
@@ -142,7 +144,7 @@ struct StepResult {
   /// fallback.
   int chosen_index = -1;
   bool shifted_chosen = false;  // the shifted previous sequence won
-  bool state_refused = false;   // x had the wrong size or NaN/Inf
+  bool state_refused = false;   // Fallback(): no usable state this period (Step never sets it)
   bool uncovered = false;       // x lies in no stored region (reliability.md item 6)
   Fallback fallback = Fallback::kNone;
   /// Status of the applied QP; after a fallback, the last failing QP's status (kNotSolved if
@@ -163,8 +165,8 @@ struct StepResult {
 
 /// Counters since construction or Reset().
 struct ControllerStatistics {
-  std::int64_t steps = 0;
-  std::int64_t refused_states = 0;
+  std::int64_t steps = 0;  // Step() and Fallback() calls that answered (a throw is no step)
+  std::int64_t refused_states = 0;  // Fallback() calls: periods with no usable state
   std::int64_t uncovered_states = 0;
   std::int64_t qps_solved = 0;
   std::int64_t qps_pruned = 0;   // tasks skipped by bound pruning
@@ -205,7 +207,7 @@ struct ControllerStatistics {
   double latency_max_s = 0.0;
 };
 
-/// The controller. Step() and Reset() must be called from one thread at a time.
+/// The controller. Step(), Fallback() and Reset() must be called from one thread at a time.
 class Controller {
  public:
   /// Loads nothing: takes a parsed map. Condenses and sets up the QP of every stored sequence
@@ -218,19 +220,30 @@ class Controller {
   Controller(const Controller&) = delete;
   Controller& operator=(const Controller&) = delete;
 
-  /// One step of Algorithm 1 at state x (see the file comment). Never throws for bad x: a state
-  /// of the wrong size or with NaN/Inf is refused (state_refused) and a fallback is applied.
-  /// The returned reference stays valid until the next Step()/Reset().
+  /// One step of Algorithm 1 at state x (see the file comment). The returned reference stays
+  /// valid until the next Step()/Fallback()/Reset(). No allocation (but on the error path).
+  /// @throws std::invalid_argument naming what is wrong ("Controller::Step: x has 3 entries, the
+  ///         map's state has 2", "Controller::Step: x[1] is not finite (nan)") when x does not
+  ///         have n entries or has a NaN/Inf entry; the controller is then unchanged (no step, no
+  ///         plan change, no statistic, the last result still valid).
   const StepResult& Step(const Eigen::Ref<const Eigen::VectorXd>& x, std::int64_t utime = 0);
-  /// Same, for a raw array of `size` doubles (size != n is refused like a bad state).
+  /// Same, for a raw array of `size` doubles (also throws for a null x).
   const StepResult& Step(const double* x, int size, std::int64_t utime = 0);
   /// A step of a parametric map (ModeSequenceMap::n_theta > 0, docs/parametric.md) at physical
   /// state x (n - n_theta entries) and environment parameters theta (n_theta entries): the step
-  /// at the stored state (x, theta). A theta of the wrong size, not finite or outside
-  /// [theta_lower, theta_upper], or any theta on a fixed map, is refused like a bad state
-  /// (state_refused; the fallback chain answers). No allocation.
+  /// at the stored state (x, theta). No allocation (but on the error path).
+  /// @throws std::invalid_argument as Step(x), naming x or theta: any theta on a fixed map, a
+  ///         theta of the wrong size, a non-finite entry, or a parameter outside
+  ///         [theta_lower, theta_upper] (named, with its box).
   const StepResult& Step(const Eigen::Ref<const Eigen::VectorXd>& x,
                          const Eigen::Ref<const Eigen::VectorXd>& theta, std::int64_t utime = 0);
+  /// No usable state this period (none arrived, or the loop refused the one that did): the
+  /// fallback chain without a state, exactly what a step at a refused state did before issue 25:
+  /// the shifted previous plan while it lasts (its next input), else the safe default input (the
+  /// terminal LQR law needs a state: never here; the plan is then forgotten). A counted step
+  /// with state_refused = true (refused_states), candidates = 0 and no QP; utime is copied into
+  /// the result. No allocation; never throws. The reference stays valid as Step()'s.
+  const StepResult& Fallback(std::int64_t utime = 0);
   /// Whether theta is acceptable for Step(x, theta): n_theta entries, finite, inside the box.
   bool ThetaValid(const Eigen::Ref<const Eigen::VectorXd>& theta) const;
 
