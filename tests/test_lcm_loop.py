@@ -324,6 +324,60 @@ def test_controller_safe_default_and_refusals(url, pendulum_map):
     assert ctl.proc.returncode == 0
 
 
+def test_safe_defaults_before_the_first_state_are_not_fallbacks(url, pendulum_map):
+    """Issue 25: a controller started well before the simulator sent hundreds of "no state yet"
+    safe defaults, and its status counted them as fallbacks (200 of 399); its status p99 and its
+    stopping summary's p99 were not said to cover the same thing. Now: those defaults are counted
+    apart (the stopping summary, the status reason), `fallbacks` counts only what comes after the
+    first accepted state, and the summary's p50/p99 are the last status' (the same window)."""
+    import re
+
+    t = lcm_loop.lcm_types()
+    steps = 60
+    ctl_argv = ["--map", pendulum_map, "--lcm-url", url, "--threads", THREADS, "--period-ms", 5,
+                "--budget-fraction", 0, "--state-timeout-ms", 60000]
+    sim_argv = ["--map", pendulum_map, "--lcm-url", url, "--steps", steps, "--lockstep", "--quiet",
+                "--x0", ",".join(map(repr, X0))]
+    with lcm_loop.Recorder(url) as rec:
+        ctl = lcm_loop.Program("modemap-controller", ctl_argv)
+        try:
+            # at least 20 periods without a state before the simulator starts
+            assert rec.wait_for(lambda ev: sum(c == STATUS_CHANNEL for _, c, _ in ev) >= 20, 30.0), ctl.stderr
+            sim = lcm_loop.Program("modemap-sim", sim_argv)
+            assert sim.wait(120) in (0, 1), sim.stderr
+            time.sleep(0.1)  # the last status in flight
+        finally:
+            assert ctl.stop() == 0
+        log = lcm_loop.decode_events(rec.events)
+    before = [s for s in log.statuses if not s.have_state]
+    after = [s for s in log.statuses if s.have_state]
+    assert len(before) >= 20 and len(after) >= steps
+    assert all(s.source == 3 and s.fallbacks == 0 for s in before), [s.fallbacks for s in before]
+    # the status reason carries the running count of the defaults before the first state
+    counts = [int(re.search(r"safe default \((\d+) before the first state, not counted in "
+                            r"fallbacks\)", s.reason).group(1)) for s in before]
+    assert counts == list(range(1, len(before) + 1)), counts[:5]
+    last = log.statuses[-1]
+    assert last.fallbacks == sum(1 for s in after if s.source != 0)
+    assert last.steps == len(log.statuses)
+    summary = lcm_loop.summarize(log)
+    assert summary["no_state_defaults"] == len(before) and summary["fallbacks"] == last.fallbacks
+    # the stopping summary: the defaults apart, the fallbacks and the latency as the last status
+    line = next(ln for ln in ctl.stderr.splitlines() if "stopping after" in ln)
+    assert f"{len(before)} safe defaults before the first state (no state yet; not fallbacks)" in line
+    assert f"{last.fallbacks} fallbacks after it" in line
+    answered = sum(1 for s in log.statuses if s.state_fresh)
+    mt = re.search(r"step latency \(state receipt to command published\) of the last (\d+) of "
+                   r"(\d+) answered states \(as the status\): p50 ([\d.]+) us, p99 ([\d.]+) us", line)
+    assert mt, line
+    assert int(mt.group(1)) == int(mt.group(2)) == answered
+    assert float(mt.group(3)) == pytest.approx(last.latency_p50_us, abs=0.06)
+    assert float(mt.group(4)) == pytest.approx(last.latency_p99_us, abs=0.06)
+    # and the log's summary uses the controller's percentile (nearest rank) on the same answers
+    assert summary["latency_p99_us"] == pytest.approx(last.latency_p99_us, abs=1e-3)
+    assert summary["latency_p50_us"] == pytest.approx(last.latency_p50_us, abs=1e-3)
+
+
 def test_program_exit_codes_and_help(programs, pendulum_map, tmp_path):
     for p in programs.values():
         h = subprocess.run([p, "--help"], capture_output=True, text=True)

@@ -43,6 +43,38 @@ from modemap.lcm_loop import COMMAND_CHANNEL, PUSH_CHANNEL, STATE_CHANNEL, STATU
 INT64_MAX, INT64_MIN = 2 ** 63 - 1, -2 ** 63
 
 
+
+# modemap-controller's stopping summary, one pattern per counter (so that a counter added to the
+# line does not hide the others).
+SUMMARY_FIELDS = {
+    "steps": r"stopping after (\d+) steps",
+    "no_state_defaults": r"(\d+) safe defaults before the first state",
+    "fallbacks": r"(\d+) fallbacks",
+    "deadline_misses": r"(\d+) deadline misses",
+    "periods_skipped": r"(\d+) periods skipped",
+    "outside_map": r"(\d+) states outside the map",
+    "stale": r"refused (\d+) stale",
+    "future": r"(\d+) from the future",
+    "out_of_order": r"(\d+) out of order",
+    "wrong_size": r"(\d+) wrong size",
+    "nonfinite": r"(\d+) non-finite",
+    "bad_messages": r"(\d+) bad messages",
+    "restarts": r"(\d+) stream restarts",
+}
+
+
+def parse_controller_summary(stderr: str) -> dict:
+    """The counters of the last "stopping after" line of modemap-controller's stderr ({} if none)."""
+    lines = [ln for ln in stderr.splitlines() if "modemap-controller: stopping after" in ln]
+    if not lines:
+        return {}
+    out = {}
+    for key, pattern in SUMMARY_FIELDS.items():
+        mt = re.search(pattern, lines[-1])
+        if mt:
+            out[key] = int(mt.group(1))
+    return out
+
 def log(msg):
     print(f"[soak] {time.strftime('%H:%M:%S')} {msg}", file=sys.stderr, flush=True)
 
@@ -247,15 +279,7 @@ def main(argv=None) -> int:
             outside += out
             if not all(math.isfinite(v) for v in u) or (src == 0 and out):
                 bad += 1
-    summary = {}
-    mt = re.search(r"stopping after (\d+) steps: (\d+) deadline misses, (\d+) periods skipped, (\d+) "
-                   r"fallbacks, (\d+) states outside the map, refused (\d+) stale / (\d+) from the "
-                   r"future / (\d+) out of order / (\d+) wrong size / (\d+) non-finite, (\d+) bad "
-                   r"messages, (\d+) stream restarts", ctl.stderr)
-    if mt:
-        keys = ["steps", "deadline_misses", "periods_skipped", "fallbacks", "outside_map", "stale",
-                "future", "out_of_order", "wrong_size", "nonfinite", "bad_messages", "restarts"]
-        summary = dict(zip(keys, map(int, mt.groups())))
+    summary = parse_controller_summary(ctl.stderr)
     warm = [r for t, r in rss if t >= min(60.0, duration / 4)] or [r for _, r in rss]
     res = {
         "duration_s": round(duration), "map": Path(args.map).name, "sim_segments": len(segments),

@@ -4,13 +4,15 @@
 // Every valid state is answered at once with one command and one status message. The rules of
 // docs/reliability.md items 1-3, 5 and 12-16:
 //  - before the first valid state only the safe default is sent, once per period, and the status
-//    says so (have_state = false);
+//    says so (have_state = false); these "no state yet" defaults are counted apart (the stopping
+//    summary, the status reason), not as fallbacks;
 //  - a state that does not decode is counted (bad_messages) and dropped; a state that is stale
 //    (utime older than --max-state-age-ms), out of order (seq or utime not increasing), of the
-//    wrong size or non-finite is refused, counted, and answered in the same step by the fallback
-//    chain of the core (previous plan, terminal LQR, safe default) -- unless a valid state came
-//    in the same burst, whose answer then supersedes it, or a command already went out within
-//    the last period (then it is counted, not answered: refused input never multiplies output);
+//    wrong size or non-finite is refused, counted, and answered in the same step by the core's
+//    Controller::Fallback (the previous plan while it lasts, else the safe default) -- unless a
+//    valid state came in the same burst, whose answer then supersedes it, or a command already went
+//    out within the last period (then it is counted, not answered: refused input never multiplies
+//    output);
 //  - a state that would restart the stream (seq dropping or jumping more than --max-seq-jump)
 //    is accepted only once the current stream has been silent for --restart-silence-ms;
 //    otherwise it is refused and counted (a flood of forged states cannot take over);
@@ -91,6 +93,19 @@ options:
   --lcm-url URL            LCM provider URL (default: LCM's default, or $LCM_DEFAULT_URL)
   --verbose                one line per step on stderr
   --help                   this text
+
+counters and latencies (MODEMAP_STATUS and the stopping summary on stderr):
+  fallbacks                commands after the first accepted state that are not a QP solution
+                           (source != 0); the safe defaults sent before it ("no state yet") are
+                           counted apart: "safe defaults before the first state" in the summary,
+                           the running count in the status reason
+  step latency             per answered state (accepted, or refused and answered): its receipt
+                           to its command published. p50/p99: nearest rank over the last 4096
+                           such answers (100 or fewer: p99 = their maximum), as of the step the
+                           status describes; max: since start. Periods with no state received
+                           are not measured. The summary is the same window at exit (the last
+                           status' values); modemap-sim's end-to-end latency (state publish to
+                           command receipt) also holds the transport and its wake-up.
 
 exit codes: 0 stopped by SIGINT/SIGTERM or after --max-steps; 2 bad command line or map file
             (the reason and byte offset are printed); 3 LCM failure.
@@ -332,18 +347,21 @@ class ControllerNode {
     auto s = controller_->Statistics();
     std::fprintf(
         stderr,
-        "modemap-controller: stopping after %ld steps: %ld deadline misses, %ld periods "
-        "skipped, %ld fallbacks, %ld states outside the map, refused %ld stale / %ld from the "
+        "modemap-controller: stopping after %ld steps: %ld safe defaults before the first state "
+        "(no state yet; not fallbacks), %ld fallbacks after it, %ld deadline misses, %ld periods "
+        "skipped, %ld states outside the map, refused %ld stale / %ld from the "
         "future / %ld out of order / %ld wrong size / %ld non-finite, %ld bad messages (%ld of "
         "no known message version), %ld "
         "stream restarts (%ld refused: the stream was not silent for %.1f ms), %ld refused states "
-        "not answered (a command went out within the period); step latency p50 %.1f us, p99 %.1f "
-        "us, max %.1f us; QPs solved %ld\n",
-        steps_, misses_, PeriodsSkipped(), fallbacks_, outside_map_, filter_.stale(),
-        filter_.future(), filter_.out_of_order(), filter_.wrong_size(), filter_.nonfinite(),
-        bad_messages_, unknown_versions_, filter_.restarts(), filter_.restarts_refused(),
-        o_.restart_silence_s * 1e3, gate_.refused_unanswered(), latency_.Percentile(0.5),
-        latency_.Percentile(0.99), latency_.Max(), static_cast<long>(s.qps_solved));
+        "not answered (a command went out within the period); step latency (state receipt to "
+        "command published) of the last %zu of %ld answered states (as the status): p50 %.1f us, "
+        "p99 %.1f us, max %.1f us (since start); QPs solved %ld\n",
+        steps_, no_state_defaults_, fallbacks_, misses_, PeriodsSkipped(), outside_map_,
+        filter_.stale(), filter_.future(), filter_.out_of_order(), filter_.wrong_size(),
+        filter_.nonfinite(), bad_messages_, unknown_versions_, filter_.restarts(),
+        filter_.restarts_refused(), o_.restart_silence_s * 1e3, gate_.refused_unanswered(),
+        latency_.count(), answered_, latency_.Percentile(0.5), latency_.Percentile(0.99),
+        latency_.Max(), static_cast<long>(s.qps_solved));
     return mp::kExitOk;
   }
 
@@ -436,9 +454,15 @@ class ControllerNode {
     const bool measured = fresh || state_seq >= 0;  // answered a received message
     if (measured) {
       latency_.Add(latency_us);
+      ++answered_;
       if (done - recv_ns > static_cast<std::int64_t>(o_.deadline_s * 1e9)) ++misses_;
     }
-    if (source != 0) ++fallbacks_;
+    // A fallback is a command after the first accepted state that is no QP solution; before it
+    // only the safe default exists ("no state yet"), counted apart.
+    if (!r)
+      ++no_state_defaults_;
+    else if (source != 0)
+      ++fallbacks_;
     if (r && r->uncovered && fresh) ++outside_map_;
 
     status_.utime = mp::WallUs();
@@ -461,8 +485,13 @@ class ControllerNode {
         status_.reason += ")";
       }
     } else if (!r) {
+      // (the reason's capacity is reserved: no allocation)
+      char count[96];
+      std::snprintf(count, sizeof count,
+                    "safe default (%ld before the first state, not counted in fallbacks)",
+                    no_state_defaults_);
       if (!status_.reason.empty()) status_.reason += "; ";
-      status_.reason += "safe default";
+      status_.reason += count;
     }
     status_.cost = (r && source == 0) ? r->cost : NAN;
     status_.sequence.clear();
@@ -515,6 +544,8 @@ class ControllerNode {
   bool reset_pending_ = false;
   std::int64_t seq_ = 0;
   long steps_ = 0, misses_ = 0, periods_skipped_ = 0, fallbacks_ = 0, outside_map_ = 0;
+  long no_state_defaults_ = 0;  // safe defaults sent before the first accepted state
+  long answered_ = 0;           // received states answered (the latency samples since start)
   // CLOCK_MONOTONIC of the last published command
   std::int64_t last_publish_ns_ = INT64_MIN / 2;
   const mp::ArrayLayout state_layout_ =

@@ -134,9 +134,27 @@ def trajectory(log: LoopLog) -> Trajectory:
     return Trajectory(steps, X, U, modes, pushed, sources, lat)
 
 
+def _nearest_rank(values: np.ndarray, q: float):
+    """The controller's percentile (modemap::LatencyWindow): nearest rank, None when empty."""
+    return float(np.percentile(values, q, method="inverted_cdf")) if values.size else None
+
+
 def summarize(log: LoopLog, mode_names=None) -> dict:
     """Numbers of a run: steps, final state and its norm, mode switches, contacts (entries into a
-    mode other than mode 1), pushes, fallbacks, and the controller's latency and misses."""
+    mode other than mode 1), pushes, fallbacks, and the controller's latency and misses.
+
+    What each count and percentile covers:
+    ``fallback_steps``: the simulator's states answered by a fallback (source > 0);
+    ``fallbacks``: the controller's count (its last status): commands after its first accepted
+    state that are no QP solution, answers to refused states and idle periods included;
+    ``no_state_defaults``: the safe defaults it sent before its first accepted state ("no state
+    yet", statuses with have_state false; not fallbacks);
+    ``latency_p50_us`` / ``latency_p99_us`` / ``latency_max_us``: the controller's step latency
+    (state receipt to command published) of every accepted state of the log (fresh statuses),
+    nearest rank as the controller's status -- which covers the last 4096 answered states,
+    refused ones included, as of each status: the two agree on a run of accepted states only
+    shorter than that;
+    the simulator's end-to-end latency (state publish to command receipt) is in its own summary."""
     steps, X, U, modes, pushed, sources, lat = trajectory(log)
     used = modes[modes >= 0]
     switches = int(np.count_nonzero(np.diff(used) != 0)) if used.size else 0
@@ -153,8 +171,10 @@ def summarize(log: LoopLog, mode_names=None) -> dict:
         "commands": len(log.commands),
         "answered_states": int(np.count_nonzero(sources >= 0)),
         "fallback_steps": int(np.count_nonzero(sources > 0)),
-        "latency_p50_us": float(np.percentile(fresh_lat, 50)) if fresh_lat.size else None,
-        "latency_p99_us": float(np.percentile(fresh_lat, 99)) if fresh_lat.size else None,
+        "fallbacks": int(last.fallbacks) if last else 0,
+        "no_state_defaults": sum(1 for s in log.statuses if not s.have_state),
+        "latency_p50_us": _nearest_rank(fresh_lat, 50),
+        "latency_p99_us": _nearest_rank(fresh_lat, 99),
         "latency_max_us": float(fresh_lat.max()) if fresh_lat.size else None,
         "solve_time_p50_us": float(np.median([s.solve_time_us for s in log.statuses if s.state_fresh]))
         if fresh_lat.size else None,
