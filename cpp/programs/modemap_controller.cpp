@@ -406,8 +406,9 @@ class ControllerNode {
     gate_.OfferValid(std::move(st), recv);
   }
 
-  // Answers one state: Algorithm 1 if it was accepted (refused == nullptr), else the core's
-  // fallback chain in the same step (or the safe default while no state was ever accepted).
+  // Answers one state: Algorithm 1 if it was accepted (refused == nullptr; the filter checked its
+  // size and finiteness, so Step does not throw), else Controller::Fallback in the same step (or
+  // the safe default while no state was ever accepted).
   void Process(const modemap_lcm::state_t& st, std::int64_t recv_ns, const char* refused) {
     const modemap::StepResult* r = nullptr;
     if (!refused) {
