@@ -192,7 +192,8 @@ fallback_lqr              steps answered by the terminal LQR law u = K x (x in X
 fallback_safe_default     steps answered by the safe default input
 theta_changes             parametric map: accepted steps whose theta differed from the last one
 fresh_starts              of those: the shifted sequence infeasible at the new theta, plan dropped
-shifted_condensed_online  shifted sequences condensed during a step (cache misses: allocating)
+shifted_condensed_online  shifted sequences condensed online: by a step (a cache miss,
+                          allocating) or after the command (the next shift; step() finishes it)
 prepared_qps              QP workspaces set up (stored sequences, shifts, cache)
 distinct_sequences        distinct mode sequences among the stored entries
 prewarms                  prewarm() calls
@@ -202,7 +203,11 @@ load_separators           separating halfspaces of vertex-form regions found at 
 hull_queries              hull membership queries run (vertex-form regions)
 hull_separated            vertex-form regions proved outside without a query
 hull_corral_hits          vertex-form regions proved inside by their last corral
-workspace_bytes           estimated bytes of the prepared QP workspaces (float)
+workspace_bytes           bytes the load keeps: the QP workspaces with the solver's own arrays,
+                          the dual cuts, the region index and cache, the vertex costs (float)
+load_qp_solves            QPs solved at load (vertex costs and dual-cut anchors; linear in the
+                          stored vertices: at most V + 1024 per region of V vertices)
+load_dual_cuts            dual cuts kept at load (at most 1024 per region)
 shifts_not_prepared       shifts left to on-demand condensing by workspace_memory_mb
 latency_p50               median step time over the last min(steps, 4096) steps, seconds
 latency_p99               99th percentile of the same window, seconds

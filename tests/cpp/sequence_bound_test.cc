@@ -75,11 +75,14 @@ TEST(SequenceBoundTest, IntervalMidpointAndCorralUpperBound) {
 // the cuts at CutVertices (evenly along the stored order) and the solve order a permutation.
 TEST(SequenceBoundTest, LoadWorkIsLinearInTheVertices) {
   EXPECT_EQ(CutVertices(3), (std::vector<Eigen::Index>{0, 1, 2}));
-  const std::vector<Eigen::Index> cuts = CutVertices(1000);
+  const Eigen::Index big = 3 * kMaxDualCutsPerRegion + 7;
+  const std::vector<Eigen::Index> cuts = CutVertices(big);
   ASSERT_EQ(cuts.size(), static_cast<std::size_t>(kMaxDualCutsPerRegion));
   EXPECT_EQ(cuts.front(), 0);
   for (std::size_t i = 1; i < cuts.size(); ++i) EXPECT_GT(cuts[i], cuts[i - 1]);
-  EXPECT_LT(cuts.back(), 1000);
+  EXPECT_LT(cuts.back(), big);
+  EXPECT_EQ(CutVertices(kMaxDualCutsPerRegion).size(),
+            static_cast<std::size_t>(kMaxDualCutsPerRegion));  // all of them up to the cap
   // Points on a line in 3-D, shuffled: the principal-axis order sorts them along it.
   Eigen::MatrixXd line(6, 3);
   const double at[] = {3.0, -1.0, 4.0, 1.0, -5.0, 9.0};
@@ -92,7 +95,7 @@ TEST(SequenceBoundTest, LoadWorkIsLinearInTheVertices) {
   const ModeSequenceMap map = LoadMap(path);
   const StoredSequence& sq = map.sequences[0];
   auto qp = std::make_shared<CondensedQp>(Condense(map, sq.modes));
-  for (int copies : {1, 10, 40}) {  // a region of copies x its vertices (mixed: convex weights)
+  for (int copies : {1, 10, 400}) {  // a region of copies x its vertices (mixed: convex weights)
     const Eigen::Index V = sq.vertices.rows() * copies;
     Eigen::MatrixXd many(V, sq.vertices.cols());
     for (Eigen::Index i = 0; i < V; ++i) {
