@@ -272,6 +272,17 @@ def test_theta_on_a_fixed_map_is_a_usage_error(programs, prog):
     assert r.returncode == 2 and "the map is fixed" in r.stderr, r.stderr
 
 
+def test_safe_input_of_a_parametric_map_is_checked_at_its_theta(programs, wall_map):
+    """(x = 0, u) at the theta a step without an environment uses (the nominal, or --theta):
+    not at theta = 0, outside the box, where no domain admits anything."""
+    ok = _rc(programs, "modemap-controller", "--map", wall_map, "--safe-input", "0.5",
+             "--lcm-url", "memq://", "--max-steps", 1, "--state-timeout-ms", 1)
+    assert "--safe-input is outside" not in ok.stderr, ok.stderr
+    bad = _rc(programs, "modemap-controller", "--map", wall_map, "--safe-input", "50",
+              "--max-steps", 1)
+    assert bad.returncode == 2 and "--safe-input is outside the input bounds" in bad.stderr
+
+
 def test_environment_messages_in_logs(tmp_path):
     """The log reader decodes both new types into LoopLog; MESSAGE_VERSIONS knows them."""
     t = lcm_loop.lcm_types()

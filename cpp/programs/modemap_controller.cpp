@@ -760,8 +760,14 @@ int main(int argc, char** argv) {
     if (!o.safe_input.empty()) {
       // The safe default is sent whenever nothing better is known: it must be an input the
       // system admits at the equilibrium, i.e. (x = 0, u) in some mode's domain.
+      // (A parametric map: at the theta a step without one uses, --theta or the nominal.)
       Eigen::VectorXd xu = Eigen::VectorXd::Zero(map->n + map->m);
       xu.tail(map->m) = Eigen::Map<const Eigen::VectorXd>(o.safe_input.data(), map->m);
+      if (map->n_theta > 0)
+        xu.segment(map->n - map->n_theta, map->n_theta) =
+            o.theta.empty()
+                ? map->theta_nominal
+                : Eigen::VectorXd(Eigen::Map<const Eigen::VectorXd>(o.theta.data(), map->n_theta));
       bool admitted = false;
       for (const auto& md : map->modes) admitted = admitted || md.domain.Contains(xu, 1e-9);
       if (!admitted)
