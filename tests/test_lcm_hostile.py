@@ -116,11 +116,14 @@ def test_a_state_from_the_future_is_refused_and_does_not_lock_out(url):
         for k in range(3, 8):
             c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=k), k)
             assert s.state_fresh and c.source == 0 and s.states_out_of_order == 0, s.reason
-        # a sender restarting at seq 0 is recognised too (after the silence of a restart)
+        # a sender restarting at seq 0 is recognised too (after the silence of a restart), once
+        # it shows two consecutive states (seq 0 is the candidate, seq 1 continues it)
         c, s = ses.answer(lambda: lcm_loop.encode_state([0.05, 0.0], seq=0), 0, quiet_s=0.1)
+        assert not s.state_fresh and "two consecutive states" in s.reason, s.reason
+        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=1), 1)
         assert s.state_fresh and c.source == 0
         assert ctl.running()
-    assert "state stream restarted (seq 0 after 7)" in ctl.stderr
+    assert "state stream restarted (seq 1 after 7)" in ctl.stderr
     assert "1 from the future" in ctl.stderr
 
 
@@ -128,8 +131,8 @@ def test_a_state_from_the_future_is_refused_and_does_not_lock_out(url):
 def test_one_forged_seq_is_refused_while_the_stream_is_alive(url, forged_seq):
     """Issue 11, tightened by issue 26: a forged seq while the stream is alive is a refused
     restart (counted, in states_out_of_order); after --restart-silence-ms (default 50 ms at this
-    10 ms period) of silence it is accepted as a restart, and the genuine stream, refused for one
-    silence, comes back as a second restart: no lock-out either way."""
+    10 ms period) of silence it is still refused, because a new stream must show two consecutive
+    states (before: accepted, and the genuine stream was refused for one silence)."""
     with lcm_loop.Recorder(url) as rec, _controller(url) as ctl:
         assert rec.wait_for(lambda ev: any(c == STATUS_CHANNEL for _, c, _ in ev), 5.0)
         ses = Session(rec)
@@ -143,19 +146,17 @@ def test_one_forged_seq_is_refused_while_the_stream_is_alive(url, forged_seq):
             c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=k), k)
             assert s.state_fresh and c.source == 0, (k, s.reason)
         assert s.states_out_of_order == 1
-        # after a silence, the same forged seq is accepted (LCM cannot tell it from a restart)
+        # after a silence, the same forged seq alone is no stream: it does not continue itself
         c, s = ses.answer(lambda: lcm_loop.encode_state([0.05, 0.0], seq=forged_seq), forged_seq, quiet_s=0.1)
-        assert s.state_fresh and s.state_seq == forged_seq
-        # the genuine stream is refused until the forged "stream" has been silent, then back
-        c, s = ses.answer(lambda: lcm_loop.encode_state([0.05, 0.0], seq=10), 10, quiet_s=0.02)
-        assert not s.state_fresh and s.states_out_of_order == 2
-        c, s = ses.answer(lambda: lcm_loop.encode_state([0.05, 0.0], seq=11), 11, quiet_s=0.1)
-        assert s.state_fresh and c.source == 0 and s.state_seq == 11
-        c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=12), 12)
-        assert s.state_fresh and c.source == 0
-    assert ctl.stderr.count("state stream restarted") == 2, ctl.stderr
+        assert not s.state_fresh and "two consecutive states" in s.reason, s.reason
+        assert s.states_out_of_order == 2
+        # and the genuine stream simply goes on
+        for k in (10, 11):
+            c, s = ses.answer(lcm_loop.encode_state([0.05, 0.0], seq=k), k)
+            assert s.state_fresh and c.source == 0 and s.state_seq == k
+    assert ctl.stderr.count("state stream restarted") == 0, ctl.stderr
     assert ctl.stderr.count("refused a stream restart") == 2, ctl.stderr
-    assert " 2 stream restarts (2 refused" in ctl.stderr
+    assert " 0 stream restarts (2 refused" in ctl.stderr
 
 
 def test_extreme_utimes_do_not_overflow(url):

@@ -140,18 +140,22 @@ def test_malformed_messages_are_counted_and_dropped(url, pendulum_map):
 
     def probe(rec, _url):
         # After the run, one valid state (newest seq) makes the controller publish its counters
-        # (a new seq: accepted as a restart after --restart-silence-ms of silence).
+        # (a new stream: accepted as a restart after --restart-silence-ms of silence once it
+        # shows two consecutive states, probe_seq and probe_seq + 1).
         time.sleep(0.2)
         rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.0, 0.0], seq=probe_seq))
+        time.sleep(0.005)
+        rec.publish(STATE_CHANNEL, lcm_loop.encode_state([0.0, 0.0], seq=probe_seq + 1))
         assert rec.wait_for(lambda ev: any(
-            c == STATUS_CHANNEL and lcm_loop.decode_strict(t.controller_status_t, d).state_seq == probe_seq
+            c == STATUS_CHANNEL
+            and lcm_loop.decode_strict(t.controller_status_t, d).state_seq == probe_seq + 1
             for _, c, d in ev), 5.0)
 
     r = run_loop(pendulum_map, X0, 300, lockstep=True, url=url, threads=THREADS, during=inject, after=probe)
     assert r["controller_rc"] == 0, r["controller_stderr"]
     assert r["sim"]["steps"] == 300 and r["sim"]["commands_missing"] == 0, r["sim_stderr"]
     st = last_status(r["log"])
-    assert st.state_seq == probe_seq
+    assert st.state_seq == probe_seq + 1
     assert st.bad_messages == repeats * len(bad_decode)
     assert st.states_wrong_size == repeats
     assert st.states_nonfinite == 2 * repeats

@@ -47,8 +47,25 @@ def main(argv=None) -> int:
     ap.add_argument("--prewarm-us", default=None,
                     help="modemap-controller --prewarm-us, microseconds or auto (default: the program's, auto; 0: off)")
     ap.add_argument("--x0", default="0.095,0.3", help="initial state (default: the pendulum's)")
+    ap.add_argument("--flood", default=None, metavar="KIND:RATE",
+                    help="during the run, a flood of hostile MODEMAP_STATE messages at RATE per "
+                         "second (issue 26): wrong-size (n + 1 entries) or forged (right size, "
+                         "current utime, random seq); from this process, on the same machine")
+    ap.add_argument("--flood-after-s", type=float, default=1.0,
+                    help="start the flood this many seconds after the simulator (default 1: a "
+                         "live genuine stream; 0: from its start, before its first state)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    flood = None
+    if args.flood is not None:
+        kind, _, rate = args.flood.partition(":")
+        try:
+            rate = float(rate)
+        except ValueError:
+            ap.error(f"--flood needs KIND:RATE, got {args.flood!r}")
+        if kind not in ("wrong-size", "forged") or not 0 < rate <= 1e6:
+            ap.error(f"--flood KIND is wrong-size or forged and RATE in (0, 1e6], got {args.flood!r}")
+        flood = (kind, rate)
 
     steps = int(round(args.seconds / (args.period_ms * 1e-3)))
     x0 = [float(v) for v in args.x0.split(",")]
@@ -58,10 +75,44 @@ def main(argv=None) -> int:
             push = np.zeros(len(x0))
             push[-1] = args.push if i % 2 == 0 else -args.push   # on the last state component
             pushes.append((k, push.tolist()))
+    import threading
+    import time
+
+    stop, sent = threading.Event(), [0]
+
+    def flooder(rec):
+        kind, rate = flood
+        rng = np.random.default_rng(0)
+        n = len(x0) + (1 if kind == "wrong-size" else 0)
+        if stop.wait(args.flood_after_s):
+            return
+        t0, k = time.perf_counter(), 0
+        while not stop.is_set():
+            seq = int(rng.integers(10 ** 6, 10 ** 9))
+            rec.publish(lcm_loop.STATE_CHANNEL, lcm_loop.encode_state([0.01] * n, seq=seq))
+            k += 1
+            ahead = k / rate - (time.perf_counter() - t0)
+            if ahead > 0:
+                time.sleep(ahead)
+        sent[0] = k
+
+    threads = []
+
+    def during(rec, url):
+        if flood is not None:
+            threads.append(threading.Thread(target=flooder, args=(rec,), daemon=True))
+            threads[0].start()
+
+    def after(rec, url):
+        stop.set()
+        for t in threads:
+            t.join()
+
     with lcm_loop.lcm_network() as url:
         rec = lcm_loop.Recorder(url, channels=lcm_loop.STATUS_CHANNEL)
         try:
             r = lcm_loop.run_loop(args.map, x0, steps, pushes, lockstep=False, speed=args.speed,
+                                  during=during, after=after,
                                   threads=args.threads, max_qps=args.max_qps, url=url, recorder=rec,
                                   sim_args=["--period-ms", args.period_ms, "--rt-priority", args.rt_priority,
                                             "--max-missing", 0],  # count misses, never stop early
@@ -95,6 +146,8 @@ def main(argv=None) -> int:
         "outside_domain_steps": sim.get("outside_steps"), "final_state_norm": sim.get("final_state_norm"),
         "sim_exit_code": r["sim_rc"], "controller_exit_code": r["controller_rc"],
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, load avg {os.getloadavg()[0]:.2f}",
+        "flood": args.flood, "flood_sent": sent[0],
+        "statuses": len(log.statuses),   # one per command published
     }
     if args.json:
         print(json.dumps(out))
@@ -116,6 +169,9 @@ def main(argv=None) -> int:
           f"missing {out['commands_missing']}, late {out['commands_late']}, fallbacks {out['fallbacks']}, "
           f"states outside the map {out['outside_map']}, (x, u) outside every domain "
           f"{out['outside_domain_steps']}, final |x| {out['final_state_norm']}")
+    if flood is not None:
+        print(f"flood {args.flood}: {sent[0]} hostile states sent during the run; statuses "
+              f"{len(log.statuses)} for {out['steps']} simulator steps")
     return 0
 
 

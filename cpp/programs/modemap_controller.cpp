@@ -433,11 +433,15 @@ class ControllerNode {
     if (v.refused) {
       if (filter_.restarts_refused() > restarts_refused &&
           (filter_.restarts_refused() <= 20 || o_.verbose))
-        std::fprintf(stderr,
-                     "modemap-controller: refused a stream restart (seq %ld after %ld): the "
-                     "stream was silent for %.1f ms only (--restart-silence-ms %.1f)\n",
-                     static_cast<long>(st.seq), static_cast<long>(filter_.last_seq()),
-                     filter_.last_silence_ns() * 1e-6, o_.restart_silence_s * 1e3);
+        std::fprintf(
+            stderr,
+            "modemap-controller: refused a stream restart (seq %ld after %ld): %s "
+            "(silent for %.1f ms, --restart-silence-ms %.1f)\n",
+            static_cast<long>(st.seq), static_cast<long>(filter_.last_seq()),
+            filter_.last_silence_ns() < static_cast<std::int64_t>(o_.restart_silence_s * 1e9)
+                ? "the stream was not silent long enough"
+                : "a new stream must show two consecutive states",
+            filter_.last_silence_ns() * 1e-6, o_.restart_silence_s * 1e3);
       gate_.OfferRefused(std::move(st), recv, v.refused);
       return;
     }

@@ -16,6 +16,7 @@
 #pragma once
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
@@ -132,13 +133,51 @@ class StateFilter {
     // cannot take over; after that silence it is accepted, counted, and Algorithm 1 starts over as
     // at tau = 0. (LCM has no authentication: a sender that reads the stream can send the next
     // seq; see docs/reliability.md item 21.)
+    //
+    // With a restart silence, a new stream must also show itself continuous: a restart is
+    // accepted only when it continues a would-be restart seen within the silence before it (seq
+    // one more, utime not older). A flood of forged states with random seq, which wins the race
+    // for the first state after any silence (a sender that is starting or restarting), never
+    // continues itself, so it cannot keep a genuine stream out; a genuine sender gets in one
+    // state later than without the rule. (A forger that sends consecutive seq still can: LCM
+    // has no authentication.)
     last_silence_ns_ = SaturatingSub(recv_ns, last_accepted_ns_);
-    if (last_silence_ns_ < o_.restart_silence_ns) {
+    const bool continues = o_.restart_silence_ns == 0 || ContinuesCandidate(seq, utime, recv_ns);
+    if (last_silence_ns_ < o_.restart_silence_ns || !continues) {
+      RememberCandidate(seq, utime, recv_ns);
       ++restarts_refused_;
-      return "stream restart refused (the current stream is not silent)";
+      return last_silence_ns_ < o_.restart_silence_ns
+                 ? "stream restart refused (the current stream is not silent)"
+                 : "stream restart refused (a new stream must show two consecutive states)";
     }
     *restart = true;
     return nullptr;
+  }
+
+  // Would-be restarts seen lately, by seq in a fixed table (no allocation; a newer one takes
+  // the slot: a flood can push a genuine candidate out, and the genuine stream then gets in a
+  // state later).
+  struct Candidate {
+    std::int64_t seq = 0, utime = 0, recv_ns = 0;
+    bool used = false;
+  };
+  static constexpr std::size_t kCandidateSlots = 4096;
+  static std::size_t Slot(std::int64_t seq) {
+    return static_cast<std::size_t>((static_cast<std::uint64_t>(seq) * 0x9E3779B97F4A7C15ull) >>
+                                    52);  // 12 bits: kCandidateSlots
+  }
+  void RememberCandidate(std::int64_t seq, std::int64_t utime, std::int64_t recv_ns) {
+    Candidate& c = candidates_[Slot(seq)];
+    c.seq = seq;
+    c.utime = utime;
+    c.recv_ns = recv_ns;
+    c.used = true;
+  }
+  bool ContinuesCandidate(std::int64_t seq, std::int64_t utime, std::int64_t recv_ns) const {
+    if (seq == INT64_MIN) return false;
+    const Candidate& c = candidates_[Slot(seq - 1)];
+    return c.used && c.seq == seq - 1 && c.utime <= utime &&
+           SaturatingSub(recv_ns, c.recv_ns) <= o_.restart_silence_ns;
   }
 
   StateFilterOptions o_;
@@ -147,6 +186,7 @@ class StateFilter {
   long checked_ = 0, accepted_ = 0, restarts_ = 0;
   long wrong_size_ = 0, nonfinite_ = 0, outside_ = 0, stale_ = 0, future_ = 0, out_of_order_ = 0,
        restarts_refused_ = 0;
+  std::array<Candidate, kCandidateSlots> candidates_{};
 };
 
 // The environment parameters accepted by a StateFilter, newest last, in a ring of fixed capacity

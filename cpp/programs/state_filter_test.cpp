@@ -95,14 +95,30 @@ void FixedCases() {
   };
   EXPECT(!check(7, 0, 0).refused);
   EXPECT(!check(8, 10, 10).refused);
-  EXPECT(check(0, 20, 20).refused);             // a restart 10 ms after the last state
-  EXPECT(check(9, 25, 200).refused);            // 175 ms ahead of the wall clock: the future
-  EXPECT(!check(9, 30, 30).refused);            // the refused one did not advance the ordering
-  EXPECT(check(3000, 40, 40).refused);          // a jump: a new stream, refused
-  const mp::StateVerdict v = check(0, 81, 81);  // 51 ms of silence: accepted as a restart
+  EXPECT(check(0, 20, 20).refused);     // a restart 10 ms after the last state
+  EXPECT(check(9, 25, 200).refused);    // 175 ms ahead of the wall clock: the future
+  EXPECT(!check(9, 30, 30).refused);    // the refused one did not advance the ordering
+  EXPECT(check(3000, 40, 40).refused);  // a jump: a new stream, refused
+  // 51 ms of silence: a new stream, but it must show two consecutive states first
+  EXPECT(check(0, 81, 81).refused);
+  EXPECT(check(555555, 82, 82).refused);        // a forgery with a random seq does not continue it
+  const mp::StateVerdict v = check(1, 91, 91);  // continues seq 0: accepted as a restart
   EXPECT(!v.refused && v.restart);
-  EXPECT(f.checked() == 7 && f.accepted() == 4 && f.restarts() == 1 && f.restarts_refused() == 2 &&
+  EXPECT(f.checked() == 9 && f.accepted() == 4 && f.restarts() == 1 && f.restarts_refused() == 4 &&
          f.future() == 1);
+  // A flood of random-seq forgeries after a silence (a sender starting or restarting) never
+  // continues itself; the genuine stream gets in at its second state, under the flood.
+  std::uint64_t r = 12345;
+  auto forged = [&](std::int64_t t_ms) {
+    r = r * 6364136223846793005ull + 1442695040888963407ull;
+    return check(static_cast<std::int64_t>(r >> 20), t_ms, t_ms);
+  };
+  for (std::int64_t t = 200; t < 260; ++t) EXPECT(forged(t).refused);  // silence > 50 ms before
+  EXPECT(check(50000, 260, 260).refused);  // the genuine sender restarting: a candidate
+  for (std::int64_t t = 261; t < 270; ++t) EXPECT(forged(t).refused);
+  const mp::StateVerdict g = check(50001, 270, 270);
+  EXPECT(!g.refused && g.restart);
+  EXPECT(f.restarts() == 2);
 }
 
 // Environment parameters (issue 22): the same StateFilter with the box Theta, and ThetaHistory's
