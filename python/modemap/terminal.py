@@ -29,11 +29,17 @@ def max_invariant_set(Lam, constraints: Polytope, max_steps: int = 500, tol: flo
         raise ValueError("max_invariant_set: the closed loop A_1 + B_1 K is not Schur stable")
     if np.any(h <= 0):
         raise ValueError("max_invariant_set: the origin must be interior to the constraint set")
-    A_all, b_all = H.copy(), h.copy()
+    return _gilbert_tan(Lam, lambda Lk: H @ Lk, h, H.copy(), h.copy(), max_steps, tol,
+                        return_steps, f"max_invariant_set did not converge in {max_steps} steps")
+
+
+def _gilbert_tan(Lam, rows_of, h, A_all, b_all, max_steps, tol, return_steps, not_converged):
+    """The loop of Gilbert and Tan: for k = 1, 2, ... add the rows ``rows_of(Lam^k)`` <= h that
+    the set so far {A_all z <= b_all} does not imply (an LP each), until none is added."""
     Lk = np.eye(Lam.shape[0])
     for k in range(1, max_steps + 1):
         Lk = Lk @ Lam
-        rows = H @ Lk
+        rows = rows_of(Lk)
         new = []
         for r, rhs in zip(rows, h):
             st, _, val = solve_lp(-r, np.vstack([A_all, r]), np.concatenate([b_all, [rhs + 1.0]]))
@@ -46,7 +52,7 @@ def max_invariant_set(Lam, constraints: Polytope, max_steps: int = 500, tol: flo
             return (result, k) if return_steps else result
         A_all = np.vstack([A_all] + [r for r, _ in new])
         b_all = np.concatenate([b_all, [rhs for _, rhs in new]])
-    raise ValueError(f"max_invariant_set did not converge in {max_steps} steps")
+    raise ValueError(not_converged)
 
 
 def max_invariant_set_parametric(Lam, Hx, Ht, h, theta_lower, theta_upper, max_steps: int = 500,
@@ -76,22 +82,8 @@ def max_invariant_set_parametric(Lam, Hx, Ht, h, theta_lower, theta_upper, max_s
                          f"set for every theta in Theta (row {k + 1}, slack {worst[k]:.3g})")
     box = np.hstack([np.zeros((2 * p, n)), np.vstack([np.eye(p), -np.eye(p)])])
     box_b = np.concatenate([hi, -lo])
-    A_all, b_all = np.vstack([np.hstack([Hx, Ht]), box]), np.concatenate([h, box_b])
-    Lk = np.eye(n)
-    for k in range(1, max_steps + 1):
-        Lk = Lk @ Lam
-        rows = np.hstack([Hx @ Lk, Ht])
-        new = []
-        for r, rhs in zip(rows, h):
-            st, _, val = solve_lp(-r, np.vstack([A_all, r]), np.concatenate([b_all, [rhs + 1.0]]))
-            if st != "optimal":
-                raise ValueError(f"max_invariant_set: LP {st} at step {k}")
-            if -val > rhs + tol:
-                new.append((r, rhs))
-        if not new:
-            result = Polytope(A_all, b_all).remove_redundancy()
-            return (result, k) if return_steps else result
-        A_all = np.vstack([A_all] + [r for r, _ in new])
-        b_all = np.concatenate([b_all, [rhs for _, rhs in new]])
-    raise ValueError(f"max_invariant_set: the terminal set over (x, theta) is not finitely "
-                     f"determined within {max_steps} steps")
+    return _gilbert_tan(Lam, lambda Lk: np.hstack([Hx @ Lk, Ht]), h,
+                        np.vstack([np.hstack([Hx, Ht]), box]), np.concatenate([h, box_b]),
+                        max_steps, tol, return_steps,
+                        f"max_invariant_set: the terminal set over (x, theta) is not finitely "
+                        f"determined within {max_steps} steps")
