@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from modemap import lcm_loop
+from lcm_fixtures import programs, url  # noqa: F401,E402 (fixtures)
 from modemap.lcm_loop import (COMMAND_CHANNEL, ENVIRONMENT_CHANNEL, ENVIRONMENT_STATUS_CHANNEL,
                               STATE_CHANNEL, STATUS_CHANNEL)
 
@@ -27,27 +28,9 @@ HOUR_US = 3600 * 10 ** 6
 
 
 @pytest.fixture(scope="module")
-def programs():
-    try:
-        return {p: lcm_loop.find_program(p) for p in ("modemap-sim", "modemap-controller")}
-    except FileNotFoundError as e:
-        pytest.skip(f"LCM programs not built: {e}")
-
-
-@pytest.fixture(scope="module")
 def wall_map():
     pytest.importorskip("modemap.core", reason="the C++ extension modemap.core is not built")
     return str(core_maps.cached_test_maps()["pendulum_wall"])
-
-
-@pytest.fixture(scope="module")
-def url(programs):
-    try:
-        with lcm_loop.lcm_network() as u:
-            lcm_loop.new_lcm(u)
-            yield u
-    except lcm_loop.LcmUnavailable as e:
-        pytest.skip(str(e))
 
 
 def now_us():

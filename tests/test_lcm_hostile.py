@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from modemap import lcm_loop
+from lcm_fixtures import programs, url  # noqa: F401,E402 (fixtures)
 from modemap.lcm_loop import COMMAND_CHANNEL, STATE_CHANNEL, STATUS_CHANNEL
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -21,24 +22,6 @@ ROOT = Path(__file__).resolve().parents[1]
 MAP = str(ROOT / "maps" / "pendulum.modemap")
 INT64_MAX, INT64_MIN = 2 ** 63 - 1, -2 ** 63
 HOUR_US = 3600 * 10 ** 6
-
-
-@pytest.fixture(scope="module")
-def programs():
-    try:
-        return {p: lcm_loop.find_program(p) for p in ("modemap-sim", "modemap-controller")}
-    except FileNotFoundError as e:
-        pytest.skip(f"LCM programs not built: {e}")
-
-
-@pytest.fixture(scope="module")
-def url(programs):
-    try:
-        with lcm_loop.lcm_network() as u:
-            lcm_loop.new_lcm(u)
-            yield u
-    except lcm_loop.LcmUnavailable as e:
-        pytest.skip(str(e))
 
 
 def now_us():

@@ -18,20 +18,13 @@ import numpy as np
 import pytest
 
 from modemap import lcm_loop
+from lcm_fixtures import programs, url  # noqa: F401,E402 (fixtures)
 from modemap.lcm_loop import COMMAND_CHANNEL, STATE_CHANNEL, STATUS_CHANNEL, run_loop
 
 ROOT = Path(__file__).resolve().parents[1]
 X0 = [0.095, 0.3]          # the demo's start: near the wall, moving towards it
 PUSH = (30, [0.0, 0.5])    # a push towards the wall
 THREADS = int(os.environ.get("MODEMAP_TEST_THREADS", "2"))
-
-
-@pytest.fixture(scope="module")
-def programs():
-    try:
-        return {p: lcm_loop.find_program(p) for p in ("modemap-sim", "modemap-controller")}
-    except FileNotFoundError as e:
-        pytest.skip(f"LCM programs not built: {e}")
 
 
 @pytest.fixture(scope="module")
@@ -44,17 +37,6 @@ def pendulum_map(tmp_path_factory):
     import core_maps
 
     return str(core_maps.write_test_maps(tmp_path_factory.mktemp("maps"))["pendulum"])
-
-
-@pytest.fixture(scope="module")
-def url(programs):
-    """This thread (and every process it starts) in a private network namespace for the module."""
-    try:
-        with lcm_loop.lcm_network() as u:
-            lcm_loop.new_lcm(u)
-            yield u
-    except lcm_loop.LcmUnavailable as e:
-        pytest.skip(str(e))
 
 
 def in_process_loop(map_path, x0, steps, pushes=(), max_qps=0):
