@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from modemap import lcm_loop
-from lcm_fixtures import programs, url  # noqa: F401,E402 (fixtures)
+from lcm_fixtures import RecorderSession, programs, url  # noqa: F401,E402 (fixtures)
 from modemap.lcm_loop import (COMMAND_CHANNEL, ENVIRONMENT_CHANNEL, ENVIRONMENT_STATUS_CHANNEL,
                               STATE_CHANNEL, STATUS_CHANNEL)
 
@@ -81,17 +81,9 @@ def test_the_wall_moved_mid_run_is_applied_over_lcm(wall_map, url):
 
 
 # hostile environment messages -------------------------------------------------------------------
-class Session:
+class Session(RecorderSession):
     """A controller and a recorder: answer(x, seq) publishes one state and returns the command
     answering it with its status and environment status."""
-
-    def __init__(self, rec):
-        self.rec = rec
-        self.t = lcm_loop.lcm_types()
-
-    def decoded(self, channel, cls):
-        return [m for m in (lcm_loop.decode_strict(cls, d) for _, c, d in list(self.rec.events)
-                            if c == channel) if m]
 
     def env(self, data):
         self.rec.publish(ENVIRONMENT_CHANNEL, data)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from modemap import lcm_loop
-from lcm_fixtures import programs, url  # noqa: F401,E402 (fixtures)
+from lcm_fixtures import RecorderSession, programs, url  # noqa: F401,E402 (fixtures)
 from modemap.lcm_loop import COMMAND_CHANNEL, STATE_CHANNEL, STATUS_CHANNEL
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -28,17 +28,9 @@ def now_us():
     return time.time_ns() // 1000
 
 
-class Session:
+class Session(RecorderSession):
     """A controller process and a recorder; answer(data, seq) publishes one state and returns the
     command answering it and that command's status (in lockstep: no timing assumptions)."""
-
-    def __init__(self, rec):
-        self.rec = rec
-        self.t = lcm_loop.lcm_types()
-
-    def decoded(self, channel, cls):
-        return [m for m in (lcm_loop.decode_strict(cls, d) for _, c, d in list(self.rec.events)
-                            if c == channel) if m]
 
     def answer(self, data, seq, quiet_s=0.0):
         """quiet_s: wait first, then encode data if it is a callable (a refused state gets its own answer only when no command went

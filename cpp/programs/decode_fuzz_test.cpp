@@ -5,6 +5,7 @@
 #include <random>
 #include <vector>
 
+#include "expect.hpp"
 #include "lcm_util.hpp"
 #include "modemap_lcm/command_t.hpp"
 #include "modemap_lcm/environment_t.hpp"
@@ -15,14 +16,7 @@ namespace mp = modemap_programs;
 
 namespace {
 
-int failures = 0;
-#define EXPECT(cond)                                                           \
-  do {                                                                         \
-    if (!(cond)) {                                                             \
-      std::fprintf(stderr, "%s:%d: expected %s\n", __FILE__, __LINE__, #cond); \
-      ++failures;                                                              \
-    }                                                                          \
-  } while (0)
+using ::modemap_programs::test::failures;
 
 template <typename Msg>
 std::vector<std::uint8_t> Encode(const Msg& m) {

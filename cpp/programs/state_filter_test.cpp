@@ -4,20 +4,14 @@
 #include <cstdio>
 #include <random>
 
+#include "expect.hpp"
 #include "state_order_check.hpp"
 
 namespace mp = modemap_programs;
 
 namespace {
 
-int failures = 0;
-#define EXPECT(cond)                                                           \
-  do {                                                                         \
-    if (!(cond)) {                                                             \
-      std::fprintf(stderr, "%s:%d: expected %s\n", __FILE__, __LINE__, #cond); \
-      ++failures;                                                              \
-    }                                                                          \
-  } while (0)
+using ::modemap_programs::test::failures;
 
 // A: 300 genuine streams of 400 states, each period 0..6 blind forgeries of random kinds at
 // random times, with random drains among them.
