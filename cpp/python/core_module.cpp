@@ -525,22 +525,10 @@ ValueError naming the first invalid setting; RuntimeError if a solver setup fail
             const ModeSequenceMap& m = c.map();
             const StepResult* r;
             if (!th.is_none()) {  // a parametric map: x is the physical state, theta apart
-              if (m.n_theta == 0)
-                throw py::value_error(
-                    "Controller.step: theta given, but the map has no "
-                    "parameters");
+              // (Controller::Step(x, theta) checks theta: a fixed map, its size, its box)
               const Eigen::VectorXd xv =
                   ToVector(StateArgument(x_in, "step", true, m.n - m.n_theta));
-              Eigen::VectorXd theta = ToVector(StateArgument(th, "step", true, -1, "theta"));
-              if (theta.size() != m.n_theta)
-                throw py::value_error("Controller.step: theta has " + std::to_string(theta.size()) +
-                                      " entries, the map has " + std::to_string(m.n_theta) +
-                                      " parameters");
-              for (int i = 0; i < m.n_theta; ++i)
-                if (!(theta[i] >= m.theta_lower[i] && theta[i] <= m.theta_upper[i]))
-                  throw py::value_error("Controller.step: parameter '" + m.parameter_names[i] +
-                                        "' = " + py::str(py::float_(theta[i])).cast<std::string>() +
-                                        " is outside its box");
+              const Eigen::VectorXd theta = ToVector(StateArgument(th, "step", true, -1, "theta"));
               {
                 py::gil_scoped_release release;
                 r = &c.Step(xv, theta, utime);
